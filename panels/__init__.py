@@ -1,0 +1,3 @@
+"""The 3D viewport sidebar tab "Retarget" (drawing only)."""
+
+classes: tuple = ()

@@ -1,0 +1,32 @@
+import json
+
+import numpy as np
+import trimesh
+
+from nets import dataset
+from nets.metrics import score_files
+
+
+def test_splits_are_by_subject(shared):
+    s = dataset.splits()
+    subjects = {k: {c.split("_")[0] for c in s[k]} for k in ("train", "val", "test")}
+    assert not subjects["train"] & subjects["val"] and not subjects["train"] & subjects["test"]
+    assert not subjects["val"] & subjects["test"]
+    assert len(s["train"]) + len(s["val"]) + len(s["test"]) == 172
+    assert set(dataset.TEST_CLIPS) <= set(s["test"])
+
+
+def test_test_case_layout_and_perfect_score(shared, mid_body, tmp_path):
+    rng = np.random.default_rng(0)
+    dataset.build_test_case(tmp_path / "case", "07_01", mid_body, mid_body, 5, rng)
+    scans = sorted((tmp_path / "case" / "source").glob("*.ply"))
+    assert [p.name for p in scans] == [f"{i:04d}.ply" for i in range(5)]
+    pc = trimesh.load(scans[0], process=False)
+    assert len(pc.vertices) == 2048
+    tgt = trimesh.load(tmp_path / "case" / "target.ply", process=False)
+    assert np.allclose(tgt.vertices, mid_body.vertices, atol=1e-6)   # vertex order kept
+    gt = np.load(tmp_path / "case" / "gt.npz")
+    assert gt["vertices"].shape == (5, len(mid_body.vertices), 3) and gt["rotations"].shape == (5, 22, 4)
+    assert json.loads((tmp_path / "case" / "case.json").read_text())["frames"] == 5
+    s = score_files(tmp_path / "case" / "gt.npz", tmp_path / "case" / "gt.npz")
+    assert s["MPJPE"] == 0 and s["MDEL"] == 0

@@ -1,0 +1,82 @@
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from nets import rotations as R
+from nets.kinematics import forward_kinematics, linear_blend_skinning, pose_body
+from nets.skeleton import PARENTS, JOINT_NAMES, descendants, collapse_weights
+
+
+def rest_skeleton(dtype=torch.float64):
+    g = torch.Generator().manual_seed(0)
+    return torch.randn(22, 3, generator=g, dtype=dtype)
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_identity_reproduces_rest(dtype):
+    Rj = rest_skeleton(dtype)
+    pts = torch.randn(500, 3, dtype=dtype)
+    w = torch.softmax(torch.randn(500, 22, dtype=dtype), -1)
+    v, j = pose_body(pts, w, Rj, R.identity(3, 22, dtype=dtype), Rj[0].expand(3, 3))
+    assert torch.allclose(j, Rj.expand(3, 22, 3), atol=1e-6)
+    assert torch.allclose(v, pts.expand(3, 500, 3), atol=1e-5)
+
+
+def test_fk_elbow_quarter_turn_moves_only_the_wrist():
+    # T-pose-like arm: shoulder (16) at x=0.2, elbow (18) at 0.45, wrist (20) at 0.7
+    Rj = torch.zeros(22, 3, dtype=torch.float64)
+    Rj[16] = torch.tensor([0.2, 0, 1.3]); Rj[18] = torch.tensor([0.45, 0, 1.3]); Rj[20] = torch.tensor([0.7, 0, 1.3])
+    q = R.identity(22, dtype=torch.float64)
+    q[18] = R.from_axis_angle(torch.tensor([0.0, 0, 1.0], dtype=torch.float64), torch.tensor(math.pi / 2, dtype=torch.float64))
+    j, G = forward_kinematics(q, Rj[0], Rj)
+    # the forearm (0.25 m along +X) now points along +Y
+    assert torch.allclose(j[20], torch.tensor([0.45, 0.25, 1.3], dtype=torch.float64), atol=1e-12)
+    moved = (j - Rj).norm(dim=-1) > 1e-9
+    assert moved.nonzero().flatten().tolist() == [20]
+    assert torch.allclose(G[20], q[18])
+
+
+def test_fk_root_rotation_moves_everything_and_translation_shifts():
+    Rj = rest_skeleton()
+    q = R.identity(22, dtype=torch.float64)
+    q[0] = R.from_axis_angle(torch.tensor([0.0, 0, 1.0], dtype=torch.float64), torch.tensor(math.pi, dtype=torch.float64))
+    root = Rj[0] + torch.tensor([1.0, 2.0, 0.0], dtype=torch.float64)
+    j, _ = forward_kinematics(q, root, Rj)
+    d = Rj - Rj[0]
+    expect = root + torch.stack([-d[:, 0], -d[:, 1], d[:, 2]], -1)   # half turn about Z
+    assert torch.allclose(j, expect, atol=1e-12)
+
+
+def test_lbs_one_hot_weights_is_rigid_per_part():
+    Rj = rest_skeleton()
+    g = torch.Generator().manual_seed(2)
+    q = R.normalize(torch.randn(22, 4, generator=g, dtype=torch.float64))
+    root = torch.randn(3, generator=g, dtype=torch.float64)
+    part = torch.randint(0, 22, (300,), generator=g)
+    pts = torch.randn(300, 3, generator=g, dtype=torch.float64)
+    w = torch.nn.functional.one_hot(part, 22).double()
+    j, G = forward_kinematics(q, root, Rj)
+    v = linear_blend_skinning(pts, w, G, j, Rj)
+    for p in part.unique().tolist():
+        m = part == p
+        # rigid: v = G_p (x - R_p) + j_p, so distances inside a part are kept
+        assert torch.allclose(v[m], R.apply(G[p], pts[m] - Rj[p]) + j[p], atol=1e-10)
+        a, b = pts[m], v[m]
+        assert torch.allclose(torch.cdist(a, a), torch.cdist(b, b), atol=1e-9)
+
+
+def test_fk_refuses_children_before_parents():
+    bad = list(PARENTS)
+    bad[1] = 5
+    with pytest.raises(ValueError):
+        forward_kinematics(R.identity(22), torch.zeros(3), torch.zeros(22, 3), parents=bad)
+
+
+def test_skeleton_table():
+    assert len(JOINT_NAMES) == 22 and JOINT_NAMES[20] == "left_wrist" and PARENTS[20] == 18
+    assert set(descendants(13)) == {16, 18, 20}
+    w = np.zeros((2, 3)); w[0] = [0.5, 0.5, 0]; w[1] = [0, 0.2, 0.8]
+    c = collapse_weights(w, ["LHipJoint", "Hips", "LeftHandIndex1"])
+    assert c[0, 0] == pytest.approx(1.0) and c[1, 20] == pytest.approx(0.8)
