@@ -1,0 +1,320 @@
+"""Stage-wise training of SKR, SMRM and SKIN on the data of ``nets.dataset train``.
+
+    python -m nets.train skr|smrm|skin|all --preset compact [--minutes M] [--steps N]
+
+Adam, lr 1e-4, seeded. Each stage logs losses to ``<out>/<stage>_log.csv``,
+validates every ``--val-every`` steps, writes a resume checkpoint
+(``<stage>_ckpt.pt``, tensors only, loaded with ``weights_only=True``) and the
+weights as safetensors (``<stage>.safetensors``, config in the metadata).
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from . import rotations as rot
+from .bodies import cache_dir
+from .config import PRESETS, to_dict
+from .kinematics import forward_kinematics, linear_blend_skinning
+from .skin import SKIN
+from .skr import SKR
+from .smrm import SMRM, Discriminator
+
+WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
+
+
+def save_weights(model: torch.nn.Module, path: Path, preset: str, extra: dict | None = None) -> None:
+    from safetensors.torch import save_file
+    meta = {"config": json.dumps(to_dict(model.cfg)), "preset": preset, **{k: str(v) for k, v in (extra or {}).items()}}
+    save_file({k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}, str(path), metadata=meta)
+
+
+def random_yaw(n: int, g: torch.Generator) -> torch.Tensor:
+    a = torch.rand(n, generator=g) * 2 * np.pi
+    return rot.from_axis_angle(torch.tensor([0.0, 0, 1]).expand(n, 3), a)
+
+
+class Stage:
+    """Shared loop: steps with a time/step budget, CSV log, validation, checkpoints."""
+    name = ""
+
+    def __init__(self, preset, data, out, seed):
+        self.preset, self.data, self.out = preset, data, out
+        self.g = torch.Generator().manual_seed(seed)
+        torch.manual_seed(seed)
+
+    def run(self, steps: int, minutes: float, val_every: int, resume: bool = True) -> dict:
+        ckpt = self.out / f"{self.name}_ckpt.pt"
+        step = 0
+        if resume and ckpt.exists():
+            state = torch.load(ckpt, weights_only=True)
+            self.load_state(state)
+            step = int(state["step"])
+        log = open(self.out / f"{self.name}_log.csv", "a", newline="")
+        w = csv.writer(log)
+        if step == 0:
+            w.writerow(["step", "time_s", "train_loss", "val_loss"])
+        t0, last = time.time(), {}
+        bar = tqdm(total=steps, initial=step, desc=f"train {self.name}")
+        train_losses = []
+        while step < steps and time.time() - t0 < minutes * 60:
+            self.train_mode(True)
+            train_losses.append(self.train_step())
+            step += 1
+            bar.update(1)
+            if step % val_every == 0 or step == steps:
+                self.train_mode(False)
+                with torch.no_grad():
+                    val = self.validate()
+                last = {"step": step, "train_loss": float(np.mean(train_losses)), "val_loss": val}
+                w.writerow([step, round(time.time() - t0, 1), f"{last['train_loss']:.6g}", f"{val:.6g}"])
+                log.flush()
+                bar.set_postfix(train=f"{last['train_loss']:.4g}", val=f"{val:.4g}")
+                train_losses = []
+                torch.save({**self.state(), "step": torch.tensor(step)}, ckpt)
+        bar.close()
+        self.train_mode(False)
+        with torch.no_grad():
+            last.setdefault("val_loss", self.validate())
+        torch.save({**self.state(), "step": torch.tensor(step)}, ckpt)
+        last.update(step=step, wall_s=round(time.time() - t0, 1))
+        save_weights(self.model, self.out / f"{self.name}.safetensors", self.preset, last)
+        log.close()
+        return last
+
+    def state(self):
+        return {f"model.{k}": v for k, v in self.model.state_dict().items()} | \
+               {f"opt.{k}": v for k, v in _flat_opt(self.opt).items()}
+
+    def load_state(self, s):
+        self.model.load_state_dict({k[6:]: v for k, v in s.items() if k.startswith("model.")})
+
+    def train_mode(self, on):
+        self.model.train(on)
+
+
+def _flat_opt(opt):
+    out = {}
+    for i, (k, v) in enumerate(opt.state_dict()["state"].items()):
+        for name, t in v.items():
+            if torch.is_tensor(t):
+                out[f"{k}.{name}"] = t
+    return out
+
+
+class SKRStage(Stage):
+    name = "skr"
+
+    def __init__(self, preset, data, out, seed, batch=32):
+        super().__init__(preset, data, out, seed)
+        self.model = SKR(PRESETS[preset][0])
+        self.opt = torch.optim.Adam(self.model.parameters(), lr=1e-4)
+        self.batch = batch
+        self.n = self.model.cfg.points
+
+    def _sample(self, split, idx, augment):
+        pts = torch.from_numpy(self.data[split]["skr_points"][idx].astype(np.float32))
+        j = torch.from_numpy(self.data[split]["skr_joints"][idx])
+        if pts.shape[1] > self.n:
+            sel = torch.randperm(pts.shape[1], generator=self.g)[:self.n]
+            pts = pts[:, sel]
+        if augment:
+            q = random_yaw(len(idx), self.g)[:, None]
+            t = torch.randn(len(idx), 1, 3, generator=self.g) * torch.tensor([1.0, 1.0, 0.0])
+            pts, j = rot.apply(q, pts) + t, rot.apply(q, j) + t
+        return pts, j
+
+    def train_step(self):
+        idx = np.sort(torch.randint(0, len(self.data["train"]["skr_joints"]), (self.batch,), generator=self.g).numpy())
+        pts, j = self._sample("train", idx, True)
+        loss = torch.nn.functional.mse_loss(self.model(pts), j)
+        self.opt.zero_grad()
+        loss.backward()
+        self.opt.step()
+        return loss.item()
+
+    def validate(self):
+        n = min(512, len(self.data["val"]["skr_joints"]))
+        errs = []
+        for s in range(0, n, 64):
+            pts, j = self._sample("val", np.arange(s, min(n, s + 64)), False)
+            errs.append((self.model(pts) - j).norm(dim=-1).mean().item())
+        return float(np.mean(errs))   # MPJPE in metres
+
+
+class SKINStage(Stage):
+    name = "skin"
+
+    def __init__(self, preset, data, out, seed, bodies=8, poses=4):
+        super().__init__(preset, data, out, seed)
+        self.model = SKIN(PRESETS[preset][2])
+        self.opt = torch.optim.Adam(self.model.parameters(), lr=1e-4)
+        self.nb, self.np_ = bodies, poses
+
+    def _loss(self, split, b, p):
+        d = self.data[split]
+        rest = torch.from_numpy(d["skin_rest_points"][b])                  # (nb, P, 3)
+        R = torch.from_numpy(d["body_rest_joints"][b])                      # (nb, 22, 3)
+        q = torch.from_numpy(d["skin_rotations"][b[:, None], p])            # (nb, np, 22, 4)
+        target = torch.from_numpy(d["skin_posed_points"][b[:, None], p])    # (nb, np, P, 3)
+        W = self.model(rest, R)                                             # (nb, P, 22)
+        J, G = forward_kinematics(q, R[:, None, 0].expand(-1, q.shape[1], 3), R[:, None])
+        posed = linear_blend_skinning(rest[:, None], W[:, None], G, J, R[:, None])
+        return (posed - target).norm(dim=-1).mean()
+
+    def train_step(self):
+        d = self.data["train"]
+        b = torch.randint(0, len(d["skin_rest_points"]), (self.nb,), generator=self.g).numpy()
+        p = torch.randint(0, d["skin_rotations"].shape[1], (self.np_,), generator=self.g).numpy()
+        loss = self._loss("train", b, p)
+        self.opt.zero_grad()
+        loss.backward()
+        self.opt.step()
+        return loss.item()
+
+    def validate(self):
+        d = self.data["val"]
+        return self._loss("val", np.arange(len(d["skin_rest_points"])), np.arange(d["skin_rotations"].shape[1])).item()
+
+
+class SMRMStage(Stage):
+    name = "smrm"
+
+    def __init__(self, preset, data, out, seed, batch=32, w_adv=1.0, w_rot=0.01, w_smooth=0.001):
+        super().__init__(preset, data, out, seed)
+        cfg = PRESETS[preset][1]
+        self.model, self.disc = SMRM(cfg), Discriminator(cfg)
+        self.opt = torch.optim.Adam(self.model.parameters(), lr=1e-4)
+        self.opt_d = torch.optim.Adam(self.disc.parameters(), lr=1e-4)
+        self.batch, self.T = batch, cfg.context
+        self.w = (w_adv, w_rot, w_smooth)
+
+    def train_mode(self, on):
+        self.model.train(on)
+        self.disc.train(on)
+
+    def _windows(self, split, n):
+        d = self.data[split]
+        starts = d["motion_clip_start"]
+        lengths = np.diff(starts)
+        ok = np.nonzero(lengths > self.T + 1)[0]
+        c = ok[torch.randint(0, len(ok), (n,), generator=self.g).numpy()]
+        off = (torch.rand(n, generator=self.g).numpy() * (lengths[c] - self.T - 1)).astype(int) + 1
+        idx = starts[c][:, None] + off[:, None] + np.arange(-1, self.T)[None]   # one frame before the window
+        q = torch.from_numpy(d["motion_rotations"][idx])
+        root = torch.from_numpy(d["motion_root"][idx])
+        nb = len(d["body_rest_joints"])
+        a = torch.randint(0, nb, (n,), generator=self.g)
+        b = (a + torch.randint(1, nb, (n,), generator=self.g)) % nb           # a different body
+        R = torch.from_numpy(d["body_rest_joints"])
+        return q, root, R[a], R[b]
+
+    def _retarget(self, joints_src, prev_root_src, h_src, R_tgt):
+        q, v, _ = self.model(joints_src, prev_root_src, h_src, R_tgt)
+        h_tgt = R_tgt[:, 0, 2]
+        s = h_tgt / h_src
+        root = s[:, None, None] * joints_src[:, :, 0]      # the plain SPEC 5 rule
+        J, _ = forward_kinematics(q, root, R_tgt[:, None])
+        root_pred = (s[:, None] * prev_root_src)[:, None] + torch.cumsum(v * h_tgt[:, None, None], 1)
+        return q, J, root_pred
+
+    def _losses(self, split, n):
+        q, root, Ra, Rb = self._windows(split, n)
+        ha, hb = Ra[:, 0, 2], Rb[:, 0, 2]
+        JA, _ = forward_kinematics(q, root * ha[:, None, None], Ra[:, None])   # (n, T+1, 22, 3)
+        prev, JA = JA[:, 0, 0], JA[:, 1:]
+        qA = q[:, 1:]
+        qB, JB, rootB_pred = self._retarget(JA, prev, ha, Rb)
+        qA2, JA2, _ = self._retarget(JB, prev * (hb / ha)[:, None], hb, Ra)
+        l_cycle = ((JA2 - JA) ** 2).sum(-1).mean()
+        l_rot = (rot.angle_between(qB, qA) ** 2).mean() + (rot.angle_between(qA2, qA) ** 2).mean()
+        l_smooth = ((JB[:, 2:] - 2 * JB[:, 1:-1] + JB[:, :-2]) ** 2).sum(-1).mean()
+        l_root = (rootB_pred - JB[:, :, 0]).norm(dim=-1).mean()
+        return l_cycle, l_rot, l_smooth, l_root, JB, hb, JA, ha
+
+    def train_step(self):
+        l_cycle, l_rot, l_smooth, l_root, JB, hb, JA, ha = self._losses("train", self.batch)
+        # discriminator: real = source motion, fake = retargeted motion (LSGAN)
+        d_real, d_fake = self.disc(JA, ha), self.disc(JB.detach(), hb)
+        l_d = ((d_real - 1) ** 2).mean() + (d_fake ** 2).mean()
+        self.opt_d.zero_grad()
+        l_d.backward()
+        self.opt_d.step()
+        l_adv = ((self.disc(JB, hb) - 1) ** 2).mean()
+        w_adv, w_rot, w_smooth = self.w
+        loss = l_cycle + w_adv * l_adv + w_rot * l_rot + w_smooth * l_smooth + l_root
+        self.opt.zero_grad()
+        loss.backward()
+        self.opt.step()
+        return loss.item()
+
+    def validate(self):
+        g = self.g.get_state()
+        self.g.manual_seed(1234)
+        _, l_rot, _, l_root, JB, hb, JA, ha = self._losses("val", 128)
+        self.g.set_state(g)
+        self.last_val = {"rot_geodesic_sq": l_rot.item(), "root_pred_vs_rule_m": l_root.item()}
+        return l_rot.item()
+
+
+STAGES = {"skr": SKRStage, "smrm": SMRMStage, "skin": SKINStage}
+
+
+def load_data(folder: Path) -> dict:
+    out = {}
+    for split in ("train", "val"):
+        f = folder / f"{split}.npz"
+        if not f.exists():
+            raise FileNotFoundError(f"{f} is missing: run `python -m nets.dataset train` first")
+        with np.load(f, allow_pickle=False) as d:
+            out[split] = {k: d[k] for k in d.files}
+    return out
+
+
+def count_parameters(preset: str) -> dict[str, int]:
+    skr_cfg, smrm_cfg, skin_cfg = PRESETS[preset]
+    mods = {"SKR": SKR(skr_cfg), "SMRM": SMRM(smrm_cfg), "SMRM discriminator": Discriminator(smrm_cfg),
+            "SKIN": SKIN(skin_cfg)}
+    return {k: sum(p.numel() for p in m.parameters()) for k, m in mods.items()}
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(prog="python -m nets.train", description=__doc__.splitlines()[0])
+    ap.add_argument("stage", choices=[*STAGES, "all"])
+    ap.add_argument("--preset", choices=list(PRESETS), default="compact")
+    ap.add_argument("--steps", type=int, default=20000)
+    ap.add_argument("--minutes", type=float, default=20.0, help="wall-clock budget per stage")
+    ap.add_argument("--val-every", type=int, default=200)
+    ap.add_argument("--data", type=Path, default=None)
+    ap.add_argument("--out", type=Path, default=None)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--no-resume", action="store_true")
+    a = ap.parse_args(argv)
+    torch.set_num_threads(max(1, torch.get_num_threads()))
+    counts = count_parameters(a.preset)
+    for k, v in counts.items():
+        print(f"{a.preset} {k}: {v:,} parameters")
+    out = a.out or cache_dir() / "runs" / a.preset
+    out.mkdir(parents=True, exist_ok=True)
+    data = load_data(a.data or cache_dir() / "train")
+    record = {"preset": a.preset, "parameters": counts}
+    for name in (STAGES if a.stage == "all" else [a.stage]):
+        stage = STAGES[name](a.preset, data, out, a.seed)
+        res = stage.run(a.steps, a.minutes, a.val_every, resume=not a.no_resume)
+        if name == "smrm":
+            res.update(getattr(stage, "last_val", {}))
+        record[name] = res
+        print(name, res)
+    (out / "record.json").write_text(json.dumps(record, indent=1, default=str))
+    print(f"weights and logs in {out}")
+
+
+if __name__ == "__main__":
+    main()
