@@ -94,10 +94,14 @@ def barycentric_weights(body: Body, fi: np.ndarray, bary: np.ndarray) -> np.ndar
 
 
 def build_split(split: str, n_bodies: int, seed: int, skr_samples: int, points: int,
-                skin_points: int, skin_poses: int, out: Path, all_ages: bool = False) -> dict:
-    """Write ``out/<split>.npz`` with the data of the three stages."""
+                skin_points: int, skin_poses: int, out: Path, all_ages: bool = False,
+                max_clips: int | None = None) -> dict:
+    """Write ``out/<split>.npz`` with the data of the three stages (``max_clips``: a small set for tests)."""
     rng = np.random.default_rng(seed + 1)
-    ms = concat_motions(motions(split))
+    ms = motions(split)
+    if max_clips:
+        ms = dict(list(ms.items())[:max_clips])
+    ms = concat_motions(ms)
     bodies = training_bodies(n_bodies, seed, all_ages)
     T = len(ms["rotations"])
     # SKR: scan / joints pairs, random body, random frame
@@ -109,7 +113,7 @@ def build_split(split: str, n_bodies: int, seed: int, skr_samples: int, points: 
     skin_w = np.zeros((n_bodies, skin_points, 22), np.float32)
     skin_rot = np.zeros((n_bodies, skin_poses, 22, 4), np.float32)
     skin_posed = np.zeros((n_bodies, skin_poses, skin_points, 3), np.float32)
-    for b, body in enumerate(tqdm(bodies, desc=f"{split}: posing and scanning")):
+    for b, body in enumerate(tqdm(bodies, desc=f"{split}: posing and scanning", disable=max_clips is not None)):
         frames = rng.integers(0, T, per_body)
         seq = pose_sequence(body, ms["rotations"][frames], retarget_root(ms["root"][frames], body))
         scans = synthesize_scans(seq.vertices, body.faces, rng, ScanConfig(points=(points, points)))

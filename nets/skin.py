@@ -19,3 +19,18 @@ class SKIN(nn.Module):
         """points (B, V, 3), rest_joints (B, 22, 3) -> weights (B, V, 22), rows sum to 1."""
         d = torch.cdist(points, rest_joints)                   # (B, V, 22)
         return torch.softmax(self.mlp(d), dim=-1)
+
+
+def prune_weights(weights: torch.Tensor, k: int = 4, threshold: float = 0.01) -> torch.Tensor:
+    """Keep each row's ``k`` largest weights that are >= ``threshold`` (at least the largest), renormalise.
+
+    (V, 22) -> (V, 22). glTF readers take at most 4 influences per vertex, and
+    Blender's vertex groups store what is kept, so the headless output uses the
+    same pruned weights as the Blender scene.
+    """
+    top = weights.topk(k, dim=-1)
+    keep = torch.zeros_like(weights).scatter(-1, top.indices, top.values)
+    keep = torch.where(keep >= threshold, keep, torch.zeros_like(keep))
+    first = torch.nn.functional.one_hot(weights.argmax(-1), weights.shape[-1]).to(weights.dtype) * weights
+    keep = torch.where(keep.sum(-1, keepdim=True) > 0, keep, first)
+    return keep / keep.sum(-1, keepdim=True)

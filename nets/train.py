@@ -55,7 +55,10 @@ class Stage:
         step = 0
         if resume and ckpt.exists():
             state = torch.load(ckpt, weights_only=True)
-            self.load_state(state)
+            if "model" in state:
+                self.load_state(state)
+            else:   # early checkpoints held the model only, as flat "model.*" keys
+                self.model.load_state_dict({k[6:]: v for k, v in state.items() if k.startswith("model.")})
             step = int(state["step"])
         log = open(self.out / f"{self.name}_log.csv", "a", newline="")
         w = csv.writer(log)
@@ -89,24 +92,22 @@ class Stage:
         log.close()
         return last
 
-    def state(self):
-        return {f"model.{k}": v for k, v in self.model.state_dict().items()} | \
-               {f"opt.{k}": v for k, v in _flat_opt(self.opt).items()}
+    def state(self) -> dict:
+        """Resume state: tensors, numbers and dicts only (loads with ``weights_only=True``)."""
+        s = {"model": self.model.state_dict(), "opt": self.opt.state_dict()}
+        if hasattr(self, "disc"):
+            s.update(disc=self.disc.state_dict(), opt_d=self.opt_d.state_dict())
+        return s
 
-    def load_state(self, s):
-        self.model.load_state_dict({k[6:]: v for k, v in s.items() if k.startswith("model.")})
+    def load_state(self, s: dict) -> None:
+        self.model.load_state_dict(s["model"])
+        self.opt.load_state_dict(s["opt"])
+        if hasattr(self, "disc") and "disc" in s:
+            self.disc.load_state_dict(s["disc"])
+            self.opt_d.load_state_dict(s["opt_d"])
 
     def train_mode(self, on):
         self.model.train(on)
-
-
-def _flat_opt(opt):
-    out = {}
-    for i, (k, v) in enumerate(opt.state_dict()["state"].items()):
-        for name, t in v.items():
-            if torch.is_tensor(t):
-                out[f"{k}.{name}"] = t
-    return out
 
 
 class SKRStage(Stage):
@@ -256,12 +257,20 @@ class SMRMStage(Stage):
         return loss.item()
 
     def validate(self):
+        """MPJPE (m) of the retargeted joints against the ground truth (same rotations, SPEC 5 root)."""
         g = self.g.get_state()
         self.g.manual_seed(1234)
-        _, l_rot, _, l_root, JB, hb, JA, ha = self._losses("val", 128)
+        q, root, Ra, Rb = self._windows("val", 128)
         self.g.set_state(g)
-        self.last_val = {"rot_geodesic_sq": l_rot.item(), "root_pred_vs_rule_m": l_root.item()}
-        return l_rot.item()
+        ha, hb = Ra[:, 0, 2], Rb[:, 0, 2]
+        JA, _ = forward_kinematics(q, root * ha[:, None, None], Ra[:, None])
+        JB_gt, _ = forward_kinematics(q[:, 1:], root[:, 1:] * hb[:, None, None], Rb[:, None])
+        qB, JB, rootB_pred = self._retarget(JA[:, 1:], JA[:, 0, 0], ha, Rb)
+        self.last_val = {"val_mpjpe_m": (JB - JB_gt).norm(dim=-1).mean().item(),
+                         "val_rot_geodesic_rad": rot.angle_between(qB, q[:, 1:]).mean().item(),
+                         "val_root_predicted_m": (rootB_pred - JB_gt[:, :, 0]).norm(dim=-1).mean().item(),
+                         "val_root_rule_m": (JB[:, :, 0] - JB_gt[:, :, 0]).norm(dim=-1).mean().item()}
+        return self.last_val["val_mpjpe_m"]
 
 
 STAGES = {"skr": SKRStage, "smrm": SMRMStage, "skin": SKINStage}
