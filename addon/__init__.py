@@ -1,7 +1,29 @@
-"""Blender side of Scan Retarget: scene building, properties, preferences, pictures.
+"""Blender side of Scan Retarget: scene settings, preferences, the writers that turn
+``nets`` arrays into Blender data (meshes, armature, vertex groups, actions), pictures.
 
-Modules here take numpy arrays from ``nets`` and turn them into Blender data.
+``render`` is importable without the rest (it needs only bpy and numpy).
 """
+from __future__ import annotations
 
-# Blender classes (property groups, preferences) registered by the root __init__, in order.
-classes: tuple = ()
+try:
+    import bpy  # noqa: F401
+except ImportError:  # plain Python: only the bpy-free helpers are usable
+    bpy = None
+
+if bpy is not None and __package__ != "addon":
+    from . import preferences, properties, scan_io
+
+    classes = properties.classes + preferences.classes
+
+    def register():
+        properties.register_props()
+        if scan_io.frame_change_handler not in bpy.app.handlers.frame_change_post:
+            bpy.app.handlers.frame_change_post.append(scan_io.frame_change_handler)
+
+    def unregister():
+        if scan_io.frame_change_handler in bpy.app.handlers.frame_change_post:
+            bpy.app.handlers.frame_change_post.remove(scan_io.frame_change_handler)
+        scan_io.forget_sequences()
+        properties.unregister_props()
+else:
+    classes = ()

@@ -1,3 +1,4 @@
 """The 3D viewport sidebar tab "Retarget" (drawing only)."""
+from .sidebar import VIEW3D_PT_scan_retarget
 
-classes: tuple = ()
+classes = (VIEW3D_PT_scan_retarget,)

@@ -1,0 +1,153 @@
+"""Armature, vertex groups and keyframes from numpy arrays (the Blender side of a retarget).
+
+Rotation mapping: SPEC rotations are local relative to world-aligned rest
+frames (G_j = G_parent q_j). A pose bone's ``rotation_quaternion`` Q_j is in its
+own rest frame B_j (``bone.matrix_local``), and Blender poses W_j = W_p B_p^-1 B_j Q_j.
+With W_j = G_j B_j this gives Q_j = B_j^-1 q_j B_j; the root bone's location is
+L = B_0^-1 (root - R_0) (armature object at the identity).
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .animation import continuous_quaternions, write_action
+
+# which child a bone's tail points to (others: their only child, or along the parent)
+TAIL_CHILD = {"pelvis": "spine1", "spine3": "neck"}
+MIN_BONE = 0.01
+
+
+def bone_tails(rest_joints: np.ndarray, names, parents) -> np.ndarray:
+    tails = np.zeros_like(rest_joints)
+    for j, name in enumerate(names):
+        kids = [c for c, p in enumerate(parents) if p == j]
+        if name in TAIL_CHILD:
+            kids = [names.index(TAIL_CHILD[name])]
+        if len(kids) == 1:
+            tails[j] = rest_joints[kids[0]]
+        else:  # a leaf: continue the parent segment, or point up
+            p = parents[j]
+            d = rest_joints[j] - rest_joints[p] if p >= 0 else np.array([0, 0, 0.1])
+            if name == "head":
+                d = np.array([0.0, 0.0, 0.12 * rest_joints[0, 2]])
+            tails[j] = rest_joints[j] + 0.5 * d
+        if np.linalg.norm(tails[j] - rest_joints[j]) < MIN_BONE:
+            tails[j] = rest_joints[j] + np.array([0.0, 0.0, 0.05])
+    return tails
+
+
+def build_armature(context, name: str, rest_joints: np.ndarray, names, parents):
+    """An armature object with one bone per joint (heads at the rest joints, the hierarchy of SPEC 3).
+
+    Runs in OBJECT mode on entry and exit (enters EDIT mode on the new object in between).
+    """
+    import bpy
+    arm = bpy.data.armatures.new(name)
+    obj = bpy.data.objects.new(name, arm)
+    context.scene.collection.objects.link(obj)
+    for o in context.view_layer.objects:
+        o.select_set(False)
+    context.view_layer.objects.active = obj
+    obj.select_set(True)
+    bpy.ops.object.mode_set(mode="EDIT")
+    tails = bone_tails(np.asarray(rest_joints, np.float64), list(names), list(parents))
+    ebs = []
+    for j, n in enumerate(names):
+        eb = arm.edit_bones.new(n)
+        eb.head = tuple(float(x) for x in rest_joints[j])
+        eb.tail = tuple(float(x) for x in tails[j])
+        eb.roll = 0.0
+        ebs.append(eb)
+    for j, p in enumerate(parents):
+        if p >= 0:
+            ebs[j].parent = ebs[p]
+            ebs[j].use_connect = False
+    bpy.ops.object.mode_set(mode="OBJECT")
+    for pb in obj.pose.bones:
+        pb.rotation_mode = "QUATERNION"
+    return obj
+
+
+def bone_rest_quaternions(arm_obj, names) -> np.ndarray:
+    """(22, 4) wxyz rotations B_j of the bones' rest frames (``matrix_local``)."""
+    out = np.zeros((len(names), 4), np.float64)
+    for j, n in enumerate(names):
+        q = arm_obj.data.bones[n].matrix_local.to_quaternion()
+        out[j] = (q.w, q.x, q.y, q.z)
+    return out
+
+
+def _qmul(a, b):
+    aw, ax, ay, az = np.moveaxis(a, -1, 0)
+    bw, bx, by, bz = np.moveaxis(b, -1, 0)
+    return np.stack([aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
+                     aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw], -1)
+
+
+def _qconj(q):
+    return q * np.array([1, -1, -1, -1])
+
+
+def _qrot(q, v):
+    return _qmul(_qmul(q, np.concatenate([np.zeros(v.shape[:-1] + (1,)), v], -1)), _qconj(q))[..., 1:]
+
+
+def to_bone_space(rotations: np.ndarray, root: np.ndarray, rest_joints: np.ndarray, bone_rest: np.ndarray):
+    """SPEC (F, 22, 4) local rotations and (F, 3) root -> pose-bone quaternions (F, 22, 4) and root location (F, 3)."""
+    B = bone_rest[None]
+    Q = _qmul(_qmul(_qconj(B), rotations.astype(np.float64)), B)
+    loc = _qrot(np.broadcast_to(_qconj(bone_rest[0]), root.shape[:-1] + (4,)), root - rest_joints[0])
+    return continuous_quaternions(Q), loc.astype(np.float32)
+
+
+def animate(arm_obj, names, rotations, root, rest_joints, frame_start: int, in_place: bool = False):
+    """Keyframes on every frame: each bone's rotation_quaternion and the root bone's location."""
+    if in_place:
+        root = root.copy()
+        root[:, :2] = rest_joints[0, :2]
+    Q, loc = to_bone_space(rotations, root, rest_joints, bone_rest_quaternions(arm_obj, names))
+    channels = []
+    for j, n in enumerate(names):
+        path = f'pose.bones["{n}"].rotation_quaternion'
+        channels += [(path, i, n, Q[:, j, i]) for i in range(4)]
+    channels += [(f'pose.bones["{names[0]}"].location', i, names[0], loc[:, i]) for i in range(3)]
+    return write_action(arm_obj, f"{arm_obj.name}_action", channels, frame_start)
+
+
+def write_vertex_groups(mesh_obj, weights: np.ndarray, names) -> int:
+    """One vertex group per joint with the non-zero weights; returns the number of ``vg.add`` calls.
+
+    Weights come pruned (at most 4 per vertex, renormalised) from the Retargeter.
+    Vertices sharing exactly one weight value in a group go in with one call.
+    """
+    for n in names:
+        old = mesh_obj.vertex_groups.get(n)
+        if old is not None:
+            mesh_obj.vertex_groups.remove(old)
+    calls = 0
+    for j, n in enumerate(names):
+        vg = mesh_obj.vertex_groups.new(name=n)
+        add = vg.add
+        col = weights[:, j]
+        idx = np.nonzero(col > 0)[0]
+        if len(idx) == 0:
+            continue
+        vals = col[idx]
+        order = np.argsort(vals, kind="stable")
+        idx, vals = idx[order], vals[order]
+        cuts = np.nonzero(np.diff(vals))[0] + 1
+        for a, b in zip(np.r_[0, cuts], np.r_[cuts, len(vals)]):
+            add(idx[a:b].tolist(), float(vals[a]), "REPLACE")
+            calls += 1
+    return calls
+
+
+def bind(mesh_obj, arm_obj) -> None:
+    """Armature modifier on the mesh and the mesh parented to the armature (no offset)."""
+    for m in [m for m in mesh_obj.modifiers if m.type == "ARMATURE"]:
+        mesh_obj.modifiers.remove(m)
+    mod = mesh_obj.modifiers.new("Armature", "ARMATURE")
+    mod.object = arm_obj
+    mod.use_vertex_groups = True
+    mesh_obj.parent = arm_obj
+    mesh_obj.matrix_parent_inverse.identity()
