@@ -4,7 +4,7 @@ VENV   ?= .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: setup demo test data motions clean
+.PHONY: setup demo test data motions clean zip
 
 $(STAMP): requirements.txt
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -32,3 +32,11 @@ data: $(STAMP)
 
 clean:
 	rm -rf out build dist
+
+BLENDER_EXT := $(VENV)/lib/python3.11/site-packages/bpy/5.0/scripts/addons_core/bl_pkg/cli/blender_ext.py
+
+# the extension zip, built and validated with Blender's own tool
+zip: $(STAMP)
+	mkdir -p dist
+	$(PY) $(BLENDER_EXT) build --source-dir . --output-dir dist
+	$(PY) $(BLENDER_EXT) validate dist/scan_retarget-*.zip
