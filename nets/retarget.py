@@ -25,7 +25,7 @@ import torch
 
 from .config import SKINConfig, SKRConfig, SMRMConfig, from_dict
 from .kinematics import forward_kinematics, linear_blend_skinning
-from .scanfiles import InputError, check_points, load_points_file, load_source
+from .scanfiles import InputError, check_points, check_target, load_points_file, load_source, subsample, target_sample
 from .skin import SKIN, prune_weights
 from .skr import SKR
 from .smrm import SMRM
@@ -51,31 +51,19 @@ def leg_length(joints: torch.Tensor) -> torch.Tensor:
     return 0.5 * (n(1, 4) + n(4, 7) + n(2, 5) + n(5, 8))
 
 
-def subsample(points: np.ndarray, n: int, seed: int = 0) -> np.ndarray:
-    if len(points) <= n:
-        return points
-    return points[np.random.default_rng(seed).choice(len(points), n, replace=False)]
-
-
 class Retargeter:
+    runtime = "torch"
     def __init__(self, target_points, faces=None, weights_dir: Path | None = None, preset: str = "compact"):
         folder = Path(weights_dir or WEIGHTS_DIR / preset)
         self.skr = load_network(folder / "skr.safetensors", SKR, SKRConfig)
         self.smrm = load_network(folder / "smrm.safetensors", SMRM, SMRMConfig)
         self.skin = load_network(folder / "skin.safetensors", SKIN, SKINConfig)
         self.n_points = self.skr.cfg.points
-        V = check_points(target_points, "target")
-        ext = V.max(0) - V.min(0)
-        if not (0.5 < ext[2] < 2.6) or ext[2] < 0.5 * ext[1]:
-            raise InputError(f"target is {ext[0]:.2f} x {ext[1]:.2f} x {ext[2]:.2f} m: expected a standing human in "
-                             "T-pose, Z up, in metres (0.5-2.6 m tall); check the units and the up axis")
+        V = check_target(target_points)
         self.vertices = torch.from_numpy(V)
         with torch.no_grad():
-            sample = V
-            if faces is not None and len(faces):
-                import trimesh
-                sample = trimesh.Trimesh(V, faces, process=False).sample(self.n_points, seed=0).astype(np.float32)
-            self.rest_joints = self.skr(torch.from_numpy(subsample(sample, self.n_points))[None])[0]
+            sample = target_sample(V, faces, self.n_points)
+            self.rest_joints = self.skr(torch.from_numpy(sample)[None])[0]
             # at most 4 influences per vertex, as Blender's vertex groups and glTF will hold them
             self.weights = prune_weights(self.skin(self.vertices[None], self.rest_joints[None])[0])
         self.reset()
@@ -114,6 +102,10 @@ class Retargeter:
         """One frame: (N, 3) scan -> dict of (1, ...) arrays (keys of SPEC 7 that vary per frame)."""
         return self._retarget(self._source_joints([scan_points]))
 
+    def static_outputs(self) -> dict:
+        """The per-target outputs: rest_joints (22, 3) and weights (V, 22)."""
+        return {"rest_joints": self.rest_joints.numpy(), "weights": self.weights.numpy()}
+
     def run(self, scans, progress: bool = False) -> dict:
         """A whole sequence (list of (N_t, 3) scans) in one call; equal to calling :meth:`step` per frame."""
         self.reset()
@@ -130,6 +122,7 @@ def main(argv=None) -> int:
     ap.add_argument("--preset", default="compact")
     ap.add_argument("--weights", type=Path, default=None)
     ap.add_argument("--fps", type=float, default=30.0)
+    ap.add_argument("--runtime", choices=["auto", "torch", "numpy"], default="auto")
     a = ap.parse_args(argv)
     try:
         t0 = time.time()
@@ -137,11 +130,12 @@ def main(argv=None) -> int:
         if not a.target.exists():
             raise InputError(f"target {a.target} does not exist")
         V, faces = load_points_file(a.target)
-        r = Retargeter(V, faces, a.weights, a.preset)
+        from .runtime import create_retargeter
+        r = create_retargeter(V, faces, a.weights, a.preset, a.runtime)
         from tqdm import tqdm
         frames = [r.step(s) for s in tqdm(scans, desc="retarget", unit="frame")]
         out = {k: np.concatenate([f[k] for f in frames]) for k in frames[0]}
-        out.update(rest_joints=r.rest_joints.numpy(), weights=r.weights.numpy(), fps=np.float32(a.fps))
+        out.update(**r.static_outputs(), fps=np.float32(a.fps))
         a.out.parent.mkdir(parents=True, exist_ok=True)
         tmp = a.out.with_name(a.out.name + ".tmp.npz")
         np.savez(tmp, **out)

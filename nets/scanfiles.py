@@ -32,6 +32,32 @@ def check_points(points, what: str) -> np.ndarray:
     return p
 
 
+def check_target(points) -> np.ndarray:
+    """A target must be a standing human in T-pose, Z up, in metres."""
+    V = check_points(points, "target")
+    ext = V.max(0) - V.min(0)
+    if not (0.5 < ext[2] < 2.6) or ext[2] < 0.5 * ext[1]:
+        raise InputError(f"target is {ext[0]:.2f} x {ext[1]:.2f} x {ext[2]:.2f} m: expected a standing human in "
+                         "T-pose, Z up, in metres (0.5-2.6 m tall); check the units and the up axis")
+    return V
+
+
+def subsample(points: np.ndarray, n: int, seed: int = 0) -> np.ndarray:
+    """At most n of the points, a seeded random subset (the same in every runtime)."""
+    if len(points) <= n:
+        return points
+    return points[np.random.default_rng(seed).choice(len(points), n, replace=False)]
+
+
+def target_sample(vertices: np.ndarray, faces, n: int) -> np.ndarray:
+    """n points of the target for SKR: area-weighted surface samples of a mesh, else its points."""
+    if faces is not None and len(faces):
+        import trimesh
+        pts = trimesh.Trimesh(vertices, faces, process=False).sample(n, seed=0)
+        return np.asarray(pts, np.float32)
+    return subsample(np.asarray(vertices, np.float32), n)
+
+
 def natural_key(s: str):
     return [int(t) if t.isdigit() else t.lower() for t in re.split(r"(\d+)", s)]
 

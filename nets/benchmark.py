@@ -1,0 +1,102 @@
+"""Inference speed per frame on this machine, written to a file.
+
+    python -m nets.benchmark [--frames 200] [--out docs/benchmark.md]
+
+For each preset (``compact``, ``paper``; networks with the shipped weights when
+present, else freshly initialised, which runs at the same speed): SKR on one
+2048-point scan, one SMRM step, FK + LBS of a 14k-vertex target, and the whole
+online ``Retargeter.step``; median milliseconds over the frames.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from .config import PRESETS
+from .kinematics import forward_kinematics, linear_blend_skinning
+from .retarget import WEIGHTS_DIR, Retargeter
+from .skin import SKIN
+from .skr import SKR
+from .smrm import SMRM
+from .train import save_weights
+
+
+def _timeit(fn, n):
+    fn()
+    ts = []
+    for _ in range(n):
+        t = time.perf_counter()
+        fn()
+        ts.append(time.perf_counter() - t)
+    return 1000 * float(np.median(ts))
+
+
+def bench_preset(preset: str, frames: int, target: np.ndarray, faces, scans, tmp: Path) -> dict:
+    folder = WEIGHTS_DIR / preset
+    if not (folder / "skr.safetensors").exists():
+        folder = tmp / preset
+        folder.mkdir(parents=True, exist_ok=True)
+        for name, cls, cfg in zip(("skr", "smrm", "skin"), (SKR, SMRM, SKIN), PRESETS[preset]):
+            save_weights(cls(cfg), folder / f"{name}.safetensors", preset)
+    r = Retargeter(target, faces, folder, preset)
+    it = iter(range(10 ** 9))
+    with torch.no_grad():
+        pts = torch.from_numpy(scans[0][:r.n_points])[None]
+        t_skr = _timeit(lambda: r.skr(pts), frames)
+        src = r.skr(pts)
+        r._retarget(src)  # initialise the state
+        t_smrm = _timeit(lambda: r.smrm(src[None], src[0, :1, 0], r.source_height[None], r.rest_joints[None], r.state),
+                         frames)
+        q = torch.nn.functional.normalize(torch.randn(1, 22, 4), dim=-1)
+        root = r.rest_joints[:1, 0]
+
+        def fk_lbs():
+            J, G = forward_kinematics(q, root, r.rest_joints)
+            linear_blend_skinning(r.vertices, r.weights, G, J, r.rest_joints)
+        t_lbs = _timeit(fk_lbs, frames)
+        r.reset()
+        t_step = _timeit(lambda: r.step(scans[next(it) % len(scans)]), frames)
+    params = sum(p.numel() for m in (r.skr, r.smrm, r.skin) for p in m.parameters())
+    return {"preset": preset, "parameters": params, "skr_ms": t_skr, "smrm_step_ms": t_smrm,
+            "fk_lbs_ms": t_lbs, "step_ms": t_step, "frames_per_s": 1000 / t_step, "skr_points": r.n_points}
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(prog="python -m nets.benchmark", description=__doc__.splitlines()[0])
+    ap.add_argument("--frames", type=int, default=200)
+    ap.add_argument("--out", type=Path, default=Path("docs/benchmark.md"))
+    a = ap.parse_args(argv)
+    from .bodies import TEST_BODIES, get_bodies
+    from .scans import synthesize_scan
+    body = get_bodies([TEST_BODIES["tall_heavy_male"]], ["tall_heavy_male"])[0]
+    rng = np.random.default_rng(0)
+    scans = [synthesize_scan(body.vertices, body.faces, rng) for _ in range(16)]
+    import tempfile
+    with tempfile.TemporaryDirectory() as tmp:
+        rows = [bench_preset(p, a.frames, body.vertices, body.faces, scans, Path(tmp)) for p in ("compact", "paper")]
+    info = {"machine": f"{platform.processor() or platform.machine()}, {torch.get_num_threads()} torch threads",
+            "torch": torch.__version__, "target_vertices": int(len(body.vertices)), "scan_points": 2048}
+    lines = [f"## Inference speed per frame (torch runtime)\n",
+             f"Command: `python -m nets.benchmark`; {info['machine']}, torch {info['torch']}; "
+             f"target {info['target_vertices']} vertices, scans of 2048 points (SKR reads its preset's point count); "
+             f"median over {a.frames} frames.\n",
+             "| preset | parameters | SKR ms | SMRM step ms | FK + LBS ms | whole step ms | frames/s |",
+             "|---|---:|---:|---:|---:|---:|---:|"]
+    for r in rows:
+        lines.append(f"| {r['preset']} | {r['parameters']:,} | {r['skr_ms']:.2f} | {r['smrm_step_ms']:.2f} | "
+                     f"{r['fk_lbs_ms']:.2f} | {r['step_ms']:.2f} | {r['frames_per_s']:.0f} |")
+    text = "\n".join(lines) + "\n"
+    a.out.parent.mkdir(parents=True, exist_ok=True)
+    a.out.write_text(text)
+    a.out.with_suffix(".json").write_text(json.dumps({"info": info, "rows": rows}, indent=1))
+    print(text)
+
+
+if __name__ == "__main__":
+    main()
