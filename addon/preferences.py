@@ -10,7 +10,16 @@ PACKAGE = __package__.rsplit(".", 1)[0]   # the extension's package (addon/ is o
 
 
 def missing_modules() -> list[str]:
-    return [m for m in ("torch", "trimesh") if importlib.util.find_spec(m) is None]
+    """Required modules this Blender's Python lacks (torch is optional: numpy runs the networks)."""
+    return [m for m in ("numpy", "trimesh") if importlib.util.find_spec(m) is None]
+
+
+def active_runtime(context) -> str:
+    """'torch' or 'numpy': what Retarget will use with the current preferences."""
+    from ..nets.runtime import resolve, torch_available
+    prefs = preferences(context)
+    want = prefs.runtime if prefs else "auto"
+    return resolve("numpy" if want == "torch" and not torch_available() else want)
 
 
 def _devices(self, context):
@@ -30,16 +39,22 @@ class ScanRetargetPreferences(bpy.types.AddonPreferences):
     weights_path: StringProperty(name="Weights folder", subtype="DIR_PATH",
                                  description="Folder with skr/smrm/skin .safetensors; empty: the shipped preset")
     device: EnumProperty(name="Device", items=_devices)
+    runtime: EnumProperty(name="Runtime", default="auto", items=[
+        ("auto", "Automatic", "PyTorch when this Blender's Python has it, else numpy"),
+        ("torch", "PyTorch", "The training framework (needs torch in Blender's Python)"),
+        ("numpy", "numpy", "Built-in numpy runtime: no extra install")])
 
     def draw(self, context):
         layout = self.layout
         layout.prop(self, "weights_path")
+        layout.prop(self, "runtime")
         layout.prop(self, "device")
+        layout.label(text=f"Active runtime: {active_runtime(context)}")
         missing = missing_modules()
         if missing:
             box = layout.box()
             box.label(text=f"Missing in this Blender's Python: {', '.join(missing)}", icon="ERROR")
-            box.label(text="Install them into Blender's Python (python -m pip install torch trimesh).")
+            box.label(text="Reinstall the extension: its bundled wheels provide them.")
 
 
 def preferences(context):

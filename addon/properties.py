@@ -11,13 +11,14 @@ class ScanRetargetSettings(bpy.types.PropertyGroup):
     preset: EnumProperty(name="Model", items=[("compact", "Compact", "Small networks, fast on a CPU"),
                                               ("paper", "Paper", "The paper's widths (if its weights are installed)")],
                          default="compact")
-    points: IntProperty(name="Points per frame", default=1024, min=128, max=16384,
-                        description="Scan points given to the skeleton regressor each frame")
+    points: IntProperty(name="Points per frame", default=0, min=0, max=16384,
+                        description="Scan points given to the skeleton regressor each frame (0: the model's own)")
     fps: FloatProperty(name="FPS", default=30.0, min=1.0, max=240.0)
     in_place: BoolProperty(name="In place", default=False, description="Remove the horizontal root motion")
     last_frames: IntProperty(name="Frames")
     last_seconds: FloatProperty(name="Seconds")
     last_fps: FloatProperty(name="Frames per second")
+    last_runtime: StringProperty(name="Runtime")
 
 
 classes = (ScanRetargetSettings,)

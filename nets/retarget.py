@@ -53,12 +53,13 @@ def leg_length(joints: torch.Tensor) -> torch.Tensor:
 
 class Retargeter:
     runtime = "torch"
-    def __init__(self, target_points, faces=None, weights_dir: Path | None = None, preset: str = "compact"):
+    def __init__(self, target_points, faces=None, weights_dir: Path | None = None, preset: str = "compact",
+                 n_points: int | None = None):
         folder = Path(weights_dir or WEIGHTS_DIR / preset)
         self.skr = load_network(folder / "skr.safetensors", SKR, SKRConfig)
         self.smrm = load_network(folder / "smrm.safetensors", SMRM, SMRMConfig)
         self.skin = load_network(folder / "skin.safetensors", SKIN, SKINConfig)
-        self.n_points = self.skr.cfg.points
+        self.n_points = n_points or self.skr.cfg.points
         V = check_target(target_points)
         self.vertices = torch.from_numpy(V)
         with torch.no_grad():

@@ -8,11 +8,12 @@ RUNTIMES = ("auto", "torch", "numpy")
 
 
 def torch_available() -> bool:
-    if importlib.util.find_spec("torch") is None:
-        return False
+    """Whether ``import torch`` works here (a missing, broken or blocked install counts as missing)."""
     try:
+        if importlib.util.find_spec("torch") is None:
+            return False
         import torch  # noqa: F401
-    except Exception:  # a broken or blocked install counts as missing
+    except Exception:
         return False
     return True
 
@@ -26,10 +27,10 @@ def resolve(runtime: str = "auto") -> str:
 
 
 def create_retargeter(target_points, faces=None, weights_dir: Path | None = None, preset: str = "compact",
-                      runtime: str = "auto"):
+                      runtime: str = "auto", n_points: int | None = None):
     """A ``Retargeter`` (torch) or ``NumpyRetargeter``: ``step()``, ``run()``, ``reset()``, ``static_outputs()``."""
     if resolve(runtime) == "torch":
         from .retarget import Retargeter
-        return Retargeter(target_points, faces, weights_dir, preset)
+        return Retargeter(target_points, faces, weights_dir, preset, n_points)
     from .runtime_np import NumpyRetargeter
-    return NumpyRetargeter(target_points, faces, weights_dir, preset)
+    return NumpyRetargeter(target_points, faces, weights_dir, preset, n_points)

@@ -247,11 +247,12 @@ class NumpyRetargeter:
     """The ``nets.retarget.Retargeter`` of a Blender without torch: same inputs, same outputs."""
     runtime = "numpy"
 
-    def __init__(self, target_points, faces=None, weights_dir: Path | None = None, preset: str = "compact"):
+    def __init__(self, target_points, faces=None, weights_dir: Path | None = None, preset: str = "compact",
+                 n_points: int | None = None):
         from .scanfiles import check_target, target_sample
         folder = Path(weights_dir) if weights_dir else Path(__file__).resolve().parent / "weights" / preset
         P, cfg = _load(folder, "skr")
-        self.skr, self.n_points = SKRNumpy(P), cfg["points"]
+        self.skr, self.n_points = SKRNumpy(P), n_points or cfg["points"]
         P, cfg = _load(folder, "smrm")
         self.smrm = SMRMNumpy(P, cfg)
         P, _ = _load(folder, "skin")

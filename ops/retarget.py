@@ -17,7 +17,7 @@ import numpy as np
 from bpy.props import StringProperty
 
 from ..addon import armature, scan_io
-from ..addon.preferences import missing_modules, preferences
+from ..addon.preferences import active_runtime, missing_modules, preferences
 from .base import ReportingOperator, RetargetError, settings
 
 WEIGHTS = Path(__file__).resolve().parent.parent / "nets" / "weights"
@@ -45,9 +45,9 @@ def bake_transform(obj) -> None:
         obj.matrix_world = M.Identity(4)
 
 
-def run_networks(context, seq, V, F, preset, weights_dir, report):
-    from ..nets.retarget import Retargeter
-    r = Retargeter(V, F, weights_dir, preset)
+def run_networks(context, seq, V, F, preset, weights_dir, report, runtime="auto", n_points=0):
+    from ..nets.runtime import create_retargeter
+    r = create_retargeter(V, F, weights_dir, preset, runtime, n_points or None)
     wm = context.window_manager
     n = len(seq)
     wm.progress_begin(0, n)
@@ -61,7 +61,7 @@ def run_networks(context, seq, V, F, preset, weights_dir, report):
     finally:
         wm.progress_end()
     out = {k: np.concatenate([f[k] for f in frames]) for k in frames[0]}
-    out.update(rest_joints=r.rest_joints.numpy(), weights=r.weights.numpy())
+    out.update(r.static_outputs())
     return out
 
 
@@ -96,7 +96,8 @@ class SCAN_RETARGET_OT_retarget(ReportingOperator, bpy.types.Operator):
         t0 = time.time()
         V, F = target_arrays(tgt)
         status = getattr(context.workspace, "status_text_set", None) if context.workspace else None
-        out = run_networks(context, seq, V, F, s.preset, weights_dir, status)
+        runtime = active_runtime(context)
+        out = run_networks(context, seq, V, F, s.preset, weights_dir, status, runtime, s.points)
         if status:
             status(None)
         t_net = time.time() - t0
@@ -128,5 +129,6 @@ class SCAN_RETARGET_OT_retarget(ReportingOperator, bpy.types.Operator):
         dt = time.time() - t0
         n = len(seq)
         s.last_frames, s.last_seconds, s.last_fps = n, dt, n / max(t_net, 1e-6)
-        self.report({"INFO"}, f"retargeted {n} frames in {dt:.1f} s ({n / max(t_net, 1e-6):.0f} frames/s networks)")
+        s.last_runtime = runtime
+        self.report({"INFO"}, f"retargeted {n} frames in {dt:.1f} s ({n / max(t_net, 1e-6):.0f} frames/s, {runtime})")
         return {"FINISHED"}

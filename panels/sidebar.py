@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import bpy
 
-from ..addon.preferences import missing_modules
+from ..addon.preferences import active_runtime, missing_modules
 
 
 class VIEW3D_PT_scan_retarget(bpy.types.Panel):
@@ -30,6 +30,7 @@ class VIEW3D_PT_scan_retarget(bpy.types.Panel):
         box.prop(s, "points")
         box.prop(s, "fps")
         box.prop(s, "in_place")
+        box.label(text=f"Runtime: {active_runtime(context)}", icon="SETTINGS")
         row = layout.row()
         row.scale_y = 1.5
         row.operator("scan_retarget.retarget", icon="ARMATURE_DATA")
@@ -39,7 +40,7 @@ class VIEW3D_PT_scan_retarget(bpy.types.Panel):
         if s.last_frames:
             box = layout.box()
             box.label(text=f"Last run: {s.last_frames} frames in {s.last_seconds:.1f} s")
-            box.label(text=f"Networks: {s.last_fps:.0f} frames/s")
+            box.label(text=f"Networks: {s.last_fps:.0f} frames/s ({s.last_runtime})")
 
 
 classes = (VIEW3D_PT_scan_retarget,)

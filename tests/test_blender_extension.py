@@ -120,3 +120,35 @@ def test_glb_passes_khronos_validator(session):
         **os.environ, "NODE_PATH": str(tools / "node_modules")}, capture_output=True, text=True, check=True, timeout=300)
     issues = json.loads(out.stdout)
     assert issues["numErrors"] == 0, issues["messages"][:5]
+
+
+def test_stock_blender_without_torch(session, mid_body):
+    """The same zip where `import torch` fails: the numpy runtime retargets and exports; torch never loads."""
+    _, tmp = session
+    z = next((tmp / "dist").glob("scan_retarget-*.zip"))
+    work = tmp / "no_torch"
+    work.mkdir()
+    env = isolated_env(tmp / "no_torch_user")
+    p = subprocess.run([sys.executable, str(ROOT / "tests" / "blender_no_torch.py"), "--", str(z), str(tmp / "case"),
+                        str(work)], cwd=tmp, env=env, capture_output=True, text=True, timeout=900)
+    line = next((l for l in p.stdout.splitlines() if l.startswith("REPORT ")), None)
+    assert line, p.stdout[-3000:] + p.stderr[-3000:]
+    r = json.loads(line[7:])
+    assert "exception" not in r, r["exception"]
+    assert r["retarget"] == ["FINISHED"] and r["export"] == ["FINISHED"] and r["runtime"] == "numpy"
+    assert r["frames"] == FRAMES and r["glb_bytes"] > 10000
+    assert not r["torch_imported"]
+    # the numpy result equals the torch one on the same input
+    a, b = np.load(work / "numpy.npz"), np.load(tmp / "work" / "blender.npz")
+    for k in ("joints", "rotations", "vertices", "weights", "rest_joints"):
+        assert np.abs(a[k] - b[k]).max() < 1e-4, k
+
+
+def test_zip_bundles_trimesh_wheel(session):
+    import zipfile
+    _, tmp = session
+    z = next((tmp / "dist").glob("scan_retarget-*.zip"))
+    names = zipfile.ZipFile(z).namelist()
+    assert any(n.startswith("wheels/trimesh-") and n.endswith(".whl") for n in names)
+    assert not any(n.startswith(("tests/", "docs/", "cache/")) for n in names)
+    assert "nets/weights/compact/skr.safetensors" in names
