@@ -4,7 +4,7 @@ VENV   ?= .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: setup demo test data motions clean zip
+.PHONY: setup demo demo-data test data motions clean zip eval benchmark train
 
 $(STAMP): requirements.txt
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -14,8 +14,16 @@ $(STAMP): requirements.txt
 
 setup: $(STAMP)
 
-# the data engine's demo: one synthetic case (PLY scans, PLY target, gt.npz) and its pictures
+# the demo: retarget the bundled sequence onto the bundled target headless, in Blender (bpy):
+# out/demo/retarget.glb, retarget.blend, retarget.npz and the preview picture preview.png
 demo: $(STAMP)
+	$(PY) ops/headless.py --source nets/data/demo/source --target nets/data/demo/target.ply \
+		--export out/demo/retarget.glb --save-npz out/demo/retarget.npz --save-blend out/demo/retarget.blend
+	$(PY) -m nets.demo --preview out/demo/retarget.npz --out out/demo
+	$(PY) -m addon.render out/demo/preview.scene.npz
+
+# the data engine's demo: one synthetic case (PLY scans, PLY target, gt.npz) and its pictures
+demo-data: $(STAMP)
 	$(PY) -m nets.demo --out out/demo
 	$(PY) -m addon.render out/demo/*.scene.npz
 
@@ -40,3 +48,15 @@ zip: $(STAMP)
 	mkdir -p dist
 	$(PY) $(BLENDER_EXT) build --source-dir . --output-dir dist
 	$(PY) $(BLENDER_EXT) validate dist/scan_retarget-*.zip
+
+# training (resumable; weights and logs in cache/runs/<preset>), evaluation, speed
+train: $(STAMP)
+	$(PY) -m nets.train all --preset compact
+
+eval: $(STAMP)
+	$(PY) -m nets.evaluate --preset compact
+
+benchmark: $(STAMP)
+	$(PY) -m nets.benchmark
+	$(PY) -m nets.benchmark --runtime numpy --out docs/benchmark_numpy.md
+	$(PY) -m addon.bench_blender out/demo/case_07_01

@@ -94,11 +94,54 @@ def scene_scan(out: Path, case_dir: Path) -> Path:
                        resolution=(1600, 1000))
 
 
+BUNDLED = Path(__file__).resolve().parent / "data" / "demo"
+
+
+def bundle(out: Path = BUNDLED, frames: int = 40) -> None:
+    """Write the bundled demo: scans of CMU walk 07_01 on the short thin body (1024 points a frame,
+    PLY) and the tall heavy body's T-pose mesh as the target."""
+    import shutil
+    src, tgt = get_bodies([TEST_BODIES["short_thin_female"], TEST_BODIES["tall_heavy_male"]],
+                          ["short_thin_female", "tall_heavy_male"])
+    tmp = out.parent / (out.name + ".tmp")
+    build_test_case(tmp, "07_01", src, tgt, frames, np.random.default_rng(11), ScanConfig(points=(1024, 1024)))
+    (tmp / "gt.npz").unlink()
+    if out.exists():
+        shutil.rmtree(out)
+    tmp.rename(out)
+
+
+def scene_preview(result: Path, source: Path, out: Path, frames=(0, 13, 26, 39)) -> Path:
+    """Source scans (blue points) above the retargeted target (grey mesh, red skeleton) at a few frames."""
+    import trimesh
+    from .scanfiles import load_source
+    r = np.load(result)
+    scans = load_source(source)
+    tm = trimesh.load(source.parent / "target.ply", process=False)
+    frames = [f for f in frames if f < len(r["vertices"])]
+    meshes, points, skels = [], [], []
+    for k, f in enumerate(frames):
+        off = np.array([1.3 * k - r["root"][f, 0], -r["root"][f, 1], 0], np.float32)
+        meshes.append((r["vertices"][f] + off, tm.faces, GREY))
+        skels.append((r["joints"][f] + off, PARENTS, RED))
+        points.append((scans[f] + off + np.array([0, 0, 2.6], np.float32) - [0, 0, 0], BLUE, 0.006))
+    return write_scene(out, meshes=meshes, points=points, skeletons=skels, resolution=(1800, 1400))
+
+
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(prog="python -m nets.demo", description=__doc__.splitlines()[0])
     ap.add_argument("--out", type=Path, default=Path("out/demo"))
     ap.add_argument("--frames", type=int, default=60)
+    ap.add_argument("--bundle", action="store_true", help="rewrite the bundled demo sequence in nets/data/demo")
+    ap.add_argument("--preview", type=Path, default=None, help="a retarget result .npz: write its preview scene")
     a = ap.parse_args(argv)
+    if a.bundle:
+        bundle()
+        print(f"wrote {BUNDLED}")
+        return
+    if a.preview:
+        print(f"scene: {scene_preview(a.preview, BUNDLED / 'source', a.out / 'preview.scene.npz')}")
+        return
     t0 = time.time()
     a.out.mkdir(parents=True, exist_ok=True)
     src, tgt = get_bodies([TEST_BODIES["short_thin_female"], TEST_BODIES["tall_heavy_male"]],

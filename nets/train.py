@@ -196,6 +196,17 @@ class SMRMStage(Stage):
         self.opt_d = torch.optim.Adam(self.disc.parameters(), lr=1e-4)
         self.batch, self.T = batch, cfg.context
         self.w = (w_adv, w_rot, w_smooth)
+        self.scale = self._joint_scale()
+
+    def _joint_scale(self) -> torch.Tensor:
+        """Per-coordinate std (22, 3) of root-relative joints in pelvis heights over the training motions:
+        the joint losses are measured in these units (as Villegas et al. normalise), so that the cycle
+        term weighs as much as the adversarial one."""
+        q, root, Ra, _ = self._windows("train", 64)
+        h = Ra[:, 0, 2]
+        J, _ = forward_kinematics(q, root * h[:, None, None], Ra[:, None])     # (n, T+1, 22, 3)
+        rel = (J - J[:, :, :1]) / h[:, None, None, None]
+        return rel.reshape(-1, 22, 3).std(0).clamp_min(0.02)
 
     def train_mode(self, on):
         self.model.train(on)
@@ -234,9 +245,9 @@ class SMRMStage(Stage):
         qA = q[:, 1:]
         qB, JB, rootB_pred = self._retarget(JA, prev, ha, Rb)
         qA2, JA2, _ = self._retarget(JB, prev * (hb / ha)[:, None], hb, Ra)
-        l_cycle = ((JA2 - JA) ** 2).sum(-1).mean()
+        l_cycle = (((JA2 - JA) / ha[:, None, None, None] / self.scale) ** 2).mean()
         l_rot = (rot.angle_between(qB, qA) ** 2).mean() + (rot.angle_between(qA2, qA) ** 2).mean()
-        l_smooth = ((JB[:, 2:] - 2 * JB[:, 1:-1] + JB[:, :-2]) ** 2).sum(-1).mean()
+        l_smooth = (((JB[:, 2:] - 2 * JB[:, 1:-1] + JB[:, :-2]) / hb[:, None, None, None] / self.scale) ** 2).mean()
         l_root = (rootB_pred - JB[:, :, 0]).norm(dim=-1).mean()
         return l_cycle, l_rot, l_smooth, l_root, JB, hb, JA, ha
 
@@ -305,8 +316,11 @@ def main(argv=None) -> None:
     ap.add_argument("--out", type=Path, default=None)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--no-resume", action="store_true")
+    ap.add_argument("--lr", type=float, default=1e-4, help="Adam learning rate (the paper's 1e-4)")
+    ap.add_argument("--threads", type=int, default=0, help="torch CPU threads (0: torch's default)")
     a = ap.parse_args(argv)
-    torch.set_num_threads(max(1, torch.get_num_threads()))
+    if a.threads:
+        torch.set_num_threads(a.threads)
     counts = count_parameters(a.preset)
     for k, v in counts.items():
         print(f"{a.preset} {k}: {v:,} parameters")
@@ -316,6 +330,9 @@ def main(argv=None) -> None:
     record = {"preset": a.preset, "parameters": counts}
     for name in (STAGES if a.stage == "all" else [a.stage]):
         stage = STAGES[name](a.preset, data, out, a.seed)
+        for opt in (stage.opt, getattr(stage, "opt_d", None)):
+            for group in (opt.param_groups if opt else []):
+                group["lr"] = a.lr
         res = stage.run(a.steps, a.minutes, a.val_every, resume=not a.no_resume)
         if name == "smrm":
             res.update(getattr(stage, "last_val", {}))
