@@ -32,12 +32,19 @@ class PackedSequence:
         return [self.frame(i) for i in range(len(self))]
 
 
-def load_sequence(path: str) -> PackedSequence:
-    """Read (or reuse) a source sequence; raises ``nets.scanfiles.InputError`` on bad input."""
+def load_sequence(path: str, wm=None) -> PackedSequence:
+    """Read (or reuse) a source sequence, showing progress on the window manager ``wm`` if given;
+    raises ``nets.scanfiles.InputError`` on bad input."""
     from ..nets.scanfiles import load_source
     seq = _SEQUENCES.get(path)
     if seq is None:
-        seq = PackedSequence(load_source(path))
+        if wm is not None:
+            wm.progress_begin(0, 100)
+        try:
+            seq = PackedSequence(load_source(path, (lambda i, n: wm.progress_update(100 * i // n)) if wm else None))
+        finally:
+            if wm is not None:
+                wm.progress_end()
         _SEQUENCES[path] = seq
     return seq
 

@@ -38,12 +38,7 @@ def _timeit(fn, n):
 
 
 def bench_preset(preset: str, frames: int, target: np.ndarray, faces, scans, tmp: Path) -> dict:
-    folder = WEIGHTS_DIR / preset
-    if not (folder / "skr.safetensors").exists():
-        folder = tmp / preset
-        folder.mkdir(parents=True, exist_ok=True)
-        for name, cls, cfg in zip(("skr", "smrm", "skin"), (SKR, SMRM, SKIN), PRESETS[preset]):
-            save_weights(cls(cfg), folder / f"{name}.safetensors", preset)
+    folder = _weights_folder(preset, tmp)
     r = Retargeter(target, faces, folder, preset)
     it = iter(range(10 ** 9))
     with torch.no_grad():
@@ -51,10 +46,10 @@ def bench_preset(preset: str, frames: int, target: np.ndarray, faces, scans, tmp
         t_skr = _timeit(lambda: r.skr(pts), frames)
         src = r.skr(pts)
         r._retarget(src)  # initialise the state
-        t_smrm = _timeit(lambda: r.smrm(src[None], src[0, :1, 0], r.source_height[None], r.rest_joints[None], r.state),
+        t_smrm = _timeit(lambda: r.smrm(src[None], src[:1, 0], r.source_height[None], r.rest_joints[None], r.state),
                          frames)
         q = torch.nn.functional.normalize(torch.randn(1, 22, 4), dim=-1)
-        root = r.rest_joints[:1, 0]
+        root = r.rest_joints[0][None]
 
         def fk_lbs():
             J, G = forward_kinematics(q, root, r.rest_joints)
@@ -67,11 +62,51 @@ def bench_preset(preset: str, frames: int, target: np.ndarray, faces, scans, tmp
             "fk_lbs_ms": t_lbs, "step_ms": t_step, "frames_per_s": 1000 / t_step, "skr_points": r.n_points}
 
 
+def bench_preset_numpy(preset: str, frames: int, target: np.ndarray, faces, scans, tmp: Path) -> dict:
+    from . import runtime_np as rnp
+    folder = _weights_folder(preset, tmp)
+    r = rnp.NumpyRetargeter(target, faces, folder, preset)
+    it = iter(range(10 ** 9))
+    pts = scans[0][:r.n_points][None]
+    t_skr = _timeit(lambda: r.skr(pts), frames)
+    src = r.skr(pts)
+    r._retarget(src)
+    h = np.array([r.source_height], np.float32)
+    t_smrm = _timeit(lambda: r.smrm(src[None], src[:1, 0], h, r.rest_joints[None], r.state), frames)
+    q = np.random.default_rng(0).normal(size=(1, 22, 4)).astype(np.float32)
+    q /= np.linalg.norm(q, axis=-1, keepdims=True)
+    root = r.rest_joints[0][None]
+
+    def fk_lbs():
+        J, G = rnp.forward_kinematics(q, root, r.rest_joints)
+        rnp.linear_blend_skinning(r.vertices, r.weights, G, J, r.rest_joints)
+    t_lbs = _timeit(fk_lbs, frames)
+    r.reset()
+    t_step = _timeit(lambda: r.step(scans[next(it) % len(scans)]), frames)
+    params = sum(v.size for n in ("skr", "smrm", "skin") for v in rnp.read_safetensors(folder / f"{n}.safetensors")[0].values())
+    return {"preset": preset, "parameters": params, "skr_ms": t_skr, "smrm_step_ms": t_smrm,
+            "fk_lbs_ms": t_lbs, "step_ms": t_step, "frames_per_s": 1000 / t_step, "skr_points": r.n_points}
+
+
+def _weights_folder(preset: str, tmp: Path) -> Path:
+    folder = WEIGHTS_DIR / preset
+    if not (folder / "skr.safetensors").exists():
+        folder = tmp / preset
+        folder.mkdir(parents=True, exist_ok=True)
+        for name, cls, cfg in zip(("skr", "smrm", "skin"), (SKR, SMRM, SKIN), PRESETS[preset]):
+            save_weights(cls(cfg), folder / f"{name}.safetensors", preset)
+    return folder
+
+
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(prog="python -m nets.benchmark", description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=200)
     ap.add_argument("--out", type=Path, default=Path("docs/benchmark.md"))
+    ap.add_argument("--runtime", choices=["torch", "numpy"], default="torch")
+    ap.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
     a = ap.parse_args(argv)
+    if a.threads:
+        torch.set_num_threads(a.threads)
     from .bodies import TEST_BODIES, get_bodies
     from .scans import synthesize_scan
     body = get_bodies([TEST_BODIES["tall_heavy_male"]], ["tall_heavy_male"])[0]
@@ -79,10 +114,11 @@ def main(argv=None) -> None:
     scans = [synthesize_scan(body.vertices, body.faces, rng) for _ in range(16)]
     import tempfile
     with tempfile.TemporaryDirectory() as tmp:
-        rows = [bench_preset(p, a.frames, body.vertices, body.faces, scans, Path(tmp)) for p in ("compact", "paper")]
+        bench = bench_preset if a.runtime == "torch" else bench_preset_numpy
+        rows = [bench(p, a.frames, body.vertices, body.faces, scans, Path(tmp)) for p in ("compact", "paper")]
     info = {"machine": f"{platform.processor() or platform.machine()}, {torch.get_num_threads()} torch threads",
             "torch": torch.__version__, "target_vertices": int(len(body.vertices)), "scan_points": 2048}
-    lines = [f"## Inference speed per frame (torch runtime)\n",
+    lines = [f"## Inference speed per frame ({a.runtime} runtime)\n",
              f"Command: `python -m nets.benchmark`; {info['machine']}, torch {info['torch']}; "
              f"target {info['target_vertices']} vertices, scans of 2048 points (SKR reads its preset's point count); "
              f"median over {a.frames} frames.\n",

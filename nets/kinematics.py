@@ -86,10 +86,12 @@ def linear_blend_skinning(
         (B..., V, 3) posed points.
     """
     A, b = skinning_transforms(global_rotations, joints, rest_joints)
-    # blend the affine maps per point, then apply: (B, V, 3, 3) and (B, V, 3)
-    M = torch.einsum("...vj,...jab->...vab", weights, A)
-    t = torch.einsum("...vj,...ja->...va", weights, b)
-    return (M @ rest_points[..., None])[..., 0] + t
+    # blend the 12 affine coefficients of the joints per point with one matrix product
+    T = torch.cat([A.flatten(-2), b], dim=-1)                      # (B..., J, 12)
+    M = weights @ T                                                # (B..., V, 12)
+    R = M[..., :9].unflatten(-1, (3, 3))                           # (B..., V, 3, 3)
+    # R v as a broadcast product and sum (much faster than a batched 3x3 matmul per point)
+    return (R * rest_points[..., None, :]).sum(-1) + M[..., 9:]
 
 
 def pose_body(

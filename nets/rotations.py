@@ -47,11 +47,17 @@ def conjugate(q: torch.Tensor) -> torch.Tensor:
 
 
 def multiply(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-    """Hamilton product a * b (rotation b first, then a), wxyz, broadcast."""
+    """Hamilton product a * b (rotation b first, then a), wxyz, broadcast.
+
+    Written out in wxyz (equal to ``roma.quat_product`` in xyzw, tested) to save the
+    layout conversions on the forward-kinematics hot path.
+    """
     _check(a, 4, "a")
     _check(b, 4, "b")
-    a, b = torch.broadcast_tensors(a, b)
-    return xyzw_to_wxyz(roma.quat_product(wxyz_to_xyzw(a), wxyz_to_xyzw(b)))
+    aw, ax, ay, az = a.unbind(-1)
+    bw, bx, by, bz = b.unbind(-1)
+    return torch.stack([aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
+                        aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw], -1)
 
 
 def apply(q: torch.Tensor, v: torch.Tensor) -> torch.Tensor:

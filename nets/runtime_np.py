@@ -94,9 +94,9 @@ class SKRNumpy:
         P = self.P
         centre = points.mean(axis=1, keepdims=True)
         x = points - centre
-        x = np.einsum("bij,bnj->bni", self._tnet("stn", x), x)
+        x = x @ self._tnet("stn", x).transpose(0, 2, 1)
         x = _relu(_lin(P, "conv1.0", x))
-        x = np.einsum("bij,bnj->bni", self._tnet("fstn", x), x)
+        x = x @ self._tnet("fstn", x).transpose(0, 2, 1)
         x = _relu(_lin(P, "conv2.0", x))
         x = _relu(_lin(P, "conv2.2", x))
         f = x.max(axis=1)
@@ -225,12 +225,13 @@ def forward_kinematics(q, root, rest):
 def linear_blend_skinning(V, W, G, J, rest):
     """(V, 3), (V, 22), (F, 22, 4), (F, 22, 3), (22, 3) -> (F, V, 3)."""
     A = qmatrix(G)                                          # (F, 22, 3, 3)
-    b = J - np.einsum("fjab,jb->fja", A, rest)              # (F, 22, 3)
+    b = J - (A * rest[None, :, None, :]).sum(-1)            # (F, 22, 3)
     # blend the 12 affine coefficients per vertex with one matrix product per frame
     T = np.concatenate([A.reshape(A.shape[0], 22, 9), b], -1)  # (F, 22, 12)
     M = W @ T                                               # (F, V, 12)
-    out = np.einsum("fvab,vb->fva", M[..., :9].reshape(M.shape[0], -1, 3, 3), V) + M[..., 9:]
-    return out.astype(np.float32)
+    R = M[..., :9].reshape(M.shape[0], -1, 3, 3)
+    out = (R * V[None, :, None, :]).sum(-1) + M[..., 9:]
+    return out.astype(np.float32, copy=False)
 
 
 def _load(folder: Path, name: str):

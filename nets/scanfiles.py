@@ -78,7 +78,11 @@ def load_points_file(path: Path):
     return np.asarray(g.vertices, np.float32), faces
 
 
-def load_source(path) -> list[np.ndarray]:
+def load_source(path, progress=None) -> list[np.ndarray]:
+    """The frames of a source as a list of (N_t, 3) float32 arrays.
+
+    ``progress(i, n)``, if given, is called after each file is read.
+    """
     path = Path(path)
     if not path.exists():
         raise InputError(f"source {path} does not exist")
@@ -95,4 +99,9 @@ def load_source(path) -> list[np.ndarray]:
     files = sorted((f for f in path.iterdir() if f.suffix.lower() in FORMATS), key=lambda f: natural_key(f.name))
     if not files:
         raise InputError(f"source folder {path} has no {'/'.join(FORMATS)} files")
-    return [load_points_file(f)[0] for f in files]
+    out = []
+    for i, f in enumerate(files):
+        out.append(load_points_file(f)[0])
+        if progress:
+            progress(i + 1, len(files))
+    return out

@@ -6,6 +6,7 @@ is added back to the output, so the network sees centred clouds.
 from __future__ import annotations
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 from .config import SKRConfig
@@ -24,9 +25,18 @@ class TNet(nn.Module):
         nn.init.zeros_(self.fc[-1].weight)
         nn.init.zeros_(self.fc[-1].bias)
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:  # (B, k, N) -> (B, k, k)
-        f = self.conv(x).max(dim=2).values
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """(B, N, k) channel-last features -> (B, k, k) transforms."""
+        f = _pointwise(self.conv, x).max(dim=1).values
         return self.fc(f).view(-1, self.k, self.k) + torch.eye(self.k, device=x.device, dtype=x.dtype)
+
+
+def _pointwise(seq: nn.Sequential, x: torch.Tensor) -> torch.Tensor:
+    """Run a Sequential of kernel-1 Conv1d + ReLU on channel-last (B, N, C) points as matrix
+    products (the same parameters; about twice as fast as conv1d on a CPU)."""
+    for layer in seq:
+        x = F.linear(x, layer.weight[..., 0], layer.bias) if isinstance(layer, nn.Conv1d) else layer(x)
+    return x
 
 
 class SKR(nn.Module):
@@ -46,9 +56,9 @@ class SKR(nn.Module):
         if points.dim() != 3 or points.shape[-1] != 3:
             raise ValueError(f"points must be (B, N, 3), got {tuple(points.shape)}")
         centre = points.mean(dim=1, keepdim=True)              # (B, 1, 3)
-        x = (points - centre).transpose(1, 2)                  # (B, 3, N)
-        x = torch.bmm(self.stn(x), x)
-        x = self.conv1(x)                                      # (B, c1, N)
-        x = torch.bmm(self.fstn(x), x)
-        f = self.conv2(x).max(dim=2).values                    # (B, c3)
+        x = points - centre                                    # (B, N, 3), channel-last
+        x = x @ self.stn(x).transpose(1, 2)                    # apply the input transform
+        x = _pointwise(self.conv1, x)                          # (B, N, c1)
+        x = x @ self.fstn(x).transpose(1, 2)                   # apply the feature transform
+        f = _pointwise(self.conv2, x).max(dim=1).values        # (B, c3)
         return self.head(f).view(-1, 22, 3) + centre

@@ -246,7 +246,9 @@ class SMRMStage(Stage):
         qB, JB, rootB_pred = self._retarget(JA, prev, ha, Rb)
         qA2, JA2, _ = self._retarget(JB, prev * (hb / ha)[:, None], hb, Ra)
         l_cycle = (((JA2 - JA) / ha[:, None, None, None] / self.scale) ** 2).mean()
-        l_rot = (rot.angle_between(qB, qA) ** 2).mean() + (rot.angle_between(qA2, qA) ** 2).mean()
+        # rotation cycle: squared geodesic angles summed over the 22 joints and the window's frames
+        # (mean over windows); a mean over joints and frames weighs ~660x less and did not learn here
+        l_rot = (rot.angle_between(qB, qA) ** 2).sum((1, 2)).mean() + (rot.angle_between(qA2, qA) ** 2).sum((1, 2)).mean()
         l_smooth = (((JB[:, 2:] - 2 * JB[:, 1:-1] + JB[:, :-2]) / hb[:, None, None, None] / self.scale) ** 2).mean()
         l_root = (rootB_pred - JB[:, :, 0]).norm(dim=-1).mean()
         return l_cycle, l_rot, l_smooth, l_root, JB, hb, JA, ha

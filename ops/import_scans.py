@@ -29,7 +29,7 @@ class SCAN_RETARGET_OT_import_scans(ReportingOperator, bpy.types.Operator):
         if not path:
             raise RetargetError("choose a folder of scans or an .npz file")
         path = os.path.abspath(bpy.path.abspath(path))
-        seq = scan_io.load_sequence(path)
+        seq = scan_io.load_sequence(path, context.window_manager)
         if len(seq) < 2:
             raise RetargetError(f"{path} holds {len(seq)} frame(s): a motion needs at least 2")
         scene = context.scene

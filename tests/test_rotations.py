@@ -62,3 +62,12 @@ def test_gradcheck_apply():
     q = R.normalize(torch.randn(4, 4, dtype=torch.float64)).requires_grad_()
     v = torch.randn(4, 3, dtype=torch.float64, requires_grad=True)
     assert torch.autograd.gradcheck(R.apply, (q, v))
+
+
+def test_multiply_equals_roma():
+    import roma
+    g = torch.Generator().manual_seed(5)
+    a = R.normalize(torch.randn(30, 4, generator=g, dtype=torch.float64))
+    b = R.normalize(torch.randn(30, 4, generator=g, dtype=torch.float64))
+    ref = R.xyzw_to_wxyz(roma.quat_product(R.wxyz_to_xyzw(a), R.wxyz_to_xyzw(b)))
+    assert torch.allclose(R.multiply(a, b), ref, atol=1e-12)
