@@ -2,7 +2,8 @@
 
     python -m nets.train skr|smrm|skin|all --preset compact [--minutes M] [--steps N]
 
-Adam, lr 1e-4, seeded. Each stage logs losses to ``<out>/<stage>_log.csv``,
+Adam, lr 1e-4, seeded. ``torchrun --nproc_per_node N -m nets.train ...`` trains data
+parallel (gradients averaged over the processes, each drawing its own batches). Each stage logs losses to ``<out>/<stage>_log.csv``,
 validates every ``--val-every`` steps, writes a resume checkpoint
 (``<stage>_ckpt.pt``, tensors only, loaded with ``weights_only=True``) and the
 weights as safetensors (``<stage>.safetensors``, config in the metadata).
@@ -12,6 +13,7 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+import os
 import time
 from pathlib import Path
 
@@ -36,6 +38,27 @@ def save_weights(model: torch.nn.Module, path: Path, preset: str, extra: dict | 
     save_file({k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}, str(path), metadata=meta)
 
 
+def world() -> tuple[int, int]:
+    """(rank, world size) under ``torchrun`` (data parallel), else (0, 1)."""
+    import torch.distributed as dist
+    return (dist.get_rank(), dist.get_world_size()) if dist.is_available() and dist.is_initialized() else (0, 1)
+
+
+def update(opt: torch.optim.Optimizer, loss: torch.Tensor) -> None:
+    """One optimiser step; under torchrun the gradients are averaged over the processes first."""
+    opt.zero_grad()
+    loss.backward()
+    rank, size = world()
+    if size > 1:
+        import torch.distributed as dist
+        for group in opt.param_groups:
+            for p in group["params"]:
+                if p.grad is not None:
+                    dist.all_reduce(p.grad)
+                    p.grad /= size
+    opt.step()
+
+
 def random_yaw(n: int, g: torch.Generator) -> torch.Tensor:
     a = torch.rand(n, generator=g) * 2 * np.pi
     return rot.from_axis_angle(torch.tensor([0.0, 0, 1]).expand(n, 3), a)
@@ -45,27 +68,39 @@ class Stage:
     """Shared loop: steps with a time/step budget, CSV log, validation, checkpoints."""
     name = ""
 
+    device = torch.device("cpu")
+
     def __init__(self, preset, data, out, seed):
         self.preset, self.data, self.out = preset, data, out
-        self.g = torch.Generator().manual_seed(seed)
-        torch.manual_seed(seed)
+        rank, _ = world()
+        self.g = torch.Generator().manual_seed(seed + 1000 * rank)   # each process its own batches
+        torch.manual_seed(seed)                                       # the same initial weights everywhere
+
+    def to(self, device) -> "Stage":
+        self.device = torch.device(device)
+        self.model.to(self.device)
+        if hasattr(self, "disc"):
+            self.disc.to(self.device)
+            self.scale = self.scale.to(self.device)
+        return self
 
     def run(self, steps: int, minutes: float, val_every: int, resume: bool = True) -> dict:
         ckpt = self.out / f"{self.name}_ckpt.pt"
         step = 0
         if resume and ckpt.exists():
-            state = torch.load(ckpt, weights_only=True)
+            state = torch.load(ckpt, weights_only=True, map_location=self.device)
             if "model" in state:
                 self.load_state(state)
             else:   # early checkpoints held the model only, as flat "model.*" keys
                 self.model.load_state_dict({k[6:]: v for k, v in state.items() if k.startswith("model.")})
             step = int(state["step"])
-        log = open(self.out / f"{self.name}_log.csv", "a", newline="")
+        main_proc = world()[0] == 0
+        log = open(self.out / f"{self.name}_log.csv" if main_proc else os.devnull, "a", newline="")
         w = csv.writer(log)
         if step == 0:
             w.writerow(["step", "time_s", "train_loss", "val_loss"])
         t0, last = time.time(), {}
-        bar = tqdm(total=steps, initial=step, desc=f"train {self.name}")
+        bar = tqdm(total=steps, initial=step, desc=f"train {self.name}", disable=not main_proc)
         train_losses = []
         while step < steps and time.time() - t0 < minutes * 60:
             self.train_mode(True)
@@ -81,14 +116,16 @@ class Stage:
                 log.flush()
                 bar.set_postfix(train=f"{last['train_loss']:.4g}", val=f"{val:.4g}")
                 train_losses = []
-                torch.save({**self.state(), "step": torch.tensor(step)}, ckpt)
+                if main_proc:
+                    torch.save({**self.state(), "step": torch.tensor(step)}, ckpt)
         bar.close()
         self.train_mode(False)
         with torch.no_grad():
             last.setdefault("val_loss", self.validate())
-        torch.save({**self.state(), "step": torch.tensor(step)}, ckpt)
         last.update(step=step, wall_s=round(time.time() - t0, 1))
-        save_weights(self.model, self.out / f"{self.name}.safetensors", self.preset, last)
+        if main_proc:
+            torch.save({**self.state(), "step": torch.tensor(step)}, ckpt)
+            save_weights(self.model, self.out / f"{self.name}.safetensors", self.preset, last)
         log.close()
         return last
 
@@ -130,15 +167,13 @@ class SKRStage(Stage):
             q = random_yaw(len(idx), self.g)[:, None]
             t = torch.randn(len(idx), 1, 3, generator=self.g) * torch.tensor([1.0, 1.0, 0.0])
             pts, j = rot.apply(q, pts) + t, rot.apply(q, j) + t
-        return pts, j
+        return pts.to(self.device), j.to(self.device)
 
     def train_step(self):
         idx = np.sort(torch.randint(0, len(self.data["train"]["skr_joints"]), (self.batch,), generator=self.g).numpy())
         pts, j = self._sample("train", idx, True)
         loss = torch.nn.functional.mse_loss(self.model(pts), j)
-        self.opt.zero_grad()
-        loss.backward()
-        self.opt.step()
+        update(self.opt, loss)
         return loss.item()
 
     def validate(self):
@@ -165,6 +200,7 @@ class SKINStage(Stage):
         R = torch.from_numpy(d["body_rest_joints"][b])                      # (nb, 22, 3)
         q = torch.from_numpy(d["skin_rotations"][b[:, None], p])            # (nb, np, 22, 4)
         target = torch.from_numpy(d["skin_posed_points"][b[:, None], p])    # (nb, np, P, 3)
+        rest, R, q, target = (x.to(self.device) for x in (rest, R, q, target))
         W = self.model(rest, R)                                             # (nb, P, 22)
         J, G = forward_kinematics(q, R[:, None, 0].expand(-1, q.shape[1], 3), R[:, None])
         posed = linear_blend_skinning(rest[:, None], W[:, None], G, J, R[:, None])
@@ -175,9 +211,7 @@ class SKINStage(Stage):
         b = torch.randint(0, len(d["skin_rest_points"]), (self.nb,), generator=self.g).numpy()
         p = torch.randint(0, d["skin_rotations"].shape[1], (self.np_,), generator=self.g).numpy()
         loss = self._loss("train", b, p)
-        self.opt.zero_grad()
-        loss.backward()
-        self.opt.step()
+        update(self.opt, loss)
         return loss.item()
 
     def validate(self):
@@ -226,7 +260,7 @@ class SMRMStage(Stage):
         a = torch.randint(0, nb, (n,), generator=self.g)
         b = (a + torch.randint(1, nb, (n,), generator=self.g)) % nb           # a different body
         R = torch.from_numpy(d["body_rest_joints"])
-        return q, root, R[a], R[b]
+        return q.to(self.device), root.to(self.device), R[a].to(self.device), R[b].to(self.device)
 
     def _retarget(self, joints_src, prev_root_src, h_src, R_tgt):
         q, v, _ = self.model(joints_src, prev_root_src, h_src, R_tgt)
@@ -258,15 +292,11 @@ class SMRMStage(Stage):
         # discriminator: real = source motion, fake = retargeted motion (LSGAN)
         d_real, d_fake = self.disc(JA, ha), self.disc(JB.detach(), hb)
         l_d = ((d_real - 1) ** 2).mean() + (d_fake ** 2).mean()
-        self.opt_d.zero_grad()
-        l_d.backward()
-        self.opt_d.step()
+        update(self.opt_d, l_d)
         l_adv = ((self.disc(JB, hb) - 1) ** 2).mean()
         w_adv, w_rot, w_smooth = self.w
         loss = l_cycle + w_adv * l_adv + w_rot * l_rot + w_smooth * l_smooth + l_root
-        self.opt.zero_grad()
-        loss.backward()
-        self.opt.step()
+        update(self.opt, loss)
         return loss.item()
 
     def validate(self):
@@ -320,9 +350,13 @@ def main(argv=None) -> None:
     ap.add_argument("--no-resume", action="store_true")
     ap.add_argument("--lr", type=float, default=1e-4, help="Adam learning rate (the paper's 1e-4)")
     ap.add_argument("--threads", type=int, default=0, help="torch CPU threads (0: torch's default)")
+    ap.add_argument("--device", default="cpu", help="cpu, cuda, or cuda:LOCAL_RANK under torchrun")
     a = ap.parse_args(argv)
     if a.threads:
         torch.set_num_threads(a.threads)
+    if int(os.environ.get("WORLD_SIZE", "1")) > 1:       # started by torchrun: data parallel
+        import torch.distributed as dist
+        dist.init_process_group("nccl" if torch.cuda.is_available() else "gloo")
     counts = count_parameters(a.preset)
     for k, v in counts.items():
         print(f"{a.preset} {k}: {v:,} parameters")
@@ -331,7 +365,10 @@ def main(argv=None) -> None:
     data = load_data(a.data or cache_dir() / "train")
     record = {"preset": a.preset, "parameters": counts}
     for name in (STAGES if a.stage == "all" else [a.stage]):
-        stage = STAGES[name](a.preset, data, out, a.seed)
+        device = a.device
+        if device == "cuda" and int(os.environ.get("WORLD_SIZE", "1")) > 1:
+            device = f"cuda:{os.environ.get('LOCAL_RANK', '0')}"
+        stage = STAGES[name](a.preset, data, out, a.seed).to(device)
         for opt in (stage.opt, getattr(stage, "opt_d", None)):
             for group in (opt.param_groups if opt else []):
                 group["lr"] = a.lr
@@ -340,7 +377,8 @@ def main(argv=None) -> None:
             res.update(getattr(stage, "last_val", {}))
         record[name] = res
         print(name, res)
-    (out / "record.json").write_text(json.dumps(record, indent=1, default=str))
+    if world()[0] == 0:
+        (out / "record.json").write_text(json.dumps(record, indent=1, default=str))
     print(f"weights and logs in {out}")
 
 
