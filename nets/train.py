@@ -157,12 +157,25 @@ class SKRStage(Stage):
         self.batch = batch
         self.n = self.model.cfg.points
 
+    tpose_fraction = 0.1   # share of T-pose clouds in a training batch: SKR also reads the target in T-pose
+
     def _sample(self, split, idx, augment):
-        pts = torch.from_numpy(self.data[split]["skr_points"][idx].astype(np.float32))
-        j = torch.from_numpy(self.data[split]["skr_joints"][idx])
+        d = self.data[split]
+        pts = torch.from_numpy(d["skr_points"][idx].astype(np.float32))
+        j = torch.from_numpy(d["skr_joints"][idx])
         if pts.shape[1] > self.n:
             sel = torch.randperm(pts.shape[1], generator=self.g)[:self.n]
             pts = pts[:, sel]
+        if augment and "skin_rest_points" in d:
+            # replace some samples by T-pose bodies (the SKIN data holds their surface points)
+            swap = (torch.rand(len(idx), generator=self.g) < self.tpose_fraction).nonzero().flatten()
+            if len(swap):
+                b = torch.randint(0, len(d["body_rest_joints"]), (len(swap),), generator=self.g).numpy()
+                rest = torch.from_numpy(d["skin_rest_points"][b])
+                sel = torch.randperm(rest.shape[1], generator=self.g)[:pts.shape[1]]
+                if len(sel) == pts.shape[1]:
+                    pts[swap] = rest[:, sel]
+                    j[swap] = torch.from_numpy(d["body_rest_joints"][b])
         if augment:
             q = random_yaw(len(idx), self.g)[:, None]
             t = torch.randn(len(idx), 1, 3, generator=self.g) * torch.tensor([1.0, 1.0, 0.0])
@@ -182,6 +195,12 @@ class SKRStage(Stage):
         for s in range(0, n, 64):
             pts, j = self._sample("val", np.arange(s, min(n, s + 64)), False)
             errs.append((self.model(pts) - j).norm(dim=-1).mean().item())
+        d = self.data["val"]
+        if "skin_rest_points" in d:   # the validation bodies in T-pose
+            rest = torch.from_numpy(d["skin_rest_points"][:, :self.n]).to(self.device)
+            R = torch.from_numpy(d["body_rest_joints"]).to(self.device)
+            self.last_val = {"val_mpjpe_m": float(np.mean(errs)),
+                             "val_tpose_mpjpe_m": (self.model(rest) - R).norm(dim=-1).mean().item()}
         return float(np.mean(errs))   # MPJPE in metres
 
 
@@ -337,7 +356,84 @@ def count_parameters(preset: str) -> dict[str, int]:
     return {k: sum(p.numel() for p in m.parameters()) for k, m in mods.items()}
 
 
+BATCH = {"skr": ("skr_joints", 32), "smrm": ("motion_rotations", 32 * 30), "skin": ("skin_rest_points", 8)}
+
+
+def _logged_minutes(log: Path) -> float:
+    """Training time over all (resumed) segments of a loss log: its clock restarts with each segment."""
+    if not log.exists():
+        return 0.0
+    total, last = 0.0, 0.0
+    for row in list(csv.reader(open(log)))[1:]:
+        if row[0] == "step":
+            continue
+        t = float(row[1])
+        if t < last:
+            total += last
+        last = t
+    return (total + last) / 60
+
+
+def ship(run: Path, dest: Path, data_dir: Path, eval_md: Path | None = None) -> str:
+    """Copy a run's weights and loss logs to ``dest`` and write ``TRAINING.md`` from their metadata."""
+    import platform
+    import shutil
+    from safetensors import safe_open
+    dest.mkdir(parents=True, exist_ok=True)
+    with np.load(data_dir / "train.npz", allow_pickle=False) as d:
+        sizes = {k: d[k].shape for k in ("skr_points", "skr_joints", "motion_rotations", "body_rest_joints", "skin_rest_points",
+                                         "skin_posed_points")}
+    rows, preset = [], "?"
+    for name in STAGES:
+        f = run / f"{name}.safetensors"
+        if not f.exists():
+            continue
+        shutil.copy(f, dest / f.name)
+        if (run / f"{name}_log.csv").exists():
+            shutil.copy(run / f"{name}_log.csv", dest / f"{name}_log.csv")
+        with safe_open(str(f), framework="pt") as t:
+            meta = t.metadata()
+        preset = meta.get("preset", preset)
+        key, per_step = BATCH[name]
+        epochs = int(meta["step"]) * per_step / sizes[key][0]
+        extra = {k: v for k, v in meta.items() if k.startswith("val_") and k != "val_loss"}
+        minutes = _logged_minutes(run / f"{name}_log.csv") or float(meta["wall_s"]) / 60
+        rows.append(f"| {name.upper()} | {int(meta['step']):,} | {epochs:.1f} | {minutes:.1f} | "
+                    f"{float(meta['train_loss']):.4g} | {float(meta['val_loss']):.4g} | "
+                    + ", ".join(f"{k} {float(v):.4g}" for k, v in extra.items()) + " |")
+    import os
+    text = [f"# Training record: preset `{preset}`\n",
+            f"Machine: {platform.machine()} CPU, {os.cpu_count()} cores, no GPU; torch {torch.__version__}; "
+            "Adam, lr 1e-4, seed 0; each stage one process with 1 thread, SKR and SMRM side by side.",
+            f"Data (`python -m nets.dataset train`): {sizes['body_rest_joints'][0]} training bodies, "
+            f"{sizes['motion_rotations'][0]:,} motion frames at 30 fps, {sizes['skr_points'][0]:,} SKR scans of "
+            f"{sizes['skr_points'][1]} points, SKIN {sizes['skin_rest_points'][0]} bodies x "
+            f"{sizes['skin_rest_points'][1]} points x {sizes['skin_posed_points'][1]} poses.\n",
+            "Losses: SKR val = MPJPE (m) on validation scans; SMRM val = MPJPE (m) of the retargeted joints "
+            "(ground-truth source joints, other bodies); SKIN val = mean vertex error (m) of LBS with the predicted "
+            "weights. Train columns are the training objectives. Logs: the `*_log.csv` files here.\n",
+            "| stage | steps | epochs | minutes | last train loss | last val | other validation figures |",
+            "|---|---:|---:|---:|---:|---:|---|", *rows]
+    if eval_md and Path(eval_md).exists():
+        text += ["", Path(eval_md).read_text()]
+    out = "\n".join(text) + "\n"
+    (dest / "TRAINING.md").write_text(out)
+    return out
+
+
 def main(argv=None) -> None:
+    if argv is None:
+        import sys
+        argv = sys.argv[1:]
+    if argv and argv[0] == "ship":
+        sp = argparse.ArgumentParser(prog="python -m nets.train ship")
+        sp.add_argument("--run", type=Path, default=cache_dir() / "runs" / "compact")
+        sp.add_argument("--dest", type=Path, default=WEIGHTS_DIR / "compact")
+        sp.add_argument("--data", type=Path, default=cache_dir() / "train")
+        sp.add_argument("--eval", type=Path, default=Path("docs/eval_compact.md"))
+        b = sp.parse_args(argv[1:])
+        print(ship(b.run, b.dest, b.data, b.eval))
+        return
     ap = argparse.ArgumentParser(prog="python -m nets.train", description=__doc__.splitlines()[0])
     ap.add_argument("stage", choices=[*STAGES, "all"])
     ap.add_argument("--preset", choices=list(PRESETS), default="compact")
@@ -373,8 +469,7 @@ def main(argv=None) -> None:
             for group in (opt.param_groups if opt else []):
                 group["lr"] = a.lr
         res = stage.run(a.steps, a.minutes, a.val_every, resume=not a.no_resume)
-        if name == "smrm":
-            res.update(getattr(stage, "last_val", {}))
+        res.update(getattr(stage, "last_val", {}))
         record[name] = res
         print(name, res)
     if world()[0] == 0:
