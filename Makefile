@@ -4,7 +4,7 @@ VENV   ?= .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: setup demo demo-data test data motions clean zip eval benchmark train
+.PHONY: setup demo demo-data test data motions clean zip eval benchmark train ship
 
 $(STAMP): requirements.txt
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -54,9 +54,15 @@ train: $(STAMP)
 	$(PY) -m nets.train all --preset compact
 
 eval: $(STAMP)
+	test -f cache/testset/cases.json || $(PY) -m nets.dataset test
 	$(PY) -m nets.evaluate --preset compact
 
 benchmark: $(STAMP)
 	$(PY) -m nets.benchmark
 	$(PY) -m nets.benchmark --runtime numpy --out docs/benchmark_numpy.md
+	test -f out/demo/case_07_01/gt.npz || $(PY) -m nets.demo --out out/demo
 	$(PY) -m addon.bench_blender out/demo/case_07_01
+
+# ship the trained compact run (weights, loss logs, TRAINING.md with the evaluation table)
+ship: $(STAMP)
+	$(PY) -m nets.train ship --run cache/runs/compact --dest nets/weights/compact

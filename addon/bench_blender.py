@@ -3,8 +3,8 @@ result on a 14k-vertex target, next to Blender's own "With Automatic Weights" pa
 
     python -m addon.bench_blender out/demo/case_07_01 [--frames 1000] [--out docs/benchmark_blender.md]
 
-Inputs come from a test case folder (``target.ply`` and ``gt.npz``: rest joints, weights,
-rotations, tiled to the frame count), so only bpy, numpy and trimesh are needed.
+Inputs come from a test case folder (``target.ply`` and ``gt.npz``: rest joints, ground-truth
+weights pruned like SKIN's, rotations tiled to the frame count).
 """
 from __future__ import annotations
 
@@ -15,19 +15,9 @@ from pathlib import Path
 
 import numpy as np
 
-JOINT_NAMES = ("pelvis", "left_hip", "right_hip", "spine1", "left_knee", "right_knee", "spine2", "left_ankle",
-               "right_ankle", "spine3", "left_foot", "right_foot", "neck", "left_collar", "right_collar", "head",
-               "left_shoulder", "right_shoulder", "left_elbow", "right_elbow", "left_wrist", "right_wrist")
-PARENTS = (-1, 0, 0, 0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 9, 9, 12, 13, 14, 16, 17, 18, 19)
-
-
-def prune(w, k=4, threshold=0.01):
-    idx = np.argpartition(-w, k - 1, axis=-1)[:, :k]
-    keep = np.zeros_like(w)
-    np.put_along_axis(keep, idx, np.take_along_axis(w, idx, -1), -1)
-    keep[keep < threshold] = 0
-    return keep / keep.sum(-1, keepdims=True)
-
+# a development tool run from the repository (not shipped in the zip): nets is importable
+from nets.runtime_np import prune_weights as prune
+from nets.skeleton import JOINT_NAMES, PARENTS
 
 def main(argv=None) -> None:
     import bpy

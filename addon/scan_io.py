@@ -10,6 +10,12 @@ from __future__ import annotations
 
 import numpy as np
 
+try:
+    from bpy.app.handlers import persistent
+except ImportError:  # outside Blender
+    def persistent(f):
+        return f
+
 SOURCE_KEY = "scan_retarget_source"
 START_KEY = "scan_retarget_frame_start"
 _SEQUENCES: dict[str, "PackedSequence"] = {}
@@ -86,6 +92,7 @@ def show_frame(obj, scene) -> None:
         obj["scan_retarget_shown"] = i
 
 
+@persistent
 def frame_change_handler(scene, depsgraph=None) -> None:
     for obj in scene.objects:
         if SOURCE_KEY in obj and obj.type == "MESH":
