@@ -119,7 +119,8 @@ def main(argv=None) -> None:
     info = {"machine": f"{platform.processor() or platform.machine()}, {torch.get_num_threads()} torch threads",
             "torch": torch.__version__, "target_vertices": int(len(body.vertices)), "scan_points": 2048}
     lines = [f"## Inference speed per frame ({a.runtime} runtime)\n",
-             f"Command: `python -m nets.benchmark`; {info['machine']}, torch {info['torch']}; "
+             f"Command: `python -m nets.benchmark{' --runtime numpy' if a.runtime == 'numpy' else ''}`; "
+             f"{info['machine']}, torch {info['torch']}, numpy {np.__version__}; "
              f"target {info['target_vertices']} vertices, scans of 2048 points (SKR reads its preset's point count); "
              f"median over {a.frames} frames.\n",
              "| preset | parameters | SKR ms | SMRM step ms | FK + LBS ms | whole step ms | frames/s |",

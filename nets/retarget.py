@@ -25,6 +25,7 @@ import torch
 
 from .config import SKINConfig, SKRConfig, SMRMConfig, from_dict
 from .kinematics import forward_kinematics, linear_blend_skinning
+from .filters import RootFilter
 from .scanfiles import InputError, check_points, check_target, load_points_file, load_source, subsample, target_sample
 from .skin import SKIN, prune_weights
 from .skr import SKR
@@ -72,6 +73,7 @@ class Retargeter:
     def reset(self) -> None:
         """Start a new sequence."""
         self.state, self.prev_root, self.source_height, self.frame = None, None, None, 0
+        self.root_filter = RootFilter()
 
     @torch.no_grad()
     def _source_joints(self, scans) -> torch.Tensor:
@@ -93,7 +95,9 @@ class Retargeter:
         q, _, self.state = self.smrm(src[None], self.prev_root[None], self.source_height[None], self.rest_joints[None],
                                      self.state)
         self.prev_root = src[-1, 0]
-        root = src[:, 0] * (self.rest_joints[0, 2] / self.source_height)
+        # SPEC 5 rule on the online-filtered source pelvis (nets.filters)
+        pelvis = torch.from_numpy(self.root_filter.run(src[:, 0].numpy()))
+        root = pelvis * (self.rest_joints[0, 2] / self.source_height)
         joints, G = forward_kinematics(q[0], root, self.rest_joints)
         verts = linear_blend_skinning(self.vertices, self.weights, G, joints, self.rest_joints)
         return {"vertices": verts.numpy(), "joints": joints.numpy(), "rotations": q[0].numpy(),

@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .filters import RootFilter
 from .scanfiles import InputError, check_points, subsample
 from .skeleton import PARENTS
 
@@ -273,6 +274,7 @@ class NumpyRetargeter:
 
     def reset(self) -> None:
         self.state, self.prev_root, self.source_height, self.frame = None, None, None, 0
+        self.root_filter = RootFilter()
 
     def _source_joints(self, scans) -> np.ndarray:
         f0 = self.frame
@@ -289,7 +291,8 @@ class NumpyRetargeter:
         q, _, self.state = self.smrm(src[None], self.prev_root[None], np.array([self.source_height], np.float32),
                                      self.rest_joints[None], self.state)
         self.prev_root = src[-1, 0]
-        root = src[:, 0] * (self.rest_joints[0, 2] / self.source_height)
+        # SPEC 5 rule on the online-filtered source pelvis (nets.filters)
+        root = self.root_filter.run(src[:, 0]) * (self.rest_joints[0, 2] / self.source_height)
         joints, G = forward_kinematics(q[0], root, self.rest_joints)
         verts = linear_blend_skinning(self.vertices, self.weights, G, joints, self.rest_joints)
         return {"vertices": verts, "joints": joints.astype(np.float32), "rotations": q[0].astype(np.float32),

@@ -38,6 +38,12 @@ def save_weights(model: torch.nn.Module, path: Path, preset: str, extra: dict | 
     save_file({k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}, str(path), metadata=meta)
 
 
+def _meta(path: Path) -> dict:
+    from safetensors import safe_open
+    with safe_open(str(path), framework="pt") as f:
+        return f.metadata() or {}
+
+
 def world() -> tuple[int, int]:
     """(rank, world size) under ``torchrun`` (data parallel), else (0, 1)."""
     import torch.distributed as dist
@@ -100,6 +106,8 @@ class Stage:
         if step == 0:
             w.writerow(["step", "time_s", "train_loss", "val_loss"])
         t0, last = time.time(), {}
+        best_file = self.out / f"{self.name}_best.safetensors"
+        best = float(_meta(best_file).get("val_loss", "inf")) if resume and best_file.exists() else float("inf")
         bar = tqdm(total=steps, initial=step, desc=f"train {self.name}", disable=not main_proc)
         train_losses = []
         while step < steps and time.time() - t0 < minutes * 60:
@@ -113,6 +121,10 @@ class Stage:
                     val = self.validate()
                 last = {"step": step, "train_loss": float(np.mean(train_losses)), "val_loss": val}
                 w.writerow([step, round(time.time() - t0, 1), f"{last['train_loss']:.6g}", f"{val:.6g}"])
+                if main_proc and val < best:   # keep the weights of the best validation so far
+                    best = val
+                    save_weights(self.model, self.out / f"{self.name}_best.safetensors", self.preset,
+                                 {**last, **getattr(self, "last_val", {}), "best": "1"})
                 log.flush()
                 bar.set_postfix(train=f"{last['train_loss']:.4g}", val=f"{val:.4g}")
                 train_losses = []
@@ -125,7 +137,8 @@ class Stage:
         last.update(step=step, wall_s=round(time.time() - t0, 1))
         if main_proc:
             torch.save({**self.state(), "step": torch.tensor(step)}, ckpt)
-            save_weights(self.model, self.out / f"{self.name}.safetensors", self.preset, last)
+            save_weights(self.model, self.out / f"{self.name}.safetensors", self.preset,
+                         {**last, **getattr(self, "last_val", {})})
         log.close()
         return last
 
@@ -359,6 +372,11 @@ def count_parameters(preset: str) -> dict[str, int]:
 BATCH = {"skr": ("skr_joints", 32), "smrm": ("motion_rotations", 32 * 30), "skin": ("skin_rest_points", 8)}
 
 
+def last_step(log: Path, default: int = 0) -> int:
+    rows = [r for r in csv.reader(open(log)) if r and r[0] != "step"] if log.exists() else []
+    return int(rows[-1][0]) if rows else default
+
+
 def _logged_minutes(log: Path) -> float:
     """Training time over all (resumed) segments of a loss log: its clock restarts with each segment."""
     if not log.exists():
@@ -385,20 +403,24 @@ def ship(run: Path, dest: Path, data_dir: Path, eval_md: Path | None = None) -> 
                                          "skin_posed_points")}
     rows, preset = [], "?"
     for name in STAGES:
-        f = run / f"{name}.safetensors"
+        f = run / f"{name}_best.safetensors"   # the best validation weights of the run
+        if not f.exists():
+            f = run / f"{name}.safetensors"
         if not f.exists():
             continue
-        shutil.copy(f, dest / f.name)
+        shutil.copy(f, dest / f"{name}.safetensors")
         if (run / f"{name}_log.csv").exists():
             shutil.copy(run / f"{name}_log.csv", dest / f"{name}_log.csv")
         with safe_open(str(f), framework="pt") as t:
             meta = t.metadata()
         preset = meta.get("preset", preset)
         key, per_step = BATCH[name]
-        epochs = int(meta["step"]) * per_step / sizes[key][0]
+        epochs = last_step(run / f"{name}_log.csv", int(meta["step"])) * per_step / sizes[key][0]
         extra = {k: v for k, v in meta.items() if k.startswith("val_") and k != "val_loss"}
         minutes = _logged_minutes(run / f"{name}_log.csv") or float(meta["wall_s"]) / 60
-        rows.append(f"| {name.upper()} | {int(meta['step']):,} | {epochs:.1f} | {minutes:.1f} | "
+        which = "best validation" if meta.get("best") else "last"
+        rows.append(f"| {name.upper()}: step {int(meta['step']):,} ({which}) | {last_step(run / f'{name}_log.csv'):,} | "
+                    f"{epochs:.1f} | {minutes:.1f} | "
                     f"{float(meta['train_loss']):.4g} | {float(meta['val_loss']):.4g} | "
                     + ", ".join(f"{k} {float(v):.4g}" for k, v in extra.items()) + " |")
     import os
@@ -412,7 +434,7 @@ def ship(run: Path, dest: Path, data_dir: Path, eval_md: Path | None = None) -> 
             "Losses: SKR val = MPJPE (m) on validation scans; SMRM val = MPJPE (m) of the retargeted joints "
             "(ground-truth source joints, other bodies); SKIN val = mean vertex error (m) of LBS with the predicted "
             "weights. Train columns are the training objectives. Logs: the `*_log.csv` files here.\n",
-            "| stage | steps | epochs | minutes | last train loss | last val | other validation figures |",
+            "| stage: shipped weights | steps trained | epochs | minutes | train loss there | val there | other validation figures there |",
             "|---|---:|---:|---:|---:|---:|---|", *rows]
     if eval_md and Path(eval_md).exists():
         text += ["", Path(eval_md).read_text()]

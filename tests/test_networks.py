@@ -115,3 +115,14 @@ def test_prune_weights_hand_checked():
     p = prune_weights(w)
     assert torch.allclose(p[0, :4], torch.tensor([0.5, 0.2, 0.15, 0.1]) / 0.95)
     assert (p[0, 4:] == 0).all() and p[1, 3] == 1 and torch.allclose(p.sum(-1), torch.ones(2))
+
+
+def test_root_filter_follows_constant_velocity_and_damps_jitter():
+    from nets.filters import RootFilter
+    t = np.arange(60)[:, None]
+    line = np.hstack([0.04 * t, 0 * t, 0.9 + 0 * t])
+    out = RootFilter().run(line)
+    assert np.abs(out[30:] - line[30:]).max() < 1e-3          # no lag at constant velocity
+    noisy = line + np.random.default_rng(0).normal(0, 0.02, line.shape)
+    acc = lambda x: np.abs(x[2:] - 2 * x[1:-1] + x[:-2]).mean()
+    assert acc(RootFilter().run(noisy)) < 0.5 * acc(noisy)
