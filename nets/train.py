@@ -415,11 +415,12 @@ def ship(run: Path, dest: Path, data_dir: Path, eval_md: Path | None = None) -> 
             meta = t.metadata()
         preset = meta.get("preset", preset)
         key, per_step = BATCH[name]
-        epochs = last_step(run / f"{name}_log.csv", int(meta["step"])) * per_step / sizes[key][0]
+        epochs = max(last_step(run / f"{name}_log.csv"), int(meta["step"])) * per_step / sizes[key][0]
         extra = {k: v for k, v in meta.items() if k.startswith("val_") and k != "val_loss"}
         minutes = _logged_minutes(run / f"{name}_log.csv") or float(meta["wall_s"]) / 60
         which = "best validation" if meta.get("best") else "last"
-        rows.append(f"| {name.upper()}: step {int(meta['step']):,} ({which}) | {last_step(run / f'{name}_log.csv'):,} | "
+        trained = max(last_step(run / f"{name}_log.csv"), int(meta["step"]))
+        rows.append(f"| {name.upper()}: step {int(meta['step']):,} ({which}) | {trained:,} | "
                     f"{epochs:.1f} | {minutes:.1f} | "
                     f"{float(meta['train_loss']):.4g} | {float(meta['val_loss']):.4g} | "
                     + ", ".join(f"{k} {float(v):.4g}" for k, v in extra.items()) + " |")
