@@ -99,3 +99,19 @@ def test_retargeters_agree_on_a_sequence(weights, mid_body):
         ra, rb = a.step(s), b.step(s)
         for k in ("joints", "rotations", "root", "vertices", "source_joints"):
             assert np.abs(ra[k] - rb[k]).max() < TOL, k
+
+
+def test_runtimes_agree_on_the_bundled_demo_with_shipped_weights():
+    from pathlib import Path
+    from nets.runtime import create_retargeter
+    from nets.scanfiles import load_points_file, load_source
+    demo = Path(__file__).resolve().parent.parent / "nets" / "data" / "demo"
+    scans = load_source(demo / "source")
+    V, F = load_points_file(demo / "target.ply")
+    a, b = create_retargeter(V, F, runtime="torch"), create_retargeter(V, F, runtime="numpy")
+    assert (a.runtime, b.runtime) == ("torch", "numpy")
+    for k, v in a.static_outputs().items():
+        assert np.abs(v - b.static_outputs()[k]).max() < TOL, k
+    ra, rb = a.run(scans), b.run(scans)
+    for k in ("joints", "rotations", "root", "vertices", "source_joints"):
+        assert np.abs(ra[k] - rb[k]).max() < TOL, k
