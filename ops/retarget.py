@@ -52,6 +52,7 @@ def run_networks(context, seq, V, F, preset, weights_dir, report, runtime="auto"
     n = len(seq)
     wm.progress_begin(0, n)
     frames = []
+    t0 = time.time()
     try:
         for i in range(n):
             frames.append(r.step(seq.frame(i)))
@@ -60,9 +61,10 @@ def run_networks(context, seq, V, F, preset, weights_dir, report, runtime="auto"
                 report(f"Retargeting frame {i + 1}/{n}")
     finally:
         wm.progress_end()
+    loop_s = time.time() - t0
     out = {k: np.concatenate([f[k] for f in frames]) for k in frames[0]}
     out.update(r.static_outputs())
-    return out
+    return out, loop_s
 
 
 class SCAN_RETARGET_OT_retarget(ReportingOperator, bpy.types.Operator):
@@ -97,10 +99,9 @@ class SCAN_RETARGET_OT_retarget(ReportingOperator, bpy.types.Operator):
         V, F = target_arrays(tgt)
         status = getattr(context.workspace, "status_text_set", None) if context.workspace else None
         runtime = active_runtime(context)
-        out = run_networks(context, seq, V, F, s.preset, weights_dir, status, runtime, s.points)
+        out, t_net = run_networks(context, seq, V, F, s.preset, weights_dir, status, runtime, s.points)
         if status:
             status(None)
-        t_net = time.time() - t0
         name = f"{tgt.name}_rig"
         old = bpy.data.objects.get(name)
         built = []
@@ -130,5 +131,6 @@ class SCAN_RETARGET_OT_retarget(ReportingOperator, bpy.types.Operator):
         n = len(seq)
         s.last_frames, s.last_seconds, s.last_fps = n, dt, n / max(t_net, 1e-6)
         s.last_runtime = runtime
-        self.report({"INFO"}, f"retargeted {n} frames in {dt:.1f} s ({n / max(t_net, 1e-6):.0f} frames/s, {runtime})")
+        self.report({"INFO"}, f"retargeted {n} frames in {dt:.1f} s (online steps at {n / max(t_net, 1e-6):.0f} "
+                               f"frames/s, {runtime})")
         return {"FINISHED"}

@@ -40,7 +40,7 @@ class VIEW3D_PT_scan_retarget(bpy.types.Panel):
         if s.last_frames:
             box = layout.box()
             box.label(text=f"Last run: {s.last_frames} frames in {s.last_seconds:.1f} s")
-            box.label(text=f"Networks: {s.last_fps:.0f} frames/s ({s.last_runtime})")
+            box.label(text=f"Online steps: {s.last_fps:.0f} frames/s ({s.last_runtime})")
 
 
 classes = (VIEW3D_PT_scan_retarget,)
