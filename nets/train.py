@@ -253,10 +253,14 @@ class SKINStage(Stage):
 
 class SMRMStage(Stage):
     name = "smrm"
+    VAL_WINDOW = 60
 
-    def __init__(self, preset, data, out, seed, batch=32, w_adv=1.0, w_rot=0.01, w_smooth=0.001):
+    def __init__(self, preset, data, out, seed, batch=32, w_adv=1.0, w_rot=0.01, w_smooth=0.001, context=None):
         super().__init__(preset, data, out, seed)
         cfg = PRESETS[preset][1]
+        if context:   # ablation of the context length (the paper's Table 3)
+            import dataclasses
+            cfg = dataclasses.replace(cfg, context=context)
         self.model, self.disc = SMRM(cfg), Discriminator(cfg)
         self.opt = torch.optim.Adam(self.model.parameters(), lr=1e-4)
         self.opt_d = torch.optim.Adam(self.disc.parameters(), lr=1e-4)
@@ -335,7 +339,9 @@ class SMRMStage(Stage):
         """MPJPE (m) of the retargeted joints against the ground truth (same rotations, SPEC 5 root)."""
         g = self.g.get_state()
         self.g.manual_seed(1234)
+        T, self.T = self.T, self.VAL_WINDOW     # the same validation windows whatever the training context
         q, root, Ra, Rb = self._windows("val", 128)
+        self.T = T
         self.g.set_state(g)
         ha, hb = Ra[:, 0, 2], Rb[:, 0, 2]
         JA, _ = forward_kinematics(q, root * ha[:, None, None], Ra[:, None])
@@ -470,6 +476,8 @@ def main(argv=None) -> None:
     ap.add_argument("--lr", type=float, default=1e-4, help="Adam learning rate (the paper's 1e-4)")
     ap.add_argument("--threads", type=int, default=0, help="torch CPU threads (0: torch's default)")
     ap.add_argument("--device", default="cpu", help="cpu, cuda, or cuda:LOCAL_RANK under torchrun")
+    ap.add_argument("--w-rot", type=float, default=0.01, help="SMRM: weight of L_rot (0: the paper's Table 2 ablation)")
+    ap.add_argument("--context", type=int, default=0, help="SMRM: training window length (0: the preset's 30)")
     a = ap.parse_args(argv)
     if a.threads:
         torch.set_num_threads(a.threads)
@@ -487,7 +495,8 @@ def main(argv=None) -> None:
         device = a.device
         if device == "cuda" and int(os.environ.get("WORLD_SIZE", "1")) > 1:
             device = f"cuda:{os.environ.get('LOCAL_RANK', '0')}"
-        stage = STAGES[name](a.preset, data, out, a.seed).to(device)
+        extra = {"w_rot": a.w_rot, "context": a.context or None} if name == "smrm" else {}
+        stage = STAGES[name](a.preset, data, out, a.seed, **extra).to(device)
         for opt in (stage.opt, getattr(stage, "opt_d", None)):
             for group in (opt.param_groups if opt else []):
                 group["lr"] = a.lr
