@@ -10,7 +10,12 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..nets.runtime_np import qapply as _qrot, qmul as _qmul
 from .animation import continuous_quaternions, write_action
+
+
+def _qconj(q):
+    return q * np.array([1, -1, -1, -1])
 
 # which child a bone's tail points to (others: their only child, or along the parent)
 TAIL_CHILD = {"pelvis": "spine1", "spine3": "neck"}
@@ -75,21 +80,6 @@ def bone_rest_quaternions(arm_obj, names) -> np.ndarray:
         q = arm_obj.data.bones[n].matrix_local.to_quaternion()
         out[j] = (q.w, q.x, q.y, q.z)
     return out
-
-
-def _qmul(a, b):
-    aw, ax, ay, az = np.moveaxis(a, -1, 0)
-    bw, bx, by, bz = np.moveaxis(b, -1, 0)
-    return np.stack([aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
-                     aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw], -1)
-
-
-def _qconj(q):
-    return q * np.array([1, -1, -1, -1])
-
-
-def _qrot(q, v):
-    return _qmul(_qmul(q, np.concatenate([np.zeros(v.shape[:-1] + (1,)), v], -1)), _qconj(q))[..., 1:]
 
 
 def to_bone_space(rotations: np.ndarray, root: np.ndarray, rest_joints: np.ndarray, bone_rest: np.ndarray):

@@ -20,10 +20,14 @@ from nets.runtime_np import prune_weights as prune
 from nets.skeleton import JOINT_NAMES, PARENTS
 
 def main(argv=None) -> None:
+    import sys
     import bpy
     import trimesh
-    from .armature import animate, bind, build_armature, write_vertex_groups
-    from .scan_io import mesh_from_arrays
+    sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "ops"))
+    from headless import load_extension   # this checkout as the scan_retarget package
+    load_extension()
+    from scan_retarget.addon.armature import animate, bind, build_armature, write_vertex_groups
+    from scan_retarget.addon.scan_io import mesh_from_arrays
     ap = argparse.ArgumentParser(prog="python -m addon.bench_blender")
     ap.add_argument("case", type=Path)
     ap.add_argument("--frames", type=int, default=1000)
