@@ -185,12 +185,13 @@ def tpose_reference(bvh: BVH):
     return F, positions(F)
 
 
-def pelvis_height(bvh: BVH, tpose_positions: torch.Tensor | None = None) -> float:
-    """Hips height above the lowest foot point (ankles, toe bases, toe end sites), T-pose."""
-    T, X = tpose_reference(bvh) if tpose_positions is None else (None, tpose_positions)
+def pelvis_height(bvh: BVH, tpose=None) -> float:
+    """Hips height above the lowest foot point (ankles, toe bases, toe end sites), T-pose.
+
+    ``tpose``: the (T_b, positions) pair of :func:`tpose_reference`, if already computed.
+    """
+    T, X = tpose if tpose is not None else tpose_reference(bvh)
     zs = [X[bvh.index(n), 2] for n in FOOT_POINTS]
-    if T is None:
-        T, _ = tpose_reference(bvh)
     C = torch.from_numpy(C_MATRIX)
     for n in ("LeftToeBase", "RightToeBase"):
         k = bvh.index(n)
@@ -213,7 +214,7 @@ class Motion:
 def convert(bvh: BVH, fps: float = 30.0, name: str = "") -> Motion:
     """SPEC section 5 conversion of a CMU BVH clip (frame 0 dropped, resampled)."""
     T, X = tpose_reference(bvh)
-    h = pelvis_height(bvh, X)
+    h = pelvis_height(bvh, (T, X))
     G, P = bvh_global(bvh)
     G, P = G[1:], P[1:]  # frame 0 is the calibration T-pose, not motion
     Cq = C_QUAT.expand_as(G)

@@ -111,7 +111,7 @@ class Retargeter:
         """The per-target outputs: rest_joints (22, 3) and weights (V, 22)."""
         return {"rest_joints": self.rest_joints.numpy(), "weights": self.weights.numpy()}
 
-    def run(self, scans, progress: bool = False) -> dict:
+    def run(self, scans) -> dict:
         """A whole sequence (list of (N_t, 3) scans) in one call; equal to calling :meth:`step` per frame."""
         self.reset()
         src = self._source_joints(scans)
