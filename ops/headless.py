@@ -32,6 +32,28 @@ def load_extension():
     return pkg
 
 
+EXPORT_SUFFIXES = (".glb", ".gltf", ".fbx")
+
+
+def prepare_outputs(a) -> dict:
+    """Check every output path and create its folder before any work (a fresh clone has no ``out/``)."""
+    out = {"export": Path(a.export).resolve()}
+    if out["export"].suffix.lower() not in EXPORT_SUFFIXES:
+        raise ValueError(f"--export {a.export}: the file must end in {', '.join(EXPORT_SUFFIXES)}")
+    if a.save_npz:
+        out["save_npz"] = Path(a.save_npz).resolve()
+    if a.save_blend:
+        out["save_blend"] = Path(a.save_blend).resolve()
+    for key, path in out.items():
+        if path.is_dir():
+            raise ValueError(f"--{key.replace('_', '-')} {path} is a folder, not a file name")
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+        except OSError as e:
+            raise ValueError(f"cannot create the folder of --{key.replace('_', '-')} {path}: {e.strerror}") from None
+    return out
+
+
 def main(argv=None) -> int:
     argv = sys.argv[sys.argv.index("--") + 1:] if argv is None and "--" in sys.argv else (argv or sys.argv[1:])
     ap = argparse.ArgumentParser(prog="ops/headless.py", description="retarget a scan sequence headless")
@@ -44,6 +66,11 @@ def main(argv=None) -> int:
     ap.add_argument("--fps", type=float, default=30.0)
     ap.add_argument("--in-place", action="store_true")
     a = ap.parse_args(argv)
+    try:
+        outputs = prepare_outputs(a)
+    except ValueError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
     import bpy
     load_extension()
     bpy.ops.wm.read_factory_settings(use_empty=True)
@@ -52,14 +79,14 @@ def main(argv=None) -> int:
     src = str(Path(a.source).resolve())
     kw = {"filepath": src} if src.endswith(".npz") else {"directory": src}
     steps = [("import_scans", dict(kw, fps=a.fps)), ("import_target", {"filepath": str(Path(a.target).resolve())}),
-             ("retarget", {"save_npz": str(Path(a.save_npz).resolve()) if a.save_npz else ""}),
-             ("export", {"filepath": str(Path(a.export).resolve())})]
+             ("retarget", {"save_npz": str(outputs.get("save_npz", ""))}),
+             ("export", {"filepath": str(outputs["export"])})]
     for op, args in steps:
         if "FINISHED" not in getattr(bpy.ops.scan_retarget, op)(**args):
             print(f"error: {op} failed", file=sys.stderr)
             return 2
     if a.save_blend:
-        bpy.ops.wm.save_as_mainfile(filepath=str(Path(a.save_blend).resolve()))
+        bpy.ops.wm.save_as_mainfile(filepath=str(outputs["save_blend"]))
     print(f"exported {a.export}")
     return 0
 

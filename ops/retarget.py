@@ -126,6 +126,7 @@ class SCAN_RETARGET_OT_retarget(ReportingOperator, bpy.types.Operator):
             raise
         if self.save_npz:
             path = os.path.abspath(bpy.path.abspath(self.save_npz))
+            os.makedirs(os.path.dirname(path), exist_ok=True)
             np.savez(path, **out, fps=np.float32(s.fps))
         dt = time.time() - t0
         n = len(seq)
