@@ -31,7 +31,8 @@ def main(folder: Path) -> int:
     bpy.ops.wm.read_factory_settings(use_empty=True)
     bpy.ops.import_scene.gltf(filepath=str(folder / "retarget.glb"))
     arms = [o for o in bpy.data.objects if o.type == "ARMATURE"]
-    meshes = [o for o in bpy.data.objects if o.type == "MESH"]
+    meshes = [o for o in bpy.data.objects if o.type == "MESH" and o.vertex_groups
+              and any(m.type == "ARMATURE" for m in o.modifiers)]
     if len(arms) != 1 or len(arms[0].data.bones) != 22:
         problems.append(f"GLB re-import: {len(arms)} armatures")
     if not meshes or not meshes[0].vertex_groups:
