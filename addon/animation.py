@@ -1,19 +1,28 @@
-"""Bulk keyframe writing behind one helper that works on both sides of the Action API change.
+"""Bulk keyframe writing and reading behind one helper that works on both sides of the Action API change.
 
-Blender 4.4 introduced slotted (layered) actions whose F-curves live in a
-channelbag of a keyframe strip; 5.0 removed ``Action.fcurves``; 4.2/4.3 have
-no slots. :func:`write_action` takes whole channels as numpy arrays and writes
-them with ``keyframe_points.add`` + ``foreach_set`` (one interleaved float32
-buffer per curve), never ``keyframe_insert`` in a loop.
+Blender 4.4 made actions slotted (layered): F-curves live in a channelbag of
+a keyframe strip, one slot per animated ID, and 5.0 removed ``Action.fcurves``.
+Blender 4.2 / 4.3 have legacy actions (4.3 has an experimental slot API with
+other arguments, so slots are used from 4.4 on only). :func:`write_action`
+takes whole channels as numpy arrays and writes them with
+``keyframe_points.add`` + ``foreach_set`` (one interleaved float32 buffer per
+curve), never ``keyframe_insert`` in a loop; :func:`read_channels` reads them
+back the same way.
 """
 from __future__ import annotations
 
 import numpy as np
 
 
+def uses_slots() -> bool:
+    """Whether this Blender writes slotted actions (4.4 and newer)."""
+    import bpy
+    return bpy.app.version >= (4, 4, 0)
+
+
 def _curve_container(action, obj):
     """(new_fcurve(data_path, index, group) callable) for this Blender's Action API."""
-    if getattr(action, "is_action_layered", None) is not None and hasattr(action, "slots"):
+    if uses_slots():
         slot = action.slots.new(id_type="OBJECT", name=obj.name)
         layer = action.layers.new("Layer") if len(action.layers) == 0 else action.layers[0]
         strip = layer.strips.new(type="KEYFRAME") if len(layer.strips) == 0 else layer.strips[0]
@@ -35,6 +44,34 @@ def _curve_container(action, obj):
     def new_legacy(data_path, index, group):
         return action.fcurves.new(data_path, index=index, action_group=group or "")
     return new_legacy
+
+
+def assign(obj, action) -> None:
+    """Make ``action`` the active action of ``obj`` (on its first slot where actions have slots)."""
+    if obj.animation_data is None:
+        obj.animation_data_create()
+    obj.animation_data.action = action
+    if uses_slots() and len(action.slots) and obj.animation_data.action_slot is None:
+        obj.animation_data.action_slot = action.slots[0]
+
+
+def fcurves(action) -> list:
+    """Every F-curve of an action, slotted or legacy."""
+    if uses_slots():
+        return [fc for layer in action.layers for strip in layer.strips for bag in strip.channelbags
+                for fc in bag.fcurves]
+    return list(action.fcurves)
+
+
+def read_channels(action):
+    """[(data_path, index, group_name, frames (K,), values (K,))] of every F-curve's keyframes."""
+    out = []
+    for fc in fcurves(action):
+        kp = fc.keyframe_points
+        co = np.zeros(2 * len(kp), np.float32)
+        kp.foreach_get("co", co)
+        out.append((fc.data_path, fc.array_index, fc.group.name if fc.group else "", co[0::2], co[1::2]))
+    return out
 
 
 def write_action(obj, name: str, channels, frame_start: int = 1):

@@ -13,6 +13,8 @@ import numpy as np
 from ..nets.runtime_np import qapply as _qrot, qmul as _qmul
 from .animation import continuous_quaternions, write_action
 
+RIG_KEY = "scan_retarget_rig"   # custom property on the armature objects built here (addon.properties)
+
 
 def _qconj(q):
     return q * np.array([1, -1, -1, -1])
@@ -41,33 +43,48 @@ def bone_tails(rest_joints: np.ndarray, names, parents) -> np.ndarray:
     return tails
 
 
-def build_armature(context, name: str, rest_joints: np.ndarray, names, parents):
+def build_armature(context, name: str, rest_joints: np.ndarray, names, parents, collection=None):
     """An armature object with one bone per joint (heads at the rest joints, the hierarchy of SPEC 3).
 
-    Runs in OBJECT mode on entry and exit (enters EDIT mode on the new object in between).
+    Linked to ``collection`` (default: the scene's collection), made the active and only selected
+    object. Runs in OBJECT mode on entry and exit (enters EDIT mode on the new object in between; a
+    collection hidden in the view layer gets the object only after that, Edit Mode needs it visible).
     """
     import bpy
+
+    from .state import deselect_all
     arm = bpy.data.armatures.new(name)
     obj = bpy.data.objects.new(name, arm)
-    context.scene.collection.objects.link(obj)
-    for o in context.view_layer.objects:
-        o.select_set(False)
-    context.view_layer.objects.active = obj
+    obj[RIG_KEY] = True
+    scene_coll = context.scene.collection
+    coll = collection or scene_coll
+    coll.objects.link(obj)
+    vl = context.view_layer
+    shown_by_master = False
+    if coll != scene_coll and (vl.objects.get(obj.name) is None or not obj.visible_get(view_layer=vl)):
+        scene_coll.objects.link(obj)
+        shown_by_master = True
+    deselect_all(vl)
+    vl.objects.active = obj
     obj.select_set(True)
     bpy.ops.object.mode_set(mode="EDIT")
-    tails = bone_tails(np.asarray(rest_joints, np.float64), list(names), list(parents))
-    ebs = []
-    for j, n in enumerate(names):
-        eb = arm.edit_bones.new(n)
-        eb.head = tuple(float(x) for x in rest_joints[j])
-        eb.tail = tuple(float(x) for x in tails[j])
-        eb.roll = 0.0
-        ebs.append(eb)
-    for j, p in enumerate(parents):
-        if p >= 0:
-            ebs[j].parent = ebs[p]
-            ebs[j].use_connect = False
-    bpy.ops.object.mode_set(mode="OBJECT")
+    try:
+        tails = bone_tails(np.asarray(rest_joints, np.float64), list(names), list(parents))
+        ebs = []
+        for j, n in enumerate(names):
+            eb = arm.edit_bones.new(n)
+            eb.head = tuple(float(x) for x in rest_joints[j])
+            eb.tail = tuple(float(x) for x in tails[j])
+            eb.roll = 0.0
+            ebs.append(eb)
+        for j, p in enumerate(parents):
+            if p >= 0:
+                ebs[j].parent = ebs[p]
+                ebs[j].use_connect = False
+    finally:
+        bpy.ops.object.mode_set(mode="OBJECT")
+        if shown_by_master:
+            scene_coll.objects.unlink(obj)
     for pb in obj.pose.bones:
         pb.rotation_mode = "QUATERNION"
     return obj
@@ -110,6 +127,7 @@ def write_vertex_groups(mesh_obj, weights: np.ndarray, names) -> int:
     Weights come pruned (at most 4 per vertex, renormalised) from the Retargeter.
     Vertices sharing exactly one weight value in a group go in with one call.
     """
+    from .state import write_weights
     for n in names:
         old = mesh_obj.vertex_groups.get(n)
         if old is not None:
@@ -117,27 +135,22 @@ def write_vertex_groups(mesh_obj, weights: np.ndarray, names) -> int:
     calls = 0
     for j, n in enumerate(names):
         vg = mesh_obj.vertex_groups.new(name=n)
-        add = vg.add
         col = weights[:, j]
         idx = np.nonzero(col > 0)[0]
-        if len(idx) == 0:
-            continue
-        vals = col[idx]
-        order = np.argsort(vals, kind="stable")
-        idx, vals = idx[order], vals[order]
-        cuts = np.nonzero(np.diff(vals))[0] + 1
-        for a, b in zip(np.r_[0, cuts], np.r_[cuts, len(vals)]):
-            add(idx[a:b].tolist(), float(vals[a]), "REPLACE")
-            calls += 1
+        calls += write_weights(vg, idx, col[idx])
     return calls
 
 
-def bind(mesh_obj, arm_obj) -> None:
-    """Armature modifier on the mesh and the mesh parented to the armature (no offset)."""
-    for m in [m for m in mesh_obj.modifiers if m.type == "ARMATURE"]:
+def bind(mesh_obj, arm_obj, keep=()) -> None:
+    """Armature modifier on the mesh and the mesh parented to the armature (no offset).
+
+    Other Armature modifiers are removed, except those in ``keep`` (a caller that removes them later).
+    """
+    for m in [m for m in mesh_obj.modifiers if m.type == "ARMATURE" and m not in keep]:
         mesh_obj.modifiers.remove(m)
     mod = mesh_obj.modifiers.new("Armature", "ARMATURE")
     mod.object = arm_obj
     mod.use_vertex_groups = True
     mesh_obj.parent = arm_obj
+    mesh_obj.parent_type = "OBJECT"
     mesh_obj.matrix_parent_inverse.identity()

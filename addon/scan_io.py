@@ -1,12 +1,22 @@
 """Scan sequences and targets as Blender data, from the numpy arrays of ``nets.scanfiles``.
 
 A source sequence is kept compact: all frames packed in one float32 array
-(sum of N_t, 3) with frame offsets, held in memory once per source path, and
-shown by one point-cloud mesh object whose vertices follow the current frame
-(``frame_change_post``). The object stores the source path, so a reopened
-file reloads the sequence on demand.
+(sum of N_t, 3) with frame offsets, held in memory once per source (folder or
+``.npz``, the chosen files, the up axis and unit scale), and shown by one
+point-cloud mesh object whose vertices follow the current frame
+(``frame_change_post``). The object stores where its frames come from, so a
+reopened file reloads the sequence on demand; a cached copy is used only
+while the files on disk are unchanged (size and modification time of each).
+
+Up axis and units: SPEC 2 is Z up, metres. glTF files are Y up by their own
+standard, and scans or meshes in millimetres or centimetres are common;
+:func:`choose_axes` picks the conversion (the format's convention first, then
+the unit that makes a plausible human height), and :func:`convert` applies it.
 """
 from __future__ import annotations
+
+import json
+import os
 
 import numpy as np
 
@@ -17,16 +27,26 @@ except ImportError:  # outside Blender
         return f
 
 SOURCE_KEY = "scan_retarget_source"
+FILES_KEY = "scan_retarget_files"
+UP_KEY = "scan_retarget_up"
+SCALE_KEY = "scan_retarget_scale"
 START_KEY = "scan_retarget_frame_start"
+FPS_KEY = "scan_retarget_fps"
+SHOWN_KEY = "scan_retarget_shown"
 _SEQUENCES: dict[str, "PackedSequence"] = {}
+
+Y_UP_FORMATS = (".glb", ".gltf")
+UNIT_SCALES = {"METERS": 1.0, "CENTIMETERS": 0.01, "MILLIMETERS": 0.001}
+HUMAN_HEIGHT = (0.5, 2.6)
 
 
 class PackedSequence:
     """All scans of a sequence in one (sum N_t, 3) float32 array with offsets (F+1,)."""
 
-    def __init__(self, scans):
+    def __init__(self, scans, signature=None):
         self.offsets = np.cumsum([0] + [len(s) for s in scans]).astype(np.int64)
         self.points = np.concatenate([np.asarray(s, np.float32) for s in scans]) if scans else np.zeros((0, 3), np.float32)
+        self.signature = signature
 
     def __len__(self) -> int:
         return len(self.offsets) - 1
@@ -38,26 +58,172 @@ class PackedSequence:
         return [self.frame(i) for i in range(len(self))]
 
 
-def load_sequence(path: str, wm=None) -> PackedSequence:
-    """Read (or reuse) a source sequence, showing progress on the window manager ``wm`` if given;
-    raises ``nets.scanfiles.InputError`` on bad input."""
-    from ..nets.scanfiles import load_source
-    seq = _SEQUENCES.get(path)
-    if seq is None:
+# -- up axis and units ---------------------------------------------------------------------------------------
+
+def convert(points: np.ndarray, up: str, scale: float) -> np.ndarray:
+    """(..., 3) points to Z up, metres: ``up`` is the file's up axis ('Z' or 'Y'), ``scale`` metres per unit."""
+    p = np.asarray(points, np.float32)
+    if up == "Y":   # glTF convention (+Y up, +Z front) -> Blender (+Z up, -Y front)
+        p = np.stack([p[..., 0], -p[..., 2], p[..., 1]], -1)
+    if scale != 1.0:
+        p = p * np.float32(scale)
+    return np.ascontiguousarray(p, np.float32)
+
+
+def conversion_matrix(up: str, scale: float) -> np.ndarray:
+    """The 4 x 4 matrix of :func:`convert`."""
+    M = np.eye(4)
+    if up == "Y":
+        M[:3, :3] = [[1, 0, 0], [0, 0, -1], [0, 1, 0]]
+    M[:3, :3] *= scale
+    return M
+
+
+def standing_height(points: np.ndarray):
+    """(height, is_upright) of one frame already in Z up: upright when the Z extent is a human height and
+    at least half the larger horizontal extent."""
+    ext = points.max(0) - points.min(0)
+    h = float(ext[2])
+    return h, HUMAN_HEIGHT[0] < h < HUMAN_HEIGHT[1] and h >= 0.5 * float(max(ext[0], ext[1]))
+
+
+def choose_axes(samples, default_up: str, up: str = "AUTO", units: str = "AUTO"):
+    """(up, scale, note): the conversion for these frames (a few (N, 3) arrays of the raw file).
+
+    ``up`` / ``units`` other than 'AUTO' are the user's choice and kept. In AUTO, the format's own
+    convention is tried first, then the other axis; the unit is the first of metres, centimetres,
+    millimetres that gives a standing human height. ``note`` says what was converted ('' if nothing).
+    """
+    ups = [up] if up != "AUTO" else [default_up] + [u for u in ("Z", "Y") if u != default_up]
+    scales = [UNIT_SCALES[units]] if units != "AUTO" else list(UNIT_SCALES.values())
+    pick = None
+    for u in ups:
+        for s in scales:
+            ok = [standing_height(convert(p, u, s))[1] for p in samples if len(p)]
+            if ok and np.mean(ok) >= 0.5:
+                pick = (u, s)
+                break
+        if pick:
+            break
+    if pick is None:   # nothing plausible: keep the format's convention, the checks will say what is wrong
+        pick = (ups[0], scales[0])
+    u, s = pick
+    notes = []
+    if u == "Y":
+        notes.append("converted from Y up")
+    if s != 1.0:
+        notes.append("scaled from " + {0.01: "centimetres", 0.001: "millimetres"}.get(s, f"x{s:g}"))
+    return u, s, ", ".join(notes)
+
+
+# -- where a sequence comes from, and its cache --------------------------------------------------------------
+
+def source_key(path: str, files=(), up: str = "Z", scale: float = 1.0) -> str:
+    return json.dumps([path, list(files), up, float(scale)])
+
+
+def frame_files(path: str, files=()) -> list[str]:
+    """The frame files of a folder source (the chosen ``files``, else every supported file), natural order."""
+    from ..nets.scanfiles import FORMATS, natural_key
+    if files:
+        names = list(files)
+    else:
+        names = [n for n in os.listdir(path) if os.path.splitext(n)[1].lower() in FORMATS]
+    return [os.path.join(path, n) for n in sorted(names, key=natural_key)]
+
+
+def signature(path: str, files=()):
+    """What identifies the files' current content: (name, size, mtime) of each file (None if unreadable)."""
+    try:
+        if os.path.isdir(path):
+            paths = frame_files(path, files)
+        else:
+            paths = [path]
+        return tuple((os.path.basename(p), st.st_size, st.st_mtime_ns) for p in paths for st in [os.stat(p)])
+    except OSError:
+        return None
+
+
+def read_frames(path: str, files=(), progress=None) -> list[np.ndarray]:
+    """The raw frames of a source: a folder (all its frames or the chosen ``files``) or an ``.npz``.
+
+    Raises ``nets.scanfiles.InputError`` on bad input.
+    """
+    from pathlib import Path
+
+    from ..nets.scanfiles import InputError, load_points_file, load_source
+    if not files:
+        return load_source(path, progress)
+    paths = frame_files(path, files)
+    out = []
+    for i, p in enumerate(paths):
+        if not os.path.isfile(p):
+            raise InputError(f"source file {p} does not exist")
+        out.append(load_points_file(Path(p))[0])
+        if progress:
+            progress(i + 1, len(paths))
+    return out
+
+
+def load_sequence(path: str, files=(), up: str = "Z", scale: float = 1.0, wm=None) -> PackedSequence:
+    """The converted source sequence, read again when its files changed since it was cached.
+
+    Shows progress on the window manager ``wm`` if given; raises ``nets.scanfiles.InputError`` on bad input.
+    """
+    key = source_key(path, files, up, scale)
+    sig = signature(path, files)
+    seq = _SEQUENCES.get(key)
+    if seq is not None and (sig is None or seq.signature == sig):   # unchanged, or the files are gone
+        return seq
+    if wm is not None:
+        wm.progress_begin(0, 100)
+    try:
+        frames = read_frames(path, files, (lambda i, n: wm.progress_update(100 * i // n)) if wm else None)
+    finally:
         if wm is not None:
-            wm.progress_begin(0, 100)
-        try:
-            seq = PackedSequence(load_source(path, (lambda i, n: wm.progress_update(100 * i // n)) if wm else None))
-        finally:
-            if wm is not None:
-                wm.progress_end()
-        _SEQUENCES[path] = seq
+            wm.progress_end()
+    seq = PackedSequence([convert(f, up, scale) for f in frames], sig)
+    _SEQUENCES[key] = seq
     return seq
+
+
+def converted(raw: PackedSequence, path: str, files, up: str, scale: float) -> PackedSequence:
+    """``raw`` (cached in the file's own axes and units) converted, cached in its place."""
+    if (up, scale) == ("Z", 1.0):
+        return raw
+    seq = PackedSequence([], raw.signature)
+    seq.offsets, seq.points = raw.offsets, convert(raw.points, up, scale)
+    _SEQUENCES.pop(source_key(path, files, "Z", 1.0), None)
+    _SEQUENCES[source_key(path, files, up, scale)] = seq
+    return seq
+
+
+def object_source(obj) -> dict:
+    """Where a sequence object's frames come from (keyword arguments of :func:`load_sequence`)."""
+    files = obj.get(FILES_KEY, "")
+    return {"path": obj[SOURCE_KEY], "files": tuple(f for f in files.split("\n") if f),
+            "up": obj.get(UP_KEY, "Z"), "scale": float(obj.get(SCALE_KEY, 1.0))}
+
+
+def tag_source(obj, path: str, files, up: str, scale: float, frame_start: int, fps: float) -> None:
+    obj[SOURCE_KEY] = path
+    obj[FILES_KEY] = "\n".join(files)
+    obj[UP_KEY] = up
+    obj[SCALE_KEY] = float(scale)
+    obj[START_KEY] = int(frame_start)
+    obj[FPS_KEY] = float(fps)
+
+
+def cached_sequence(obj):
+    """The cached sequence of a sequence object, or None."""
+    return _SEQUENCES.get(source_key(**object_source(obj)))
 
 
 def forget_sequences() -> None:
     _SEQUENCES.clear()
 
+
+# -- meshes --------------------------------------------------------------------------------------------------
 
 def mesh_from_arrays(name: str, vertices: np.ndarray, faces: np.ndarray | None = None):
     """A mesh datablock from numpy arrays through ``foreach_set``, vertex order kept."""
@@ -74,6 +240,20 @@ def mesh_from_arrays(name: str, vertices: np.ndarray, faces: np.ndarray | None =
     return me
 
 
+def mesh_arrays(me, matrix=None):
+    """(vertices (V, 3) float32, faces as triangles (T, 3) int32 or None) of a mesh, ``matrix`` applied."""
+    V = np.zeros(len(me.vertices) * 3, np.float32)
+    me.vertices.foreach_get("co", V)
+    V = V.reshape(-1, 3)
+    if matrix is not None:
+        M = np.array(matrix, np.float64)
+        V = (V @ M[:3, :3].T + M[:3, 3]).astype(np.float32)
+    me.calc_loop_triangles()
+    F = np.zeros(len(me.loop_triangles) * 3, np.int32)
+    me.loop_triangles.foreach_get("vertices", F)
+    return V, (F.reshape(-1, 3) if len(F) else None)
+
+
 def set_vertices(me, vertices: np.ndarray) -> None:
     if len(me.vertices) != len(vertices):
         me.clear_geometry()
@@ -83,22 +263,22 @@ def set_vertices(me, vertices: np.ndarray) -> None:
 
 
 def show_frame(obj, scene) -> None:
-    seq = _SEQUENCES.get(obj.get(SOURCE_KEY, ""))
+    seq = cached_sequence(obj)
     if seq is None or len(seq) == 0:
         return
     i = int(np.clip(scene.frame_current - int(obj.get(START_KEY, 1)), 0, len(seq) - 1))
-    if obj.get("scan_retarget_shown") != i:
+    if obj.get(SHOWN_KEY) != i or len(obj.data.vertices) != len(seq.frame(i)):
         set_vertices(obj.data, seq.frame(i))
-        obj["scan_retarget_shown"] = i
+        obj[SHOWN_KEY] = i
 
 
 @persistent
 def frame_change_handler(scene, depsgraph=None) -> None:
     for obj in scene.objects:
         if SOURCE_KEY in obj and obj.type == "MESH":
-            if obj[SOURCE_KEY] not in _SEQUENCES:
+            if cached_sequence(obj) is None:
                 try:
-                    load_sequence(obj[SOURCE_KEY])
+                    load_sequence(**object_source(obj))
                 except Exception:  # the files moved: leave the object as it is
                     continue
             show_frame(obj, scene)

@@ -12,6 +12,9 @@ from __future__ import annotations
 import argparse
 import importlib
 import importlib.util
+import math
+import os
+import re
 import sys
 from pathlib import Path
 
@@ -44,7 +47,16 @@ def prepare_outputs(a) -> dict:
         out["save_npz"] = Path(a.save_npz).resolve()
     if a.save_blend:
         out["save_blend"] = Path(a.save_blend).resolve()
+    inputs = {Path(a.target).resolve()}
+    src = Path(a.source).resolve()
+    try:
+        inputs |= set(src.iterdir()) if src.is_dir() else {src}
+    except OSError:   # an unreadable source: the import says so
+        pass
+    inputs = {p.resolve() for p in inputs}
     for key, path in out.items():
+        if path.resolve() in inputs:
+            raise ValueError(f"--{key.replace('_', '-')} {path} is an input file: choose another name")
         if path.is_dir():
             raise ValueError(f"--{key.replace('_', '-')} {path} is a folder, not a file name")
         try:
@@ -52,6 +64,25 @@ def prepare_outputs(a) -> dict:
         except OSError as e:
             raise ValueError(f"cannot create the folder of --{key.replace('_', '-')} {path}: {e.strerror}") from None
     return out
+
+
+def operator_message(e: BaseException) -> str:
+    """The one-line report of a failed operator: the bpy module raises it as ``RuntimeError('Error: ...')``."""
+    lines = [line.strip() for line in str(e).strip().splitlines() if line.strip()]
+    msg = lines[0] if lines else type(e).__name__
+    msg = re.sub(r"^Operator bpy\.ops\.[\w.]+\.poll\(\)\s*", "", msg)   # a poll() refusal, with its message
+    return msg[len("Error: "):] if msg.startswith("Error: ") else msg
+
+
+def run_steps(bpy, steps) -> None:
+    """Call the operators in order; a failure raises ``ValueError`` with the operator's own message."""
+    for op, args in steps:
+        try:
+            res = getattr(bpy.ops.scan_retarget, op)(**args)
+        except RuntimeError as e:   # the operator reported an error (or its poll failed)
+            raise ValueError(operator_message(e)) from None
+        if "FINISHED" not in res:
+            raise ValueError(f"{op} was cancelled")
 
 
 def main(argv=None) -> int:
@@ -62,36 +93,39 @@ def main(argv=None) -> int:
     ap.add_argument("--export", required=True, help="out.glb, out.gltf or out.fbx")
     ap.add_argument("--save-npz", default="")
     ap.add_argument("--save-blend", default="")
-    ap.add_argument("--preset", default="compact")
+    ap.add_argument("--preset", default="compact", choices=("compact", "paper"))
     ap.add_argument("--fps", type=float, default=30.0)
     ap.add_argument("--in-place", action="store_true")
     a = ap.parse_args(argv)
     try:
         outputs = prepare_outputs(a)
+        if not (math.isfinite(a.fps) and 1 <= a.fps <= 240):
+            raise ValueError(f"--fps {a.fps}: give the frame rate of the scans, 1 to 240")
+        import bpy
+        load_extension()
+        bpy.ops.wm.read_factory_settings(use_empty=True)
+        s = bpy.context.scene.scan_retarget
+        s.preset, s.in_place = a.preset, a.in_place
+        src = str(Path(a.source).resolve())
+        kw = {"filepath": src} if src.lower().endswith(".npz") else {"directory": src}
+        run_steps(bpy, [("import_scans", dict(kw, fps=a.fps)),
+                        ("import_target", {"filepath": str(Path(a.target).resolve())}),
+                        ("retarget", {"save_npz": str(outputs.get("save_npz", ""))}),
+                        ("export", {"filepath": str(outputs["export"])})])
+        if a.save_blend:
+            try:
+                bpy.ops.wm.save_as_mainfile(filepath=str(outputs["save_blend"]))
+            except RuntimeError as e:
+                raise ValueError(f"--save-blend {outputs['save_blend']}: {operator_message(e)}") from None
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    import bpy
-    load_extension()
-    bpy.ops.wm.read_factory_settings(use_empty=True)
-    s = bpy.context.scene.scan_retarget
-    s.preset, s.in_place = a.preset, a.in_place
-    src = str(Path(a.source).resolve())
-    kw = {"filepath": src} if src.endswith(".npz") else {"directory": src}
-    steps = [("import_scans", dict(kw, fps=a.fps)), ("import_target", {"filepath": str(Path(a.target).resolve())}),
-             ("retarget", {"save_npz": str(outputs.get("save_npz", ""))}),
-             ("export", {"filepath": str(outputs["export"])})]
-    for op, args in steps:
-        if "FINISHED" not in getattr(bpy.ops.scan_retarget, op)(**args):
-            print(f"error: {op} failed", file=sys.stderr)
-            return 2
-    if a.save_blend:
-        bpy.ops.wm.save_as_mainfile(filepath=str(outputs["save_blend"]))
     print(f"exported {a.export}")
     return 0
 
 
 if __name__ == "__main__":
     code = main()
-    if code:
-        sys.exit(code)
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)   # the bpy 4.2 module can crash at exit after a glTF export

@@ -1,48 +1,125 @@
-"""``scan_retarget.import_scans``: a folder of per-frame files (or an .npz) as a sequence object."""
+"""``scan_retarget.import_scans``: a folder of per-frame files (or an .npz) as a sequence object.
+
+File > Import > Scan Sequence (Scan Retarget), the sidebar, or frame files dropped on the viewport.
+In the file browser: open the folder and press Import (every frame in it), or select some frames,
+or pick an ``.npz`` with ``points`` (F, N, 3).
+"""
 from __future__ import annotations
 
 import os
 
 import bpy
-from bpy.props import FloatProperty, StringProperty
+from bpy.props import BoolProperty, CollectionProperty, EnumProperty, FloatProperty, StringProperty
+from bpy_extras.io_utils import ImportHelper
 
 from ..addon import scan_io
-from .base import ReportingOperator, RetargetError, settings
+from ..addon.state import deselect_all
+from .base import ReportingOperator, RetargetError, object_mode_message, settings
+
+FRAME_GLOB = "*.ply;*.obj;*.stl;*.off;*.glb;*.npz"
+UP_ITEMS = [("AUTO", "Automatic", "The format's convention (glTF: Y up, others: Z up), or whichever axis gives a "
+             "standing body"),
+            ("Z", "Z Up", "Z is up (Blender, SPEC)"),
+            ("Y", "Y Up", "Y is up (glTF, many scanners and game tools)")]
+UNIT_ITEMS = [("AUTO", "Automatic", "Metres, centimetres or millimetres: whichever gives a human height"),
+              ("METERS", "Metres", "One unit is one metre"),
+              ("CENTIMETERS", "Centimetres", "One unit is one centimetre"),
+              ("MILLIMETERS", "Millimetres", "One unit is one millimetre")]
 
 
-class SCAN_RETARGET_OT_import_scans(ReportingOperator, bpy.types.Operator):
-    """Import an untracked scan sequence: a folder of .ply/.obj/.stl/.off/.glb frames or an .npz"""
+def chosen_source(directory: str, filepath: str, files) -> tuple[str, tuple]:
+    """(folder or .npz path, chosen frame names or ()) from the file browser's or a script's arguments."""
+    names = tuple(f.name for f in files if f.name) if files is not None else ()
+    if filepath.lower().endswith(".npz") and os.path.isfile(bpy.path.abspath(filepath)):
+        return os.path.abspath(bpy.path.abspath(filepath)), ()
+    folder = directory or (filepath if filepath and os.path.isdir(bpy.path.abspath(filepath)) else
+                           os.path.dirname(filepath) if filepath else "")
+    if not folder:
+        return "", ()
+    folder = os.path.abspath(bpy.path.abspath(folder))
+    if len(names) == 1 and names[0].lower().endswith(".npz"):
+        return os.path.join(folder, names[0]), ()
+    if len(names) >= 2:
+        return folder, tuple(n for n in names if not n.lower().endswith(".npz"))
+    return folder, ()   # no file or one frame clicked: the whole folder
+
+
+class SCAN_RETARGET_OT_import_scans(ReportingOperator, bpy.types.Operator, ImportHelper):
+    """Import an untracked 4D scan sequence (one point cloud or mesh per frame, no correspondence): a folder \
+of .ply/.obj/.stl/.off/.glb frames, some selected frames, or an .npz"""
     bl_idname = "scan_retarget.import_scans"
     bl_label = "Import Scan Sequence"
     bl_options = {"REGISTER", "UNDO"}
 
-    directory: StringProperty(name="Folder", subtype="DIR_PATH")
-    filepath: StringProperty(name="File (.npz)", subtype="FILE_PATH")
-    fps: FloatProperty(name="FPS", default=30.0, min=1.0, max=240.0)
+    filter_glob: StringProperty(default=FRAME_GLOB, options={"HIDDEN"})
+    directory: StringProperty(name="Folder", subtype="DIR_PATH", options={"SKIP_SAVE", "HIDDEN"})
+    filepath: StringProperty(name="File (.npz)", subtype="FILE_PATH", options={"SKIP_SAVE", "HIDDEN"})
+    files: CollectionProperty(type=bpy.types.OperatorFileListElement, options={"SKIP_SAVE", "HIDDEN"})
+    fps: FloatProperty(name="Frame Rate", default=30.0, min=1.0, max=240.0,
+                       description="Frames per second of the scan sequence")
+    up_axis: EnumProperty(name="Up Axis", items=UP_ITEMS, default="AUTO")
+    units: EnumProperty(name="Units", items=UNIT_ITEMS, default="AUTO")
+    set_scene_range: BoolProperty(name="Set Frame Range and Frame Rate", default=True,
+                                  description="Make the scene's frame range and frame rate those of the sequence")
+
+    @classmethod
+    def poll(cls, context):
+        msg = object_mode_message(context)
+        if msg:
+            cls.poll_message_set(msg)
+        return not msg
 
     def invoke(self, context, event):
-        context.window_manager.fileselect_add(self)
-        return {"RUNNING_MODAL"}
+        return self.invoke_popup(context)   # dropped files: a confirmation popup; else the file browser
+
+    def draw(self, context):
+        layout = self.layout
+        layout.use_property_split = True
+        layout.use_property_decorate = False
+        layout.prop(self, "fps")
+        layout.prop(self, "up_axis")
+        layout.prop(self, "units")
+        layout.prop(self, "set_scene_range")
 
     def run(self, context):
-        path = self.filepath if self.filepath.lower().endswith(".npz") else (self.directory or self.filepath)
+        from ..nets.scanfiles import FORMATS
+        path, names = chosen_source(self.directory, self.filepath, self.files)
         if not path:
             raise RetargetError("choose a folder of scans or an .npz file")
-        path = os.path.abspath(bpy.path.abspath(path))
-        seq = scan_io.load_sequence(path, context.window_manager)
-        if len(seq) < 2:
-            raise RetargetError(f"{path} holds {len(seq)} frame(s): a motion needs at least 2")
+        if not os.path.exists(path):
+            raise RetargetError(f"source {path} does not exist")
+        bad = [n for n in names if os.path.splitext(n)[1].lower() not in FORMATS]
+        if bad:
+            raise RetargetError(f"{bad[0]} is not a scan frame: use {'/'.join(FORMATS)} files")
+        wm = context.window_manager
+        ext = os.path.splitext(names[0] if names else path)[1].lower()
+        if not ext and os.path.isdir(path):
+            first = scan_io.frame_files(path)[:1]
+            ext = os.path.splitext(first[0])[1].lower() if first else ""
+        raw = scan_io.load_sequence(path, names, "Z", 1.0, wm)   # the file's own axes and units
+        if len(raw) < 2:
+            raise RetargetError(f"{path} holds {len(raw)} frame(s): a motion needs at least 2")
+        sample = [raw.frame(i) for i in sorted({0, len(raw) // 2, len(raw) - 1})]
+        up, scale, note = scan_io.choose_axes(sample, "Y" if ext in scan_io.Y_UP_FORMATS else "Z",
+                                              self.up_axis, self.units)
+        seq = scan_io.converted(raw, path, names, up, scale)
         scene = context.scene
-        name = (os.path.basename(path.rstrip("/\\")) or "scans") + "_scans"
+        stem = os.path.basename(path.rstrip("/\\"))
+        name = (os.path.splitext(stem)[0] if path.lower().endswith(".npz") else stem or "scans") + "_scans"
         obj = bpy.data.objects.new(name, scan_io.mesh_from_arrays(name, seq.frame(0)))
-        obj[scan_io.SOURCE_KEY] = path
-        obj[scan_io.START_KEY] = scene.frame_start
-        scene.collection.objects.link(obj)
-        scene.frame_end = scene.frame_start + len(seq) - 1
-        scene.render.fps = int(round(self.fps))
-        scene.render.fps_base = scene.render.fps / self.fps
+        scan_io.tag_source(obj, path, names, up, scale, scene.frame_start, self.fps)
+        context.collection.objects.link(obj)
+        if self.set_scene_range:
+            scene.frame_end = scene.frame_start + len(seq) - 1
+            scene.render.fps = max(1, int(round(self.fps)))
+            scene.render.fps_base = scene.render.fps / self.fps
+        deselect_all(context.view_layer)
+        if context.view_layer.objects.get(obj.name) is not None:
+            obj.select_set(True)
+            context.view_layer.objects.active = obj
         s = settings(context)
-        s.source_object, s.fps = obj.name, self.fps
+        s.source, s.fps = obj, self.fps
         scan_io.show_frame(obj, scene)
-        self.report({"INFO"}, f"{len(seq)} frames, {len(seq.points)} points in all")
+        extra = f"; {note}" if note else ""
+        self.report({"INFO"}, f"{len(seq)} frames, {len(seq.points)} points in all{extra}")
         return {"FINISHED"}

@@ -1,39 +1,165 @@
-"""``scan_retarget.import_target``: a T-pose mesh or point cloud file, or the active mesh object."""
+"""``scan_retarget.import_target``: a T-pose mesh or point cloud file, or the active mesh object.
+
+Files go through Blender's own importers (PLY, OBJ, STL, glTF) so that axes, units and welding are
+theirs: PLY / OBJ / STL without axis conversion and without merging (vertex order kept; the STL
+importer welds the triangle soup), glTF converted from its Y up by the importer. ``.off`` has no
+Blender importer and is read with trimesh. Then the up axis and units are chosen (automatic: the
+first of Z / Y up and metres / centimetres / millimetres that gives a standing human) and baked
+into the mesh, which sits at the identity transform. Without a file, the active mesh object is used.
+"""
 from __future__ import annotations
 
 import os
+from pathlib import Path
 
 import bpy
-from bpy.props import StringProperty
+import numpy as np
+from bpy.props import EnumProperty, StringProperty
+from bpy_extras.io_utils import ImportHelper
+from mathutils import Matrix
 
 from ..addon import scan_io
-from .base import ReportingOperator, RetargetError, settings
+from ..addon.state import Rollback, deselect_all
+from .base import ReportingOperator, RetargetError, editable_message, in_scene, object_mode_message, settings
+from .import_scans import UNIT_ITEMS, UP_ITEMS
+
+TARGET_GLOB = "*.ply;*.obj;*.stl;*.off;*.glb;*.gltf"
+TARGET_FORMATS = (".ply", ".obj", ".stl", ".off", ".glb", ".gltf")
 
 
-class SCAN_RETARGET_OT_import_target(ReportingOperator, bpy.types.Operator):
-    """Use a T-pose body as the target: a mesh / point-cloud file, or the active mesh object"""
+def blender_import(context, path: str) -> None:
+    """Import ``path`` with Blender's importer for its format (objects land in the active collection)."""
+    ext = os.path.splitext(path)[1].lower()
+    axes = {"forward_axis": "Y", "up_axis": "Z"}   # no conversion: the file's own axes
+    try:
+        if ext == ".ply":
+            r = bpy.ops.wm.ply_import(filepath=path, merge_verts=False, **axes)
+        elif ext == ".obj":
+            r = bpy.ops.wm.obj_import(filepath=path, use_split_objects=False, use_split_groups=False,
+                                      validate_meshes=False, **axes)
+        elif ext == ".stl":
+            r = bpy.ops.wm.stl_import(filepath=path, **axes)
+        elif ext in (".glb", ".gltf"):
+            r = bpy.ops.import_scene.gltf(filepath=path, merge_vertices=False)
+        else:   # .off: trimesh, vertex order kept
+            from ..nets.scanfiles import load_points_file
+            V, F = load_points_file(Path(path))
+            name = os.path.splitext(os.path.basename(path))[0]
+            context.collection.objects.link(bpy.data.objects.new(name, scan_io.mesh_from_arrays(name, V, F)))
+            return
+    except RuntimeError as e:
+        msg = str(e).strip().splitlines()[0].removeprefix("Error: ") if str(e).strip() else "unreadable"
+        raise RetargetError(f"{path}: Blender's {ext} importer failed ({msg}); is it a valid {ext} file?") from None
+    if "FINISHED" not in r:
+        raise RetargetError(f"{path}: Blender's {ext} importer could not read it; is it a valid {ext} file?")
+
+
+def one_mesh_object(context, new_objects, name: str):
+    """The imported meshes as one object at the identity transform, other imported objects removed."""
+    meshes = [o for o in new_objects if o.type == "MESH"]
+    if not meshes:
+        raise RetargetError(f"{name}: the file holds no mesh or point cloud")
+    for o in meshes:
+        o.data = o.data.copy() if o.data.users > 1 else o.data
+        M = o.matrix_world.copy()
+        o.parent = None
+        o.data.transform(M)
+        o.matrix_world = Matrix.Identity(4)
+        for m in list(o.modifiers):
+            o.modifiers.remove(m)
+    obj = meshes[0]
+    if len(meshes) > 1:
+        with context.temp_override(active_object=obj, object=obj, selected_objects=meshes,
+                                   selected_editable_objects=meshes):
+            bpy.ops.object.join()
+    for o in new_objects:
+        try:
+            if o != obj:
+                bpy.data.objects.remove(o, do_unlink=True)
+        except ReferenceError:   # joined away
+            pass
+    obj.name = name
+    obj.data.name = name
+    return obj
+
+
+class SCAN_RETARGET_OT_import_target(ReportingOperator, bpy.types.Operator, ImportHelper):
+    """Use a body in T-pose as the retarget target: a mesh or point-cloud file (.ply/.obj/.stl/.off/.glb/.gltf) \
+through Blender's importers, or, without a file, the active mesh object"""
     bl_idname = "scan_retarget.import_target"
     bl_label = "Import Target"
     bl_options = {"REGISTER", "UNDO"}
 
-    filepath: StringProperty(name="File", subtype="FILE_PATH")
+    filter_glob: StringProperty(default=TARGET_GLOB, options={"HIDDEN"})
+    filepath: StringProperty(name="File", subtype="FILE_PATH", options={"SKIP_SAVE", "HIDDEN"})
+    up_axis: EnumProperty(name="Up Axis", items=UP_ITEMS, default="AUTO")
+    units: EnumProperty(name="Units", items=UNIT_ITEMS, default="AUTO")
+
+    @classmethod
+    def poll(cls, context):
+        msg = object_mode_message(context)
+        if msg:
+            cls.poll_message_set(msg)
+        return not msg
+
+    def invoke(self, context, event):
+        return self.invoke_popup(context)
+
+    def draw(self, context):
+        layout = self.layout
+        layout.use_property_split = True
+        layout.use_property_decorate = False
+        layout.prop(self, "up_axis")
+        layout.prop(self, "units")
 
     def run(self, context):
-        from ..nets.scanfiles import check_points, load_points_file
-        if self.filepath:
-            path = os.path.abspath(bpy.path.abspath(self.filepath))
-            if not os.path.isfile(path):
-                raise RetargetError(f"target file {path} does not exist")
-            V, F = load_points_file(__import__("pathlib").Path(path))
-            check_points(V, "target")
-            name = os.path.splitext(os.path.basename(path))[0]
-            obj = bpy.data.objects.new(name, scan_io.mesh_from_arrays(name, V, F))
-            context.scene.collection.objects.link(obj)
-        else:
-            obj = context.active_object
-            if obj is None or obj.type != "MESH":
-                raise RetargetError("no file given and the active object is not a mesh: select a T-pose mesh")
-            check_points([v.co[:] for v in obj.data.vertices], f"target {obj.name}")
-        settings(context).target_object = obj.name
+        from ..nets.scanfiles import check_target
+        if not self.filepath:
+            return self.use_active(context, check_target)
+        path = os.path.abspath(bpy.path.abspath(self.filepath))
+        ext = os.path.splitext(path)[1].lower()
+        if os.path.isdir(path):
+            raise RetargetError(f"target {path} is a folder: choose one {'/'.join(TARGET_FORMATS)} file")
+        if not os.path.isfile(path):
+            raise RetargetError(f"target file {path} does not exist")
+        if ext not in TARGET_FORMATS:
+            raise RetargetError(f"target {os.path.basename(path)}: use a {'/'.join(TARGET_FORMATS)} file")
+        rollback = Rollback(context)
+        try:
+            blender_import(context, path)
+            new = [i for i in rollback.new_ids() if isinstance(i, bpy.types.Object)]
+            obj = one_mesh_object(context, new, os.path.splitext(os.path.basename(path))[0])
+            V, _ = scan_io.mesh_arrays(obj.data)
+            up, scale, note = scan_io.choose_axes([V], "Z", self.up_axis, self.units)
+            if (up, scale) != ("Z", 1.0):
+                obj.data.transform(Matrix(scan_io.conversion_matrix(up, scale).tolist()))
+                V = scan_io.convert(V, up, scale)
+            check_target(V)
+            deselect_all(context.view_layer)
+            if context.view_layer.objects.get(obj.name) is not None:
+                obj.select_set(True)
+                context.view_layer.objects.active = obj
+        except Exception:
+            rollback.undo()
+            raise
+        settings(context).target = obj
+        extra = f"; {note}" if note else ""
+        self.report({"INFO"}, f"target {obj.name}: {len(obj.data.vertices)} vertices{extra}")
+        return {"FINISHED"}
+
+    def use_active(self, context, check_target):
+        obj = context.active_object
+        if obj is None or obj.type != "MESH":
+            raise RetargetError("no file given and the active object is not a mesh: select a T-pose mesh")
+        if scan_io.SOURCE_KEY in obj:
+            raise RetargetError(f"{obj.name} is the scan sequence: choose the target body")
+        if not in_scene(context, obj):
+            raise RetargetError(f"{obj.name} is not in this scene")
+        msg = editable_message(obj, "target")
+        if msg:
+            raise RetargetError(msg)
+        V, _ = scan_io.mesh_arrays(obj.data, obj.matrix_world)
+        check_target(np.asarray(V))
+        settings(context).target = obj
         self.report({"INFO"}, f"target {obj.name}: {len(obj.data.vertices)} vertices")
         return {"FINISHED"}

@@ -1,14 +1,21 @@
 """``scan_retarget.retarget``: run SKR / SMRM / SKIN on the imported source and target, build the rig.
 
-Stages (OBJECT mode throughout, EDIT mode only inside ``build_armature``):
-1. read the source sequence and the target mesh (world coordinates);
-2. the networks through ``nets.retarget.Retargeter``, one step per frame, with progress;
-3. the armature ``<target>_rig``, vertex groups, Armature modifier, parenting, action.
-A failure in any stage removes what stage 3 had built and cancels.
+A :class:`RetargetJob` runs in stages:
+1. checks, before any work: Object Mode, source and target in the scene and editable, weights,
+   the ``save_npz`` path (folder created, never an input file);
+2. the networks (``nets.runtime_np.NumpyRetargeter``), one online step per frame: from the sidebar a
+   modal operator runs them a slice at a time on a timer, with a progress bar in the sidebar and the
+   status bar, Esc cancels; from a script or in the background they run at once;
+3. the scene, all or nothing (OBJECT mode throughout, EDIT mode only inside ``build_armature``): the
+   armature ``<target>_rig`` in the active collection, its action, the vertex groups, the Armature
+   modifier and parenting. The previous rig of the target, its armature and action are removed only
+   once the new one is complete (or its action is kept as ``<rig>_take_N``), so one rig and one
+   action per target remain after any number of runs. A failure or a cancel leaves the scene as it was.
 """
 from __future__ import annotations
 
 import os
+import tempfile
 import time
 from pathlib import Path
 
@@ -17,121 +24,326 @@ import numpy as np
 from bpy.props import StringProperty
 
 from ..addon import armature, scan_io
-from ..addon.preferences import active_runtime, missing_modules, preferences
-from .base import ReportingOperator, RetargetError, settings
+from ..addon.preferences import missing_modules, preferences
+from ..addon.state import ObjectState, Rollback
+from .base import ReportingOperator, RetargetError, editable_message, in_scene, object_mode_message, settings
 
 WEIGHTS = Path(__file__).resolve().parent.parent / "nets" / "weights"
+_RUNNING: list["RetargetJob"] = []   # the job a modal Retarget is running (drawn by the panel and status bar)
+
+
+def running_job():
+    return _RUNNING[0] if _RUNNING else None
 
 
 def target_arrays(obj):
     """World-space vertices (V, 3) in the mesh's own order and triangles (T, 3) (or None)."""
-    me = obj.data
-    V = np.zeros(len(me.vertices) * 3, np.float32)
-    me.vertices.foreach_get("co", V)
-    V = V.reshape(-1, 3)
-    M = np.array(obj.matrix_world, np.float64)
-    V = (V @ M[:3, :3].T + M[:3, 3]).astype(np.float32)
-    me.calc_loop_triangles()
-    F = np.zeros(len(me.loop_triangles) * 3, np.int32)
-    me.loop_triangles.foreach_get("vertices", F)
-    return V, (F.reshape(-1, 3) if len(F) else None)
+    return scan_io.mesh_arrays(obj.data, obj.matrix_world)
 
 
 def bake_transform(obj) -> None:
     """Move the object's transform into its mesh so that it sits at the identity (the rig's space)."""
     M = obj.matrix_world.copy()
+    obj.parent = None
     if M != M.Identity(4):
         obj.data.transform(M)
-        obj.matrix_world = M.Identity(4)
+    obj.matrix_world = M.Identity(4)
 
 
-def run_networks(context, seq, V, F, preset, weights_dir, report, runtime="auto", n_points=0):
-    from ..nets.runtime import create_retargeter
-    r = create_retargeter(V, F, weights_dir, preset, runtime, n_points or None)
-    wm = context.window_manager
-    n = len(seq)
-    wm.progress_begin(0, n)
-    frames = []
-    t0 = time.time()
+def previous_rigs(tgt, name: str) -> list:
+    """The armature objects earlier runs built for this target (its parent, its modifiers' objects, ``name``)."""
+    found = []
+    cands = [tgt.parent] + [m.object for m in tgt.modifiers if m.type == "ARMATURE"] + [bpy.data.objects.get(name)]
+    for o in cands:
+        if o is not None and o.type == "ARMATURE" and o.get(armature.RIG_KEY) and o not in found:
+            found.append(o)
+    return found
+
+
+def source_message(context) -> str:
+    s = settings(context)
+    if not in_scene(context, s.source) or scan_io.SOURCE_KEY not in s.source:
+        return "no scan sequence: run Import Scan Sequence first"
+    if not in_scene(context, s.target) or s.target.type != "MESH":
+        return "no target: run Import Target first (a file, or the active mesh)"
+    return ""
+
+
+def npz_path(save_npz: str, inputs) -> str:
+    """The checked absolute path of ``save_npz`` (its folder created); '' when not asked."""
+    if not save_npz:
+        return ""
+    path = os.path.abspath(bpy.path.abspath(save_npz))
+    if not path.lower().endswith(".npz"):
+        raise RetargetError(f"save_npz {path}: the file name must end in .npz")
+    if os.path.isdir(path):
+        raise RetargetError(f"save_npz {path} is a folder, not a file name")
+    real = os.path.realpath(path)
+    for p in inputs:
+        if os.path.exists(p) and os.path.realpath(p) == real:
+            raise RetargetError(f"save_npz {path} is an input file: choose another name")
     try:
-        for i in range(n):
-            frames.append(r.step(seq.frame(i)))
-            wm.progress_update(i + 1)
-            if report and (i % 25 == 0 or i == n - 1):
-                report(f"Retargeting frame {i + 1}/{n}")
-    finally:
-        wm.progress_end()
-    loop_s = time.time() - t0
-    out = {k: np.concatenate([f[k] for f in frames]) for k in frames[0]}
-    out.update(r.static_outputs())
-    return out, loop_s
+        os.makedirs(os.path.dirname(path), exist_ok=True)
+    except OSError as e:
+        raise RetargetError(f"cannot create the folder of save_npz {path}: {e.strerror}") from None
+    if not os.access(os.path.dirname(path), os.W_OK):
+        raise RetargetError(f"save_npz {path}: the folder is not writable")
+    return path
+
+
+class RetargetJob:
+    """One retarget run: :meth:`step` the networks until done, then :meth:`finish` the scene."""
+
+    def __init__(self, context, save_npz: str = ""):
+        msg = object_mode_message(context) or source_message(context)
+        if msg:
+            raise RetargetError(msg)
+        missing = missing_modules()
+        if missing:
+            raise RetargetError(f"this Blender's Python lacks {', '.join(missing)}: see the add-on preferences")
+        s = settings(context)
+        self.src, self.tgt = s.source, s.target
+        msg = editable_message(self.tgt, "target")
+        if msg:
+            raise RetargetError(msg)
+        source = scan_io.object_source(self.src)
+        inputs = [source["path"]] + ([os.path.join(source["path"], f) for f in source["files"]]
+                                     if os.path.isdir(source["path"]) else [])
+        if os.path.isdir(source["path"]):
+            try:
+                inputs += scan_io.frame_files(source["path"])
+            except OSError:
+                pass
+        self.save_path = npz_path(save_npz, inputs)
+        prefs = preferences(context)
+        self.weights_dir = (Path(bpy.path.abspath(prefs.weights_path)) if prefs and prefs.weights_path
+                            else WEIGHTS / s.preset)
+        if not (self.weights_dir / "skr.safetensors").exists():
+            raise RetargetError(f"no trained weights in {self.weights_dir}: choose the weights folder in the "
+                                "preferences")
+        self.seq = scan_io.load_sequence(**source)
+        if len(self.seq) < 2:
+            raise RetargetError(f"the sequence has {len(self.seq)} frame(s): a motion needs at least 2")
+        self.preset, self.points, self.fps = s.preset, s.points, s.fps
+        self.in_place, self.keep_previous = s.in_place, s.keep_previous
+        self.start = int(self.src.get(scan_io.START_KEY, context.scene.frame_start))
+        self.t0 = time.time()
+        from ..nets.runtime_np import NumpyRetargeter
+        V, F = target_arrays(self.tgt)
+        self.n_vertices = len(V)
+        self.net = NumpyRetargeter(V, F, self.weights_dir, self.preset, self.points or None)
+        self.frames, self.t_net = [], 0.0
+
+    def __len__(self) -> int:
+        return len(self.seq)
+
+    @property
+    def done(self) -> int:
+        return len(self.frames)
+
+    @property
+    def fraction(self) -> float:
+        return self.done / max(len(self), 1)
+
+    def step(self, budget_s: float = float("inf"), max_frames: int | None = None) -> bool:
+        """Run frames for about ``budget_s`` seconds (at most ``max_frames``); True when every frame is done."""
+        t0 = time.perf_counter()
+        stop = len(self) if max_frames is None else min(len(self), self.done + max_frames)
+        while self.done < stop and time.perf_counter() - t0 < budget_s:
+            self.frames.append(self.net.step(self.seq.frame(self.done)))
+        self.t_net += time.perf_counter() - t0
+        return self.done == len(self)
+
+    def outputs(self) -> dict:
+        out = {k: np.concatenate([f[k] for f in self.frames]) for k in self.frames[0]}
+        out.update(self.net.static_outputs())
+        return out
+
+    def finish(self, context) -> str:
+        """Build the result in the scene, all or nothing; returns the summary line."""
+        try:
+            tgt, src = self.tgt, self.src
+            ok = in_scene(context, tgt) and in_scene(context, src) and len(tgt.data.vertices) == self.n_vertices
+        except ReferenceError:
+            ok = False
+        if not ok:
+            raise RetargetError("the source or target changed during the run: run Retarget again")
+        msg = object_mode_message(context) or editable_message(tgt, "target")
+        if msg:
+            raise RetargetError(msg)
+        out = self.outputs()
+        tmp = self.write_npz_temp(out) if self.save_path else ""
+        try:
+            rig = build_scene(context, tgt, out, self.start, self.in_place, self.keep_previous)
+            if tmp:
+                os.replace(tmp, self.save_path)
+                tmp = ""
+        finally:
+            if tmp and os.path.exists(tmp):
+                os.remove(tmp)
+        s = settings(context)
+        s.rig = rig
+        n = len(self)
+        dt = time.time() - self.t0
+        s.last_frames, s.last_seconds, s.last_fps = n, dt, n / max(self.t_net, 1e-6)
+        return f"retargeted {n} frames in {dt:.1f} s (online steps at {s.last_fps:.0f} frames/s): {rig.name}"
+
+    def write_npz_temp(self, out) -> str:
+        """The arrays in a temporary file beside ``save_path`` (moved in place once the scene is built)."""
+        folder = os.path.dirname(self.save_path)
+        fd, tmp = tempfile.mkstemp(prefix=".scan_retarget_", suffix=".npz", dir=folder)
+        try:
+            with os.fdopen(fd, "wb") as f:
+                np.savez(f, **out, fps=np.float32(self.fps))
+        except OSError as e:
+            os.remove(tmp)
+            raise RetargetError(f"cannot write save_npz {self.save_path}: {e.strerror}") from None
+        except Exception:
+            os.remove(tmp)
+            raise
+        return tmp
+
+
+def build_scene(context, tgt, out: dict, start: int, in_place: bool, keep_previous: bool):
+    """Stage 3, all or nothing: returns the new rig; on any error the scene is as it was and the error raised."""
+    from ..nets.skeleton import JOINT_NAMES, PARENTS
+    name = f"{tgt.name}_rig"
+    old = previous_rigs(tgt, name)
+    rollback, state = Rollback(context), ObjectState(tgt)
+    renamed = []
+
+    def rename(idb, new):
+        renamed.append((idb, idb.name))
+        idb.name = new
+    coll = context.collection
+    if coll.library is not None or coll.override_library is not None:
+        coll = context.scene.collection
+    try:
+        for k, o in enumerate(old):   # free the names for the new rig
+            rename(o, f"{name}.previous{k}")
+            rename(o.data, f"{name}.previous{k}")
+            act = o.animation_data.action if o.animation_data else None
+            if act is not None:
+                rename(act, f"{name}_action.previous{k}")
+        keep = list(tgt.modifiers)
+        bake_transform(tgt)
+        rig = armature.build_armature(context, name, out["rest_joints"], JOINT_NAMES, PARENTS, collection=coll)
+        armature.animate(rig, JOINT_NAMES, out["rotations"], out["root"], out["rest_joints"], start, in_place)
+        armature.write_vertex_groups(tgt, out["weights"], JOINT_NAMES)
+        armature.bind(tgt, rig, keep=keep)
+    except Exception:
+        rollback.undo()
+        state.restore()
+        for idb, n in reversed(renamed):
+            idb.name = n
+        raise
+    # commit: nothing below can fail on valid data
+    for m in [m for m in tgt.modifiers if m.type == "ARMATURE" and m.object != rig]:
+        tgt.modifiers.remove(m)
+    for o in old:
+        act = o.animation_data.action if o.animation_data else None
+        data = o.data
+        bpy.data.objects.remove(o, do_unlink=True)
+        if data.users == 0:
+            bpy.data.armatures.remove(data)
+        if act is not None:
+            if keep_previous:
+                n = 1 + sum(a.name.startswith(f"{name}_take_") for a in bpy.data.actions)
+                act.name = f"{name}_take_{n}"
+                act.use_fake_user = True
+            elif act.users == 0:
+                bpy.data.actions.remove(act)
+    return rig
+
+
+def redraw(context) -> None:
+    for win in context.window_manager.windows:
+        for area in win.screen.areas:
+            area.tag_redraw()
 
 
 class SCAN_RETARGET_OT_retarget(ReportingOperator, bpy.types.Operator):
-    """Retarget the imported scan sequence onto the target: armature, skin weights and keyframes"""
+    """Retarget the scan sequence's motion onto the target: build an armature, skin weights (vertex groups) \
+and keyframes on every frame. Esc cancels"""
     bl_idname = "scan_retarget.retarget"
     bl_label = "Retarget"
     bl_options = {"REGISTER", "UNDO"}
 
-    save_npz: StringProperty(name="Save arrays", subtype="FILE_PATH",
+    save_npz: StringProperty(name="Save arrays", subtype="FILE_PATH", options={"SKIP_SAVE"},
                              description="Also write the result arrays (SPEC 7 keys) to this .npz")
 
+    @classmethod
+    def poll(cls, context):
+        msg = ("a Retarget is running: Esc cancels it" if running_job() else
+               object_mode_message(context) or source_message(context))
+        if msg:
+            cls.poll_message_set(msg)
+        return not msg
+
     def run(self, context):
-        missing = missing_modules()
-        if missing:
-            raise RetargetError(f"this Blender's Python lacks {', '.join(missing)}: see the add-on preferences")
-        from ..nets.skeleton import JOINT_NAMES, PARENTS
-        s = settings(context)
-        src = bpy.data.objects.get(s.source_object)
-        tgt = bpy.data.objects.get(s.target_object)
-        if src is None or scan_io.SOURCE_KEY not in src:
-            raise RetargetError("no scan sequence: run Import Scan Sequence first")
-        if tgt is None or tgt.type != "MESH":
-            raise RetargetError("no target mesh: run Import Target first")
-        seq = scan_io.load_sequence(src[scan_io.SOURCE_KEY])
-        if len(seq) < 2:
-            raise RetargetError(f"the sequence has {len(seq)} frame(s): a motion needs at least 2")
-        prefs = preferences(context)
-        weights_dir = Path(bpy.path.abspath(prefs.weights_path)) if prefs and prefs.weights_path else WEIGHTS / s.preset
-        if not (weights_dir / "skr.safetensors").exists():
-            raise RetargetError(f"no trained weights in {weights_dir}: choose the weights folder in the preferences")
-        t0 = time.time()
-        V, F = target_arrays(tgt)
-        status = getattr(context.workspace, "status_text_set", None) if context.workspace else None
-        runtime = active_runtime(context)
-        out, t_net = run_networks(context, seq, V, F, s.preset, weights_dir, status, runtime, s.points)
-        if status:
-            status(None)
-        name = f"{tgt.name}_rig"
-        old = bpy.data.objects.get(name)
-        built = []
+        job = RetargetJob(context, self.save_npz)
+        wm = context.window_manager
+        wm.progress_begin(0, len(job))
         try:
-            if old is not None:
-                bpy.data.objects.remove(old, do_unlink=True)
-            bake_transform(tgt)
-            rig = armature.build_armature(context, name, out["rest_joints"], JOINT_NAMES, PARENTS)
-            built.append(rig)
-            armature.write_vertex_groups(tgt, out["weights"], JOINT_NAMES)
-            armature.bind(tgt, rig)
-            start = int(src.get(scan_io.START_KEY, context.scene.frame_start))
-            armature.animate(rig, JOINT_NAMES, out["rotations"], out["root"], out["rest_joints"], start, s.in_place)
-        except Exception:
-            for o in built:
-                if o.animation_data and o.animation_data.action:
-                    bpy.data.actions.remove(o.animation_data.action)
-                bpy.data.objects.remove(o, do_unlink=True)
-            for m in [m for m in tgt.modifiers if m.type == "ARMATURE"]:
-                tgt.modifiers.remove(m)
-            tgt.parent = None
-            raise
-        if self.save_npz:
-            path = os.path.abspath(bpy.path.abspath(self.save_npz))
-            os.makedirs(os.path.dirname(path), exist_ok=True)
-            np.savez(path, **out, fps=np.float32(s.fps))
-        dt = time.time() - t0
-        n = len(seq)
-        s.last_frames, s.last_seconds, s.last_fps = n, dt, n / max(t_net, 1e-6)
-        s.last_runtime = runtime
-        self.report({"INFO"}, f"retargeted {n} frames in {dt:.1f} s (online steps at {n / max(t_net, 1e-6):.0f} "
-                               f"frames/s, {runtime})")
+            while not job.step(0.25):
+                wm.progress_update(job.done)
+        finally:
+            wm.progress_end()
+        self.report({"INFO"}, job.finish(context))
         return {"FINISHED"}
+
+    def invoke(self, context, event):
+        if bpy.app.background or context.window is None:
+            return self.execute(context)
+        try:
+            self.job = RetargetJob(context, self.save_npz)
+        except Exception as e:  # noqa: BLE001
+            return self.fail(e)
+        wm = context.window_manager
+        self.timer = wm.event_timer_add(0.01, window=context.window)
+        wm.modal_handler_add(self)
+        _RUNNING[:] = [self.job]
+        self.show(context)
+        return {"RUNNING_MODAL"}
+
+    def show(self, context) -> None:
+        job = self.job
+        if context.workspace:
+            context.workspace.status_text_set(f"Retargeting frame {job.done}/{len(job)}: Esc to cancel")
+        context.window_manager.progress_update(job.done)
+        redraw(context)
+
+    def stop(self, context) -> None:
+        _RUNNING.clear()
+        if getattr(self, "timer", None) is not None:
+            context.window_manager.event_timer_remove(self.timer)
+            self.timer = None
+        if context.workspace:
+            context.workspace.status_text_set(None)
+        redraw(context)
+
+    def modal(self, context, event):
+        if event.type == "ESC" and event.value == "PRESS":
+            self.stop(context)
+            self.report({"WARNING"}, f"Retarget cancelled at frame {self.job.done}/{len(self.job)}: "
+                                     "the scene is unchanged")
+            return {"CANCELLED"}
+        if event.type != "TIMER" or event.timer != self.timer:
+            return {"PASS_THROUGH"}
+        try:
+            if not self.job.step(0.1):
+                self.show(context)
+                return {"RUNNING_MODAL"}
+            self.stop(context)
+            self.report({"INFO"}, self.job.finish(context))
+        except Exception as e:  # noqa: BLE001
+            self.stop(context)
+            return self.fail(e)
+        return {"FINISHED"}
+
+    def cancel(self, context):
+        self.stop(context)
+
+
+def unregister():
+    _RUNNING.clear()

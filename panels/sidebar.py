@@ -1,9 +1,18 @@
-"""The "Retarget" tab of the 3D viewport sidebar (drawing only)."""
+"""The "Retarget" tab of the 3D viewport sidebar and the status-bar progress (drawing only)."""
 from __future__ import annotations
 
 import bpy
 
-from ..addon.preferences import active_runtime, missing_modules
+from ..addon.preferences import missing_modules
+
+
+def _job():
+    from ..ops.retarget import running_job
+    return running_job()
+
+
+def draw_progress(layout, job) -> None:
+    layout.progress(factor=job.fraction, type="BAR", text=f"Retargeting {job.done}/{len(job)} (Esc cancels)")
 
 
 class VIEW3D_PT_scan_retarget(bpy.types.Panel):
@@ -21,26 +30,49 @@ class VIEW3D_PT_scan_retarget(bpy.types.Panel):
             box.label(text=f"Missing: {', '.join(missing)}", icon="ERROR")
             box.label(text="See Preferences > Add-ons > Scan Retarget")
         col = layout.column(align=True)
-        col.operator("scan_retarget.import_scans", icon="IMPORT")
-        col.prop_search(s, "source_object", context.scene, "objects", text="Source")
-        col.operator("scan_retarget.import_target", icon="OUTLINER_OB_MESH")
-        col.prop_search(s, "target_object", context.scene, "objects", text="Target")
+        col.operator("scan_retarget.import_scans", text="Import Scan Sequence...", icon="IMPORT")
+        col.prop(s, "source", text="Source")
+        col = layout.column(align=True)
+        row = col.row(align=True)
+        row.operator("scan_retarget.import_target", text="Import Target...", icon="OUTLINER_OB_MESH")
+        row.operator_context = "EXEC_DEFAULT"
+        row.operator("scan_retarget.import_target", text="Active Mesh", icon="RESTRICT_SELECT_OFF")
+        col.prop(s, "target", text="Target")
         box = layout.box()
         box.prop(s, "preset")
         box.prop(s, "points")
-        box.prop(s, "fps")
         box.prop(s, "in_place")
-        box.label(text=f"Runtime: {active_runtime(context)}", icon="SETTINGS")
-        row = layout.row()
-        row.scale_y = 1.5
-        row.operator("scan_retarget.retarget", icon="ARMATURE_DATA")
-        row = layout.row(align=True)
-        row.operator("scan_retarget.export", text="Export GLB").filepath = "//retarget.glb"
-        row.operator("scan_retarget.export", text="Export FBX").filepath = "//retarget.fbx"
+        box.prop(s, "keep_previous")
+        job = _job()
+        if job is not None:
+            draw_progress(layout, job)
+        else:
+            row = layout.row()
+            row.scale_y = 1.5
+            row.operator("scan_retarget.retarget", icon="ARMATURE_DATA")
+        col = layout.column(align=True)
+        col.prop(s, "rig", text="Rig")
+        row = col.row(align=True)
+        row.operator("scan_retarget.export", text="Export GLB...", icon="EXPORT").export_format = "GLB"
+        row.operator("scan_retarget.export", text="Export FBX...", icon="EXPORT").export_format = "FBX"
         if s.last_frames:
             box = layout.box()
             box.label(text=f"Last run: {s.last_frames} frames in {s.last_seconds:.1f} s")
-            box.label(text=f"Online steps: {s.last_fps:.0f} frames/s ({s.last_runtime})")
+            box.label(text=f"Online steps: {s.last_fps:.0f} frames/s")
+
+
+def draw_status(self, context):
+    job = _job()
+    if job is not None:
+        draw_progress(self.layout, job)
+
+
+def register():
+    bpy.types.STATUSBAR_HT_header.append(draw_status)
+
+
+def unregister():
+    bpy.types.STATUSBAR_HT_header.remove(draw_status)
 
 
 classes = (VIEW3D_PT_scan_retarget,)

@@ -27,7 +27,6 @@ try:
     bpy.ops.scan_retarget.import_scans(directory=str(case / "source"))
     bpy.ops.scan_retarget.import_target(filepath=str(case / "target.ply"))
     R["retarget"] = list(bpy.ops.scan_retarget.retarget(save_npz=str(work / "numpy.npz")))
-    R["runtime"] = bpy.context.scene.scan_retarget.last_runtime
     R["export"] = list(bpy.ops.scan_retarget.export(filepath=str(work / "numpy.glb")))
     R["glb_bytes"] = (work / "numpy.glb").stat().st_size
     R["frames"] = int(len(np.load(work / "numpy.npz")["vertices"]))
@@ -36,3 +35,6 @@ except Exception as e:  # noqa: BLE001
     R["exception"] = traceback.format_exc()
 R["torch_imported"] = any(m == "torch" or m.startswith("torch.") for m in sys.modules)
 print("REPORT " + json.dumps(R))
+sys.stdout.flush()
+import os  # noqa: E402
+os._exit(0)   # the bpy 4.2 module can crash at interpreter exit after a glTF export

@@ -1,6 +1,7 @@
 """Run inside a bpy process (see test_blender_extension.py): install the built zip in an
 isolated user folder, drive the operators, export and re-import, and print a JSON report."""
 import json
+import os
 import sys
 import traceback
 from pathlib import Path
@@ -95,9 +96,11 @@ try:
         errs[i] = float(np.abs(evaluated_vertices(tgt) - out["vertices"][i]).max())
     R["max_vertex_error_m"] = errs
     # the scan object follows the timeline
-    src = bpy.data.objects[scene.scan_retarget.source_object]
+    src = scene.scan_retarget.source
     scene.frame_set(scene.frame_start + 3)
     R["scan_frame3_points"] = len(src.data.vertices)
+    R["torch_loaded_after_retarget"] = "torch" in sys.modules
+    R["blender_version"] = list(bpy.app.version)
     # export and re-import
     bpy.ops.scan_retarget.export(filepath=str(work / "out.glb"))
     bpy.ops.scan_retarget.export(filepath=str(work / "out.fbx"))
@@ -124,3 +127,6 @@ try:
 except Exception:
     R["exception"] = traceback.format_exc()
 print("REPORT " + json.dumps(R))
+sys.stdout.flush()
+sys.stderr.flush()
+os._exit(0)   # the bpy 4.2 module can crash at interpreter exit after a glTF export

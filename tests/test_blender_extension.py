@@ -55,6 +55,7 @@ def test_installed_operators(session):
     r, _ = session
     assert r["operators"] == ["export", "import_scans", "import_target", "retarget"]
     assert not r["torch_loaded_at_enable"]
+    assert not r["torch_loaded_after_retarget"]   # the networks run in numpy
 
 
 def test_armature_vertex_groups_keyframes(session):
@@ -123,7 +124,7 @@ def test_glb_passes_khronos_validator(session):
 
 
 def test_stock_blender_without_torch(session, mid_body):
-    """The same zip where `import torch` fails: the numpy runtime retargets and exports; torch never loads."""
+    """The same zip where `import torch` fails: it retargets and exports; the result is the same."""
     _, tmp = session
     z = next((tmp / "dist").glob("scan_retarget-*.zip"))
     work = tmp / "no_torch"
@@ -135,10 +136,10 @@ def test_stock_blender_without_torch(session, mid_body):
     assert line, p.stdout[-3000:] + p.stderr[-3000:]
     r = json.loads(line[7:])
     assert "exception" not in r, r["exception"]
-    assert r["retarget"] == ["FINISHED"] and r["export"] == ["FINISHED"] and r["runtime"] == "numpy"
+    assert r["retarget"] == ["FINISHED"] and r["export"] == ["FINISHED"]
     assert r["frames"] == FRAMES and r["glb_bytes"] > 10000
     assert not r["torch_imported"]
-    # the numpy result equals the torch one on the same input
+    # the same result as in the session where torch could be imported
     a, b = np.load(work / "numpy.npz"), np.load(tmp / "work" / "blender.npz")
     for k in ("joints", "rotations", "vertices", "weights", "rest_joints"):
         assert np.abs(a[k] - b[k]).max() < 1e-4, k

@@ -1,0 +1,35 @@
+"""Drag and drop on the 3D viewport (``FileHandler``, Blender 4.1+): frame files or an ``.npz`` dropped
+become a scan sequence, a mesh file a target. Blender asks which one when several handlers (its own
+importers too) take the same extension."""
+from __future__ import annotations
+
+import bpy
+
+
+def _viewport(context) -> bool:
+    return context.area is not None and context.area.type == "VIEW_3D"
+
+
+class SCAN_RETARGET_FH_scans(bpy.types.FileHandler):
+    bl_idname = "SCAN_RETARGET_FH_scans"
+    bl_label = "Scan Sequence (Scan Retarget)"
+    bl_import_operator = "scan_retarget.import_scans"
+    bl_file_extensions = ".ply;.obj;.stl;.off;.glb;.npz"
+
+    @classmethod
+    def poll_drop(cls, context):
+        return _viewport(context)
+
+
+class SCAN_RETARGET_FH_target(bpy.types.FileHandler):
+    bl_idname = "SCAN_RETARGET_FH_target"
+    bl_label = "Retarget Target (Scan Retarget)"
+    bl_import_operator = "scan_retarget.import_target"
+    bl_file_extensions = ".ply;.obj;.stl;.off;.glb;.gltf"
+
+    @classmethod
+    def poll_drop(cls, context):
+        return _viewport(context)
+
+
+classes = (SCAN_RETARGET_FH_scans, SCAN_RETARGET_FH_target)

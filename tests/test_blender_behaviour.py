@@ -1,0 +1,686 @@
+"""The extension behaves like Blender's own tools (issue 12) and fails cleanly (issue 13, Blender side).
+
+pytest runs this file as a script in a bpy subprocess with an isolated user folder (the built zip
+installed, as in test_blender_extension.py): each scenario starts from an empty scene, and records
+what a user would see: operator results and reports, the data blocks, objects, modifiers, vertex
+groups and actions. The tests below read that report. A scenario's failure is recorded, not fatal.
+"""
+from __future__ import annotations
+
+import json
+import os
+import struct
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+DEMO = ROOT / "nets" / "data" / "demo"
+FRAMES = 12
+
+
+# ------------------------------------------------------------------------------------------------------------
+# the bpy side (runs in the subprocess)
+# ------------------------------------------------------------------------------------------------------------
+
+def _bpy_main(zip_path: Path, work: Path) -> None:   # noqa: C901 - one scenario per issue bullet
+    import traceback
+    import types
+
+    import bpy
+    import numpy as np
+    import trimesh
+
+    R = {}
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    bpy.ops.extensions.package_install_files(filepath=str(zip_path), repo="user_default", enable_on_install=True)
+    PKG = "bl_ext.user_default.scan_retarget"
+    ops = bpy.ops.scan_retarget
+    src_dir, target = work / "source", work / "target.ply"
+
+    def mod(name):
+        return sys.modules[f"{PKG}.{name}"]
+
+    def reset():
+        bpy.ops.wm.read_homefile(use_empty=True)
+
+    def call(fn, *args, **kw):
+        """(result set or 'RuntimeError', message) of an operator call."""
+        try:
+            return sorted(fn(*args, **kw)), ""
+        except RuntimeError as e:
+            return "RuntimeError", str(e).strip()
+
+    def all_ids():
+        out = {}
+        for p in bpy.data.bl_rna.properties:
+            if p.type == "COLLECTION" and p.identifier not in ("window_managers", "screens", "workspaces"):
+                t = getattr(bpy.types, p.fixed_type.identifier, None)
+                if t is not None and issubclass(t, bpy.types.ID):
+                    out[p.identifier] = sorted(i.name for i in getattr(bpy.data, p.identifier))
+        return out
+
+    def weights_digest(o):
+        sums = np.zeros(len(o.vertex_groups))
+        for v in o.data.vertices:
+            for g in v.groups:
+                sums[g.group] += g.weight
+        return [round(float(x), 4) for x in sums]
+
+    def action_info(a):
+        fcs = mod("addon.animation").fcurves(a)
+        return {"users": a.users, "fake_user": a.use_fake_user, "fcurves": len(fcs),
+                "keys": sum(len(fc.keyframe_points) for fc in fcs)}
+
+    def snapshot():
+        """Everything a failed operator must leave as it was."""
+        d = {"ids": all_ids(), "mode": bpy.context.mode,
+             "active": bpy.context.view_layer.objects.active.name if bpy.context.view_layer.objects.active else None}
+        for o in bpy.data.objects:
+            e = {"type": o.type, "parent": o.parent.name if o.parent else None, "mode": o.mode,
+                 "matrix": [round(x, 5) for row in o.matrix_world for x in row],
+                 "modifiers": [(m.name, m.type, getattr(getattr(m, "object", None), "name", None)) for m in o.modifiers],
+                 "collections": sorted(c.name for c in o.users_collection),
+                 "selected": o.select_get(), "hidden": o.hide_get(),
+                 "action": o.animation_data.action.name if o.animation_data and o.animation_data.action else None,
+                 "props": sorted(k for k in o.keys() if k != "scan_retarget_shown")}
+            if o.type == "MESH":
+                co = np.zeros(3 * len(o.data.vertices))
+                o.data.vertices.foreach_get("co", co)
+                e.update(vertex_groups=[g.name for g in o.vertex_groups], weights=weights_digest(o),
+                         vertices=len(o.data.vertices), coords=round(float(np.abs(co).sum()), 3))
+            if o.type == "ARMATURE":
+                e["bones"] = [b.name for b in o.data.bones]
+            d["object " + o.name] = e
+        for a in bpy.data.actions:
+            d["action " + a.name] = action_info(a)
+        s = bpy.context.scene
+        st = s.scan_retarget
+        d["scene"] = [s.frame_start, s.frame_end, s.render.fps, round(s.render.fps_base, 6)]
+        d["settings"] = [getattr(getattr(st, k), "name", None) for k in ("source", "target", "rig")]
+        return d
+
+    def diff(a, b):
+        keys = sorted(set(a) | set(b))
+        return {k: [a.get(k), b.get(k)] for k in keys if a.get(k) != b.get(k)}
+
+    def failure(fn, *args, **kw):
+        """A call that must fail: its result, message, and what changed in the scene (must be nothing)."""
+        before = snapshot()
+        res, msg = call(fn, *args, **kw)
+        return {"result": res, "message": msg, "changed": diff(before, snapshot())}
+
+    def setup(frames_dir=None, tgt=None):
+        reset()
+        assert ops.import_scans(directory=str(frames_dir or src_dir)) == {"FINISHED"}
+        assert ops.import_target(filepath=str(tgt or target)) == {"FINISHED"}
+
+    def glb_json(path):
+        data = Path(path).read_bytes()
+        n = struct.unpack_from("<I", data, 12)[0]
+        return json.loads(data[20:20 + n])
+
+    def scenario(name):
+        def wrap(fn):
+            try:
+                R[name] = fn()
+            except Exception:  # noqa: BLE001
+                R[name] = {"exception": traceback.format_exc()}
+            return fn
+        return wrap
+
+    # the inputs: the bundled demo, FRAMES frames
+    src_dir.mkdir()
+    for i, f in enumerate(sorted((DEMO / "source").glob("*.ply"))[:FRAMES]):
+        (src_dir / f"{i:04d}.ply").write_bytes(f.read_bytes())
+    target.write_bytes((DEMO / "target.ply").read_bytes())
+    tm = trimesh.load(target, process=False)
+    V0, F0 = np.asarray(tm.vertices, np.float32), np.asarray(tm.faces)
+
+    # 1. re-run hygiene --------------------------------------------------------------------------------------
+    @scenario("rerun")
+    def _():
+        setup()
+        for _ in range(3):
+            assert ops.retarget() == {"FINISHED"}
+        out = {"armature_objects": [o.name for o in bpy.data.objects if o.type == "ARMATURE"],
+               "armatures": [a.name for a in bpy.data.armatures], "actions": [a.name for a in bpy.data.actions]}
+        ops.export(filepath=str(work / "rerun.glb"))
+        out["glb_animations"] = [a.get("name") for a in glb_json(work / "rerun.glb").get("animations", [])]
+        bpy.context.scene.scan_retarget.keep_previous = True
+        assert ops.retarget() == {"FINISHED"}
+        out["kept_actions"] = {a.name: a.use_fake_user for a in bpy.data.actions}
+        out["kept_armatures"] = [a.name for a in bpy.data.armatures]
+        ops.export(filepath=str(work / "kept.glb"))
+        out["kept_glb_animations"] = len(glb_json(work / "kept.glb").get("animations", []))
+        take = bpy.data.actions.get("target_rig_take_1")
+        rig = bpy.data.objects["target_rig"]
+        if take is not None:   # the kept take plays on the new rig
+            mod("addon.animation").assign(rig, take)
+            out["take_assignable"] = rig.animation_data.action == take
+        return out
+
+    # 2. Edit Mode, and a failed re-run keeps the previous rig -----------------------------------------------
+    @scenario("edit_mode")
+    def _():
+        setup()
+        assert ops.retarget() == {"FINISHED"}
+        tgt = bpy.data.objects["target"]
+        bpy.context.view_layer.objects.active = tgt
+        bpy.ops.object.mode_set(mode="EDIT")
+        out = {"retarget": failure(ops.retarget), "export": failure(ops.export, filepath=str(work / "e.glb")),
+               "mode_after": bpy.context.mode, "active_after": bpy.context.view_layer.objects.active.name}
+        bpy.ops.object.mode_set(mode="OBJECT")
+        # a failure while the new rig is half built (injected) restores the previous rig and the target
+        arm = mod("addon.armature")
+        real = arm.write_vertex_groups
+
+        def boom(*a, **k):
+            real(*a, **k)
+            raise RuntimeError("injected failure after the vertex groups")
+        arm.write_vertex_groups = boom
+        try:
+            out["half_built"] = failure(ops.retarget)
+        finally:
+            arm.write_vertex_groups = real
+        return out
+
+    # 3. targets and scans from other tools ------------------------------------------------------------------
+    @scenario("other_tools")
+    def _():
+        out = {}
+        reset()   # a .glb written by Blender's own exporter (Y up)
+        me = mod("addon.scan_io").mesh_from_arrays("body", V0, F0)
+        ob = bpy.data.objects.new("body", me)
+        bpy.context.collection.objects.link(ob)
+        ob.select_set(True)
+        bpy.ops.export_scene.gltf(filepath=str(work / "body.glb"), use_selection=True)
+        reset()
+        out["glb"] = call(ops.import_target, filepath=str(work / "body.glb"))
+        t = bpy.context.scene.scan_retarget.target
+        out["glb_dims"] = [round(x, 3) for x in t.dimensions] if t else None
+        reset()   # an STL (a triangle soup in the file)
+        trimesh.Trimesh(V0, F0, process=False).export(work / "body.stl")
+        out["stl"] = call(ops.import_target, filepath=str(work / "body.stl"))
+        t = bpy.context.scene.scan_retarget.target
+        out["stl_vertices"] = len(t.data.vertices) if t else None
+        reset()   # millimetres
+        trimesh.Trimesh(V0 * 1000, F0, process=False).export(work / "body_mm.ply")
+        out["mm"] = call(ops.import_target, filepath=str(work / "body_mm.ply"))
+        t = bpy.context.scene.scan_retarget.target
+        out["mm_dims"] = [round(x, 3) for x in t.dimensions] if t else None
+        out["ply_order_kept"] = None
+        reset()
+        ops.import_target(filepath=str(target))
+        t = bpy.context.scene.scan_retarget.target
+        co = np.zeros(3 * len(t.data.vertices), np.float32)
+        t.data.vertices.foreach_get("co", co)
+        out["ply_order_kept"] = bool(np.abs(co.reshape(-1, 3) - V0).max() < 1e-6)
+        # .glb scan frames (Y up, as glTF writes them): converted to Z up
+        glb_dir = work / "glb_frames"
+        glb_dir.mkdir()
+        frames = [np.asarray(trimesh.load(f, process=False).vertices, np.float32) for f in sorted(src_dir.glob("*.ply"))]
+        for i, p in enumerate(frames):
+            y_up = np.stack([p[:, 0], p[:, 2], -p[:, 1]], -1)
+            trimesh.PointCloud(y_up).export(glb_dir / f"{i:04d}.glb")
+        reset()
+        out["glb_scans"] = call(ops.import_scans, directory=str(glb_dir))
+        src = bpy.context.scene.scan_retarget.source
+        seq = mod("addon.scan_io").cached_sequence(src) if src else None
+        out["glb_scans_error_m"] = float(np.abs(seq.frame(0) - frames[0]).max()) if seq else None
+        out["glb_scans_up"] = src.get("scan_retarget_up") if src else None
+        return out
+
+    # 4. findable and drivable like Blender's own tools ------------------------------------------------------
+    @scenario("find_and_drive")
+    def _():
+        from bpy_extras.io_utils import ExportHelper, ImportHelper
+        reset()
+        out = {}
+        menus = {}
+        for m in ("TOPBAR_MT_file_import", "TOPBAR_MT_file_export", "VIEW3D_MT_object_animation"):
+            fns = getattr(getattr(bpy.types, m).draw, "_draw_funcs", [])
+            menus[m] = [f.__name__ for f in fns if "scan_retarget" in getattr(f, "__module__", "")]
+        out["menus"] = menus
+        out["file_handlers"] = {n: [getattr(bpy.types, n).bl_import_operator, getattr(bpy.types, n).bl_file_extensions]
+                                for n in ("SCAN_RETARGET_FH_scans", "SCAN_RETARGET_FH_target")
+                                if hasattr(bpy.types, n)}
+        classes = {n: getattr(mod(f"ops.{n}"), f"SCAN_RETARGET_OT_{n}") for n in ("import_scans", "import_target",
+                                                                                   "export")}
+        out["import_helpers"] = [n for n, c in classes.items() if issubclass(c, ImportHelper)]
+        out["export_helpers"] = [n for n, c in classes.items() if issubclass(c, ExportHelper)]
+        out["filter_globs"] = {n: getattr(ops, n).get_rna_type().properties["filter_glob"].default for n in classes}
+        out["descriptions"] = {n: bool(getattr(ops, n).get_rna_type().description) for n in
+                               ("import_scans", "import_target", "retarget", "export")}
+        # the scene's frame range and fps change only when asked
+        s = bpy.context.scene
+        s.frame_start, s.frame_end, s.render.fps = 1, 250, 24
+        ops.import_scans(directory=str(src_dir), fps=30, set_scene_range=False)
+        out["range_kept"] = [s.frame_end, s.render.fps]
+        ops.import_scans(directory=str(src_dir), fps=30)
+        out["range_set"] = [s.frame_end, s.render.fps]
+        ops.import_target(filepath=str(target))
+        ops.retarget()
+        # export: the extension is appended, the selection and active object come back
+        src = s.scan_retarget.source
+        for o in bpy.context.view_layer.objects:
+            o.select_set(o == src)
+        bpy.context.view_layer.objects.active = src
+        out["source_name"] = src.name
+        out["export_noext"] = call(ops.export, filepath=str(work / "noext"))
+        out["noext_written"] = (work / "noext.glb").is_file()
+        out["selection_after_export"] = sorted(o.name for o in bpy.context.view_layer.objects if o.select_get())
+        out["active_after_export"] = bpy.context.view_layer.objects.active.name
+        out["check_existing"] = ops.export.get_rna_type().properties["check_existing"].default
+        # options for game engines: FBX scale, leaf bones, Mixamo names, a ground root bone, in place
+        before = snapshot()
+        out["fbx_unreal"] = call(ops.export, filepath=str(work / "unreal.fbx"), fbx_scale="CENTIMETERS",
+                                 add_leaf_bones=True, bone_names="MIXAMO", root_motion="ROOT_BONE")
+        out["glb_in_place"] = call(ops.export, filepath=str(work / "inplace.glb"), root_motion="IN_PLACE")
+        out["glb_root_bone"] = call(ops.export, filepath=str(work / "root.glb"), root_motion="ROOT_BONE",
+                                    bone_names="MIXAMO")
+        out["scene_after_options"] = diff(before, snapshot())
+        g = glb_json(work / "root.glb")
+        out["root_glb_joints"] = sorted(n.get("name", "") for n in g["nodes"] if "mesh" not in n)
+        out["root_glb_animations"] = len(g.get("animations", []))
+        for name in ("noext.glb", "unreal.fbx", "inplace.glb", "root.glb"):
+            reset()
+            if name.endswith(".fbx"):
+                bpy.ops.import_scene.fbx(filepath=str(work / name))
+            else:
+                bpy.ops.import_scene.gltf(filepath=str(work / name))
+            arms = [o for o in bpy.data.objects if o.type == "ARMATURE"]
+            meshes = sorted((o for o in bpy.data.objects if o.type == "MESH"), key=lambda o: -len(o.data.vertices))
+            mesh = meshes[0]
+            sc = bpy.context.scene
+            heights, xs = [], []
+            for f in (1, FRAMES):
+                sc.frame_set(f)
+                dg = bpy.context.evaluated_depsgraph_get()
+                ev = mesh.evaluated_get(dg)
+                m = ev.to_mesh()
+                co = np.zeros(3 * len(m.vertices))
+                m.vertices.foreach_get("co", co)
+                co = co.reshape(-1, 3) @ np.array(ev.matrix_world)[:3, :3].T + np.array(ev.matrix_world)[:3, 3]
+                ev.to_mesh_clear()
+                heights.append(float(co[:, 2].max() - co[:, 2].min()))
+                xs.append(co.mean(0).tolist())
+            out["reimport " + name] = {"bones": sorted(b.name for b in arms[0].data.bones) if arms else [],
+                                       "height": heights, "centre": xs}
+        return out
+
+    # 5. poll() with a message on every operator -------------------------------------------------------------
+    @scenario("poll")
+    def _():
+        reset()
+        out = {"empty": {n: [getattr(ops, n).poll(), call(getattr(ops, n))[1]] for n in ("retarget", "export")}}
+        out["empty_imports"] = {n: getattr(ops, n).poll() for n in ("import_scans", "import_target")}
+        setup()
+        tgt = bpy.context.scene.scan_retarget.target
+        bpy.context.view_layer.objects.active = tgt
+        bpy.ops.object.mode_set(mode="EDIT")
+        out["edit_mode"] = {n: [getattr(ops, n).poll(), call(getattr(ops, n))[1]]
+                            for n in ("import_scans", "import_target", "retarget", "export")}
+        bpy.ops.object.mode_set(mode="OBJECT")
+        out["ready"] = ops.retarget.poll()
+        return out
+
+    # 6. a long run: stepped with progress, Esc cancels leaving the scene as it was --------------------------
+    @scenario("cancel")
+    def _():
+        setup()
+        assert ops.retarget() == {"FINISHED"}
+        rt = mod("ops.retarget")
+        before = snapshot()
+        op = types.SimpleNamespace(reports=[])
+        op.report = lambda kind, msg: op.reports.append(msg)
+        op.stop = lambda context: rt.SCAN_RETARGET_OT_retarget.stop(op, context)
+        op.show = lambda context: rt.SCAN_RETARGET_OT_retarget.show(op, context)
+        op.fail = lambda e: (op.reports.append(str(e)), {"CANCELLED"})[1]
+        op.timer = None   # no window in the bpy module: the ticks below stand for the timer's events
+        op.job = rt.RetargetJob(bpy.context)
+        rt._RUNNING[:] = [op.job]
+        tick = types.SimpleNamespace(type="TIMER", value="NOTHING", timer=None)
+        esc = types.SimpleNamespace(type="ESC", value="PRESS", timer=None)
+        modal = rt.SCAN_RETARGET_OT_retarget.modal
+        progress, results = [], []
+        op.job.step = (lambda real: (lambda budget=0: real(budget, max_frames=1)))(op.job.step)   # a frame a tick
+        for _ in range(4):
+            results.append(sorted(modal(op, bpy.context, tick)))
+            progress.append(op.job.done)
+        # the panel draws a progress bar while the job runs
+        drawn = []
+
+        class Layout:
+            def __getattr__(self, name):
+                def f(*a, **k):
+                    drawn.append(name)
+                    return Layout()
+                return f
+        panel = mod("panels.sidebar").VIEW3D_PT_scan_retarget
+        panel.draw(types.SimpleNamespace(layout=Layout()), bpy.context)
+        results.append(sorted(modal(op, bpy.context, esc)))
+        return {"progress": progress, "results": results, "reports": op.reports, "panel_progress": "progress" in drawn,
+                "running_after": rt.running_job() is not None, "changed": diff(before, snapshot())}
+
+    # 7. references, not names; the active collection; hidden and unselected objects ------------------------
+    @scenario("references")
+    def _():
+        reset()
+        coll = bpy.data.collections.new("Characters")
+        bpy.context.scene.collection.children.link(coll)
+        vl = bpy.context.view_layer
+        vl.active_layer_collection = vl.layer_collection.children["Characters"]
+        ops.import_scans(directory=str(src_dir))
+        ops.import_target(filepath=str(target))
+        s = bpy.context.scene.scan_retarget
+        s.source.name, s.target.name = "walker", "hero"
+        out = {"retarget_renamed": call(ops.retarget)}
+        out["objects"] = {o.name: sorted(c.name for c in o.users_collection) for o in bpy.data.objects}
+        out["settings"] = [s.source.name, s.target.name, s.rig.name if s.rig else None]
+        # a hidden collection, a hidden and unselected target
+        vl.layer_collection.children["Characters"].hide_viewport = True
+        s.target.hide_set(True)
+        for o in vl.objects:
+            o.select_set(False)
+        out["retarget_hidden"] = call(ops.retarget)
+        out["export_hidden"] = call(ops.export, filepath=str(work / "hidden.glb"))
+        g = glb_json(work / "hidden.glb") if (work / "hidden.glb").exists() else {}
+        out["hidden_glb"] = {"meshes": len(g.get("meshes", [])), "skins": len(g.get("skins", [])),
+                             "animations": len(g.get("animations", []))}
+        out["hidden_after"] = s.target.hide_get()
+        vl.layer_collection.children["Characters"].hide_viewport = False
+        # linked data: a target sharing its mesh with another object is refused
+        other = bpy.data.objects.new("twin", s.target.data)
+        coll.objects.link(other)
+        out["shared_mesh"] = failure(ops.retarget)
+        return out
+
+    # issue 13, item 4: re-import reads the files again when they changed --------------------------------------
+    @scenario("stale")
+    def _():
+        reset()
+        folder = work / "changing"
+        folder.mkdir()
+        for i in range(FRAMES):
+            (folder / f"{i:04d}.ply").write_bytes((src_dir / f"{i:04d}.ply").read_bytes())
+        ops.import_scans(directory=str(folder))
+        first = len(mod("addon.scan_io").cached_sequence(bpy.context.scene.scan_retarget.source))
+        for f in folder.iterdir():
+            f.unlink()
+        rng = np.random.default_rng(1)
+        new = [rng.random((700, 3)).astype(np.float32) * [0.5, 0.3, 1.7] for _ in range(5)]
+        for i, p in enumerate(new):
+            trimesh.PointCloud(p).export(folder / f"{i:04d}.ply")
+        ops.import_scans(directory=str(folder))
+        obj = bpy.context.scene.scan_retarget.source
+        seq = mod("addon.scan_io").cached_sequence(obj)
+        co = np.zeros(3 * len(obj.data.vertices), np.float32)
+        obj.data.vertices.foreach_get("co", co)
+        return {"first": first, "second": len(seq), "frame_end": bpy.context.scene.frame_end,
+                "shown_matches_file": bool(len(co) == new[0].size and np.abs(co.reshape(-1, 3) - new[0]).max() < 1e-6)}
+
+    # issue 13, item 6: every failure path of every operator leaves the scene exactly as it was ----------------
+    @scenario("failures")
+    def _():
+        out = {}
+        (work / "empty").mkdir()
+        (work / "corrupt").mkdir()
+        (work / "corrupt" / "0000.ply").write_text("ply\nformat nonsense\n")
+        (work / "corrupt" / "0001.ply").write_bytes(b"\x00\x01garbage")
+        np.savez(work / "one.npz", points=np.zeros((1, 500, 3), np.float32))
+        trimesh.PointCloud(np.eye(3)).export(work / "three.ply")
+        plate = trimesh.creation.box((2.0, 2.0, 0.05))
+        plate.export(work / "plate.glb")
+        (work / "broken.glb").write_bytes(b"glTF\x02\x00\x00\x00garbage")
+        (work / "a_file").write_text("x")
+        reset()
+        out["scans_empty_folder"] = failure(ops.import_scans, directory=str(work / "empty"))
+        out["scans_corrupt"] = failure(ops.import_scans, directory=str(work / "corrupt"))
+        out["scans_one_frame"] = failure(ops.import_scans, filepath=str(work / "one.npz"))
+        out["scans_missing"] = failure(ops.import_scans, directory=str(work / "nowhere"))
+        out["target_three_points"] = failure(ops.import_target, filepath=str(work / "three.ply"))
+        out["target_not_human_glb"] = failure(ops.import_target, filepath=str(work / "plate.glb"))
+        out["target_corrupt_glb"] = failure(ops.import_target, filepath=str(work / "broken.glb"))
+        out["target_folder"] = failure(ops.import_target, filepath=str(work / "empty"))
+        out["target_missing"] = failure(ops.import_target, filepath=str(work / "nowhere.ply"))
+        out["target_active_not_mesh"] = failure(ops.import_target)
+        out["retarget_empty_scene"] = failure(ops.retarget)
+        out["export_empty_scene"] = failure(ops.export, filepath=str(work / "x.glb"))
+        setup()
+        out["retarget_npz_not_npz"] = failure(ops.retarget, save_npz=str(work / "x.bin"))
+        out["retarget_npz_folder"] = failure(ops.retarget, save_npz=str(work / "empty"))
+        out["retarget_npz_is_input"] = failure(ops.retarget, save_npz=str(src_dir / "0000.ply"))
+        out["retarget_npz_under_file"] = failure(ops.retarget, save_npz=str(work / "a_file" / "x.npz"))
+        rt = mod("ops.retarget")
+        real = rt.RetargetJob.write_npz_temp
+
+        def no_space(self, out_):
+            raise rt.RetargetError(f"cannot write save_npz {self.save_path}: No space left on device")
+        rt.RetargetJob.write_npz_temp = no_space
+        try:
+            out["retarget_npz_write_fails"] = failure(ops.retarget, save_npz=str(work / "ok.npz"))
+        finally:
+            rt.RetargetJob.write_npz_temp = real
+        prefs = bpy.context.preferences.addons[PKG].preferences
+        prefs.weights_path = str(work / "empty")
+        out["retarget_no_weights"] = failure(ops.retarget)
+        prefs.weights_path = ""
+        assert ops.retarget() == {"FINISHED"}   # a rig exists: now fail on top of it
+        for fn in ("build_armature", "animate", "bind"):
+            arm = mod("addon.armature")
+            real_fn = getattr(arm, fn)
+
+            def broken(*a, _real=real_fn, **k):
+                _real(*a, **k)
+                raise RuntimeError("injected")
+            setattr(arm, fn, broken)
+            try:
+                out[f"rerun_fails_in_{fn}"] = failure(ops.retarget)
+            finally:
+                setattr(arm, fn, real_fn)
+        out["export_bad_format"] = failure(ops.export, filepath=str(work / "out.xyz"))
+        (work / "dir.glb").mkdir()
+        out["export_folder"] = failure(ops.export, filepath=str(work / "dir.glb"))
+        out["export_under_file"] = failure(ops.export, filepath=str(work / "a_file" / "out.glb"))
+        er = mod("addon.export_rig")
+        real_rename = er.rename_bones
+
+        def broken_rename(*a, **k):
+            raise RuntimeError("injected")
+        er.rename_bones = broken_rename
+        try:
+            out["export_copies_fail"] = failure(ops.export, filepath=str(work / "m.fbx"), bone_names="MIXAMO")
+        finally:
+            er.rename_bones = real_rename
+        return out
+
+    print("REPORT " + json.dumps(R))
+    sys.stdout.flush()
+    os._exit(0)   # the bpy 4.2 module can crash at interpreter exit after a glTF export
+
+
+# ------------------------------------------------------------------------------------------------------------
+# the tests (pytest side)
+# ------------------------------------------------------------------------------------------------------------
+
+if __name__ != "__main__":
+    import pytest
+
+    @pytest.fixture(scope="module")
+    def report(tmp_path_factory):
+        pytest.importorskip("bpy")
+        if not (DEMO / "target.ply").exists():
+            pytest.skip("the bundled demo data is missing")
+        from test_blender_extension import build_zip, isolated_env
+        tmp = tmp_path_factory.mktemp("behaviour")
+        z = build_zip(tmp / "dist")
+        (tmp / "work").mkdir()
+        p = subprocess.run([sys.executable, __file__, "--", str(z), str(tmp / "work")], cwd=tmp,
+                           env=isolated_env(tmp), capture_output=True, text=True, timeout=900)
+        line = next((ln for ln in p.stdout.splitlines() if ln.startswith("REPORT ")), None)
+        assert line, p.stdout[-3000:] + p.stderr[-3000:]
+        return json.loads(line[7:])
+
+    def scenario(report, name):
+        r = report[name]
+        assert "exception" not in r, r["exception"]
+        return r
+
+    def one_line(msg):
+        return msg and "\n" not in msg and "Traceback" not in msg
+
+    def test_rerun_leaves_one_rig_one_action(report):
+        r = scenario(report, "rerun")
+        assert r["armature_objects"] == ["target_rig"] and r["armatures"] == ["target_rig"]
+        assert r["actions"] == ["target_rig_action"]
+        assert len(r["glb_animations"]) == 1
+        # keep the previous take: a named action with a fake user, still one animation in the GLB
+        assert r["kept_actions"] == {"target_rig_action": False, "target_rig_take_1": True}
+        assert r["kept_armatures"] == ["target_rig"] and r["kept_glb_animations"] == 1
+        assert r["take_assignable"]
+
+    def test_edit_mode_refused_before_any_work(report):
+        r = scenario(report, "edit_mode")
+        for op in ("retarget", "export"):
+            assert r[op]["result"] == "RuntimeError" and "Object Mode" in r[op]["message"], r[op]
+            assert r[op]["changed"] == {}, r[op]["changed"]
+        assert r["mode_after"] == "EDIT_MESH" and r["active_after"] == "target"
+        # a re-run failing half way keeps the previous rig, its action and the target's groups and modifier
+        assert r["half_built"]["result"] == "RuntimeError" and r["half_built"]["changed"] == {}, r["half_built"]
+
+    def test_targets_and_scans_from_other_tools(report):
+        r = scenario(report, "other_tools")
+        assert r["glb"] == [["FINISHED"], ""], r["glb"]
+        w, d, h = r["glb_dims"]
+        assert 1.5 < h < 2.2 and d < 0.6   # Z up again, standing
+        assert r["stl"] == [["FINISHED"], ""] and r["stl_vertices"] == 13718   # welded by Blender's STL importer
+        assert r["mm"] == [["FINISHED"], ""] and 1.5 < r["mm_dims"][2] < 2.2
+        assert r["ply_order_kept"]
+        assert r["glb_scans"] == [["FINISHED"], ""] and r["glb_scans_up"] == "Y"
+        assert r["glb_scans_error_m"] < 1e-5
+
+    def test_findable_and_drivable(report):
+        r = scenario(report, "find_and_drive")
+        assert r["menus"]["TOPBAR_MT_file_import"] and r["menus"]["TOPBAR_MT_file_export"]
+        assert r["menus"]["VIEW3D_MT_object_animation"]
+        assert r["file_handlers"]["SCAN_RETARGET_FH_scans"][0] == "scan_retarget.import_scans"
+        assert r["file_handlers"]["SCAN_RETARGET_FH_target"][0] == "scan_retarget.import_target"
+        assert sorted(r["import_helpers"]) == ["import_scans", "import_target"] and r["export_helpers"] == ["export"]
+        assert "*.ply" in r["filter_globs"]["import_scans"] and "*.npz" in r["filter_globs"]["import_scans"]
+        assert "*.glb" in r["filter_globs"]["import_target"] and "*.fbx" in r["filter_globs"]["export"]
+        assert all(r["descriptions"].values())
+        assert r["range_kept"] == [250, 24] and r["range_set"] == [FRAMES, 30]
+        assert r["export_noext"] == [["FINISHED"], ""] and r["noext_written"]
+        assert r["selection_after_export"] == [r["source_name"]] and r["active_after_export"] == r["source_name"]
+        assert r["check_existing"]
+        for k in ("fbx_unreal", "glb_in_place", "glb_root_bone"):
+            assert r[k] == [["FINISHED"], ""], (k, r[k])
+        assert r["scene_after_options"] == {}, r["scene_after_options"]
+        assert "root" in r["root_glb_joints"] and "mixamorig:Hips" in r["root_glb_joints"]
+        assert r["root_glb_animations"] == 1
+        fbx = r["reimport unreal.fbx"]
+        assert "mixamorig:Hips" in fbx["bones"] and "root" in fbx["bones"]
+        assert all(1.4 < h < 2.3 for h in fbx["height"])   # centimetres in the file, metres after import
+        inplace = r["reimport inplace.glb"]["centre"]
+        moving = r["reimport root.glb"]["centre"]
+        assert abs(inplace[0][1] - inplace[1][1]) < 0.1   # the walk stays in place
+        assert abs(moving[0][1] - moving[1][1]) > 0.1     # with a root bone the body still travels
+        plain = r["reimport noext.glb"]["centre"]
+        assert max(abs(a - b) for f in range(2) for a, b in zip(plain[f], moving[f])) < 0.01   # exactly as before
+
+    def test_poll_with_messages(report):
+        r = scenario(report, "poll")
+        assert r["empty"]["retarget"][0] is False and "Import Scan Sequence" in r["empty"]["retarget"][1]
+        assert r["empty"]["export"][0] is False and "Retarget first" in r["empty"]["export"][1]
+        assert all(r["empty_imports"].values())
+        for op, (ok, msg) in r["edit_mode"].items():
+            assert ok is False and "Object Mode" in msg, (op, msg)
+        assert r["ready"]
+
+    def test_long_run_steps_and_cancels(report):
+        r = scenario(report, "cancel")
+        assert r["progress"] == sorted(r["progress"]) and 0 < r["progress"][0] < r["progress"][-1] < FRAMES
+        assert r["results"][:4] == [["RUNNING_MODAL"]] * 4 and r["results"][4] == ["CANCELLED"]
+        assert r["panel_progress"] and not r["running_after"]
+        assert any("cancelled" in m and "unchanged" in m for m in r["reports"])
+        assert r["changed"] == {}, r["changed"]
+
+    def test_references_and_active_collection(report):
+        r = scenario(report, "references")
+        assert r["retarget_renamed"] == [["FINISHED"], ""]
+        assert r["settings"] == ["walker", "hero", "hero_rig"]
+        for name in ("walker", "hero", "hero_rig"):
+            assert r["objects"][name] == ["Characters"], (name, r["objects"])
+        assert r["retarget_hidden"] == [["FINISHED"], ""] and r["export_hidden"] == [["FINISHED"], ""]
+        assert r["hidden_glb"] == {"meshes": 1, "skins": 1, "animations": 1}
+        assert r["hidden_after"]
+        assert r["shared_mesh"]["result"] == "RuntimeError" and "Make Single User" in r["shared_mesh"]["message"]
+        assert r["shared_mesh"]["changed"] == {}
+
+    def test_reimport_reads_changed_files(report):
+        r = scenario(report, "stale")
+        assert r["first"] == FRAMES and r["second"] == 5 and r["frame_end"] == 5
+        assert r["shown_matches_file"]
+
+    def test_every_failure_leaves_the_scene_as_it_was(report):
+        r = scenario(report, "failures")
+        assert len(r) >= 25
+        for case, f in r.items():
+            assert f["result"] == "RuntimeError", (case, f)
+            assert one_line(f["message"]), (case, f["message"])
+            assert f["changed"] == {}, (case, f["changed"])
+
+    HEADLESS_BAD = {
+        "missing source": ["--source", "{w}/nowhere", "--target", "{t}"],
+        "empty source folder": ["--source", "{w}/empty", "--target", "{t}"],
+        "corrupt frame": ["--source", "{w}/corrupt", "--target", "{t}"],
+        "one frame": ["--source", "{w}/one.npz", "--target", "{t}"],
+        "three-point target": ["--source", "{s}", "--target", "{w}/three.ply"],
+        "missing target": ["--source", "{s}", "--target", "{w}/nowhere.ply"],
+        "bad export format": ["--source", "{s}", "--target", "{t}", "--export", "{w}/out.xyz"],
+        "fps nan": ["--source", "{s}", "--target", "{t}", "--fps", "nan"],
+        "save-npz is the target": ["--source", "{s}", "--target", "{t}", "--save-npz", "{t}"],
+        "save-npz not .npz": ["--source", "{s}", "--target", "{t}", "--save-npz", "{w}/x.bin"],
+    }
+
+    @pytest.fixture(scope="module")
+    def bad_inputs(tmp_path_factory):
+        import numpy as np
+        import trimesh
+        w = tmp_path_factory.mktemp("headless_bad")
+        (w / "empty").mkdir()
+        (w / "corrupt").mkdir()
+        (w / "corrupt" / "0000.ply").write_text("ply\nformat nonsense\n")
+        (w / "corrupt" / "0001.ply").write_text("nonsense")
+        np.savez(w / "one.npz", points=np.zeros((1, 500, 3), np.float32))
+        trimesh.PointCloud(np.eye(3)).export(w / "three.ply")
+        (w / "t").mkdir()
+        (w / "t" / "target.ply").write_bytes((DEMO / "target.ply").read_bytes())
+        (w / "s").mkdir()
+        for i, f in enumerate(sorted((DEMO / "source").glob("*.ply"))[:4]):
+            (w / "s" / f.name).write_bytes(f.read_bytes())
+        return w
+
+    @pytest.mark.parametrize("case", sorted(HEADLESS_BAD))
+    def test_headless_bad_input_exit_2_one_line(case, bad_inputs, tmp_path):
+        pytest.importorskip("bpy")
+        w = bad_inputs
+        args = [a.format(w=w, t=w / "t" / "target.ply", s=w / "s") for a in HEADLESS_BAD[case]]
+        if "--export" not in args:
+            args += ["--export", str(tmp_path / "out.glb")]
+        before = (w / "t" / "target.ply").read_bytes()
+        env = {**os.environ, "BLENDER_USER_CONFIG": str(tmp_path / "cfg"), "BLENDER_USER_SCRIPTS": str(tmp_path / "s"),
+               "BLENDER_USER_RESOURCES": str(tmp_path / "r")}
+        p = subprocess.run([sys.executable, str(ROOT / "ops" / "headless.py"), *args], cwd=tmp_path, env=env,
+                           capture_output=True, text=True, timeout=300)
+        errors = [ln for ln in p.stderr.splitlines() if ln.startswith("error:")]
+        assert p.returncode == 2, (case, p.returncode, p.stderr[-2000:])
+        assert "Traceback" not in p.stderr + p.stdout, (case, p.stderr[-2000:])
+        assert len(errors) == 1 and len(errors[0]) > len("error: ") + 10, (case, p.stderr[-2000:])
+        assert (w / "t" / "target.ply").read_bytes() == before   # an input is never overwritten
+        assert not (tmp_path / "out.glb").exists()
+
+
+if __name__ == "__main__":
+    _bpy_main(*(Path(a) for a in sys.argv[sys.argv.index("--") + 1:][:2]))
