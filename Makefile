@@ -4,7 +4,7 @@ VENV   ?= .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: setup demo demo-data test data motions clean zip eval benchmark train ship
+.PHONY: setup demo demo-data test data motions clean zip eval benchmark train ship test-blender-4.2
 
 $(STAMP): requirements.txt
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -19,24 +19,24 @@ setup: $(STAMP)
 demo: $(STAMP)
 	$(PY) ops/headless.py --source nets/data/demo/source --target nets/data/demo/target.ply \
 		--export out/demo/retarget.glb --save-npz out/demo/retarget.npz --save-blend out/demo/retarget.blend
-	$(PY) -m nets.demo --preview out/demo/retarget.npz --out out/demo
-	$(PY) -m addon.render out/demo/preview.scene.npz
+	$(PY) -m nets.evaluation.demo --preview out/demo/retarget.npz --out out/demo
+	$(PY) -m dev.render out/demo/preview.scene.npz
 
 # the data engine's demo: one synthetic case (PLY scans, PLY target, gt.npz) and its pictures
 demo-data: $(STAMP)
-	$(PY) -m nets.demo --out out/demo
-	$(PY) -m addon.render out/demo/*.scene.npz
+	$(PY) -m nets.evaluation.demo --out out/demo
+	$(PY) -m dev.render out/demo/*.scene.npz
 
 test: $(STAMP)
 	$(PY) -m pytest -q tests
 
 motions: $(STAMP)
-	$(PY) -m nets.dataset motions
+	$(PY) -m nets.engine.dataset motions
 
 # training data (cache/train) and the test set (cache/testset)
 data: $(STAMP)
-	$(PY) -m nets.dataset train
-	$(PY) -m nets.dataset test
+	$(PY) -m nets.engine.dataset train
+	$(PY) -m nets.engine.dataset test
 
 clean:
 	rm -rf out build dist
@@ -51,18 +51,35 @@ zip: $(STAMP)
 
 # training (resumable; weights and logs in cache/runs/<preset>), evaluation, speed
 train: $(STAMP)
-	$(PY) -m nets.train all --preset compact
+	$(PY) -m nets.training.train all --preset compact
 
 eval: $(STAMP)
-	test -f cache/testset/cases.json || $(PY) -m nets.dataset test
-	$(PY) -m nets.evaluate --preset compact
+	test -f cache/testset/cases.json || $(PY) -m nets.engine.dataset test
+	$(PY) -m nets.evaluation.evaluate --preset compact
 
 benchmark: $(STAMP)
-	$(PY) -m nets.benchmark
-	$(PY) -m nets.benchmark --runtime numpy --out docs/benchmark_numpy.md
-	test -f out/demo/case_07_01/gt.npz || $(PY) -m nets.demo --out out/demo
-	$(PY) -m addon.bench_blender out/demo/case_07_01
+	$(PY) -m nets.evaluation.benchmark
+	$(PY) -m nets.evaluation.benchmark --end-to-end
+	test -f out/demo/case_07_01/gt.npz || $(PY) -m nets.evaluation.demo --out out/demo
+	$(PY) -m dev.bench_blender out/demo/case_07_01
 
 # ship the trained compact run (weights, loss logs, TRAINING.md with the evaluation table)
 ship: $(STAMP)
-	$(PY) -m nets.train ship --run cache/runs/compact --dest nets/weights/compact
+	$(PY) -m nets.training.train ship --run cache/runs/compact --dest nets/weights/compact
+
+# CI's version matrix: `make test` runs the Blender tests on the bpy module of Blender 5.0 (requirements.txt);
+# this runs them again on the bpy module of Blender 4.2 LTS, in its own virtual environment (the headless
+# script's tests, which do not depend on the Blender version, run once, in `make test`)
+VENV42  ?= build/venv-bpy4.2
+PY42    := $(VENV42)/bin/python
+STAMP42 := $(VENV42)/.installed
+
+$(STAMP42):
+	test -x $(PY42) || $(PYTHON) -m venv $(VENV42)
+	$(PY42) -m pip install -q --upgrade pip
+	$(PY42) -m pip install -q bpy==4.2.23 numpy==1.26.4
+	touch $(STAMP42)
+
+test-blender-4.2: $(STAMP) $(STAMP42)
+	SCAN_RETARGET_BPY_PYTHON=$(abspath $(PY42)) SCAN_RETARGET_BPY_VERSION=4.2 \
+		$(PY) -m pytest -q tests/test_blender_extension.py tests/test_blender_behaviour.py -k "not headless"

@@ -29,11 +29,11 @@ def _bpy_main(zip_path: Path, work: Path) -> None:   # noqa: C901 - one scenario
 
     import bpy
     import numpy as np
-    import trimesh
 
     R = {}
     bpy.ops.wm.read_factory_settings(use_empty=True)
     bpy.ops.extensions.package_install_files(filepath=str(zip_path), repo="user_default", enable_on_install=True)
+    import trimesh   # the extension's bundled wheel, where the Python has no trimesh of its own
     PKG = "bl_ext.user_default.scan_retarget"
     ops = bpy.ops.scan_retarget
     src_dir, target = work / "source", work / "target.ply"
@@ -68,7 +68,10 @@ def _bpy_main(zip_path: Path, work: Path) -> None:   # noqa: C901 - one scenario
         return [round(float(x), 4) for x in sums]
 
     def action_info(a):
-        fcs = mod("addon.animation").fcurves(a)
+        if getattr(a, "layers", None) is not None and len(a.layers):
+            fcs = [fc for ly in a.layers for st in ly.strips for bag in st.channelbags for fc in bag.fcurves]
+        else:
+            fcs = list(getattr(a, "fcurves", []))
         return {"users": a.users, "fake_user": a.use_fake_user, "fcurves": len(fcs),
                 "keys": sum(len(fc.keyframe_points) for fc in fcs)}
 
@@ -97,7 +100,7 @@ def _bpy_main(zip_path: Path, work: Path) -> None:   # noqa: C901 - one scenario
         s = bpy.context.scene
         st = s.scan_retarget
         d["scene"] = [s.frame_start, s.frame_end, s.render.fps, round(s.render.fps_base, 6)]
-        d["settings"] = [getattr(getattr(st, k), "name", None) for k in ("source", "target", "rig")]
+        d["settings"] = [getattr(getattr(st, k, None), "name", None) for k in ("source", "target", "rig")]
         return d
 
     def diff(a, b):
@@ -512,11 +515,11 @@ if __name__ != "__main__":
         pytest.importorskip("bpy")
         if not (DEMO / "target.ply").exists():
             pytest.skip("the bundled demo data is missing")
-        from test_blender_extension import build_zip, isolated_env
+        from test_blender_extension import BPY_PYTHON, build_zip, isolated_env
         tmp = tmp_path_factory.mktemp("behaviour")
         z = build_zip(tmp / "dist")
         (tmp / "work").mkdir()
-        p = subprocess.run([sys.executable, __file__, "--", str(z), str(tmp / "work")], cwd=tmp,
+        p = subprocess.run([BPY_PYTHON, __file__, "--", str(z), str(tmp / "work")], cwd=tmp,
                            env=isolated_env(tmp), capture_output=True, text=True, timeout=900)
         line = next((ln for ln in p.stdout.splitlines() if ln.startswith("REPORT ")), None)
         assert line, p.stdout[-3000:] + p.stderr[-3000:]

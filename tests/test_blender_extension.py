@@ -15,6 +15,9 @@ from nets.skeleton import JOINT_NAMES, PARENTS
 
 ROOT = Path(__file__).resolve().parent.parent
 FRAMES = 12
+# the Python whose bpy module runs the sessions: this one, or another bpy version (`make test-blender-4.2`)
+BPY_PYTHON = os.environ.get("SCAN_RETARGET_BPY_PYTHON") or sys.executable
+BPY_VERSION = os.environ.get("SCAN_RETARGET_BPY_VERSION", "")
 
 
 def build_zip(out: Path) -> Path:
@@ -42,13 +45,21 @@ def session(tmp_path_factory, mid_body):
     build_test_case(tmp / "case", "07_01", mid_body, mid_body, FRAMES, np.random.default_rng(0))
     z = build_zip(tmp / "dist")
     (tmp / "work").mkdir()
-    p = subprocess.run([sys.executable, str(ROOT / "tests" / "blender_session.py"), "--", str(z), str(tmp / "case"),
+    p = subprocess.run([BPY_PYTHON, str(ROOT / "tests" / "blender_session.py"), "--", str(z), str(tmp / "case"),
                         str(tmp / "work")], cwd=tmp, env=isolated_env(tmp), capture_output=True, text=True, timeout=900)
     line = next((l for l in p.stdout.splitlines() if l.startswith("REPORT ")), None)
     assert line, p.stdout[-3000:] + p.stderr[-3000:]
     report = json.loads(line[7:])
     assert "exception" not in report, report["exception"]
     return report, tmp
+
+
+def test_bpy_version(session):
+    """The sessions ran on the bpy module asked for (CI runs this file on 5.0 and on 4.2 LTS)."""
+    r, _ = session
+    if BPY_VERSION:
+        assert ".".join(map(str, r["blender_version"])).startswith(BPY_VERSION), r["blender_version"]
+    assert tuple(r["blender_version"]) >= (4, 2)
 
 
 def test_installed_operators(session):
@@ -130,7 +141,7 @@ def test_stock_blender_without_torch(session, mid_body):
     work = tmp / "no_torch"
     work.mkdir()
     env = isolated_env(tmp / "no_torch_user")
-    p = subprocess.run([sys.executable, str(ROOT / "tests" / "blender_no_torch.py"), "--", str(z), str(tmp / "case"),
+    p = subprocess.run([BPY_PYTHON, str(ROOT / "tests" / "blender_no_torch.py"), "--", str(z), str(tmp / "case"),
                         str(work)], cwd=tmp, env=env, capture_output=True, text=True, timeout=900)
     line = next((l for l in p.stdout.splitlines() if l.startswith("REPORT ")), None)
     assert line, p.stdout[-3000:] + p.stderr[-3000:]
