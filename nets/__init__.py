@@ -1,7 +1,9 @@
-"""Scan Retarget core: plain Python (torch + numpy), no Blender.
+"""Scan Retarget, Blender-independent (no ``bpy``, nothing reached outside this package).
 
-Everything Blender-independent lives here: the skeleton of SPEC section 3,
-rotations and kinematics (section 5), the CMU BVH conversion, Anny bodies,
-scan synthesis (section 6), datasets and the metrics of section 8.
-Nothing in this package imports ``bpy`` or reaches outside itself.
+- ``core``: numpy only, used by everything: skeleton, quaternions, FK/LBS, analytic rotations, configs, files.
+- ``runtime``: numpy inference (what the extension ships): networks, online ``Retargeter``, the command.
+- ``models``: the torch networks.  ``engine``: the data engine (BVH, bodies, scans, pool, datasets).
+- ``training``: training and ablations.  ``evaluation``: metrics, evaluation, benchmarks, demo pictures.
+
+Imports flow one way: core <- runtime; core <- models <- engine <- training; everything <- evaluation.
 """

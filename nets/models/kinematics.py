@@ -13,7 +13,7 @@ from __future__ import annotations
 import torch
 
 from . import rotations as rot
-from .skeleton import PARENTS, check_topology
+from ..core.skeleton import PARENTS, check_topology
 
 
 def forward_kinematics(

@@ -49,13 +49,13 @@ def subsample(points: np.ndarray, n: int, seed: int = 0) -> np.ndarray:
     return points[np.random.default_rng(seed).choice(len(points), n, replace=False)]
 
 
-def target_sample(vertices: np.ndarray, faces, n: int) -> np.ndarray:
+def target_sample(vertices: np.ndarray, faces, n: int, seed: int = 0) -> np.ndarray:
     """n points of the target for SKR: area-weighted surface samples of a mesh, else its points."""
     if faces is not None and len(faces):
         import trimesh
-        pts = trimesh.Trimesh(vertices, faces, process=False).sample(n, seed=0)
+        pts = trimesh.Trimesh(vertices, faces, process=False).sample(n, seed=seed)
         return np.asarray(pts, np.float32)
-    return subsample(np.asarray(vertices, np.float32), n)
+    return subsample(np.asarray(vertices, np.float32), n, seed)
 
 
 def natural_key(s: str):

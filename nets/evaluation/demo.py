@@ -14,10 +14,10 @@ from pathlib import Path
 
 import numpy as np
 
-from .bodies import EXTRA_TEST_BODIES, TEST_BODIES, get_bodies
-from .dataset import build_test_case, motion
-from .scans import ScanConfig, pose_sequence, retarget_root, synthesize_scan
-from .skeleton import PARENTS
+from ..engine.bodies import EXTRA_TEST_BODIES, TEST_BODIES, get_bodies
+from ..engine.dataset import build_test_case, motion
+from ..engine.synth import ScanConfig, pose_sequence, retarget_root, synthesize_scan
+from ..core.skeleton import PARENTS
 
 GREY, RED, BLUE, GREEN = (0.75, 0.75, 0.78), (0.85, 0.1, 0.1), (0.15, 0.35, 0.85), (0.1, 0.6, 0.2)
 
@@ -94,7 +94,7 @@ def scene_scan(out: Path, case_dir: Path) -> Path:
                        resolution=(1600, 1000))
 
 
-BUNDLED = Path(__file__).resolve().parent / "data" / "demo"
+BUNDLED = Path(__file__).resolve().parent.parent / "data" / "demo"
 
 
 def bundle(out: Path = BUNDLED, frames: int = 40) -> None:
@@ -114,7 +114,7 @@ def bundle(out: Path = BUNDLED, frames: int = 40) -> None:
 def scene_preview(result: Path, source: Path, out: Path, frames=(0, 13, 26, 39)) -> Path:
     """Source scans (blue points) above the retargeted target (grey mesh, red skeleton) at a few frames."""
     import trimesh
-    from .scanfiles import load_source
+    from ..core.inputs import load_source
     r = np.load(result)
     scans = load_source(source)
     tm = trimesh.load(source.parent / "target.ply", process=False)

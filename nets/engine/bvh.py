@@ -15,8 +15,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from . import rotations as rot
-from .skeleton import ANNY_BONE, NUM_JOINTS, PARENTS
+from ..models import rotations as rot
+from ..core.skeleton import ANNY_BONE, NUM_JOINTS, PARENTS
 
 # change of axes C: BVH (Y up, faces +Z) -> SPEC (Z up, faces -Y); a +90 degree turn about X
 C_MATRIX = np.array([[1.0, 0, 0], [0, 0, -1.0], [0, 1.0, 0]])

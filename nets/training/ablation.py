@@ -13,7 +13,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from .bodies import cache_dir
+from ..engine.bodies import cache_dir
 from .train import _meta
 
 RUNS = [("base", "L_rot on, context 30 (shipped setting)"), ("norot", "without L_rot"),

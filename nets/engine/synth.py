@@ -14,7 +14,7 @@ import numpy as np
 import torch
 
 from .bodies import Body
-from .kinematics import forward_kinematics, linear_blend_skinning
+from ..models.kinematics import forward_kinematics, linear_blend_skinning
 
 
 @dataclasses.dataclass

@@ -22,9 +22,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from . import rotations as rot
-from .kinematics import forward_kinematics, linear_blend_skinning
-from .skeleton import ANNY_BONE, JOINT_NAMES, LIMB_DIRECTIONS, NUM_JOINTS, PARENTS, collapse_weights
+from ..models import rotations as rot
+from ..models.kinematics import forward_kinematics, linear_blend_skinning
+from ..core.skeleton import ANNY_BONE, JOINT_NAMES, LIMB_DIRECTIONS, NUM_JOINTS, PARENTS, collapse_weights
 
 PHENOTYPES = ("gender", "age", "muscle", "weight", "height", "proportions")
 # Anny's age axis: newborn -1/3, baby 0, child 1/3, young 2/3, old 1. Its height
@@ -54,7 +54,7 @@ HANDS = {"left_wrist": (1.0, 0.0, 0.0), "right_wrist": (-1.0, 0.0, 0.0)}
 
 def cache_dir() -> Path:
     """Cache folder: ``$SCAN_RETARGET_CACHE`` or ``<repo>/cache`` (ignored by git)."""
-    d = Path(os.environ.get("SCAN_RETARGET_CACHE", Path(__file__).resolve().parent.parent / "cache"))
+    d = Path(os.environ.get("SCAN_RETARGET_CACHE", Path(__file__).resolve().parent.parent.parent / "cache"))
     d.mkdir(parents=True, exist_ok=True)
     return d
 

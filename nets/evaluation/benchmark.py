@@ -18,13 +18,13 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from .config import PRESETS
-from .kinematics import forward_kinematics, linear_blend_skinning
-from .retarget import WEIGHTS_DIR, Retargeter
-from .skin import SKIN
-from .skr import SKR
-from .smrm import SMRM
-from .train import save_weights
+from ..core.config import PRESETS
+from ..models.kinematics import forward_kinematics, linear_blend_skinning
+from ..retarget import WEIGHTS_DIR, Retargeter
+from ..models.skin import SKIN
+from ..models.skr import SKR
+from ..models.smrm import SMRM
+from ..training.train import save_weights
 
 
 def _timeit(fn, n):
@@ -107,8 +107,8 @@ def main(argv=None) -> None:
     a = ap.parse_args(argv)
     if a.threads:
         torch.set_num_threads(a.threads)
-    from .bodies import TEST_BODIES, get_bodies
-    from .scans import synthesize_scan
+    from ..engine.bodies import TEST_BODIES, get_bodies
+    from ..engine.synth import synthesize_scan
     body = get_bodies([TEST_BODIES["tall_heavy_male"]], ["tall_heavy_male"])[0]
     rng = np.random.default_rng(0)
     scans = [synthesize_scan(body.vertices, body.faces, rng) for _ in range(16)]

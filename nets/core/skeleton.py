@@ -25,6 +25,9 @@ ANNY_BONE: tuple[str, ...] = (
     "LeftForeArm", "RightForeArm", "LeftHand", "RightHand",
 )
 NUM_JOINTS = 22
+# the joint each joint becomes in the mirror image (x -> -x): left <-> right
+MIRROR: tuple[int, ...] = tuple(
+    JOINT_NAMES.index(n.replace("left_", "#").replace("right_", "left_").replace("#", "right_")) for n in JOINT_NAMES)
 
 _EXTRA = {
     "LHipJoint": "pelvis", "RHipJoint": "pelvis", "Neck1": "neck",

@@ -16,8 +16,8 @@ from pathlib import Path
 import numpy as np
 
 # a development tool run from the repository (not shipped in the zip): nets is importable
-from nets.runtime_np import prune_weights as prune
-from nets.skeleton import JOINT_NAMES, PARENTS
+from nets.runtime.networks import prune_weights as prune
+from nets.core.skeleton import JOINT_NAMES, PARENTS
 
 def main(argv=None) -> None:
     import sys

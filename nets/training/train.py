@@ -21,15 +21,16 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from . import rotations as rot
-from .bodies import cache_dir
-from .config import PRESETS, to_dict
-from .kinematics import forward_kinematics, linear_blend_skinning
-from .skin import SKIN
-from .skr import SKR
-from .smrm import SMRM, Discriminator
+from ..models import rotations as rot
+from ..engine.bodies import cache_dir
+from ..core.config import PRESETS, to_dict
+from ..models.kinematics import forward_kinematics, linear_blend_skinning
+from ..models.skin import SKIN
+from ..models.skr import SKR
+from ..models.smrm import SMRM, Discriminator
+from ..models.ik import analytic_rotations
 
-WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
+WEIGHTS_DIR = Path(__file__).resolve().parent.parent / "weights"
 
 
 def save_weights(model: torch.nn.Module, path: Path, preset: str, extra: dict | None = None) -> None:
@@ -110,7 +111,12 @@ class Stage:
         best = float(_meta(best_file).get("val_loss", "inf")) if resume and best_file.exists() else float("inf")
         bar = tqdm(total=steps, initial=step, desc=f"train {self.name}", disable=not main_proc)
         train_losses = []
+        lr0 = [grp["lr"] for opt in self.optimizers() for grp in opt.param_groups]
         while step < steps and time.time() - t0 < minutes * 60:
+            # learning rate decays exponentially to 1/20 over the budget (steps or minutes, whichever binds)
+            frac = min(1.0, max(step / steps, (time.time() - t0 + self.resumed_s) / (minutes * 60 + self.resumed_s)))
+            for grp, lr in zip((grp for opt in self.optimizers() for grp in opt.param_groups), lr0):
+                grp["lr"] = lr * 0.05 ** frac
             self.train_mode(True)
             train_losses.append(self.train_step())
             step += 1
@@ -142,6 +148,11 @@ class Stage:
         log.close()
         return last
 
+    resumed_s = 0.0
+
+    def optimizers(self):
+        return [self.opt] + ([self.opt_d] if hasattr(self, "opt_d") else [])
+
     def state(self) -> dict:
         """Resume state: tensors, numbers and dicts only (loads with ``weights_only=True``)."""
         s = {"model": self.model.state_dict(), "opt": self.opt.state_dict()}
@@ -161,104 +172,105 @@ class Stage:
 
 
 class SKRStage(Stage):
+    """SKR on fresh scans of the pool (``nets.pool.Pool.skr_batch``); loss: mean joint distance (m)."""
     name = "skr"
 
-    def __init__(self, preset, data, out, seed, batch=32):
+    def __init__(self, preset, data, out, seed, batch=32, head=None, **_):
         super().__init__(preset, data, out, seed)
-        self.model = SKR(PRESETS[preset][0])
+        cfg = PRESETS[preset][0]
+        if head:
+            import dataclasses
+            cfg = dataclasses.replace(cfg, head=head)
+        self.model = SKR(cfg)
         self.opt = torch.optim.Adam(self.model.parameters(), lr=1e-4)
         self.batch = batch
         self.n = self.model.cfg.points
-
-    tpose_fraction = 0.1   # share of T-pose clouds in a training batch: SKR also reads the target in T-pose
-
-    def _sample(self, split, idx, augment):
-        d = self.data[split]
-        pts = torch.from_numpy(d["skr_points"][idx].astype(np.float32))
-        j = torch.from_numpy(d["skr_joints"][idx])
-        if pts.shape[1] > self.n:
-            sel = torch.randperm(pts.shape[1], generator=self.g)[:self.n]
-            pts = pts[:, sel]
-        if augment and "skin_rest_points" in d:
-            # replace some samples by T-pose bodies (the SKIN data holds their surface points)
-            swap = (torch.rand(len(idx), generator=self.g) < self.tpose_fraction).nonzero().flatten()
-            if len(swap):
-                b = torch.randint(0, len(d["body_rest_joints"]), (len(swap),), generator=self.g).numpy()
-                rest = torch.from_numpy(d["skin_rest_points"][b])
-                sel = torch.randperm(rest.shape[1], generator=self.g)[:pts.shape[1]]
-                if len(sel) == pts.shape[1]:
-                    pts[swap] = rest[:, sel]
-                    j[swap] = torch.from_numpy(d["body_rest_joints"][b])
-        if augment:
-            q = random_yaw(len(idx), self.g)[:, None]
-            t = torch.randn(len(idx), 1, 3, generator=self.g) * torch.tensor([1.0, 1.0, 0.0])
-            pts, j = rot.apply(q, pts) + t, rot.apply(q, j) + t
-        return pts.to(self.device), j.to(self.device)
+        gv = torch.Generator(device=data["val"].device).manual_seed(4321)
+        self.val = [data["val"].skr_batch(64, self.n, gv) for _ in range(6)]
+        self.val_t = data["val"].skr_batch(64, self.n, gv, tpose=1.0, partial=0.0, noise=0.0)
 
     def train_step(self):
-        idx = np.sort(torch.randint(0, len(self.data["train"]["skr_joints"]), (self.batch,), generator=self.g).numpy())
-        pts, j = self._sample("train", idx, True)
-        loss = torch.nn.functional.mse_loss(self.model(pts), j)
+        # point count per batch: 1/2 to 1 of the network's (scans of 500 points and more are read as they are)
+        n = int(self.n * (0.5 + 0.5 * torch.rand(1, generator=self.g).item()))
+        pts, j = self.data["train"].skr_batch(self.batch, n, self.g)
+        loss = (self.model(pts.to(self.device)) - j.to(self.device)).norm(dim=-1).mean()
         update(self.opt, loss)
         return loss.item()
 
     def validate(self):
-        n = min(512, len(self.data["val"]["skr_joints"]))
-        errs = []
-        for s in range(0, n, 64):
-            pts, j = self._sample("val", np.arange(s, min(n, s + 64)), False)
-            errs.append((self.model(pts) - j).norm(dim=-1).mean().item())
-        d = self.data["val"]
-        if "skin_rest_points" in d:   # the validation bodies in T-pose
-            rest = torch.from_numpy(d["skin_rest_points"][:, :self.n]).to(self.device)
-            R = torch.from_numpy(d["body_rest_joints"]).to(self.device)
-            self.last_val = {"val_mpjpe_m": float(np.mean(errs)),
-                             "val_tpose_mpjpe_m": (self.model(rest) - R).norm(dim=-1).mean().item()}
-        return float(np.mean(errs))   # MPJPE in metres
+        errs = [(self.model(p) - j).norm(dim=-1).mean().item() for p, j in self.val]
+        p, j = self.val_t
+        e = (self.model(p) - j).norm(dim=-1)
+        self.last_val = {"val_mpjpe_m": float(np.mean(errs)), "val_tpose_mpjpe_m": e.mean().item(),
+                         "val_tpose_worst_joint_m": e.mean(0).max().item()}
+        return float(np.mean(errs))
+
+
+def perturb_skeleton(R: torch.Tensor, g: torch.Generator, sigma: float) -> torch.Tensor:
+    """Rest joints with the errors of a predicted skeleton: per-joint noise of up to ``sigma`` (m, scaled by
+    the pelvis height over 0.95 m) and a small global offset."""
+    n = R.shape[0]
+    s = sigma * torch.rand(n, 1, 1, generator=g, device=R.device) * R[:, :1, 2:3] / 0.95
+    return R + torch.randn(R.shape, generator=g, device=R.device) * s + \
+        torch.randn(n, 1, 3, generator=g, device=R.device) * s
 
 
 class SKINStage(Stage):
+    """SKIN on pool bodies: LBS vertex error (m) on posed points plus cross-entropy to the true weights,
+    read through perturbed skeletons (up to 2 cm) so that it tolerates the skeleton SKR gives."""
     name = "skin"
+    W_CE = 0.02
 
-    def __init__(self, preset, data, out, seed, bodies=8, poses=4):
+    def __init__(self, preset, data, out, seed, bodies=8, poses=4, points=2048, **_):
         super().__init__(preset, data, out, seed)
         self.model = SKIN(PRESETS[preset][2])
         self.opt = torch.optim.Adam(self.model.parameters(), lr=1e-4)
-        self.nb, self.np_ = bodies, poses
+        self.nb, self.np_, self.P = bodies, poses, points
+        gv = torch.Generator(device=data["val"].device).manual_seed(99)
+        self.val = [data["val"].skin_batch(8, points, 4, gv) for _ in range(2)]
+        self.gv_state = gv.get_state()
 
-    def _loss(self, split, b, p):
-        d = self.data[split]
-        rest = torch.from_numpy(d["skin_rest_points"][b])                  # (nb, P, 3)
-        R = torch.from_numpy(d["body_rest_joints"][b])                      # (nb, 22, 3)
-        q = torch.from_numpy(d["skin_rotations"][b[:, None], p])            # (nb, np, 22, 4)
-        target = torch.from_numpy(d["skin_posed_points"][b[:, None], p])    # (nb, np, P, 3)
-        rest, R, q, target = (x.to(self.device) for x in (rest, R, q, target))
-        W = self.model(rest, R)                                             # (nb, P, 22)
+    def _loss(self, batch, g):
+        P, Wt, R, q, posed = (x.to(self.device) for x in batch)
+        Rn = perturb_skeleton(R, g, 0.02)
+        logits = self.model.logits(P, Rn)
+        W = torch.softmax(logits, -1)
         J, G = forward_kinematics(q, R[:, None, 0].expand(-1, q.shape[1], 3), R[:, None])
-        posed = linear_blend_skinning(rest[:, None], W[:, None], G, J, R[:, None])
-        return (posed - target).norm(dim=-1).mean()
+        pred = linear_blend_skinning(P[:, None], W[:, None], G, J, R[:, None])
+        lbs = (pred - posed).norm(dim=-1).mean()
+        ce = -(Wt * torch.log_softmax(logits, -1)).sum(-1).mean()
+        return lbs, ce
 
     def train_step(self):
-        d = self.data["train"]
-        b = torch.randint(0, len(d["skin_rest_points"]), (self.nb,), generator=self.g).numpy()
-        p = torch.randint(0, d["skin_rotations"].shape[1], (self.np_,), generator=self.g).numpy()
-        loss = self._loss("train", b, p)
+        lbs, ce = self._loss(self.data["train"].skin_batch(self.nb, self.P, self.np_, self.g), self.g)
+        loss = lbs + self.W_CE * ce
         update(self.opt, loss)
         return loss.item()
 
     def validate(self):
-        d = self.data["val"]
-        return self._loss("val", np.arange(len(d["skin_rest_points"])), np.arange(d["skin_rotations"].shape[1])).item()
+        g = torch.Generator(device=self.device).manual_seed(7)
+        lbs = [self._loss(b, g)[0].item() for b in self.val]
+        self.last_val = {"val_lbs_m": float(np.mean(lbs))}
+        return float(np.mean(lbs))
 
 
 class SMRMStage(Stage):
+    """SMRM on windows of the training clips, source and target bodies from the pool.
+
+    ``losses="paired"``: the data engine's ground truth (the source's local rotations are the target's,
+    SPEC 5): geodesic rotation error + FK joint error on the target + smoothing. ``losses="paper"``:
+    the paper's unsupervised recipe (cycle, adversarial, rotation cycle, smoothing). The source joints
+    carry the noise of a predicted skeleton (``noise`` m per joint and frame, plus a per-window bias) and
+    the target's rest joints that of SKR, so that the model learns to read SKR's output.
+    """
     name = "smrm"
     VAL_WINDOW = 60
 
-    def __init__(self, preset, data, out, seed, batch=32, w_adv=1.0, w_rot=0.01, w_smooth=0.001, context=None):
+    def __init__(self, preset, data, out, seed, batch=32, w_adv=1.0, w_rot=0.01, w_smooth=0.001, context=None,
+                 losses="paired", noise=0.015, **_):
         super().__init__(preset, data, out, seed)
         cfg = PRESETS[preset][1]
-        if context:   # ablation of the context length (the paper's Table 3)
+        if context:   # the context length (the paper's Table 3)
             import dataclasses
             cfg = dataclasses.replace(cfg, context=context)
         self.model, self.disc = SMRM(cfg), Discriminator(cfg)
@@ -266,106 +278,99 @@ class SMRMStage(Stage):
         self.opt_d = torch.optim.Adam(self.disc.parameters(), lr=1e-4)
         self.batch, self.T = batch, cfg.context
         self.w = (w_adv, w_rot, w_smooth)
-        self.scale = self._joint_scale()
-
-    def _joint_scale(self) -> torch.Tensor:
-        """Per-coordinate std (22, 3) of root-relative joints in pelvis heights over the training motions:
-        the joint losses are measured in these units (as Villegas et al. normalise), so that the cycle
-        term weighs as much as the adversarial one."""
-        q, root, Ra, _ = self._windows("train", 64)
-        h = Ra[:, 0, 2]
-        J, _ = forward_kinematics(q, root * h[:, None, None], Ra[:, None])     # (n, T+1, 22, 3)
-        rel = (J - J[:, :, :1]) / h[:, None, None, None]
-        return rel.reshape(-1, 22, 3).std(0).clamp_min(0.02)
+        self.losses, self.noise = losses, noise
+        if losses not in ("paired", "paper"):
+            raise ValueError(f"losses must be 'paired' or 'paper', got {losses!r}")
+        self.scale = torch.full((22, 3), 0.1)
 
     def train_mode(self, on):
         self.model.train(on)
         self.disc.train(on)
 
-    def _windows(self, split, n):
-        d = self.data[split]
-        starts = d["motion_clip_start"]
-        lengths = np.diff(starts)
-        ok = np.nonzero(lengths > self.T + 1)[0]
-        c = ok[torch.randint(0, len(ok), (n,), generator=self.g).numpy()]
-        off = (torch.rand(n, generator=self.g).numpy() * (lengths[c] - self.T - 1)).astype(int) + 1
-        idx = starts[c][:, None] + off[:, None] + np.arange(-1, self.T)[None]   # one frame before the window
-        q = torch.from_numpy(d["motion_rotations"][idx])
-        root = torch.from_numpy(d["motion_root"][idx])
-        nb = len(d["body_rest_joints"])
-        a = torch.randint(0, nb, (n,), generator=self.g)
-        b = (a + torch.randint(1, nb, (n,), generator=self.g)) % nb           # a different body
-        R = torch.from_numpy(d["body_rest_joints"])
-        return q.to(self.device), root.to(self.device), R[a].to(self.device), R[b].to(self.device)
+    def _noisy(self, J, g, sigma):
+        n = J.shape[0]
+        s = sigma * torch.rand(n, 1, 1, 1, generator=g, device=J.device)
+        return J + torch.randn(J.shape, generator=g, device=J.device) * s + \
+            torch.randn(n, 1, 22, 3, generator=g, device=J.device) * s * 0.5
 
-    def _retarget(self, joints_src, prev_root_src, h_src, R_tgt):
-        q, v, _ = self.model(joints_src, prev_root_src, h_src, R_tgt)
+    def _batch(self, pool, n, T, g, sigma):
+        q, root, a, b = pool.windows(n, T, g)
+        Ra, Rb = pool.R[a], pool.R[b]
+        ha, hb = Ra[:, 0, 2], Rb[:, 0, 2]
+        JA, _ = forward_kinematics(q, root * ha[:, None, None], Ra[:, None])     # (n, T+1, 22, 3)
+        JB, _ = forward_kinematics(q[:, 1:], root[:, 1:] * hb[:, None, None], Rb[:, None])
+        JAn = self._noisy(JA, g, sigma) if sigma > 0 else JA
+        Rbn = perturb_skeleton(Rb, g, 0.015) if sigma > 0 else Rb
+        return q[:, 1:], JAn, ha, Rb, Rbn, hb, JB, JA[:, 1:], Ra
+
+    def _retarget(self, JA, ha, R_tgt):
+        """JA (n, T+1, 22, 3) source joints with the frame before -> q, joints on R_tgt (SPEC 5 root), root_pred."""
+        q, v, _ = self.model(JA[:, 1:], JA[:, 0], ha, R_tgt)
         h_tgt = R_tgt[:, 0, 2]
-        s = h_tgt / h_src
-        root = s[:, None, None] * joints_src[:, :, 0]      # the plain SPEC 5 rule
+        s = h_tgt / ha
+        root = s[:, None, None] * JA[:, 1:, 0]
         J, _ = forward_kinematics(q, root, R_tgt[:, None])
-        root_pred = (s[:, None] * prev_root_src)[:, None] + torch.cumsum(v * h_tgt[:, None, None], 1)
+        root_pred = (s[:, None] * JA[:, 0, 0])[:, None] + torch.cumsum(v * h_tgt[:, None, None], 1)
         return q, J, root_pred
 
-    def _losses(self, split, n):
-        q, root, Ra, Rb = self._windows(split, n)
-        ha, hb = Ra[:, 0, 2], Rb[:, 0, 2]
-        JA, _ = forward_kinematics(q, root * ha[:, None, None], Ra[:, None])   # (n, T+1, 22, 3)
-        prev, JA = JA[:, 0, 0], JA[:, 1:]
-        qA = q[:, 1:]
-        qB, JB, rootB_pred = self._retarget(JA, prev, ha, Rb)
-        qA2, JA2, _ = self._retarget(JB, prev * (hb / ha)[:, None], hb, Ra)
-        l_cycle = (((JA2 - JA) / ha[:, None, None, None] / self.scale) ** 2).mean()
-        # rotation cycle: squared geodesic angles summed over the 22 joints and the window's frames
-        # (mean over windows); a mean over joints and frames weighs ~660x less and did not learn here
-        l_rot = (rot.angle_between(qB, qA) ** 2).sum((1, 2)).mean() + (rot.angle_between(qA2, qA) ** 2).sum((1, 2)).mean()
-        l_smooth = (((JB[:, 2:] - 2 * JB[:, 1:-1] + JB[:, :-2]) / hb[:, None, None, None] / self.scale) ** 2).mean()
-        l_root = (rootB_pred - JB[:, :, 0]).norm(dim=-1).mean()
-        return l_cycle, l_rot, l_smooth, l_root, JB, hb, JA, ha
-
     def train_step(self):
-        l_cycle, l_rot, l_smooth, l_root, JB, hb, JA, ha = self._losses("train", self.batch)
-        # discriminator: real = source motion, fake = retargeted motion (LSGAN)
+        q_gt, JAn, ha, Rb, Rbn, hb, JB_gt, JA, Ra = self._batch(self.data["train"], self.batch, self.T, self.g,
+                                                            self.noise)
+        qB, JB, rootB = self._retarget(JAn, ha, Rbn)
+        w_adv, w_rot, w_smooth = self.w
+        l_smooth = (((JB[:, 2:] - 2 * JB[:, 1:-1] + JB[:, :-2]) / hb[:, None, None, None] / self.scale) ** 2).mean()
+        if self.losses == "paired":
+            JB_true, _ = forward_kinematics(qB, JB_gt[:, :, 0], Rb[:, None])   # predicted rotations, true skeleton
+            l_rot = rot.angle_between(qB, q_gt).mean()
+            l_pos = ((JB_true - JB_gt).norm(dim=-1) / hb[:, None, None]).mean()
+            loss = l_rot + 10 * l_pos + w_smooth * l_smooth
+            update(self.opt, loss)
+            return loss.item()
+        # the paper's recipe: cycle back onto the source body, adversarial, rotation cycle, smoothing
+        prev_b = torch.cat([JB[:, :1], JB], 1)
+        qA2, JA2, _ = self._retarget(prev_b, hb, Ra)
+        l_cycle = (((JA2 - JA) / ha[:, None, None, None] / self.scale) ** 2).mean()
+        l_rot = (rot.angle_between(qB, qA2.detach()) ** 2).sum((1, 2)).mean()
         d_real, d_fake = self.disc(JA, ha), self.disc(JB.detach(), hb)
         l_d = ((d_real - 1) ** 2).mean() + (d_fake ** 2).mean()
         update(self.opt_d, l_d)
         l_adv = ((self.disc(JB, hb) - 1) ** 2).mean()
-        w_adv, w_rot, w_smooth = self.w
+        l_root = (rootB - JB[:, :, 0]).norm(dim=-1).mean()
         loss = l_cycle + w_adv * l_adv + w_rot * l_rot + w_smooth * l_smooth + l_root
         update(self.opt, loss)
         return loss.item()
 
     def validate(self):
-        """MPJPE (m) of the retargeted joints against the ground truth (same rotations, SPEC 5 root)."""
-        g = self.g.get_state()
-        self.g.manual_seed(1234)
-        T, self.T = self.T, self.VAL_WINDOW     # the same validation windows whatever the training context
-        q, root, Ra, Rb = self._windows("val", 128)
-        self.T = T
-        self.g.set_state(g)
-        ha, hb = Ra[:, 0, 2], Rb[:, 0, 2]
-        JA, _ = forward_kinematics(q, root * ha[:, None, None], Ra[:, None])
-        JB_gt, _ = forward_kinematics(q[:, 1:], root[:, 1:] * hb[:, None, None], Rb[:, None])
-        qB, JB, rootB_pred = self._retarget(JA[:, 1:], JA[:, 0, 0], ha, Rb)
+        """MPJPE (m) of the retargeted joints against the ground truth (same rotations, SPEC 5 root),
+        from the true source joints; the same on noisy joints and for the analytic rule."""
+        g = torch.Generator(device=self.device).manual_seed(1234)
+        gn = torch.Generator(device=self.device).manual_seed(1234)
+        q_gt, JA, ha, Rb, _, hb, JB_gt, _, _ = self._batch(self.data["val"], 128, self.VAL_WINDOW, g, 0.0)
+        qB, JB, _ = self._retarget(JA, ha, Rb)
+        qa = analytic_rotations(JA[:, 1:], Rb[:, None])
+        Ja, _ = forward_kinematics(qa, JB[:, :, 0], Rb[:, None])
+        _, JAn, _, _, Rbn, _, _, _, _ = self._batch(self.data["val"], 128, self.VAL_WINDOW, gn, self.noise)
+        _, JBn, _ = self._retarget(JAn, ha, Rbn)
+        qan = analytic_rotations(JAn[:, 1:], Rbn[:, None])
+        Jan, _ = forward_kinematics(qan, JBn[:, :, 0], Rbn[:, None])
         self.last_val = {"val_mpjpe_m": (JB - JB_gt).norm(dim=-1).mean().item(),
-                         "val_rot_geodesic_rad": rot.angle_between(qB, q[:, 1:]).mean().item(),
-                         "val_root_predicted_m": (rootB_pred - JB_gt[:, :, 0]).norm(dim=-1).mean().item(),
-                         "val_root_rule_m": (JB[:, :, 0] - JB_gt[:, :, 0]).norm(dim=-1).mean().item()}
+                         "val_rot_geodesic_rad": rot.angle_between(qB, q_gt).mean().item(),
+                         "val_analytic_mpjpe_m": (Ja - JB_gt).norm(dim=-1).mean().item(),
+                         "val_analytic_rot_rad": rot.angle_between(qa, q_gt).mean().item(),
+                         "val_noisy_mpjpe_m": (JBn - JB_gt).norm(dim=-1).mean().item(),
+                         "val_noisy_analytic_mpjpe_m": (Jan - JB_gt).norm(dim=-1).mean().item()}
         return self.last_val["val_mpjpe_m"]
 
 
 STAGES = {"skr": SKRStage, "smrm": SMRMStage, "skin": SKINStage}
 
 
-def load_data(folder: Path) -> dict:
-    out = {}
-    for split in ("train", "val"):
-        f = folder / f"{split}.npz"
-        if not f.exists():
-            raise FileNotFoundError(f"{f} is missing: run `python -m nets.dataset train` first")
-        with np.load(f, allow_pickle=False) as d:
-            out[split] = {k: d[k] for k in d.files}
-    return out
+def load_data(folder: Path | None = None, bodies: int = 384, device: str = "cpu") -> dict:
+    """The pools of the training and validation splits (bodies built once and cached)."""
+    from ..engine.dataset import concat_motions, motions
+    from ..engine.pool import Pool, build_pool
+    return {"train": Pool(build_pool(bodies, 0), concat_motions(motions("train")), device),
+            "val": Pool(build_pool(16, 1000), concat_motions(motions("val")), device)}
 
 
 def count_parameters(preset: str) -> dict[str, int]:
@@ -478,6 +483,11 @@ def main(argv=None) -> None:
     ap.add_argument("--device", default="cpu", help="cpu, cuda, or cuda:LOCAL_RANK under torchrun")
     ap.add_argument("--w-rot", type=float, default=0.01, help="SMRM: weight of L_rot (0: the paper's Table 2 ablation)")
     ap.add_argument("--context", type=int, default=0, help="SMRM: training window length (0: the preset's 30)")
+    ap.add_argument("--losses", choices=["paired", "paper"], default="paired",
+                    help="SMRM: paired ground truth of the data engine, or the paper's unsupervised recipe")
+    ap.add_argument("--noise", type=float, default=0.015, help="SMRM: joint noise of a predicted skeleton (m)")
+    ap.add_argument("--head", choices=["votes", "global"], default=None, help="SKR head (default: the preset's)")
+    ap.add_argument("--bodies", type=int, default=384, help="training bodies in the pool")
     a = ap.parse_args(argv)
     if a.threads:
         torch.set_num_threads(a.threads)
@@ -489,13 +499,14 @@ def main(argv=None) -> None:
         print(f"{a.preset} {k}: {v:,} parameters")
     out = a.out or cache_dir() / "runs" / a.preset
     out.mkdir(parents=True, exist_ok=True)
-    data = load_data(a.data or cache_dir() / "train")
+    data = load_data(None, a.bodies)
     record = {"preset": a.preset, "parameters": counts}
     for name in (STAGES if a.stage == "all" else [a.stage]):
         device = a.device
         if device == "cuda" and int(os.environ.get("WORLD_SIZE", "1")) > 1:
             device = f"cuda:{os.environ.get('LOCAL_RANK', '0')}"
-        extra = {"w_rot": a.w_rot, "context": a.context or None} if name == "smrm" else {}
+        extra = {"w_rot": a.w_rot, "context": a.context or None, "losses": a.losses, "noise": a.noise,
+                 "head": a.head}
         stage = STAGES[name](a.preset, data, out, a.seed, **extra).to(device)
         for opt in (stage.opt, getattr(stage, "opt_d", None)):
             for group in (opt.param_groups if opt else []):

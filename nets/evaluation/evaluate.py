@@ -18,10 +18,10 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from .bodies import cache_dir
-from .kinematics import forward_kinematics, linear_blend_skinning
+from ..engine.bodies import cache_dir
+from ..models.kinematics import forward_kinematics, linear_blend_skinning
 from .metrics import COLUMNS, score
-from .retarget import Retargeter, load_points_file, main as retarget_main
+from ..retarget import Retargeter, load_points_file, main as retarget_main
 
 PAPER_TABLE4 = {"MPJPE": 0.178, "PA-MPJPE": 0.056, "Acc": 0.016, "PA-Acc": 0.008, "MPVD": 0.145,
                 "PA-MPVD": 0.058, "MDEL": 0.001}

@@ -23,10 +23,10 @@ from tqdm import tqdm
 from .bodies import (ADULT_RANGE, ALL_AGES_RANGE, EXTRA_TEST_BODIES, TEST_BODIES, Body, cache_dir,
                      get_bodies, sample_phenotypes)
 from .bvh import load_motion
-from .scans import ScanConfig, pose_sequence, retarget_root, sample_surface, synthesize_scans
+from .synth import ScanConfig, pose_sequence, retarget_root, sample_surface, synthesize_scans
 
-SPLITS_FILE = Path(__file__).resolve().parent / "data" / "splits.json"
-MOCAP_DIR = Path(__file__).resolve().parent.parent.parent / "shared" / "mocap"
+SPLITS_FILE = Path(__file__).resolve().parent.parent / "data" / "splits.json"
+MOCAP_DIR = Path(__file__).resolve().parent.parent.parent.parent / "shared" / "mocap"
 SUBJECT_SPLIT = {"train": ["01", "02", "05", "06", "16", "29"], "val": ["03", "08"], "test": ["07", "09", "17"]}
 TEST_CLIPS = ["07_01", "09_12", "17_10", "09_01", "07_12", "17_03"]
 TEST_FRAMES = 150

@@ -18,6 +18,8 @@ class SKRConfig:
     stn_widths: tuple = (64, 128, 1024, 512, 256)
     dropout: float = 0.3
     points: int = 2048
+    head: str = "votes"        # "votes": point-anchored joints; "global": the paper's regression head
+    vote_hidden: int = 256
 
 
 @dataclasses.dataclass(frozen=True)
@@ -37,8 +39,8 @@ class SKINConfig:
 
 PRESETS = {
     "paper": (SKRConfig(), SMRMConfig(), SKINConfig()),
-    "compact": (SKRConfig(conv1=64, conv2=64, conv3=256, fc1=256, fc2=128, stn_widths=(32, 64, 256, 128, 64),
-                          points=1024),
+    "compact": (SKRConfig(conv1=64, conv2=64, conv3=256, fc1=256, fc2=128, stn_widths=(32, 64, 128, 64, 32),
+                          points=1024, vote_hidden=64),
                 SMRMConfig(hidden=128, layers=2, disc_hidden=128),
                 SKINConfig(hidden=128)),
 }

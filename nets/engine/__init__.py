@@ -1,0 +1,1 @@
+"""The data engine: CMU BVH conversion, Anny bodies, posing and scan synthesis, the training pool, datasets."""

@@ -1,0 +1,1 @@
+"""torch models (training and parity reference): SKR, SMRM (+ discriminator), SKIN, rotations, FK/LBS."""

@@ -1,0 +1,136 @@
+"""Online retargeting in numpy: the one inference implementation (headless command and Blender alike).
+
+:class:`Retargeter` predicts the target's rest joints (SKR) and skinning
+weights (SKIN) once, then :meth:`Retargeter.step` takes one scan per frame:
+SKR on the scan, one SMRM step carrying the GRU state, the root by SPEC 5's
+rule, FK, and LBS from the 4 kept influences per vertex. :meth:`run` does a
+whole sequence in one call (frames batched through SKR and FK) with the same
+result as stepping.
+
+The root rule needs the source's pelvis height in T-pose, which a posed scan
+sequence does not show. It is estimated as the target's pelvis height times
+the ratio of leg lengths (thigh + shin, both sides), the ratio taken as the
+running median over the frames seen so far (up to :data:`HEIGHT_FRAMES`),
+robust to SKR's per-frame errors, then frozen.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from ..core.filters import RootFilter
+from ..core.inputs import InputError, check_points, check_target, subsample, target_sample
+from ..core.kinematics import forward_kinematics, linear_blend_skinning, sparse_weights
+from ..core.skeleton import MIRROR
+from . import networks
+from .weights import load
+
+WEIGHTS_DIR = Path(__file__).resolve().parent.parent / "weights"
+HEIGHT_FRAMES = 90
+TARGET_SAMPLES = 4      # SKR on the target: this many point samples, each also mirrored, averaged
+
+
+def leg_length(j):
+    """(..., 22, 3) -> mean of the left/right thigh + shin lengths (...)."""
+    n = lambda a, b: np.linalg.norm(j[..., a, :] - j[..., b, :], axis=-1)
+    return 0.5 * (n(1, 4) + n(4, 7) + n(2, 5) + n(5, 8))
+
+
+class Retargeter:
+    """step(scan) -> per-frame outputs; run(scans); reset(); static_outputs() (SPEC 7 keys)."""
+
+    def __init__(self, target_points, faces=None, weights_dir: Path | None = None, preset: str = "compact",
+                 n_points: int | None = None):
+        folder = Path(weights_dir) if weights_dir else WEIGHTS_DIR / preset
+        P, cfg = load(folder, "skr")
+        self.skr, self.n_points = networks.SKR(P, cfg), n_points or cfg["points"]
+        self.smrm = networks.SMRM(*load(folder, "smrm"))
+        self.skin = networks.SKIN(*load(folder, "skin"))
+        V = check_target(target_points)
+        self.vertices = V
+        self.rest_joints = self.target_skeleton(V, faces)
+        self.weights = networks.prune_weights(self.skin(V[None], self.rest_joints[None])[0])
+        self.sparse = sparse_weights(self.weights)
+        self.rest_leg = float(leg_length(self.rest_joints))
+        self.reset()
+
+    def target_skeleton(self, V, faces) -> np.ndarray:
+        """SKR on the T-pose target: the mean over several point samples and their mirror images."""
+        clouds = [target_sample(V, faces, self.n_points, seed=s) for s in range(TARGET_SAMPLES)]
+        mirrored = [c * np.array([-1, 1, 1], np.float32) for c in clouds]
+        J = self.skr(np.stack(clouds + mirrored))
+        k = len(clouds)
+        Jm = J[k:][:, MIRROR] * np.array([-1, 1, 1], np.float32)    # mirror back, left <-> right
+        return np.concatenate([J[:k], Jm]).mean(0).astype(np.float32)
+
+    def reset(self) -> None:
+        """Start a new sequence."""
+        self.state, self.prev, self.frame, self.legs = None, None, 0, []
+        self.root_filter = RootFilter()
+
+    def _scan_joints(self, scans) -> np.ndarray:
+        f0 = self.frame
+        pts = [subsample(check_points(s, f"scan {f0 + i}"), self.n_points, f0 + i) for i, s in enumerate(scans)]
+        self.frame += len(pts)
+        out = np.empty((len(pts), 22, 3), np.float32)
+        sizes = np.array([len(p) for p in pts])
+        for n in np.unique(sizes):             # frames of equal point count go through SKR together
+            idx = np.nonzero(sizes == n)[0]
+            for s in range(0, len(idx), 64):
+                out[idx[s:s + 64]] = self.skr(np.stack([pts[i] for i in idx[s:s + 64]]))
+        return out
+
+    def _source_heights(self, src) -> np.ndarray:
+        """The source pelvis height in T-pose for each of the next frames (running median, then frozen)."""
+        out = np.empty(len(src), np.float32)
+        for i, leg in enumerate(leg_length(src)):
+            if len(self.legs) < HEIGHT_FRAMES:
+                self.legs.append(float(leg))
+            out[i] = self.rest_joints[0, 2] * np.median(self.legs) / self.rest_leg
+        return out
+
+    def _retarget(self, src: np.ndarray) -> dict:
+        """src (T, 22, 3) source joints of the next T frames -> the outputs of those frames."""
+        heights = self._source_heights(src)
+        prev = src[:1] if self.prev is None else self.prev
+        # one SMRM call over the T frames (the GRU runs frame by frame inside); the source height of the
+        # last frame is the one the features use, as a stepping caller would have at that frame
+        q = np.empty((len(src), 22, 4), np.float32)
+        for i in range(len(src)):
+            q[i:i + 1], _, self.state = self.smrm(src[None, i:i + 1], (src[i - 1:i] if i else prev),
+                                                   heights[i:i + 1], self.rest_joints[None], self.state)
+        self.prev = src[-1:]
+        root = self.root_filter.run(src[:, 0]) * (self.rest_joints[0, 2] / heights)[:, None]
+        joints, G = forward_kinematics(q, root.astype(np.float32), self.rest_joints)
+        return {"joints": joints.astype(np.float32), "rotations": q, "root": root.astype(np.float32),
+                "source_joints": src, "_G": G}
+
+    def pose_vertices(self, out: dict, start: int = 0, stop: int | None = None) -> np.ndarray:
+        """The retargeted target's vertices (F, V, 3) for frames start:stop of a :meth:`_retarget` result."""
+        s = slice(start, stop)
+        return linear_blend_skinning(self.vertices, self.sparse, out["_G"][s], out["joints"][s], self.rest_joints)
+
+    def step(self, scan_points) -> dict:
+        """One frame: (N, 3) scan -> dict of (1, ...) arrays (the keys of SPEC 7 that vary per frame)."""
+        out = self._retarget(self._scan_joints([scan_points]))
+        out["vertices"] = self.pose_vertices(out)
+        del out["_G"]
+        return out
+
+    def run(self, scans, vertices: bool = True) -> dict:
+        """A whole sequence (list of (N_t, 3) scans) in one call; equal to :meth:`step` per frame.
+        With ``vertices=False`` the vertices are left to :meth:`pose_vertices` (e.g. in chunks)."""
+        self.reset()
+        out = self._retarget(self._scan_joints(scans))
+        if vertices:
+            out["vertices"] = self.pose_vertices(out)
+            del out["_G"]
+        return out
+
+    def static_outputs(self) -> dict:
+        """The per-target outputs: rest_joints (22, 3) and weights (V, 22)."""
+        return {"rest_joints": self.rest_joints.astype(np.float32), "weights": self.weights.astype(np.float32)}
+
+
+__all__ = ["Retargeter", "InputError", "WEIGHTS_DIR", "leg_length"]

@@ -1,0 +1,1 @@
+"""Stage-wise training of the three networks, and the ablations."""
