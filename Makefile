@@ -4,7 +4,7 @@ VENV   ?= .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: setup demo demo-data test data motions clean zip eval benchmark train ship test-blender-4.2 test-blender-4.2
+.PHONY: setup demo demo-data test data motions clean zip eval benchmark train ship test-blender-4.2
 
 $(STAMP): requirements.txt
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -66,23 +66,6 @@ benchmark: $(STAMP)
 # ship the trained compact run (weights, loss logs, TRAINING.md with the evaluation table)
 ship: $(STAMP)
 	$(PY) -m nets.training.train ship --run cache/runs/compact --dest nets/weights/compact
-
-# CI's version matrix: `make test` runs the Blender tests on the bpy module of Blender 5.0 (requirements.txt);
-# this runs them again on the bpy module of Blender 4.2 LTS, in its own virtual environment (the headless
-# script's tests, which do not depend on the Blender version, run once, in `make test`)
-VENV42  ?= build/venv-bpy4.2
-PY42    := $(VENV42)/bin/python
-STAMP42 := $(VENV42)/.installed
-
-$(STAMP42):
-	test -x $(PY42) || $(PYTHON) -m venv $(VENV42)
-	$(PY42) -m pip install -q --upgrade pip
-	$(PY42) -m pip install -q bpy==4.2.23 numpy==1.26.4
-	touch $(STAMP42)
-
-test-blender-4.2: $(STAMP) $(STAMP42)
-	SCAN_RETARGET_BPY_PYTHON=$(abspath $(PY42)) SCAN_RETARGET_BPY_VERSION=4.2 \
-		$(PY) -m pytest -q tests/test_blender_extension.py tests/test_blender_behaviour.py -k "not headless"
 
 # CI's version matrix: `make test` runs the Blender tests on the bpy module of Blender 5.0 (requirements.txt);
 # this runs them again on the bpy module of Blender 4.2 LTS, in its own virtual environment (the headless
