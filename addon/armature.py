@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..nets.runtime_np import qapply as _qrot, qmul as _qmul
+from ..nets.core.quat import apply as _qrot, multiply as _qmul
 from .animation import continuous_quaternions, write_action
 
 RIG_KEY = "scan_retarget_rig"   # custom property on the armature objects built here (addon.properties)

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..nets.runtime_np import qapply as _qrot
+from ..nets.core.quat import apply as _qrot
 from .animation import assign, read_channels, write_action
 
 MIXAMO = {"pelvis": "Hips", "left_hip": "LeftUpLeg", "right_hip": "RightUpLeg", "spine1": "Spine",

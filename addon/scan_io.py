@@ -124,7 +124,7 @@ def source_key(path: str, files=(), up: str = "Z", scale: float = 1.0) -> str:
 
 def frame_files(path: str, files=()) -> list[str]:
     """The frame files of a folder source (the chosen ``files``, else every supported file), natural order."""
-    from ..nets.scanfiles import FORMATS, natural_key
+    from ..nets.core.inputs import FORMATS, natural_key
     if files:
         names = list(files)
     else:
@@ -151,7 +151,7 @@ def read_frames(path: str, files=(), progress=None) -> list[np.ndarray]:
     """
     from pathlib import Path
 
-    from ..nets.scanfiles import InputError, load_points_file, load_source
+    from ..nets.core.inputs import InputError, load_points_file, load_source
     if not files:
         return load_source(path, progress)
     paths = frame_files(path, files)

@@ -11,7 +11,7 @@ class RetargetError(RuntimeError):
 
 
 def known_error(e: BaseException) -> bool:
-    from ..nets.scanfiles import InputError
+    from ..nets.core.inputs import InputError
     return isinstance(e, (RetargetError, InputError, FileNotFoundError, PermissionError, IsADirectoryError))
 
 

@@ -82,7 +82,7 @@ of .ply/.obj/.stl/.off/.glb frames, some selected frames, or an .npz"""
         layout.prop(self, "set_scene_range")
 
     def run(self, context):
-        from ..nets.scanfiles import FORMATS
+        from ..nets.core.inputs import FORMATS
         path, names = chosen_source(self.directory, self.filepath, self.files)
         if not path:
             raise RetargetError("choose a folder of scans or an .npz file")

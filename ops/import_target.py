@@ -42,7 +42,7 @@ def blender_import(context, path: str) -> None:
         elif ext in (".glb", ".gltf"):
             r = bpy.ops.import_scene.gltf(filepath=path, merge_vertices=False)
         else:   # .off: trimesh, vertex order kept
-            from ..nets.scanfiles import load_points_file
+            from ..nets.core.inputs import load_points_file
             V, F = load_points_file(Path(path))
             name = os.path.splitext(os.path.basename(path))[0]
             context.collection.objects.link(bpy.data.objects.new(name, scan_io.mesh_from_arrays(name, V, F)))
@@ -113,7 +113,7 @@ through Blender's importers, or, without a file, the active mesh object"""
         layout.prop(self, "units")
 
     def run(self, context):
-        from ..nets.scanfiles import check_target
+        from ..nets.core.inputs import check_target
         if not self.filepath:
             return self.use_active(context, check_target)
         path = os.path.abspath(bpy.path.abspath(self.filepath))

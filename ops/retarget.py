@@ -128,7 +128,7 @@ class RetargetJob:
         self.in_place, self.keep_previous = s.in_place, s.keep_previous
         self.start = int(self.src.get(scan_io.START_KEY, context.scene.frame_start))
         self.t0 = time.time()
-        from ..nets.runtime_np import NumpyRetargeter
+        from ..nets.runtime import Retargeter as NumpyRetargeter
         V, F = target_arrays(self.tgt)
         self.n_vertices = len(V)
         self.net = NumpyRetargeter(V, F, self.weights_dir, self.preset, self.points or None)
@@ -206,7 +206,7 @@ class RetargetJob:
 
 def build_scene(context, tgt, out: dict, start: int, in_place: bool, keep_previous: bool):
     """Stage 3, all or nothing: returns the new rig; on any error the scene is as it was and the error raised."""
-    from ..nets.skeleton import JOINT_NAMES, PARENTS
+    from ..nets.core.skeleton import JOINT_NAMES, PARENTS
     name = f"{tgt.name}_rig"
     old = previous_rigs(tgt, name)
     rollback, state = Rollback(context), ObjectState(tgt)

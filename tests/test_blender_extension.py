@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from nets.skeleton import JOINT_NAMES, PARENTS
+from nets.core.skeleton import JOINT_NAMES, PARENTS
 
 ROOT = Path(__file__).resolve().parent.parent
 FRAMES = 12
@@ -41,7 +41,7 @@ def isolated_env(tmp: Path) -> dict:
 def session(tmp_path_factory, mid_body):
     pytest.importorskip("bpy")
     tmp = tmp_path_factory.mktemp("blender")
-    from nets.dataset import build_test_case
+    from nets.engine.dataset import build_test_case
     build_test_case(tmp / "case", "07_01", mid_body, mid_body, FRAMES, np.random.default_rng(0))
     z = build_zip(tmp / "dist")
     (tmp / "work").mkdir()

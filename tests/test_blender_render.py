@@ -14,8 +14,8 @@ ROOT = Path(__file__).resolve().parent.parent
 
 def test_render_scene_file(tmp_path):
     pytest.importorskip("bpy")
-    from nets.demo import write_scene
-    from nets.skeleton import PARENTS
+    from nets.evaluation.demo import write_scene
+    from nets.core.skeleton import PARENTS
     joints = np.zeros((22, 3), np.float32)
     joints[:, 2] = np.linspace(0, 1.5, 22)
     scene = write_scene(tmp_path / "t.scene.npz", points=[(np.random.default_rng(0).random((200, 3)), (0, 0, 1), 0.01)],
@@ -23,7 +23,7 @@ def test_render_scene_file(tmp_path):
     env = {**os.environ, "BLENDER_USER_CONFIG": str(tmp_path / "cfg"), "BLENDER_USER_SCRIPTS": str(tmp_path / "scripts"),
            "BLENDER_USER_RESOURCES": str(tmp_path / "res")}
     code = textwrap.dedent(f"""
-        from addon.render import render_scene_file
+        from dev.render import render_scene_file
         render_scene_file({str(scene)!r})
     """)
     subprocess.run([sys.executable, "-c", code], cwd=ROOT, env=env, check=True, capture_output=True, timeout=300)
