@@ -80,6 +80,9 @@ of .ply/.obj/.stl/.off/.glb frames, some selected frames, or an .npz"""
         layout.prop(self, "up_axis")
         layout.prop(self, "units")
         layout.prop(self, "set_scene_range")
+        col = layout.box().column(align=True)
+        col.label(text="Open the folder of frames and Import,", icon="INFO")
+        col.label(text="or select some frames, or one .npz")
 
     def run(self, context):
         from ..nets.core.inputs import FORMATS
