@@ -1,7 +1,8 @@
 """Blender side of Scan Retarget: scene settings, preferences, the writers that turn
-``nets`` arrays into Blender data (meshes, armature, vertex groups, actions), pictures.
+``nets`` arrays into Blender data (meshes, armature, vertex groups, actions), what an export
+writes (``export_rig``) and what a failure restores (``state``).
 
-``render`` is importable without the rest (it needs only bpy and numpy).
+Without bpy (plain Python) only the bpy-free helpers are importable.
 """
 from __future__ import annotations
 

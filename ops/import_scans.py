@@ -6,6 +6,7 @@ or pick an ``.npz`` with ``points`` (F, N, 3).
 """
 from __future__ import annotations
 
+import math
 import os
 
 import bpy
@@ -13,7 +14,7 @@ from bpy.props import BoolProperty, CollectionProperty, EnumProperty, FloatPrope
 from bpy_extras.io_utils import ImportHelper
 
 from ..addon import scan_io
-from ..addon.state import deselect_all
+from ..addon.state import Rollback, deselect_all
 from .base import ReportingOperator, RetargetError, object_mode_message, settings
 
 FRAME_GLOB = "*.ply;*.obj;*.stl;*.off;*.glb;*.npz"
@@ -89,6 +90,8 @@ of .ply/.obj/.stl/.off/.glb frames, some selected frames, or an .npz"""
         path, names = chosen_source(self.directory, self.filepath, self.files)
         if not path:
             raise RetargetError("choose a folder of scans or an .npz file")
+        if not (math.isfinite(self.fps) and self.fps >= 1):
+            raise RetargetError(f"frame rate {self.fps}: give the scans' frames per second (1 to 240)")
         if not os.path.exists(path):
             raise RetargetError(f"source {path} does not exist")
         bad = [n for n in names if os.path.splitext(n)[1].lower() not in FORMATS]
@@ -109,20 +112,25 @@ of .ply/.obj/.stl/.off/.glb frames, some selected frames, or an .npz"""
         scene = context.scene
         stem = os.path.basename(path.rstrip("/\\"))
         name = (os.path.splitext(stem)[0] if path.lower().endswith(".npz") else stem or "scans") + "_scans"
-        obj = bpy.data.objects.new(name, scan_io.mesh_from_arrays(name, seq.frame(0)))
-        scan_io.tag_source(obj, path, names, up, scale, scene.frame_start, self.fps)
-        context.collection.objects.link(obj)
+        rollback = Rollback(context)
+        try:
+            obj = bpy.data.objects.new(name, scan_io.mesh_from_arrays(name, seq.frame(0)))
+            scan_io.tag_source(obj, path, names, up, scale, scene.frame_start, self.fps)
+            context.collection.objects.link(obj)
+            deselect_all(context.view_layer)
+            if context.view_layer.objects.get(obj.name) is not None:
+                obj.select_set(True)
+                context.view_layer.objects.active = obj
+            scan_io.show_frame(obj, scene)
+        except Exception:
+            rollback.undo()
+            raise
         if self.set_scene_range:
             scene.frame_end = scene.frame_start + len(seq) - 1
             scene.render.fps = max(1, int(round(self.fps)))
             scene.render.fps_base = scene.render.fps / self.fps
-        deselect_all(context.view_layer)
-        if context.view_layer.objects.get(obj.name) is not None:
-            obj.select_set(True)
-            context.view_layer.objects.active = obj
         s = settings(context)
         s.source, s.fps = obj, self.fps
-        scan_io.show_frame(obj, scene)
         extra = f"; {note}" if note else ""
         self.report({"INFO"}, f"{len(seq)} frames, {len(seq.points)} points in all{extra}")
         return {"FINISHED"}

@@ -83,6 +83,22 @@ def one_mesh_object(context, new_objects, name: str):
     return obj
 
 
+def remove_unused(ids) -> None:
+    """Remove those of ``ids`` (imported with the target) that nothing uses: armatures, actions, bone shapes."""
+    while True:
+        unused = []
+        for i in ids:
+            try:
+                if i.users == 0 and not i.use_fake_user:
+                    unused.append(i)
+            except ReferenceError:
+                pass
+        if not unused:
+            return
+        bpy.data.batch_remove(unused)
+        ids = [i for i in ids if all(i is not u for u in unused)]
+
+
 class SCAN_RETARGET_OT_import_target(ReportingOperator, bpy.types.Operator, ImportHelper):
     """Use a body in T-pose as the retarget target: a mesh or point-cloud file (.ply/.obj/.stl/.off/.glb/.gltf) \
 through Blender's importers, or, without a file, the active mesh object"""
@@ -125,10 +141,13 @@ through Blender's importers, or, without a file, the active mesh object"""
         if ext not in TARGET_FORMATS:
             raise RetargetError(f"target {os.path.basename(path)}: use a {'/'.join(TARGET_FORMATS)} file")
         rollback = Rollback(context)
+        scene = context.scene
+        timing = (scene.frame_start, scene.frame_end, scene.frame_current, scene.render.fps, scene.render.fps_base)
         try:
             blender_import(context, path)
             new = [i for i in rollback.new_ids() if isinstance(i, bpy.types.Object)]
             obj = one_mesh_object(context, new, os.path.splitext(os.path.basename(path))[0])
+            remove_unused(rollback.new_ids())
             V, _ = scan_io.mesh_arrays(obj.data)
             up, scale, note = scan_io.choose_axes([V], "Z", self.up_axis, self.units)
             if (up, scale) != ("Z", 1.0):
@@ -142,6 +161,9 @@ through Blender's importers, or, without a file, the active mesh object"""
         except Exception:
             rollback.undo()
             raise
+        finally:   # an importer may set the scene's frame range or rate (glTF animations): a target has none
+            (scene.frame_start, scene.frame_end, scene.frame_current, scene.render.fps,
+             scene.render.fps_base) = timing
         settings(context).target = obj
         extra = f"; {note}" if note else ""
         self.report({"INFO"}, f"target {obj.name}: {len(obj.data.vertices)} vertices{extra}")

@@ -106,6 +106,8 @@ class RetargetJob:
         msg = editable_message(self.tgt, "target")
         if msg:
             raise RetargetError(msg)
+        if self.tgt == self.src or scan_io.SOURCE_KEY in self.tgt:
+            raise RetargetError(f"{self.tgt.name} is the scan sequence: choose the target body (Import Target)")
         source = scan_io.object_source(self.src)
         inputs = [source["path"]] + ([os.path.join(source["path"], f) for f in source["files"]]
                                      if os.path.isdir(source["path"]) else [])
@@ -124,7 +126,8 @@ class RetargetJob:
         self.seq = scan_io.load_sequence(**source)
         if len(self.seq) < 2:
             raise RetargetError(f"the sequence has {len(self.seq)} frame(s): a motion needs at least 2")
-        self.preset, self.points, self.fps = s.preset, s.points, s.fps
+        self.preset, self.points = s.preset, s.points
+        self.fps = float(self.src.get(scan_io.FPS_KEY, s.fps))   # the rate the sequence was imported at
         self.in_place, self.keep_previous = s.in_place, s.keep_previous
         self.start = int(self.src.get(scan_io.START_KEY, context.scene.frame_start))
         self.t0 = time.time()
@@ -302,6 +305,7 @@ and keyframes on every frame. Esc cancels"""
         wm = context.window_manager
         self.timer = wm.event_timer_add(0.01, window=context.window)
         wm.modal_handler_add(self)
+        wm.progress_begin(0, len(self.job))
         _RUNNING[:] = [self.job]
         self.show(context)
         return {"RUNNING_MODAL"}
@@ -317,6 +321,7 @@ and keyframes on every frame. Esc cancels"""
         _RUNNING.clear()
         if getattr(self, "timer", None) is not None:
             context.window_manager.event_timer_remove(self.timer)
+            context.window_manager.progress_end()
             self.timer = None
         if context.workspace:
             context.workspace.status_text_set(None)

@@ -7,7 +7,7 @@ import bpy
 
 def draw_import(self, context):
     self.layout.operator("scan_retarget.import_scans", text="Scan Sequence (Scan Retarget)")
-    self.layout.operator("scan_retarget.import_target", text="Retarget Target (Scan Retarget)")
+    self.layout.operator("scan_retarget.import_target", text="Retarget Target")
 
 
 def draw_export(self, context):

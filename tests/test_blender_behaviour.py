@@ -232,6 +232,14 @@ def _bpy_main(zip_path: Path, work: Path) -> None:   # noqa: C901 - one scenario
         seq = mod("addon.scan_io").cached_sequence(src) if src else None
         out["glb_scans_error_m"] = float(np.abs(seq.frame(0) - frames[0]).max()) if seq else None
         out["glb_scans_up"] = src.get("scan_retarget_up") if src else None
+        # a rigged, animated .glb (this extension's own export) as a target: only its mesh is kept
+        reset()
+        s = bpy.context.scene
+        s.frame_start, s.frame_end, s.render.fps = 1, 250, 24
+        out["rigged_glb"] = call(ops.import_target, filepath=str(work / "rerun.glb"))
+        out["rigged_glb_left"] = {"objects": sorted(o.type for o in bpy.data.objects),
+                                  "armatures": len(bpy.data.armatures), "actions": len(bpy.data.actions),
+                                  "meshes": len(bpy.data.meshes), "scene": [s.frame_end, s.render.fps]}
         return out
 
     # 4. findable and drivable like Blender's own tools ------------------------------------------------------
@@ -562,6 +570,9 @@ if __name__ != "__main__":
         assert r["ply_order_kept"]
         assert r["glb_scans"] == [["FINISHED"], ""] and r["glb_scans_up"] == "Y"
         assert r["glb_scans_error_m"] < 1e-5
+        assert r["rigged_glb"] == [["FINISHED"], ""], r["rigged_glb"]
+        assert r["rigged_glb_left"] == {"objects": ["MESH"], "armatures": 0, "actions": 0, "meshes": 1,
+                                        "scene": [250, 24]}, r["rigged_glb_left"]
 
     def test_findable_and_drivable(report):
         r = scenario(report, "find_and_drive")
