@@ -101,7 +101,11 @@ def main(argv=None) -> int:
         outputs = prepare_outputs(a)
         if not (math.isfinite(a.fps) and 1 <= a.fps <= 240):
             raise ValueError(f"--fps {a.fps}: give the frame rate of the scans, 1 to 240")
-        import bpy
+        try:
+            import bpy
+        except ImportError:
+            raise ValueError("this Python has no bpy module: run it in Blender (blender --background --python "
+                             "ops/headless.py -- ...) or in a Python with the bpy package") from None
         load_extension()
         bpy.ops.wm.read_factory_settings(use_empty=True)
         s = bpy.context.scene.scan_retarget

@@ -196,6 +196,9 @@ class RetargetJob:
         folder = os.path.dirname(self.save_path)
         fd, tmp = tempfile.mkstemp(prefix=".scan_retarget_", suffix=".npz", dir=folder)
         try:
+            umask = os.umask(0)
+            os.umask(umask)
+            os.chmod(tmp, 0o666 & ~umask)   # as a plainly created file (mkstemp makes it private)
             with os.fdopen(fd, "wb") as f:
                 np.savez(f, **out, fps=np.float32(self.fps))
         except OSError as e:
