@@ -232,11 +232,23 @@ def _bpy_main(zip_path: Path, work: Path) -> None:   # noqa: C901 - one scenario
         seq = mod("addon.scan_io").cached_sequence(src) if src else None
         out["glb_scans_error_m"] = float(np.abs(seq.frame(0) - frames[0]).max()) if seq else None
         out["glb_scans_up"] = src.get("scan_retarget_up") if src else None
-        # a rigged, animated .glb (this extension's own export) as a target: only its mesh is kept
+        # a rigged, animated .glb as a target: only its mesh is kept
+        reset()
+        ob = bpy.data.objects.new("body", mod("addon.scan_io").mesh_from_arrays("body", V0, F0))
+        bpy.context.collection.objects.link(ob)
+        bpy.ops.object.armature_add(location=(0, 0, 1))
+        arm = bpy.context.active_object
+        ob.parent = arm
+        ob.modifiers.new("Armature", "ARMATURE").object = arm
+        arm.keyframe_insert("location", frame=1)
+        arm.location = (0, 1, 1)
+        arm.keyframe_insert("location", frame=20)
+        ob.select_set(True)
+        bpy.ops.export_scene.gltf(filepath=str(work / "rigged.glb"), use_selection=True)
         reset()
         s = bpy.context.scene
         s.frame_start, s.frame_end, s.render.fps = 1, 250, 24
-        out["rigged_glb"] = call(ops.import_target, filepath=str(work / "rerun.glb"))
+        out["rigged_glb"] = call(ops.import_target, filepath=str(work / "rigged.glb"))
         out["rigged_glb_left"] = {"objects": sorted(o.type for o in bpy.data.objects),
                                   "armatures": len(bpy.data.armatures), "actions": len(bpy.data.actions),
                                   "meshes": len(bpy.data.meshes), "scene": [s.frame_end, s.render.fps]}
