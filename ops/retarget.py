@@ -109,11 +109,10 @@ class RetargetJob:
         if self.tgt == self.src or scan_io.SOURCE_KEY in self.tgt:
             raise RetargetError(f"{self.tgt.name} is the scan sequence: choose the target body (Import Target)")
         source = scan_io.object_source(self.src)
-        inputs = [source["path"]] + ([os.path.join(source["path"], f) for f in source["files"]]
-                                     if os.path.isdir(source["path"]) else [])
+        inputs = [source["path"]]   # the result never overwrites the source's files
         if os.path.isdir(source["path"]):
             try:
-                inputs += scan_io.frame_files(source["path"])
+                inputs += scan_io.frame_files(source["path"], source["files"])
             except OSError:
                 pass
         self.save_path = npz_path(save_npz, inputs)
