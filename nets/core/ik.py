@@ -32,26 +32,51 @@ def _unit(v):
     return v / np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), 1e-9)
 
 
+def _levels():
+    """Joints by depth in the tree, as index arrays: (joints, parents, first child) of one-child joints and
+    (joints, parents) of leaves, per depth; and the joints fitted by Kabsch (several children)."""
+    depth = [0] * len(PARENTS)
+    for j, p in enumerate(PARENTS):
+        depth[j] = depth[p] + 1 if p >= 0 else 0
+    levels = []
+    for d in range(max(depth) + 1):
+        js = [j for j in range(len(PARENTS)) if depth[j] == d and PARENTS[j] >= 0]
+        one = [j for j in js if len(CHILDREN[j]) == 1]
+        leaf = [j for j in js if not CHILDREN[j]]
+        levels.append((np.array(one, int), np.array([PARENTS[j] for j in one], int),
+                       np.array([CHILDREN[j][0] for j in one], int),
+                       np.array(leaf, int), np.array([PARENTS[j] for j in leaf], int)))
+    multi = [j for j in range(len(PARENTS)) if len(CHILDREN[j]) > 1]
+    return levels, multi
+
+
+LEVELS, MULTI = _levels()
+PARENT_INDEX = np.array([max(p, 0) for p in PARENTS])
+
+
 def analytic_rotations(joints, rest_joints):
-    """joints (..., 22, 3) observed, rest_joints (..., 22, 3) template -> local quaternions (..., 22, 4)."""
+    """joints (..., 22, 3) observed, rest_joints (..., 22, 3) template -> local quaternions (..., 22, 4).
+
+    Vectorised over the joints of each depth of the tree (8 depths rather than 22 joints: this runs
+    once per frame online); the Kabsch fits do not depend on the parents and are done first, together.
+    """
     joints = np.asarray(joints, np.float64)
     rest = np.broadcast_to(np.asarray(rest_joints, np.float64), joints.shape)
-    G = [None] * len(PARENTS)
-    for j, p in enumerate(PARENTS):
-        Gp = G[p] if p >= 0 else quat.identity(*joints.shape[:-2], dtype=np.float64)
-        kids = CHILDREN[j]
-        if not kids:
-            G[j] = Gp
-        elif len(kids) == 1:
-            c = kids[0]
-            u = quat.apply(Gp, rest[..., c, :] - rest[..., j, :])
-            G[j] = quat.multiply(quat.between(u, joints[..., c, :] - joints[..., j, :]), Gp)
-        else:
-            a = _unit(np.stack([rest[..., c, :] - rest[..., j, :] for c in kids], -2))
-            b = _unit(np.stack([joints[..., c, :] - joints[..., j, :] for c in kids], -2))
-            G[j] = quat.from_matrix(kabsch(a, b)).astype(np.float64)
-    q = [G[0]] + [quat.multiply(quat.conjugate(G[p]), G[j]) for j, p in enumerate(PARENTS) if p >= 0]
-    return quat.canonical(np.stack(q, -2)).astype(np.float32)
+    G = quat.identity(*joints.shape[:-1], dtype=np.float64)                  # (..., 22, 4)
+    kids = [CHILDREN[j] for j in MULTI]                                       # 3 children each
+    a = _unit(np.stack([rest[..., k, :] - rest[..., j:j + 1, :] for j, k in zip(MULTI, kids)], -3))
+    b = _unit(np.stack([joints[..., k, :] - joints[..., j:j + 1, :] for j, k in zip(MULTI, kids)], -3))
+    G[..., MULTI, :] = quat.from_matrix(kabsch(a, b))
+    for one, par, child, leaf, lpar in LEVELS:
+        if len(one):
+            Gp = G[..., par, :]
+            u = quat.apply(Gp, rest[..., child, :] - rest[..., one, :])
+            G[..., one, :] = quat.multiply(quat.between(u, joints[..., child, :] - joints[..., one, :]), Gp)
+        if len(leaf):
+            G[..., leaf, :] = G[..., lpar, :]
+    q = quat.multiply(quat.conjugate(G[..., PARENT_INDEX, :]), G)
+    q[..., 0, :] = G[..., 0, :]
+    return quat.canonical(q).astype(np.float32)
 
 
 def heading(joints):

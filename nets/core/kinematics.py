@@ -10,17 +10,33 @@ from . import quat
 from .skeleton import PARENTS, check_topology
 
 
+def _depths(parents):
+    depth = [0] * len(parents)
+    for j, p in enumerate(parents):
+        depth[j] = depth[p] + 1 if p >= 0 else 0
+    return [np.array([j for j in range(len(parents)) if depth[j] == d]) for d in range(1, max(depth) + 1)]
+
+
+_DEPTHS = {tuple(PARENTS): _depths(PARENTS)}
+
+
 def forward_kinematics(q, root, rest, parents=PARENTS):
-    """q (F, 22, 4) local rotations, root (F, 3), rest (22, 3) -> joints (F, 22, 3), global rotations (F, 22, 4)."""
-    check_topology(parents)
+    """q (F, 22, 4) local rotations, root (F, 3), rest (22, 3) -> joints (F, 22, 3), global rotations (F, 22, 4).
+
+    Vectorised over the joints of each depth of the tree (parents come first, checked)."""
+    key = tuple(parents)
+    if key not in _DEPTHS:
+        check_topology(parents)
+        _DEPTHS[key] = _depths(parents)
+    par = np.array([max(p, 0) for p in parents])
     G = np.empty_like(q)
     P = np.empty(q.shape[:-1] + (3,), q.dtype)
-    for j, p in enumerate(parents):
-        if p < 0:
-            G[:, j], P[:, j] = q[:, j], root
-        else:
-            G[:, j] = quat.multiply(G[:, p], q[:, j])
-            P[:, j] = P[:, p] + quat.apply(G[:, p], np.broadcast_to(rest[j] - rest[p], P[:, p].shape))
+    G[:, 0], P[:, 0] = q[:, 0], root
+    bones = (rest - rest[par]).astype(q.dtype)
+    for js in _DEPTHS[key]:
+        ps = par[js]
+        G[:, js] = quat.multiply(G[:, ps], q[:, js])
+        P[:, js] = P[:, ps] + quat.apply(G[:, ps], np.broadcast_to(bones[js], P[:, js].shape))
     return P, G
 
 

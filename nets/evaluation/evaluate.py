@@ -1,12 +1,22 @@
-"""The paper's evaluation (its Table 4 layout) on the project's test set.
+"""The paper's evaluation (its Table 4 layout) with the baselines and an error budget, on the project's test set.
 
-    python -m nets.evaluate [--testset cache/testset] [--preset compact] [--out docs/eval_compact.md]
+    python -m nets.evaluation.evaluate [--testset cache/testset] [--preset compact] [--out docs/eval_compact.md]
 
-For every case it runs the headless retarget command (``nets.retarget``, the
-same code path as the Blender operator) on the case's PLY scans and target,
-scores the output against ``gt.npz`` (SPEC 8), and adds two reference rows on
-the same cases: "ground-truth skeleton + our SKIN" (isolates skinning) and
-"our SKR + SMRM + ground-truth weights" (isolates the skeleton path).
+For every case it runs the headless retarget command (``python -m nets.retarget``,
+the code path of the Blender operator) on the case's PLY scans and target and
+scores it against ``gt.npz`` (SPEC 8). On the same cases:
+
+- *still T-pose*: the target's T-pose held still, its root by SPEC 5's rule on
+  the true source pelvis: the floor every method must beat;
+- *analytic, SKR joints*: rotations computed directly from our SKR source joints
+  (``nets.core.ik``, our SKR rest skeleton as template), our SKIN, our root:
+  what a non-learned tool would do with the same inputs as SMRM;
+- *ground-truth skeleton + our SKIN* (isolates the skinning) and *our SKR + SMRM
+  + ground-truth weights* (isolates the skeleton path);
+- the error budget: SKR rest joints, SKR source joints, SMRM and the analytic
+  rule on the true source joints (true target skeleton), SKIN on the predicted
+  skeleton (true rotations and root), the bones that got weights, and the
+  floor error (mean |lowest vertex z - truth| per frame).
 """
 from __future__ import annotations
 
@@ -16,24 +26,43 @@ import time
 from pathlib import Path
 
 import numpy as np
-import torch
 
+from ..core import quat
+from ..core.ik import analytic_rotations
+from ..core.inputs import load_points_file
+from ..core.kinematics import forward_kinematics, linear_blend_skinning
 from ..engine.bodies import cache_dir
-from ..models.kinematics import forward_kinematics, linear_blend_skinning
-from .metrics import COLUMNS, score
-from ..retarget import Retargeter, load_points_file, main as retarget_main
+from ..retarget import main as retarget_main
+from ..runtime import Retargeter
+from .metrics import COLUMNS, mpjpe, pa_mpjpe, score
 
 PAPER_TABLE4 = {"MPJPE": 0.178, "PA-MPJPE": 0.056, "Acc": 0.016, "PA-Acc": 0.008, "MPVD": 0.145,
                 "PA-MPVD": 0.058, "MDEL": 0.001}
 GROUPS = {"adult": "adult test bodies", "child_elderly": "child and elderly bodies"}
+ROWS = ("still T-pose (root by SPEC 5 on the true source pelvis)", "analytic rotations from our SKR joints + our SKIN",
+        "ours (SKR + SMRM + SKIN)", "ground-truth skeleton + our SKIN", "our SKR + SMRM + ground-truth weights")
+BUDGET = ("SKR rest joints: mean (m)", "SKR rest joints: worst joint (m)", "SKR source joints: MPJPE (m)",
+          "SKR source joints: PA-MPJPE (m)", "SMRM on true source joints: MPJPE (m)",
+          "SMRM on true source joints: rotation error (rad)", "analytic on true source joints: MPJPE (m)",
+          "analytic on true source joints: rotation error (rad)", "SKIN on the predicted skeleton: vertex error (m)",
+          "bones with weights (of 22, fewest over cases)", "floor error, ours (m)", "floor error, still T-pose (m)")
 
 
 def lbs(V, W, rest, q, root):
-    J, G = forward_kinematics(torch.as_tensor(q), torch.as_tensor(root), torch.as_tensor(rest))
-    return linear_blend_skinning(torch.as_tensor(V), torch.as_tensor(W), G, J, torch.as_tensor(rest)).numpy()
+    J, G = forward_kinematics(np.asarray(q, np.float32), np.asarray(root, np.float32), np.asarray(rest, np.float32))
+    return linear_blend_skinning(V, W, G, J, rest), J
 
 
-def evaluate_case(case: Path, preset: str, weights, out_dir: Path) -> dict[str, dict]:
+def floor_error(pred_v, gt_v) -> float:
+    return float(np.abs(pred_v[..., 2].min(-1) - gt_v[..., 2].min(-1)).mean())
+
+
+def smrm_rotations(r: Retargeter, src, rest, height):
+    q, _, _ = r.smrm(src[None], src[:1], np.array([height], np.float32), rest[None])
+    return q[0]
+
+
+def evaluate_case(case: Path, preset: str, weights, out_dir: Path) -> dict:
     out = out_dir / f"{case.name}.npz"
     args = ["--source", str(case / "source"), "--target", str(case / "target.ply"), "--out", str(out),
             "--preset", preset] + (["--weights", str(weights)] if weights else [])
@@ -41,23 +70,49 @@ def evaluate_case(case: Path, preset: str, weights, out_dir: Path) -> dict[str, 
     if retarget_main(args) != 0:
         raise RuntimeError(f"retarget failed on {case}")
     wall = time.time() - t0
-    p, g = np.load(out), np.load(case / "gt.npz")
-    rows = {"ours": score(p["joints"], g["joints"], p["vertices"], g["vertices"])}
-    V, _ = load_points_file(case / "target.ply")
+    p, g = dict(np.load(out)), dict(np.load(case / "gt.npz"))
+    V, faces = load_points_file(case / "target.ply")
+    r = Retargeter(V, faces, weights, preset)
+    rows = {ROWS[2]: score(p["joints"], g["joints"], p["vertices"], g["vertices"])}
+    # still T-pose: rest vertices and joints translated with the SPEC 5 root of the true source pelvis
+    # (the true root is that rule applied to the true source pelvis: gt.npz is built by it)
+    shift = (g["root"] - g["rest_joints"][0])[:, None]
+    rows[ROWS[0]] = score(g["rest_joints"][None] + shift, g["joints"], V[None] + shift, g["vertices"])
+    # analytic rotations from our SKR joints, our rest skeleton, our SKIN, our root
+    qa = analytic_rotations(p["source_joints"], p["rest_joints"])
+    va, ja = lbs(V, r.sparse, p["rest_joints"], qa, p["root"])
+    rows[ROWS[1]] = score(ja, g["joints"], va, g["vertices"])
     # ground-truth skeleton + our SKIN
-    r = Retargeter(V, None, weights, preset)
-    with torch.no_grad():
-        W_pred = r.skin(torch.from_numpy(V)[None], torch.from_numpy(g["rest_joints"])[None])[0].numpy()
-    v_gt_skel = lbs(V, W_pred, g["rest_joints"], g["rotations"], g["root"])
-    rows["gt skeleton + our SKIN"] = score(g["joints"], g["joints"], v_gt_skel, g["vertices"])
+    W_gt_skel = r.skin(V[None], g["rest_joints"][None])[0]
+    from ..runtime.networks import prune_weights
+    v_gs, _ = lbs(V, prune_weights(W_gt_skel), g["rest_joints"], g["rotations"], g["root"])
+    rows[ROWS[3]] = score(g["joints"], g["joints"], v_gs, g["vertices"])
     # our SKR + SMRM + ground-truth weights
-    v_gt_w = lbs(V, g["weights"], p["rest_joints"], p["rotations"], p["root"])
-    rows["our SKR + SMRM + gt weights"] = score(p["joints"], g["joints"], v_gt_w, g["vertices"])
-    rows["_frames"], rows["_wall_s"] = len(p["joints"]), wall
-    return rows
+    v_gw, _ = lbs(V, g["weights"], p["rest_joints"], p["rotations"], p["root"])
+    rows[ROWS[4]] = score(p["joints"], g["joints"], v_gw, g["vertices"])
+    # error budget
+    e_rest = np.linalg.norm(p["rest_joints"] - g["rest_joints"], axis=-1)
+    src_true = g["source_joints"]
+    ok = g["root"][:, 2] > 0.1    # the true source pelvis height, from the rule root = s root_source
+    h_src = float(np.median(src_true[ok, 0, 2] / g["root"][ok, 2])) * g["rest_joints"][0, 2]
+    q_smrm = smrm_rotations(r, src_true, g["rest_joints"], h_src)
+    _, j_smrm = lbs(V[:1], g["weights"][:1], g["rest_joints"], q_smrm, g["root"])
+    q_an = analytic_rotations(src_true, g["rest_joints"])
+    _, j_an = lbs(V[:1], g["weights"][:1], g["rest_joints"], q_an, g["root"])
+    v_skin, _ = lbs(V, r.sparse, p["rest_joints"], g["rotations"], g["root"])
+    budget = {
+        BUDGET[0]: float(e_rest.mean()), BUDGET[1]: float(e_rest.max()),
+        BUDGET[2]: mpjpe(p["source_joints"], src_true), BUDGET[3]: pa_mpjpe(p["source_joints"], src_true),
+        BUDGET[4]: mpjpe(j_smrm, g["joints"]), BUDGET[5]: float(quat.angle_between(q_smrm, g["rotations"]).mean()),
+        BUDGET[6]: mpjpe(j_an, g["joints"]), BUDGET[7]: float(quat.angle_between(q_an, g["rotations"]).mean()),
+        BUDGET[8]: float(np.linalg.norm(v_skin - g["vertices"], axis=-1).mean()),
+        BUDGET[9]: int((p["weights"].max(0) > 0).sum()),
+        BUDGET[10]: floor_error(p["vertices"], g["vertices"]), BUDGET[11]: floor_error(V[None] + shift, g["vertices"]),
+    }
+    return {"rows": rows, "budget": budget, "_frames": len(p["joints"]), "_wall_s": wall}
 
 
-def table(results: dict[str, dict], cases: list[dict]) -> str:
+def table(results: dict, cases: list[dict]) -> str:
     lines = []
     for group, title in GROUPS.items():
         names = [c["name"] for c in cases if c["group"] == group and c["name"] in results]
@@ -65,16 +120,23 @@ def table(results: dict[str, dict], cases: list[dict]) -> str:
             continue
         lines += [f"\n### {title} ({len(names)} cases: {', '.join(names)})\n",
                   "| method | " + " | ".join(COLUMNS) + " |", "|---|" + "---:|" * len(COLUMNS)]
-        for row in ("ours", "gt skeleton + our SKIN", "our SKR + SMRM + gt weights"):
-            mean = {c: float(np.nanmean([results[n][row][c] for n in names])) for c in COLUMNS}
+        for row in ROWS:
+            mean = {c: float(np.nanmean([results[n]["rows"][row][c] for n in names])) for c in COLUMNS}
             lines.append(f"| {row} | " + " | ".join(f"{mean[c]:.4f}" for c in COLUMNS) + " |")
         lines.append("| paper Table 4 (SMPL + Mixamo, other data) | " +
                      " | ".join(f"{PAPER_TABLE4[c]:.3f}" for c in COLUMNS) + " |")
+        lines += ["", "| error budget | mean over cases | worst case |", "|---|---:|---:|"]
+        for b in BUDGET:
+            v = [results[n]["budget"][b] for n in names]
+            if b.startswith("bones"):
+                lines.append(f"| {b} | {min(v)} | {min(v)} |")
+            else:
+                lines.append(f"| {b} | {np.mean(v):.4f} | {max(v):.4f} |")
     return "\n".join(lines) + "\n"
 
 
 def main(argv=None) -> None:
-    ap = argparse.ArgumentParser(prog="python -m nets.evaluate", description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(prog="python -m nets.evaluation.evaluate", description=__doc__.splitlines()[0])
     ap.add_argument("--testset", type=Path, default=None)
     ap.add_argument("--preset", default="compact")
     ap.add_argument("--weights", type=Path, default=None)
@@ -82,16 +144,17 @@ def main(argv=None) -> None:
     a = ap.parse_args(argv)
     testset = a.testset or cache_dir() / "testset"
     if not (testset / "cases.json").exists():
-        raise SystemExit(f"no test set at {testset}: run `python -m nets.dataset test` first")
+        raise SystemExit(f"no test set at {testset}: run `python -m nets.engine.dataset test` first")
     cases = json.loads((testset / "cases.json").read_text())
     work = cache_dir() / "eval" / a.preset
     work.mkdir(parents=True, exist_ok=True)
     results = {c["name"]: evaluate_case(testset / c["name"], a.preset, a.weights, work) for c in cases}
     frames = sum(r["_frames"] for r in results.values())
     wall = sum(r["_wall_s"] for r in results.values())
+    cmd = f"python -m nets.evaluation.evaluate --preset {a.preset}" + (f" --weights {a.weights}" if a.weights else "")
     text = (f"## Evaluation, preset `{a.preset}`\n\nMetres, SPEC section 8, means over cases; "
             f"{len(cases)} cases, {frames} frames; retarget command wall time {wall:.1f} s in all "
-            f"(file reading included). Command: `python -m nets.evaluate --preset {a.preset}`. The paper's row is its "
+            f"(file reading included). Command: `{cmd}`. The paper's row is its "
             "own Table 4 (SMPL bodies, Mixamo motions): different data, for reference only.\n" + table(results, cases))
     out = a.out or Path("docs") / f"eval_{a.preset}.md"
     out.parent.mkdir(parents=True, exist_ok=True)
