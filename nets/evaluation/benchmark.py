@@ -41,13 +41,15 @@ def _timeit(fn, n):
 
 
 def scans_2048(n: int, seed: int = 0) -> list[np.ndarray]:
-    """n scans of 2048 points: the bundled demo's 40 frames (1024 points each), each doubled with noise."""
+    """n scans of 2048 points: the bundled demo's 40 frames (1024 points each) played forth and back (no
+    jump), each doubled with noise."""
     from ..core.inputs import load_source
     base = load_source(DEMO / "source")
+    order = list(range(len(base))) + list(range(len(base) - 2, 0, -1))
     rng = np.random.default_rng(seed)
     out = []
     for i in range(n):
-        s = base[i % len(base)]
+        s = base[order[i % len(order)]]
         out.append(np.concatenate([s, s + rng.normal(0, 0.002, s.shape).astype(np.float32)])[rng.permutation(2048)])
     return out
 

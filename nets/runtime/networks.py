@@ -108,7 +108,8 @@ def source_features(joints, prev_joints, height, rest_joints):
     psi = heading(allj)
     yq = quat.yaw(-psi[:, 1:]).astype(np.float32)
     root = allj[:, :, 0]
-    h = np.asarray(height, np.float32)[:, None, None]
+    h = np.asarray(height, np.float32)                 # (B,) or, online with a running estimate, (B, T)
+    h = (h[:, None] if h.ndim == 1 else h)[..., None]  # (B, T, 1)
     rel = quat.apply(yq[:, :, None], joints - root[:, 1:, None]) / h[..., None]
     vel = quat.apply(yq, root[:, 1:] - root[:, :-1]) / h
     dpsi = np.remainder(psi[:, 1:] - psi[:, :-1] + np.pi, 2 * np.pi) - np.pi

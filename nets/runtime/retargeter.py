@@ -94,12 +94,10 @@ class Retargeter:
         """src (T, 22, 3) source joints of the next T frames -> the outputs of those frames."""
         heights = self._source_heights(src)
         prev = src[:1] if self.prev is None else self.prev
-        # one SMRM call over the T frames (the GRU runs frame by frame inside); the source height of the
-        # last frame is the one the features use, as a stepping caller would have at that frame
-        q = np.empty((len(src), 22, 4), np.float32)
-        for i in range(len(src)):
-            q[i:i + 1], _, self.state = self.smrm(src[None, i:i + 1], (src[i - 1:i] if i else prev),
-                                                   heights[i:i + 1], self.rest_joints[None], self.state)
+        # one SMRM call over the T frames (the GRU runs frame by frame inside), each frame with the source
+        # height a stepping caller has at that frame
+        q, _, self.state = self.smrm(src[None], prev, heights[None], self.rest_joints[None], self.state)
+        q = q[0]
         self.prev = src[-1:]
         root = self.root_filter.run(src[:, 0]) * (self.rest_joints[0, 2] / heights)[:, None]
         joints, G = forward_kinematics(q, root.astype(np.float32), self.rest_joints)
