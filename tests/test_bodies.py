@@ -1,8 +1,8 @@
 import numpy as np
 import pytest
 
-from nets.bodies import ADULT_RANGE, EXTRA_TEST_BODIES, TEST_BODIES, Body, sample_phenotypes
-from nets.skeleton import LIMB_DIRECTIONS, JOINT_NAMES
+from nets.engine.bodies import ADULT_RANGE, EXTRA_TEST_BODIES, TEST_BODIES, Body, sample_phenotypes
+from nets.core.skeleton import LIMB_DIRECTIONS, JOINT_NAMES
 
 
 def test_reference_tpose(mid_body, shared):

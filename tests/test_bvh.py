@@ -2,9 +2,9 @@ import numpy as np
 import pytest
 import torch
 
-from nets import rotations as R
-from nets.bvh import BVHError, load_motion, read_bvh
-from nets.kinematics import forward_kinematics
+from nets.models import rotations as R
+from nets.engine.bvh import BVHError, load_motion, read_bvh
+from nets.models.kinematics import forward_kinematics
 
 
 @pytest.fixture(scope="module")

@@ -3,8 +3,8 @@ import json
 import numpy as np
 import trimesh
 
-from nets import dataset
-from nets.metrics import score_files
+from nets.engine import dataset
+from nets.evaluation.metrics import score_files
 
 
 def test_splits_are_by_subject(shared):

@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 import torch
 
-from nets import rotations as R
-from nets.kinematics import forward_kinematics, linear_blend_skinning, pose_body
-from nets.skeleton import PARENTS, JOINT_NAMES, descendants, collapse_weights
+from nets.models import rotations as R
+from nets.models.kinematics import forward_kinematics, linear_blend_skinning, pose_body
+from nets.core.skeleton import PARENTS, JOINT_NAMES, descendants, collapse_weights
 
 
 def rest_skeleton(dtype=torch.float64):
@@ -80,3 +80,44 @@ def test_skeleton_table():
     w = np.zeros((2, 3)); w[0] = [0.5, 0.5, 0]; w[1] = [0, 0.2, 0.8]
     c = collapse_weights(w, ["LHipJoint", "Hips", "LeftHandIndex1"])
     assert c[0, 0] == pytest.approx(1.0) and c[1, 20] == pytest.approx(0.8)
+
+
+# the same hand-checked properties for the numpy core (what the runtime and Blender use)
+
+def test_numpy_fk_identity_reproduces_rest_and_elbow_quarter_turn():
+    from nets.core import kinematics as K, quat
+    Rj = np.zeros((22, 3))
+    Rj[16], Rj[18], Rj[20] = [0.2, 0, 1.3], [0.45, 0, 1.3], [0.7, 0, 1.3]
+    q = quat.identity(1, 22, dtype=np.float64)
+    j, G = K.forward_kinematics(q, Rj[None, 0], Rj)
+    assert np.allclose(j[0], Rj) and np.allclose(G, q)
+    q[0, 18] = quat.yaw(np.pi / 2)                       # a quarter turn about +Z at the elbow
+    j, G = K.forward_kinematics(q, Rj[None, 0], Rj)
+    assert np.allclose(j[0, 20], [0.45, 0.25, 1.3], atol=1e-12)
+    assert np.nonzero(np.linalg.norm(j[0] - Rj, axis=-1) > 1e-9)[0].tolist() == [20]
+    with pytest.raises(ValueError):
+        K.forward_kinematics(q, Rj[None, 0], Rj, parents=[-1, 5] + list(PARENTS[2:]))
+
+
+def test_numpy_lbs_one_hot_is_rigid_and_sparse_equals_dense():
+    from nets.core import kinematics as K, quat
+    g = np.random.default_rng(2)
+    Rj = g.normal(size=(22, 3))
+    q = quat.normalize(g.normal(size=(3, 22, 4)))
+    root = g.normal(size=(3, 3))
+    part = g.integers(0, 22, 300)
+    pts = g.normal(size=(300, 3))
+    j, G = K.forward_kinematics(q, root, Rj)
+    v = K.linear_blend_skinning(pts, np.eye(22)[part], G, j, Rj)
+    for p in np.unique(part):
+        m = part == p
+        assert np.allclose(v[:, m], quat.apply(G[:, None, p], pts[m] - Rj[p]) + j[:, None, p], atol=1e-5)
+    # weights with at most 4 influences: the sparse form is the dense product
+    W = g.random((300, 22)) * (g.random((300, 22)) < 0.15)
+    W[np.arange(300), part] += 0.1
+    W = np.where(W >= np.sort(W, 1)[:, -4:-3], W, 0)
+    W /= W.sum(1, keepdims=True)
+    idx, w = K.sparse_weights(W)
+    assert idx.shape == w.shape == (300, 4) and np.allclose(w.sum(1), 1, atol=1e-6)
+    assert np.allclose(K.linear_blend_skinning(pts, (idx, w), G, j, Rj),
+                       K.linear_blend_skinning(pts, W, G, j, Rj), atol=1e-5)

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from nets import metrics
+from nets.evaluation import metrics
 
 
 def random_seq(seed=0, F=10, N=50):

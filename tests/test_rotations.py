@@ -3,7 +3,7 @@ import math
 import pytest
 import torch
 
-from nets import rotations as R
+from nets.models import rotations as R
 
 
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])

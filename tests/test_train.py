@@ -1,53 +1,84 @@
-"""Smoke tests: each stage trains a few steps on a tiny set, its loss on a fixed batch goes down,
-and it writes safetensors weights and a resumable checkpoint."""
+"""Smoke tests of training on the pool: each stage's training objective on a fixed batch goes down in a few
+steps; it writes safetensors weights that the numpy runtime reads, a loss log and a resumable checkpoint."""
 import numpy as np
 import pytest
 import torch
 
-from nets import dataset, train
+from nets.core.config import SKINConfig, SKRConfig, SMRMConfig
+from nets.training import train
+
+# narrow networks, so that the smoke tests take seconds: the same code paths as the real presets
+TINY = (SKRConfig(conv1=16, conv2=16, conv3=32, fc1=32, fc2=16, stn_widths=(8, 16, 32, 16, 8), points=256,
+                  vote_hidden=16),
+        SMRMConfig(hidden=32, layers=2, context=10, disc_hidden=16),
+        SKINConfig(hidden=32))
+
+
+@pytest.fixture(autouse=True)
+def tiny_preset(monkeypatch):
+    monkeypatch.setitem(train.PRESETS, "tiny", TINY)
 
 
 @pytest.fixture(scope="module")
-def tiny(tmp_path_factory, shared):
-    out = tmp_path_factory.mktemp("tiny")
-    for split in ("train", "val"):
-        dataset.build_split(split, 2, 0 if split == "train" else 5, 64, 256, 128, 4, out, max_clips=2)
-    return train.load_data(out), out
+def data(shared):
+    return train.load_data(None, 16)         # 16 training bodies, 16 validation bodies, all the clips of each split
 
 
-def fixed_loss(stage):
-    g = stage.g.get_state()
+def fixed_loss(stage, monkeypatch):
+    """The stage's own training objective (``train_step``) on a fixed batch, dropout off, no update."""
+    state = stage.g.get_state()
     stage.g.manual_seed(99)
     stage.train_mode(False)
-    with torch.no_grad():
-        if isinstance(stage, train.SKRStage):
-            pts, j = stage._sample("train", np.arange(32), False)
-            loss = torch.nn.functional.mse_loss(stage.model(pts), j).item()
-        elif isinstance(stage, train.SKINStage):
-            loss = stage._loss("train", np.arange(2), np.arange(4)).item()
-        else:
-            l_cycle, l_rot, l_smooth, l_root, *_ = stage._losses("train", 16)
-            loss = (l_cycle + 0.01 * l_rot + l_root).item()
-    stage.g.set_state(g)
+    with monkeypatch.context() as m:
+        m.setattr(train, "update", lambda opt, loss: None)
+        loss = stage.train_step()
+    stage.g.set_state(state)
     return loss
 
 
-@pytest.mark.parametrize("name", ["skr", "smrm", "skin"])
-def test_stage_trains_and_resumes(tiny, tmp_path, name):
-    data, _ = tiny
-    stage = train.STAGES[name]("compact", data, tmp_path, seed=0)
-    if name == "skr":
-        stage.n = 256
+def make(name, data, out, **kw):
+    stage = train.STAGES[name]("tiny", data, out, seed=0, **kw)
+    stage.VAL_WINDOW = 20                     # SMRM's validation windows (60 frames in training)
     for group in stage.opt.param_groups:      # a few steps need a larger step size than 1e-4
-        group["lr"] = 1e-3
-    before = fixed_loss(stage)
+        group["lr"] = 3e-3
+    return stage
+
+
+@pytest.mark.parametrize("name,kw", [("skr", {"batch": 8}), ("skr", {"batch": 8, "head": "global"}),
+                                     ("smrm", {"batch": 8}), ("skin", {"bodies": 4})],
+                         ids=["skr-votes", "skr-global", "smrm-paired", "skin"])
+def test_stage_trains_writes_and_resumes(data, tmp_path, monkeypatch, name, kw):
+    stage = make(name, data, tmp_path, **kw)
+    before = fixed_loss(stage, monkeypatch)
     res = stage.run(steps=25, minutes=5, val_every=25)
-    after = fixed_loss(stage)
+    after = fixed_loss(stage, monkeypatch)
     assert after < before, (before, after)
-    assert res["step"] == 25 and (tmp_path / f"{name}.safetensors").exists()
+    assert res["step"] == 25 and np.isfinite(res["val_loss"])
     log = (tmp_path / f"{name}_log.csv").read_text().splitlines()
     assert log[0].startswith("step") and len(log) == 2
-    # resume: a new stage continues from step 25
-    again = train.STAGES[name]("compact", data, tmp_path, seed=0)
+    # the numpy runtime reads what training wrote, and computes what the torch model computes
+    from nets.runtime import networks
+    from nets.runtime.weights import load
+    net = {"skr": networks.SKR, "smrm": networks.SMRM, "skin": networks.SKIN}[name](*load(tmp_path, name))
+    if name == "skr":
+        assert net.head == kw.get("head", "votes")
+        pts = np.random.default_rng(0).normal(size=(2, 300, 3)).astype(np.float32)
+        with torch.no_grad():
+            assert np.abs(net(pts) - stage.model(torch.from_numpy(pts)).numpy()).max() < 1e-4
+    # resume: a new stage continues from step 25 with the weights it had
+    again = make(name, data, tmp_path, **kw)
     res2 = again.run(steps=27, minutes=5, val_every=100)
     assert res2["step"] == 27
+    log = (tmp_path / f"{name}_log.csv").read_text().splitlines()
+    assert [r.split(",")[0] for r in log] == ["step", "25", "27"]
+
+
+def test_smrm_paper_losses_train(data, tmp_path):
+    """The paper's unsupervised recipe (cycle, adversarial, rotation cycle, smoothing) runs and stays finite."""
+    stage = make("smrm", data, tmp_path, losses="paper")
+    disc = [p.clone() for p in stage.disc.parameters()]
+    res = stage.run(steps=4, minutes=5, val_every=100)
+    assert res["step"] == 4 and np.isfinite(res["val_loss"]) and np.isfinite(res["train_loss"])
+    assert any(not torch.equal(a, b) for a, b in zip(disc, stage.disc.parameters()))   # the discriminator learns
+    with pytest.raises(ValueError, match="losses"):
+        train.SMRMStage("tiny", data, tmp_path, 0, losses="other")

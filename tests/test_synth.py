@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from nets.scans import ScanConfig, pose_sequence, retarget_root, synthesize_scan, transfer_root, sample_surface
+from nets.engine.synth import ScanConfig, pose_sequence, retarget_root, synthesize_scan, transfer_root, sample_surface
 
 
 def test_two_scans_share_no_vertex_order(mid_body):

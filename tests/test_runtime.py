@@ -1,0 +1,416 @@
+"""The numpy runtime (what the extension ships) against the torch models (the training reference).
+
+Each numpy network (nets.runtime.networks) equals its torch model (nets.models) on randomly perturbed
+weights written by nets.training.train.save_weights; the numpy core (quaternions, FK/LBS, analytic
+rotations, canonical frame) equals its torch twin and passes hand-checked cases; the Retargeter's
+stepping equals its whole-sequence call and the command's file; and on the bundled demo with the
+shipped weights the numpy runtime equals the torch models built from the same files.
+"""
+import dataclasses
+import json
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from nets.core import kinematics as K
+from nets.core import quat
+from nets.core.config import SKINConfig, SKRConfig, SMRMConfig, from_dict
+from nets.core.ik import analytic_rotations
+from nets.core.skeleton import PARENTS
+from nets.models import ik as tik
+from nets.models import kinematics as tK
+from nets.models import rotations as rot
+from nets.models.skin import SKIN, prune_weights as prune_torch
+from nets.models.skr import SKR
+from nets.models.smrm import SMRM
+from nets.runtime import networks
+from nets.runtime.weights import load, read_safetensors
+
+ROOT = Path(__file__).resolve().parent.parent
+DEMO = ROOT / "nets" / "data" / "demo"
+SHIPPED = ROOT / "nets" / "weights" / "compact"
+TOL = 1e-4
+SPEC7 = {"vertices", "joints", "rotations", "root", "rest_joints", "weights", "source_joints", "fps"}
+PER_FRAME = ("joints", "rotations", "root", "vertices", "source_joints")
+
+
+@pytest.fixture(scope="module")
+def weights(random_weights):
+    return random_weights
+
+
+def assert_close(a, b, tol=TOL, what=""):
+    a, b = np.asarray(a), np.asarray(b)
+    assert a.shape == b.shape, (what, a.shape, b.shape)
+    err = np.abs(a - b).max()
+    assert err < tol, f"{what}: max difference {err:.3g}"
+
+
+def same_rotation(a, b, tol=TOL, what=""):
+    """Quaternions equal up to the sign of each."""
+    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
+    err = np.minimum(np.abs(a - b).max(-1), np.abs(a + b).max(-1)).max()
+    assert err < tol, f"{what}: max difference {err:.3g} (up to sign)"
+
+
+# ---------------------------------------------------------------- weights files
+
+def test_reader_matches_safetensors(weights):
+    from safetensors.torch import load_file
+    folder, _ = weights
+    t, meta = read_safetensors(folder / "skr.safetensors")
+    ref = load_file(str(folder / "skr.safetensors"))
+    assert set(t) == set(ref) and all(np.array_equal(t[k], ref[k].numpy()) for k in t)
+    assert json.loads(meta["config"])["head"] == "votes" and meta["preset"] == "compact"
+
+
+def test_reader_refuses_garbage_and_unused_weights(tmp_path, weights):
+    import pickle
+    f = tmp_path / "x.safetensors"
+    f.write_bytes(pickle.dumps({"a": 1}))
+    with pytest.raises(Exception):
+        read_safetensors(f)
+    with pytest.raises(FileNotFoundError):
+        read_safetensors(tmp_path / "missing.safetensors")
+    # a weight the numpy network does not read means the two implementations drifted apart
+    folder, models = weights
+    sd = {**models["skin"].state_dict(), "extra.weight": torch.zeros(3)}
+    from safetensors.torch import save_file
+    save_file(sd, str(tmp_path / "skin.safetensors"), metadata={"config": json.dumps(dataclasses.asdict(SKINConfig()))})
+    with pytest.raises(ValueError, match="not used"):
+        networks.SKIN(*load(tmp_path, "skin"))
+
+
+# ---------------------------------------------------------------- the three networks
+
+@pytest.mark.parametrize("name", ["skr", "skr_global"])
+def test_skr_parity(weights, name):
+    folder, models = weights
+    net = networks.SKR(*load(folder, name))
+    assert net.head == ("global" if name == "skr_global" else "votes")
+    g = np.random.default_rng(0)
+    for n in (700, 1024):
+        pts = (g.normal(size=(3, n, 3)) * [0.3, 0.15, 0.5] + [0.2, -0.4, 0.9]).astype(np.float32)
+        with torch.no_grad():
+            ref = models[name](torch.from_numpy(pts)).numpy()
+        assert_close(net(pts), ref, what=f"{name} {n} points")
+
+
+def test_smrm_parity_with_state(weights):
+    folder, models = weights
+    net = networks.SMRM(*load(folder, "smrm"))
+    g = np.random.default_rng(1)
+    J = (g.normal(size=(2, 9, 22, 3)) * 0.3 + [0, 0, 0.9]).astype(np.float32)
+    R = (g.normal(size=(2, 22, 3)) * 0.3).astype(np.float32)
+    R[:, 0, 2] = 0.9
+    h = np.array([0.8, 1.1], np.float32)
+    t = lambda a: torch.from_numpy(np.ascontiguousarray(a))
+    with torch.no_grad():
+        # two calls, the second carrying the state of the first: 5 frames then 4
+        q1t, v1t, st = models["smrm"](t(J[:, :5]), t(J[:, 0]), t(h), t(R))
+        q2t, v2t, _ = models["smrm"](t(J[:, 5:]), t(J[:, 4]), t(h), t(R), st)
+    q1, v1, sn = net(J[:, :5], J[:, 0], h, R)
+    q2, v2, _ = net(J[:, 5:], J[:, 4], h, R, sn)
+    for a, b, what in ((q1, q1t, "q"), (v1, v1t, "root velocity"), (q2, q2t, "q after state"),
+                       (v2, v2t, "root velocity after state")):
+        assert_close(a, b.numpy(), what=what)
+    assert_close(sn[0], st[0].numpy(), what="encoder state")
+    assert_close(sn[1], st[1].numpy(), what="decoder state")
+    # the features SMRM reads, numpy twin == torch
+    from nets.models.smrm import source_features
+    fn, qan = networks.source_features(J, J[:, 0], h, R)
+    ft, qat = source_features(t(J), t(J[:, 0]), t(h), t(R))
+    assert_close(fn, ft.numpy(), what="source features")
+    # one numpy call with a source height per frame (the runtime's running estimate) == torch frame by frame
+    hs = (h[:, None] * np.linspace(0.9, 1.1, 9)[None]).astype(np.float32)
+    qn, vn, _ = net(J, J[:, 0], hs, R)
+    st, prev, qs, vs = None, J[:, 0], [], []
+    with torch.no_grad():
+        for i in range(9):
+            q, v, st = models["smrm"](t(J[:, i:i + 1]), t(prev), t(hs[:, i]), t(R), st)
+            prev = J[:, i]
+            qs.append(q.numpy())
+            vs.append(v.numpy())
+    assert_close(qn, np.concatenate(qs, 1), what="q, per-frame heights")
+    assert_close(vn, np.concatenate(vs, 1), what="root velocity, per-frame heights")
+
+
+def test_skin_parity(weights):
+    folder, models = weights
+    net = networks.SKIN(*load(folder, "skin"))
+    g = np.random.default_rng(2)
+    pts = (g.normal(size=(2, 500, 3)) * 0.4 + [0, 0, 0.9]).astype(np.float32)
+    R = (g.normal(size=(2, 22, 3)) * 0.3 + [0, 0, 0.9]).astype(np.float32)
+    with torch.no_grad():
+        ref = models["skin"](torch.from_numpy(pts), torch.from_numpy(R)).numpy()
+    w = net(pts, R)
+    assert_close(w, ref, what="weights")
+    assert_close(networks.prune_weights(ref[0]), prune_torch(torch.from_numpy(ref[0])).numpy(), 1e-6, "pruned")
+
+
+# ---------------------------------------------------------------- numpy core == torch, and by hand
+
+def test_quat_round_trips_and_hand_checked_turns():
+    g = np.random.default_rng(3)
+    q = quat.canonical(quat.normalize(g.normal(size=(200, 4))))
+    M = quat.to_matrix(q)
+    assert np.allclose(M @ np.swapaxes(M, -1, -2), np.eye(3), atol=1e-12) and np.allclose(np.linalg.det(M), 1)
+    assert np.allclose(quat.from_matrix(M), q, atol=1e-6)
+    v = g.normal(size=(200, 3))
+    assert np.allclose(quat.apply(q, v), (M @ v[..., None])[..., 0], atol=1e-12)
+    a = quat.normalize(g.normal(size=(200, 4)))
+    assert np.allclose(quat.apply(quat.multiply(a, q), v), quat.apply(a, quat.apply(q, v)), atol=1e-12)  # q first
+    assert np.allclose(quat.apply(quat.conjugate(q), quat.apply(q, v)), v, atol=1e-12)
+    # a quarter turn about +Z: (cos 45, 0, 0, sin 45) in wxyz, takes +X to +Y and +Y to -X
+    qz = quat.yaw(np.pi / 2)
+    assert np.allclose(qz, [np.sqrt(0.5), 0, 0, np.sqrt(0.5)])
+    assert np.allclose(quat.apply(qz, np.array([[1.0, 0, 0], [0, 1.0, 0]])), [[0, 1, 0], [-1, 0, 0]], atol=1e-12)
+    assert np.allclose(quat.to_matrix(qz), [[0, -1, 0], [1, 0, 0], [0, 0, 1]], atol=1e-12)
+    assert quat.angle_between(qz, quat.identity()) == pytest.approx(np.pi / 2)
+    assert np.allclose(quat.from_matrix([[1.0, 0, 0], [0, 0, -1], [0, 1, 0]]), [np.sqrt(0.5), np.sqrt(0.5), 0, 0])
+    # a half turn (w = 0) survives the round trip
+    half = np.array([0.0, 0.0, 1.0, 0.0])
+    assert np.allclose(np.abs(quat.from_matrix(quat.to_matrix(half))), half, atol=1e-7)
+    # between: u onto v, the smallest turn; the same direction: identity; antiparallel: a half turn
+    u = np.array([[1.0, 0, 0], [0, 0, 2.0], [1.0, 0, 0], [0, 0, 1.0]])
+    w = np.array([[0, 3.0, 0], [0, 0, 1.0], [-1.0, 0, 0], [0.6, 0, 0.8]])
+    b = quat.between(u, w)
+    assert np.allclose(quat.apply(b, u / np.linalg.norm(u, axis=1, keepdims=True)),
+                       w / np.linalg.norm(w, axis=1, keepdims=True), atol=1e-12)
+    assert np.allclose(b[0], qz) and np.allclose(b[1], quat.identity())
+    assert quat.angle_between(b[2], quat.identity()) == pytest.approx(np.pi)
+    assert quat.angle_between(b[3], quat.identity()) == pytest.approx(np.arccos(0.8))
+    assert np.allclose(quat.canonical(-q), q)
+
+
+def test_quat_equals_torch_rotations():
+    g = np.random.default_rng(4)
+    a, b = quat.normalize(g.normal(size=(2, 50, 4)))
+    v = g.normal(size=(50, 3))
+    t = torch.from_numpy
+    assert np.allclose(quat.multiply(a, b), rot.multiply(t(a), t(b)).numpy(), atol=1e-12)
+    assert np.allclose(quat.apply(a, v), rot.apply(t(a), t(v)).numpy(), atol=1e-12)
+    assert np.allclose(quat.to_matrix(a), rot.to_matrix(t(a)).numpy(), atol=1e-12)
+    M = quat.to_matrix(a)
+    assert np.allclose(quat.from_matrix(M), rot.from_matrix(t(M)).numpy(), atol=1e-6)
+    assert np.allclose(quat.between(v, v[::-1]), rot.between(t(v), t(v[::-1].copy())).numpy(), atol=1e-12)
+    assert np.allclose(quat.yaw(v[:, 0]), tik.yaw_quat(t(v[:, 0])).numpy(), atol=1e-12)
+
+
+def test_canonical_frame_equals_torch_and_inverts():
+    from nets.core.canonical import canonical_frame, from_canonical, to_canonical
+    from nets.models import skr as tskr
+    g = np.random.default_rng(5)
+    pts = (g.normal(size=(4, 300, 3)) * [0.4, 0.2, 0.5] + [1, 2, 0.9]).astype(np.float32)
+    fn = canonical_frame(pts)
+    ft = tskr.canonical_frame(torch.from_numpy(pts))
+    for a, b in zip(fn, ft):
+        assert_close(a, b.numpy(), 1e-5, "frame")
+    x = to_canonical(pts, *fn)
+    assert_close(x, tskr.to_canonical(torch.from_numpy(pts), *ft).numpy(), 1e-5, "canonical cloud")
+    assert_close(from_canonical(x, *fn), pts, 1e-5, "back")
+    assert np.allclose(x.mean(1), 0, atol=1e-5) and np.allclose((x ** 2).sum(-1).mean(1), 1, atol=1e-4)
+    assert np.allclose((x[..., 0] * x[..., 1]).mean(1), 0, atol=1e-5)          # principal axes on X and Y
+
+
+def test_fk_lbs_parity_dense_and_sparse():
+    g = np.random.default_rng(6)
+    q = quat.normalize(g.normal(size=(4, 22, 4))).astype(np.float32)
+    root, rest = g.normal(size=(4, 3)).astype(np.float32), g.normal(size=(22, 3)).astype(np.float32)
+    V = g.normal(size=(300, 3)).astype(np.float32)
+    W = networks.prune_weights(g.random((300, 22)).astype(np.float32) ** 8)     # at most 4 influences
+    Jn, Gn = K.forward_kinematics(q, root, rest)
+    Jt, Gt = tK.forward_kinematics(torch.from_numpy(q), torch.from_numpy(root), torch.from_numpy(rest))
+    assert_close(Jn, Jt.numpy(), what="joints")
+    assert_close(Gn, Gt.numpy(), what="global rotations")
+    vt = tK.linear_blend_skinning(torch.from_numpy(V), torch.from_numpy(W), Gt, Jt, torch.from_numpy(rest)).numpy()
+    assert_close(K.linear_blend_skinning(V, W, Gn, Jn, rest), vt, what="dense LBS")
+    assert_close(K.linear_blend_skinning(V, K.sparse_weights(W), Gn, Jn, rest), vt, what="sparse LBS")
+
+
+def test_analytic_rotations_equal_torch():
+    g = np.random.default_rng(7)
+    rest = g.normal(size=(3, 22, 3)) * 0.3
+    J = g.normal(size=(3, 5, 22, 3)) * 0.3                      # not even a skeleton of rest's bone lengths
+    qn = analytic_rotations(J, rest[:, None])
+    qt = tik.analytic_rotations(torch.from_numpy(J), torch.from_numpy(rest)[:, None]).numpy()
+    assert qn.shape == (3, 5, 22, 4)
+    same_rotation(qn, qt, 1e-5, "analytic rotations")
+    from nets.core.ik import heading
+    assert np.allclose(heading(J), tik.heading(torch.from_numpy(J)).numpy())
+
+
+def twist_free_pose(rest, g):
+    """Random local rotations that joint positions determine: any rotation at a joint with several children
+    (pelvis, spine3), a turn about an axis across the bone at a joint with one child, identity at a leaf."""
+    q = quat.identity(22, dtype=np.float64)
+    for j in range(22):
+        kids = [c for c, p in enumerate(PARENTS) if p == j]
+        if len(kids) > 1:
+            q[j] = quat.normalize(g.normal(size=4))
+        elif kids:
+            bone = rest[kids[0]] - rest[j]
+            axis = np.cross(bone, g.normal(size=3))
+            axis /= np.linalg.norm(axis)
+            a = g.uniform(-2.5, 2.5)
+            q[j] = np.concatenate([[np.cos(a / 2)], np.sin(a / 2) * axis])
+    return q
+
+
+def test_analytic_rotations_recover_the_true_rotations_of_the_template():
+    """Joints that are FK of the template skeleton itself give back its local rotations exactly,
+    wherever the positions determine them (leaves get identity; a twist about a single bone is not seen)."""
+    g = np.random.default_rng(8)
+    rest = g.normal(size=(22, 3)) * 0.3
+    q = np.stack([twist_free_pose(rest, g) for _ in range(6)])
+    root = g.normal(size=(6, 3))
+    J, _ = K.forward_kinematics(q, root, rest)
+    qa = analytic_rotations(J, rest)
+    same_rotation(qa, q, 1e-5, "recovered rotations")
+    # any pose (twists included): the analytic rotations put the joints back exactly where they were observed
+    q_any = quat.normalize(g.normal(size=(6, 22, 4)))
+    J, _ = K.forward_kinematics(q_any, root, rest)
+    J2, _ = K.forward_kinematics(analytic_rotations(J, rest).astype(np.float64), J[:, 0], rest)
+    assert_close(J2, J, 1e-5, "joints from the analytic rotations")
+    # the rest pose itself: identity everywhere
+    same_rotation(analytic_rotations(rest + [1, 2, 3], rest), quat.identity(22), 1e-6, "rest")
+
+
+# ---------------------------------------------------------------- the Retargeter and the command
+
+@pytest.fixture(scope="module")
+def demo_inputs():
+    from nets.core.inputs import load_points_file, load_source
+    V, F = load_points_file(DEMO / "target.ply")
+    return V, F, load_source(DEMO / "source")
+
+
+def test_retargeter_step_equals_run(weights, demo_inputs):
+    from nets.runtime.retargeter import Retargeter
+    folder, _ = weights
+    V, F, scans = demo_inputs
+    scans = list(scans[:6])
+    scans[2] = scans[2][:900]                       # scans of another point count go through SKR apart
+    scans[4] = np.concatenate([scans[4], scans[3][:300]])   # more points than SKR takes: subsampled
+    r = Retargeter(V, F, folder)
+    st = r.static_outputs()
+    assert st["rest_joints"].shape == (22, 3) and st["weights"].shape == (len(V), 22)
+    assert np.allclose(st["weights"].sum(-1), 1, atol=1e-5) and ((st["weights"] > 0).sum(-1) <= 4).all()
+    whole = r.run(scans)
+    assert set(whole) == set(PER_FRAME)
+    r.reset()
+    steps = [r.step(s) for s in scans]
+    assert all(s["vertices"].shape == (1, len(V), 3) for s in steps)
+    for k in PER_FRAME:
+        assert_close(np.concatenate([s[k] for s in steps]), whole[k], what=k)
+    again = r.run(scans)                            # run resets: the same again
+    for k in PER_FRAME:
+        assert np.array_equal(again[k], whole[k]), k
+    # identity rotations on the target reproduce its rest pose; the result's joints are FK of its rotations
+    J, _ = K.forward_kinematics(whole["rotations"], whole["root"], st["rest_joints"])
+    assert_close(J, whole["joints"], 1e-5, "FK of the output rotations")
+
+
+def test_command_writes_what_run_returns(weights, demo_inputs, tmp_path):
+    """``python -m nets.retarget`` (SPEC 7): the keys and shapes of the table, equal to Retargeter.run."""
+    from nets.runtime.retargeter import Retargeter
+    folder, _ = weights
+    V, F, scans = demo_inputs
+    pts = np.stack(scans[:8])
+    np.savez(tmp_path / "src.npz", points=pts)
+    out = tmp_path / "sub dir" / "out.npz"
+    p = subprocess.run([sys.executable, "-m", "nets.retarget", "--source", str(tmp_path / "src.npz"),
+                        "--target", str(DEMO / "target.ply"), "--out", str(out), "--weights", str(folder),
+                        "--fps", "24"], cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr[-3000:]
+    assert list(tmp_path.rglob("*.part")) == []
+    with np.load(out, allow_pickle=False) as d:
+        res = {k: d[k] for k in d.files}
+    assert set(res) == SPEC7
+    Fr, Vn = len(pts), len(V)
+    shapes = {"vertices": (Fr, Vn, 3), "joints": (Fr, 22, 3), "rotations": (Fr, 22, 4), "root": (Fr, 3),
+              "rest_joints": (22, 3), "weights": (Vn, 22), "source_joints": (Fr, 22, 3), "fps": ()}
+    assert {k: v.shape for k, v in res.items()} == shapes
+    assert all(v.dtype == np.float32 for v in res.values())
+    assert float(res["fps"]) == 24.0
+    assert np.allclose(np.linalg.norm(res["rotations"], axis=-1), 1, atol=1e-5)
+    r = Retargeter(V, F, folder)
+    ref = {**r.run(list(pts)), **r.static_outputs()}
+    for k in SPEC7 - {"fps"}:
+        assert_close(res[k], ref[k], 1e-6, k)
+
+
+# ---------------------------------------------------------------- the shipped weights on the bundled demo
+
+def torch_model(path: Path):
+    """The torch model of a weights file, rebuilt from the config stored with it."""
+    from safetensors.torch import load_file
+    t, meta = read_safetensors(path)
+    cfg = json.loads(meta["config"])
+    name = path.stem
+    if name == "skr":
+        cfg.setdefault("head", "global")           # files written before the votes head have the global one
+        m = SKR(from_dict(SKRConfig, cfg))
+    elif name == "smrm":
+        m = SMRM(from_dict(SMRMConfig, cfg))
+    else:
+        m = SKIN(from_dict(SKINConfig, cfg))
+    m.load_state_dict(load_file(str(path)))
+    return m.eval()
+
+
+def test_shipped_weights_numpy_equals_torch_on_the_demo(tmp_path, demo_inputs):
+    """The Retargeter (numpy) on the bundled demo with whatever weights are shipped, against the torch models
+    loaded from the same files, run through the same steps (SKR, SKIN, SPEC 5 root rule, SMRM online, FK, LBS)."""
+    folder = tmp_path / "compact"
+    shutil.copytree(SHIPPED, folder)                # a snapshot: the shipped files may be replaced meanwhile
+    check_demo_parity(folder, *demo_inputs)
+
+
+def check_demo_parity(folder, V, F, scans):
+    folder = Path(folder)
+    from nets.core.filters import RootFilter
+    from nets.core.inputs import subsample, target_sample
+    from nets.core.skeleton import MIRROR
+    from nets.runtime import retargeter as rt
+    # first the torch models: weights that do not fit the current networks fail here, with torch's message
+    skr, smrm, skin = (torch_model(folder / f"{n}.safetensors") for n in ("skr", "smrm", "skin"))
+    r = rt.Retargeter(V, F, folder)
+    out = r.run(scans)
+    t = lambda a: torch.from_numpy(np.ascontiguousarray(a, np.float32))
+    with torch.no_grad():
+        # the target: SKR over point samples and their mirror images, SKIN, pruned to 4 influences
+        clouds = [target_sample(V, F, r.n_points, seed=s) for s in range(rt.TARGET_SAMPLES)]
+        flip = np.array([-1, 1, 1], np.float32)
+        J = skr(t(np.stack(clouds + [c * flip for c in clouds]))).numpy()
+        k = len(clouds)
+        rest = np.concatenate([J[:k], J[k:][:, MIRROR] * flip]).mean(0)
+        assert_close(r.rest_joints, rest, what="rest joints")
+        W = prune_torch(skin(t(V[None]), t(r.rest_joints[None]))[0]).numpy()
+        assert_close(r.weights, W, what="weights")
+        # the source: SKR per scan (subsampled as the runtime does), the source height by the leg-length rule
+        src = np.concatenate([skr(t(subsample(s, r.n_points, i)[None])).numpy() for i, s in enumerate(scans)])
+        assert_close(out["source_joints"], src, what="source joints")
+        src = out["source_joints"]
+        legs = rt.leg_length(src)
+        heights = np.array([r.rest_joints[0, 2] * np.median(legs[:min(i + 1, rt.HEIGHT_FRAMES)]) / r.rest_leg
+                            for i in range(len(src))], np.float32)
+        root = RootFilter().run(src[:, 0]) * (r.rest_joints[0, 2] / heights)[:, None]
+        assert_close(out["root"], root, what="root")
+        # SMRM online, one frame per call, the state carried; then FK and LBS in torch
+        state, prev, qs = None, src[:1], []
+        for i in range(len(src)):
+            q, _, state = smrm(t(src[None, i:i + 1]), t(prev), t(heights[i:i + 1]), t(r.rest_joints[None]), state)
+            prev = src[i:i + 1]
+            qs.append(q[0].numpy())
+        q = np.concatenate(qs)
+        same_rotation(out["rotations"], q, TOL, "rotations")
+        joints, G = tK.forward_kinematics(t(out["rotations"]), t(out["root"]), t(r.rest_joints))
+        assert_close(out["joints"], joints.numpy(), what="joints")
+        verts = tK.linear_blend_skinning(t(V), t(r.weights), G, joints, t(r.rest_joints)).numpy()
+        assert_close(out["vertices"], verts, what="vertices")
