@@ -1,44 +1,60 @@
 """Reading scan sequences and targets (SPEC section 7), numpy + trimesh only.
 
 A source is a folder of per-frame ``.ply/.obj/.stl/.off/.glb`` files (point
-clouds or meshes; frame order = natural sort of the file names) or one
-``.npz`` with ``points`` (F, N, 3). A target is one such file. Vertex order is
-the file's own (loaded without merging or reordering). Problems raise
-:class:`InputError` with a message that says what is wrong and what to do.
+clouds or meshes; frame order = natural sort of the file names; hidden files
+such as macOS ``._0000.ply`` are skipped) or one ``.npz`` with ``points``
+(F, N, 3). A target is one such file. Vertex order is the file's own (loaded
+without merging or reordering). Problems raise :class:`InputError` with one
+line that names the file, says what is wrong and what to do.
+
+:func:`open_source` reads a source lazily (:class:`Source`: the frame names,
+then the frames chunk by chunk, as often as needed), so a long sequence is
+never all in memory; :func:`load_source` reads it all. The plausibility
+checks (units, up axis, T-pose, islands) are in :mod:`nets.core.checks`.
 """
 from __future__ import annotations
 
 import re
+import zipfile
 from pathlib import Path
 
 import numpy as np
+
+from .checks import InputError, check_faces, check_tpose, face_areas, normalise_target
 
 FORMATS = (".ply", ".obj", ".stl", ".off", ".glb")
 MIN_POINTS = 64
 
 
-class InputError(ValueError):
-    """Bad input; the message says what is wrong and what to do."""
-
-
 def check_points(points, what: str) -> np.ndarray:
-    p = np.asarray(points, dtype=np.float32)
+    """(N, 3) float32 points, or InputError naming ``what`` (a file name) and the problem."""
+    try:
+        with np.errstate(all="ignore"):
+            p = np.asarray(points, dtype=np.float32)
+    except (TypeError, ValueError) as e:
+        raise InputError(f"{what}: the points are not numbers ({e})") from None
     if p.ndim != 2 or p.shape[1] != 3:
         raise InputError(f"{what}: expected N x 3 points, got shape {p.shape}")
     if len(p) < MIN_POINTS:
         raise InputError(f"{what}: only {len(p)} points; give at least {MIN_POINTS} (a scan of a whole body)")
     if not np.isfinite(p).all():
-        raise InputError(f"{what}: contains NaN or infinite coordinates; clean the file first")
+        raise InputError(f"{what}: contains NaN, infinite or too large coordinates; clean the file first")
     return p
 
 
-def check_target(points) -> np.ndarray:
-    """A target must be a standing human in T-pose, Z up, in metres."""
-    V = check_points(points, "target")
-    ext = V.max(0) - V.min(0)
-    if not (0.5 < ext[2] < 2.6) or ext[2] < 0.5 * ext[1]:
-        raise InputError(f"target is {ext[0]:.2f} x {ext[1]:.2f} x {ext[2]:.2f} m: expected a standing human in "
-                         "T-pose, Z up, in metres (0.5-2.6 m tall); check the units and the up axis")
+def check_target(points, faces=None, what: str = "target") -> np.ndarray:
+    """A target must be one standing human in T-pose (SPEC 4), Z up, in metres; returns its (V, 3) points.
+
+    Refuses what :func:`nets.core.checks.prepare_target` would have to convert (units, up axis, stray
+    islands): convert first, e.g. with the command's ``--units``, ``--up``, ``--keep-largest-island``.
+    """
+    V = check_points(points, what)
+    body = normalise_target(V, faces, what)
+    if not body.fix.identity or body.kept is not None:
+        done = "; ".join(n.split(": ", 1)[-1].split(" (--")[0] for n in body.fix.notes)
+        raise InputError(f"{what} must be in metres with Z up (SPEC 2) and would need converting ({done}); convert "
+                         "it first (the command does it with --units, --up, --keep-largest-island)")
+    check_tpose(V, body.faces, what)
     return V
 
 
@@ -49,59 +65,202 @@ def subsample(points: np.ndarray, n: int, seed: int = 0) -> np.ndarray:
     return points[np.random.default_rng(seed).choice(len(points), n, replace=False)]
 
 
+CELL = 0.025          # of the height: the grid over which a point-cloud target's density is evened out
+
+
+def even_subsample(points: np.ndarray, n: int, seed: int = 0) -> np.ndarray:
+    """At most n of the points, seeded, each point drawn with a weight inversely proportional to the number
+    of points in its grid cell (:data:`CELL`): about uniform over the surface, as the samples of a mesh are,
+    where a bare vertex set is dense (hands, face) and sparse (limbs)."""
+    P = np.asarray(points, np.float32)
+    if len(P) <= n:
+        return P
+    h = CELL * float(np.ptp(P[:, 2])) or 1.0
+    key = np.floor((P - P.min(0)) / h).astype(np.int64)
+    _, inv, count = np.unique(key, axis=0, return_inverse=True, return_counts=True)
+    w = 1.0 / count[inv.ravel()]
+    return P[np.random.default_rng(seed).choice(len(P), n, replace=False, p=w / w.sum())]
+
+
 def target_sample(vertices: np.ndarray, faces, n: int, seed: int = 0) -> np.ndarray:
-    """n points of the target for SKR: area-weighted surface samples of a mesh, else its points."""
-    if faces is not None and len(faces):
+    """n points of the target for SKR: area-weighted surface samples of a mesh, else its points evened out
+    over the surface (:func:`even_subsample`)."""
+    if faces is not None and len(faces) and (face_areas(vertices, np.asarray(faces)) > 0).any():
         import trimesh
         pts = trimesh.Trimesh(vertices, faces, process=False).sample(n, seed=seed)
         return np.asarray(pts, np.float32)
-    return subsample(np.asarray(vertices, np.float32), n, seed)
+    return even_subsample(vertices, n, seed)
 
 
 def natural_key(s: str):
     return [int(t) if t.isdigit() else t.lower() for t in re.split(r"(\d+)", s)]
 
 
-def load_points_file(path: Path):
-    """(points (N, 3), faces or None) from a mesh or point-cloud file, vertex order kept."""
-    import trimesh
-    try:
-        g = trimesh.load(path, process=False, maintain_order=True)
-    except Exception as e:
-        raise InputError(f"{path}: cannot read ({type(e).__name__}: {e}); is it a valid {path.suffix} file?") from e
-    if isinstance(g, trimesh.Scene):
-        geoms = list(g.dump()) if hasattr(g, "dump") else list(g.geometry.values())
-        if not geoms:
-            raise InputError(f"{path}: the file holds no geometry")
-        g = geoms[0] if len(geoms) == 1 else trimesh.util.concatenate(geoms)
-    faces = np.asarray(g.faces, np.int64) if hasattr(g, "faces") and g.faces is not None and len(g.faces) else None
-    return np.asarray(g.vertices, np.float32), faces
+def load_points_file(path: Path, what: str | None = None):
+    """(points (N, 3) float32, faces (M, 3) int64 or None) from a mesh or point-cloud file, vertex order kept.
 
-
-def load_source(path, progress=None) -> list[np.ndarray]:
-    """The frames of a source as a list of (N_t, 3) float32 arrays.
-
-    ``progress(i, n)``, if given, is called after each file is read.
+    ``what`` names the file in messages (default: the path).
     """
+    import logging
+
+    import trimesh
+    path = Path(path)
+    what = what or str(path)
+    if not path.exists():
+        raise InputError(f"{what} does not exist")
+    if path.is_dir():
+        raise InputError(f"{what} is a folder; give one mesh or point-cloud file ({'/'.join(FORMATS)})")
+    if path.suffix.lower() not in FORMATS:
+        raise InputError(f"{what}: {path.suffix or 'no extension'} is not a supported format; "
+                         f"give a {'/'.join(FORMATS)} file")
+    log = logging.getLogger("trimesh")
+    level = log.level
+    log.setLevel(logging.CRITICAL)               # trimesh's own warnings would mix with ours
+    try:
+        with np.errstate(all="ignore"):
+            g = trimesh.load(path, process=False, maintain_order=True)
+    except Exception as e:
+        raise InputError(f"{what}: cannot read it ({type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''}); "
+                         f"is it a valid {path.suffix} file?") from None
+    finally:
+        log.setLevel(level)
+    if isinstance(g, trimesh.Scene):
+        geoms = [m for m in (g.dump() if hasattr(g, "dump") else g.geometry.values()) if hasattr(m, "vertices")]
+        if not geoms:
+            raise InputError(f"{what}: the file holds no geometry")
+        g = geoms[0] if len(geoms) == 1 else trimesh.util.concatenate(geoms)
+    if not hasattr(g, "vertices"):
+        raise InputError(f"{what}: the file holds no points (a {type(g).__name__})")
+    V = check_points(g.vertices, what)
+    faces = getattr(g, "faces", None)
+    faces = check_faces(np.asarray(faces) if faces is not None else None, len(V), what)
+    return V, faces
+
+
+def _hidden(name: str) -> bool:
+    return name.startswith(".")                 # dotfiles and macOS's AppleDouble ._name
+
+
+class Source:
+    """A scan sequence read lazily: ``names`` (one per frame), ``len()``, ``chunks(size)`` of (N_t, 3) frames.
+
+    ``skipped`` lists the files of a folder that were not read (hidden files, other formats); ``notes``
+    says so in words.
+    """
+
+    def __init__(self, path: Path, names: list[str]):
+        self.path, self.names, self.skipped, self.notes = path, names, [], []
+
+    def __len__(self) -> int:
+        return len(self.names)
+
+    def chunks(self, size: int = 256):
+        raise NotImplementedError
+
+
+class FolderSource(Source):
+    def __init__(self, path: Path):
+        entries = sorted(path.iterdir(), key=lambda f: natural_key(f.name))
+        hidden = [f.name for f in entries if _hidden(f.name)]
+        files = [f for f in entries if not _hidden(f.name) and f.suffix.lower() in FORMATS and not f.is_dir()]
+        other = [f.name for f in entries if not _hidden(f.name) and f not in files and not f.is_dir()]
+        if not files:
+            extra = f" (only hidden files: {', '.join(hidden[:3])})" if hidden else ""
+            raise InputError(f"source folder {path} has no {'/'.join(FORMATS)} files{extra}")
+        super().__init__(path, [f.name for f in files])
+        self.files = files
+        self.skipped = hidden + other
+        if hidden:
+            self.notes.append(f"source: skipped {len(hidden)} hidden file(s) in {path.name}: "
+                              f"{', '.join(hidden[:3])}{' ...' if len(hidden) > 3 else ''}")
+        if other:
+            self.notes.append(f"source: skipped {len(other)} file(s) of another format in {path.name}: "
+                              f"{', '.join(other[:3])}{' ...' if len(other) > 3 else ''}")
+
+    def chunks(self, size: int = 256):
+        for s in range(0, len(self.files), size):
+            yield [load_points_file(f, f.name)[0] for f in self.files[s:s + size]]
+
+
+class NpzSource(Source):
+    """``points`` (F, N, 3) of an ``.npz``, read straight from the archive member in chunks of frames."""
+
+    def __init__(self, path: Path):
+        self.label = path.name
+        try:
+            with zipfile.ZipFile(path) as z:
+                members = z.namelist()
+                if "points.npy" not in members:
+                    have = ", ".join(m[:-4] for m in members if m.endswith(".npy")) or "nothing"
+                    raise InputError(f"{path.name}: an .npz source needs a 'points' array (F, N, 3); it has {have}")
+                with z.open("points.npy") as f:
+                    shape, fortran, dtype = self._header(f)
+        except InputError:
+            raise
+        except (zipfile.BadZipFile, OSError, ValueError, EOFError) as e:
+            with open(path, "rb") as fh:
+                head = fh.read(2)
+            kind = "pickled data (never loaded)" if head[:1] == b"\x80" else "not a numpy .npz archive"
+            raise InputError(f"{path.name}: cannot read it as an .npz ({kind}: {e}); give an .npz written by "
+                             "numpy.savez with 'points' (F, N, 3)") from None
+        if len(shape) != 3 or shape[2] != 3:
+            raise InputError(f"{path.name}: 'points' must be (F, N, 3), got {shape}")
+        if shape[0] == 0:
+            raise InputError(f"{path.name}: 'points' holds no frames (shape {shape}); give at least 2")
+        if dtype.hasobject or dtype.kind not in "fiu":
+            raise InputError(f"{path.name}: 'points' must be numbers, got {dtype} (objects are never loaded)")
+        super().__init__(path, [f"{path.name} frame {i}" for i in range(shape[0])])
+        self.shape, self.fortran, self.dtype = shape, fortran, dtype
+
+    @staticmethod
+    def _header(f):
+        version = np.lib.format.read_magic(f)
+        read = np.lib.format.read_array_header_1_0 if version == (1, 0) else np.lib.format.read_array_header_2_0
+        return read(f)
+
+    def chunks(self, size: int = 256):
+        F, N, _ = self.shape
+        with zipfile.ZipFile(self.path) as z, z.open("points.npy") as f:
+            self._header(f)
+            if self.fortran:                     # rare: no row order on disk, read it whole
+                a = np.lib.format.read_array(z.open("points.npy"), allow_pickle=False)
+                for s in range(0, F, size):
+                    yield [np.asarray(p, np.float32) for p in a[s:s + size]]
+                return
+            row = N * 3 * self.dtype.itemsize
+            for s in range(0, F, size):
+                n = min(size, F - s)
+                buf = f.read(n * row)
+                if len(buf) < n * row:
+                    raise InputError(f"{self.label}: the file is truncated at frame {s + len(buf) // row}")
+                a = np.frombuffer(buf, self.dtype).reshape(n, N, 3)
+                with np.errstate(all="ignore"):
+                    yield [p.astype(np.float32) for p in a]
+
+
+def open_source(path) -> Source:
+    """A :class:`Source` for a folder of frames or an ``.npz``; checks the path, reads no points yet."""
     path = Path(path)
     if not path.exists():
         raise InputError(f"source {path} does not exist")
-    if path.is_file() and path.suffix == ".npz":
-        with np.load(path, allow_pickle=False) as d:
-            if "points" not in d:
-                raise InputError(f"{path}: an .npz source needs a 'points' array (F, N, 3)")
-            pts = d["points"]
-        if pts.ndim != 3:
-            raise InputError(f"{path}: 'points' must be (F, N, 3), got {pts.shape}")
-        return [p for p in pts]
-    if not path.is_dir():
-        raise InputError(f"source {path}: give a folder of per-frame files or an .npz")
-    files = sorted((f for f in path.iterdir() if f.suffix.lower() in FORMATS), key=lambda f: natural_key(f.name))
-    if not files:
-        raise InputError(f"source folder {path} has no {'/'.join(FORMATS)} files")
+    if path.is_dir():
+        return FolderSource(path)
+    if path.suffix.lower() == ".npz":
+        return NpzSource(path)
+    raise InputError(f"source {path}: give a folder of per-frame files ({'/'.join(FORMATS)}) or an .npz "
+                     "with 'points' (F, N, 3)")
+
+
+def load_source(path, progress=None) -> list[np.ndarray]:
+    """The frames of a source as a list of checked (N_t, 3) float32 arrays.
+
+    ``progress(i, n)``, if given, is called after each file is read.
+    """
+    src = open_source(path)
     out = []
-    for i, f in enumerate(files):
-        out.append(load_points_file(f)[0])
-        if progress:
-            progress(i + 1, len(files))
+    for chunk in src.chunks(64):
+        for p in chunk:
+            out.append(check_points(p, src.names[len(out)]))
+            if progress:
+                progress(len(out), len(src))
     return out

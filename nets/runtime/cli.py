@@ -1,57 +1,155 @@
 """The headless command: ``python -m nets.retarget --source S --target T --out OUT.npz`` (SPEC 7).
 
-numpy only (no torch). Every output path is checked before any computation;
-the result is streamed chunk by chunk into a temporary file in the
-destination folder (the vertices of a long sequence are never all in memory)
-and moved into place only when complete; nothing is left behind on failure.
+numpy only (no torch). Before any computation: the output path is checked
+(an ``.npz``, not a folder, not any input file, links included; its folder is
+created and a temporary file opened in it), every source frame is read once
+and checked, the source and the target go through the plausibility checks of
+:mod:`nets.core.checks` (the unambiguous fixes, ``--units``, ``--up``,
+``--keep-largest-island``, are applied and said on stderr), and the weights
+are tried on one frame. Then the sequence is read again chunk by chunk and
+the result streamed into the temporary file, which is moved into place only
+when complete; nothing is left behind on failure, Ctrl-C included. Memory
+does not grow with the number of frames: frames, vertices and the per-frame
+arrays are never all held at once (``docs/memory.md``).
+
+Bad input exits with code 2 and one line ``error: ...`` on stderr.
 """
 from __future__ import annotations
 
 import argparse
 import math
 import os
+import secrets
+import shutil
+import signal
 import sys
+import tempfile
+import threading
 import time
 import zipfile
 from pathlib import Path
 
 import numpy as np
 
-from ..core.inputs import InputError, load_points_file, load_source
-from .retargeter import Retargeter
+from ..core.checks import check_source, frame_stats, prepare_target
+from ..core.inputs import FORMATS, InputError, check_points, load_points_file, open_source
+from .retargeter import WEIGHTS_DIR, Retargeter
 
 CHUNK = 256
+PER_FRAME = ("joints", "rotations", "root", "source_joints")
+WIDTH = {"joints": (22, 3), "rotations": (22, 4), "root": (3,), "source_joints": (22, 3)}
 
 
-def check_output(out: Path, inputs: list[Path]) -> Path:
-    """The resolved output path, after checking that it can be written and destroys no input."""
-    out = Path(out)
+class Interrupted(BaseException):
+    """SIGTERM, turned into an exception so that the temporary file is removed."""
+
+
+# ----------------------------------------------------------------------------------------------- the output
+
+def _name_max(folder: Path) -> int:
+    while not folder.exists():
+        folder = folder.parent
+    try:
+        return os.pathconf(folder, "PC_NAME_MAX")
+    except (OSError, ValueError):
+        return 255
+
+
+def check_output(out, inputs: list[Path]) -> tuple[Path, list[Path]]:
+    """(the resolved output path, the folders created for it), after checking that it can be written and
+    destroys no input (the same file under any name: symbolic or hard links count)."""
+    text = os.fspath(out)
+    out = Path(text)
+    if text.endswith(("/", os.sep)):
+        raise InputError(f"--out {text} is a folder; give a file name ending in .npz")
+    limit = _name_max(out.absolute().parent)
+    too_long = [p for p in out.parts if len(os.fsencode(p)) > limit]
+    if too_long:
+        raise InputError(f"--out: the file name is {len(os.fsencode(too_long[0]))} bytes long, the file system "
+                         f"allows {limit}; give a shorter name")
+    if out.is_dir():
+        raise InputError(f"--out {text} is a folder; give a file name ending in .npz")
     if out.suffix.lower() != ".npz":
-        raise InputError(f"--out {out}: the output must be an .npz file")
-    res = out.resolve()
+        raise InputError(f"--out {text}: the output must be an .npz file (a name ending in .npz)")
+    try:
+        res = out.resolve()
+    except (OSError, RuntimeError) as e:          # a loop of symbolic links
+        raise InputError(f"--out {text}: cannot resolve the path ({e})") from None
     if res.is_dir():
-        raise InputError(f"--out {out} is a folder; give a file name ending in .npz")
-    for i in inputs:
-        files = [p for p in i.iterdir() if p.is_file()] if i.is_dir() else [i]
-        if any(res == f.resolve() for f in files):
-            raise InputError(f"--out {out} is one of the input files; choose another name")
+        raise InputError(f"--out {text} is a folder; give a file name ending in .npz")
+    if res.exists():
+        for f in inputs:
+            try:
+                same = os.path.samefile(res, f)
+            except OSError:
+                same = False
+            if same:
+                raise InputError(f"--out {text} is the input file {f} (or a link to it); writing it would destroy "
+                                 "the input: choose another name")
+    created, p = [], res.parent
+    while not p.exists():
+        created.append(p)
+        p = p.parent
     try:
         res.parent.mkdir(parents=True, exist_ok=True)
     except OSError as e:
-        raise InputError(f"--out {out}: cannot create its folder ({e.strerror})") from None
-    if not os.access(res.parent, os.W_OK):
-        raise InputError(f"--out {out}: the folder {res.parent} is not writable")
-    if len(res.name.encode()) > 240:
-        raise InputError(f"--out {out}: the file name is too long (at most 240 bytes)")
-    return res
+        raise InputError(f"--out {text}: cannot create the folder {res.parent} ({e.strerror})") from None
+    return res, created[::-1]
+
+
+class Output:
+    """The output file: written in a temporary file in its own folder (anonymous where the system allows,
+    so that even a killed process leaves nothing), moved into place by :meth:`commit`."""
+
+    def __init__(self, path: Path):
+        self.path, self.tmp = path, None
+        folder = path.parent
+        try:
+            try:
+                fd = os.open(folder, os.O_TMPFILE | os.O_RDWR, 0o666)
+            except (AttributeError, OSError) as e:
+                if isinstance(e, OSError) and e.errno not in (95, 22, 21, 2):   # EOPNOTSUPP, EINVAL, EISDIR, ENOENT
+                    raise
+                self.tmp = folder / f".{secrets.token_hex(4)}.npz.part"
+                fd = os.open(self.tmp, os.O_CREAT | os.O_EXCL | os.O_RDWR, 0o666)
+        except OSError as e:
+            raise InputError(f"--out {path}: cannot write in {folder} ({e.strerror})") from None
+        self.file = os.fdopen(fd, "w+b")
+
+    def commit(self) -> None:
+        self.file.flush()
+        os.fsync(self.file.fileno())
+        if self.tmp is None:                      # give the anonymous file a name, then move it over the output
+            tmp = self.path.parent / f".{secrets.token_hex(4)}.npz.part"
+            root = os.open("/", os.O_RDONLY)
+            try:                                  # src_dir_fd makes it linkat(AT_SYMLINK_FOLLOW), as O_TMPFILE needs
+                os.link(f"/proc/self/fd/{self.file.fileno()}", tmp, src_dir_fd=root, follow_symlinks=True)
+            finally:
+                os.close(root)
+            self.tmp = tmp
+        os.replace(self.tmp, self.path)
+        self.tmp = None
+        self.file.close()
+
+    def discard(self) -> None:
+        try:
+            self.file.close()
+        finally:
+            if self.tmp is not None:
+                self.tmp.unlink(missing_ok=True)
+                self.tmp = None
+
+
+def _npy_header(f, shape: tuple, dtype=np.float32) -> None:
+    np.lib.format.write_array_header_2_0(f, {"descr": np.lib.format.dtype_to_descr(np.dtype(dtype)),
+                                             "fortran_order": False, "shape": tuple(shape)})
 
 
 class NpzWriter:
-    """Writes an ``.npz`` (the format ``np.load`` reads) member by member, one array in chunks."""
+    """Writes an ``.npz`` (the format ``np.load`` reads) member by member into an open binary file."""
 
-    def __init__(self, path: Path):
-        self.path = path
-        self.zip = zipfile.ZipFile(path, "w", compression=zipfile.ZIP_STORED, allowZip64=True)
+    def __init__(self, file):
+        self.zip = zipfile.ZipFile(file, "w", compression=zipfile.ZIP_STORED, allowZip64=True)
 
     def array(self, name: str, a: np.ndarray) -> None:
         with self.zip.open(f"{name}.npy", "w", force_zip64=True) as f:
@@ -59,78 +157,210 @@ class NpzWriter:
 
     def open_stream(self, name: str, shape: tuple, dtype=np.float32):
         f = self.zip.open(f"{name}.npy", "w", force_zip64=True)
-        np.lib.format.write_array_header_2_0(f, {"descr": np.lib.format.dtype_to_descr(np.dtype(dtype)),
-                                                 "fortran_order": False, "shape": tuple(shape)})
+        _npy_header(f, shape, dtype)
         return f
 
     def close(self) -> None:
         self.zip.close()
 
+    def abandon(self) -> None:
+        """Forget the archive unfinished (the file is discarded): nothing more is written to it, not even later."""
+        self.zip.fp = None
 
-def retarget_to_file(r: Retargeter, scans: list, out: Path, fps: float, progress=None) -> None:
-    """Run the whole sequence in chunks of :data:`CHUNK` frames and stream the SPEC 7 arrays to ``out``."""
-    tmp = out.with_name(f".{out.name}.{os.getpid()}.part")
-    F, V = len(scans), len(r.vertices)
-    parts: dict[str, list] = {"joints": [], "rotations": [], "root": [], "source_joints": []}
+
+# ----------------------------------------------------------------------------------------------- the run
+
+def retarget_to_file(r: Retargeter, src, fix, file, fps: float, progress=None) -> None:
+    """Run the whole source (a :class:`nets.core.inputs.Source`, frames turned by ``fix``) in chunks of
+    :data:`CHUNK` frames and stream the SPEC 7 arrays into ``file`` (an open binary file)."""
+    F, V = len(src), len(r.vertices)
+    spool = {k: tempfile.TemporaryFile() for k in PER_FRAME}      # the small per-frame arrays, off memory
+    w = NpzWriter(file)
     try:
-        w = NpzWriter(tmp)
         r.reset()
+        done = 0
         with w.open_stream("vertices", (F, V, 3)) as f:
-            for s in range(0, F, CHUNK):
-                res = r._retarget(r._scan_joints(scans[s:s + CHUNK]))
-                for k in parts:
-                    parts[k].append(res[k])
+            for chunk in src.chunks(CHUNK):
+                res = r._retarget(r._scan_joints([fix.apply(p) for p in chunk]))
+                for k in PER_FRAME:
+                    spool[k].write(np.ascontiguousarray(res[k], np.float32).tobytes())
                 for c in range(0, len(res["joints"]), 64):
-                    f.write(r.pose_vertices(res, c, c + 64).tobytes())
+                    v = r.pose_vertices(res, c, c + 64)
+                    if not np.isfinite(v).all():
+                        raise RuntimeError(f"the result is not finite at frame {done + c}: the weights or the "
+                                           "input are broken")
+                    f.write(np.ascontiguousarray(v, np.float32).tobytes())
+                done += len(chunk)
                 if progress:
-                    progress(min(F, s + CHUNK), F)
-        for k, v in parts.items():
-            w.array(k, np.concatenate(v))
+                    progress("retarget", done, F)
+        if done != F:
+            raise InputError(f"source {src.path}: changed while it was read ({done} frames, {F} expected)")
+        for k in PER_FRAME:
+            spool[k].seek(0)
+            with w.zip.open(f"{k}.npy", "w", force_zip64=True) as f:
+                _npy_header(f, (F, *WIDTH[k]))
+                shutil.copyfileobj(spool[k], f, 1 << 20)
         for k, v in r.static_outputs().items():
             w.array(k, v)
         w.array("fps", np.float32(fps))
         w.close()
-        os.replace(tmp, out)
     except BaseException:
-        try:
-            w.close()
-        except Exception:
-            pass
-        tmp.unlink(missing_ok=True)
+        w.abandon()
         raise
+    finally:
+        for s in spool.values():
+            s.close()
 
 
-def _progress(i: int, n: int) -> None:
-    if sys.stderr.isatty() or i == n:
-        print(f"\rretarget: {i}/{n} frames", end="\n" if i == n else "", file=sys.stderr, flush=True)
+def read_source(src, progress=None) -> np.ndarray:
+    """Pass 1: every frame read and checked; (F, 10) summaries (:func:`nets.core.checks.frame_stats`)."""
+    stats = np.empty((len(src), 10))
+    i = 0
+    for chunk in src.chunks(CHUNK):
+        for p in chunk:
+            stats[i] = frame_stats(check_points(p, src.names[i]))
+            i += 1
+        if progress:
+            progress("read", i, len(src))
+    return stats[:i]
 
 
-def main(argv=None) -> int:
+class Reporter:
+    """Progress on one line of a terminal (only the last one elsewhere); notes and errors on their own lines."""
+
+    def __init__(self, stream=None):
+        self.stream, self.open = stream or sys.stderr, False
+
+    def progress(self, what: str, i: int, n: int) -> None:
+        if self.stream.isatty():
+            print(f"\r{what}: {i}/{n} frames", end="", file=self.stream, flush=True)
+            self.open = True
+        if i == n:
+            self.end()
+            if not self.stream.isatty() and what == "retarget":
+                print(f"{what}: {i}/{n} frames", file=self.stream, flush=True)
+
+    def end(self) -> None:
+        if self.open:
+            print(file=self.stream, flush=True)
+            self.open = False
+
+    def line(self, text: str) -> None:
+        self.end()
+        print(text, file=self.stream, flush=True)
+
+
+def _weights(a) -> Path:
+    folder = Path(a.weights) if a.weights else WEIGHTS_DIR / a.preset
+    if not folder.is_dir():
+        raise InputError(f"weights {folder}: no such folder; give --weights DIR with skr, smrm and skin .safetensors")
+    missing = [n for n in ("skr", "smrm", "skin") if not (folder / f"{n}.safetensors").is_file()]
+    if missing:
+        raise InputError(f"weights {folder}: missing {', '.join(m + '.safetensors' for m in missing)}")
+    return folder
+
+
+def _retargeter(V, faces, folder: Path, preset: str, first: np.ndarray) -> Retargeter:
+    """The Retargeter, tried on one frame, so that weights that do not fit fail before any output."""
+    try:
+        r = Retargeter(V, faces, folder, preset)
+        r.step(first)
+        r.reset()
+    except InputError:
+        raise
+    except (ValueError, KeyError, IndexError, TypeError) as e:
+        raise InputError(f"weights {folder}: they do not fit this version of the networks ({type(e).__name__}: "
+                         f"{str(e).splitlines()[0][:160]}); give --weights with weights trained by this version")
+    return r
+
+
+def parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="python -m nets.retarget", description="retarget a scan sequence onto a target")
     ap.add_argument("--source", required=True, type=Path, help="a folder of per-frame files, or an .npz with points")
     ap.add_argument("--target", required=True, type=Path, help="the T-pose target (mesh or point cloud file)")
-    ap.add_argument("--out", required=True, type=Path, help="the result, an .npz with the SPEC 7 keys")
+    ap.add_argument("--out", required=True, help="the result, an .npz with the SPEC 7 keys")
     ap.add_argument("--preset", default="compact")
     ap.add_argument("--weights", type=Path, default=None, help="a folder of skr/smrm/skin .safetensors")
     ap.add_argument("--fps", type=float, default=30.0)
-    a = ap.parse_args(argv)
+    ap.add_argument("--units", choices=("auto", "m", "cm", "mm"), default="auto",
+                    help="units of the source and target (auto: from the body's size, said on stderr)")
+    ap.add_argument("--up", choices=("auto", "z", "y"), default="auto",
+                    help="up axis of the source and target (auto: Y-up detected and turned, said on stderr)")
+    ap.add_argument("--keep-largest-island", action="store_true",
+                    help="drop parts of the target that lie apart from the body (the output has the rest)")
+    return ap
+
+
+def run(a, say: Reporter) -> int:
+    t0 = time.time()
+    if not (math.isfinite(a.fps) and 0 < a.fps <= 1000):
+        raise InputError(f"--fps {a.fps:g}: give a frame rate above 0 and at most 1000")
+    target = a.target
+    if not target.exists():
+        raise InputError(f"target {target} does not exist")
+    if target.is_dir():
+        raise InputError(f"target {target} is a folder; give one mesh or point-cloud file ({'/'.join(FORMATS)})")
+    src = open_source(a.source)
+    folder = _weights(a)
+    inputs = list(getattr(src, "files", [src.path])) + [target] + sorted(folder.glob("*.safetensors"))
+    out, created = check_output(a.out, inputs)
+    output = None
     try:
-        t0 = time.time()
-        if not (math.isfinite(a.fps) and 0 < a.fps <= 1000):
-            raise InputError(f"--fps {a.fps}: give a frame rate between 0 and 1000")
-        if not a.target.exists():
-            raise InputError(f"target {a.target} does not exist")
-        if a.target.is_dir():
-            raise InputError(f"target {a.target} is a folder; give one mesh or point-cloud file")
-        out = check_output(a.out, [a.source, a.target])
-        scans = load_source(a.source)
-        if len(scans) < 2:
-            raise InputError(f"source {a.source} has {len(scans)} frame(s): a motion needs at least 2")
-        V, faces = load_points_file(a.target)
-        r = Retargeter(V, faces, a.weights, a.preset)
-        retarget_to_file(r, scans, out, a.fps, _progress)
-        print(f"wrote {a.out}: {len(scans)} frames, {len(V)} vertices in {time.time() - t0:.1f} s")
-        return 0
-    except (InputError, FileNotFoundError) as e:
-        print(f"error: {e}", file=sys.stderr)
+        output = Output(out)
+        for n in src.notes:
+            say.line(f"note: {n}")
+        stats = read_source(src, say.progress)
+        if len(stats) < 2:
+            raise InputError(f"source {a.source} has {len(stats)} frame(s): a motion needs at least 2")
+        fix = check_source(stats, src.names, "source", a.units, a.up, a.fps)
+        for n in fix.notes:
+            say.line(f"note: {n}")
+        V, faces = load_points_file(target, target.name)
+        body = prepare_target(V, faces, target.name, a.units, a.up, a.keep_largest_island)
+        for n in body.fix.notes:
+            say.line(f"note: {n}")
+        first = fix.apply(next(iter(src.chunks(1)))[0])
+        r = _retargeter(body.vertices, body.faces, folder, a.preset, first)
+        need = len(stats) * len(body.vertices) * 12 + len(stats) * 1024 + (1 << 20)
+        free = shutil.disk_usage(out.parent).free
+        if need > free:
+            raise InputError(f"--out {a.out}: needs {need / 2**30:.2f} GiB, {out.parent} has "
+                             f"{free / 2**30:.2f} GiB free")
+        retarget_to_file(r, src, fix, output.file, a.fps, say.progress)
+        output.commit()
+    except BaseException:
+        if output is not None:
+            output.discard()
+        for d in reversed(created):
+            try:
+                d.rmdir()
+            except OSError:
+                break
+        raise
+    say.end()
+    print(f"wrote {a.out}: {len(stats)} frames, {len(body.vertices)} vertices in {time.time() - t0:.1f} s", flush=True)
+    return 0
+
+
+def main(argv=None) -> int:
+    a = parser().parse_args(argv)
+    say = Reporter()
+    old = None
+    if threading.current_thread() is threading.main_thread():
+        def stop(signum, frame):
+            raise Interrupted()
+        old = signal.signal(signal.SIGTERM, stop)
+    try:
+        return run(a, say)
+    except InputError as e:
+        say.line(f"error: {e}")
         return 2
+    except (KeyboardInterrupt, Interrupted) as e:
+        say.line("error: interrupted; nothing was written")
+        return 143 if isinstance(e, Interrupted) else 130
+    except OSError as e:                                # disk full, file vanished while reading, ...
+        say.line(f"error: {e.filename + ': ' if e.filename else ''}{e.strerror or e}")
+        return 1
+    finally:
+        if old is not None:
+            signal.signal(signal.SIGTERM, old)

@@ -1,0 +1,392 @@
+"""Plausibility checks of sources and targets (SPEC 2, 4, 6, 7), numpy only.
+
+Shared by the headless command (``nets.runtime.cli``) and the Blender
+operators. Each check either passes, returns the one unambiguous fix it found
+(millimetres or centimetres, Y up, a stray island) with a note saying what it
+did, or raises :class:`InputError` with one line saying what is wrong and what
+to do. Nothing here prints; numpy warnings are silenced inside (bad input
+must give a message, not a warning).
+
+Source checks work on per-frame summaries (:func:`frame_stats`: point count,
+bounding box, median point), so a long sequence is never held in memory for
+them. Target checks work on the vertices (and faces) of one body.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+HEIGHT_M = (0.5, 2.6)                  # a body's height in metres (README)
+UNITS = {"m": 1.0, "cm": 0.01, "mm": 0.001}
+Y_UP = np.array([[1, 0, 0], [0, 0, -1], [0, 1, 0]], np.float32)   # (x, y, z) -> (x, -z, y): Y up, +Z front -> SPEC 2
+FLAT = 0.03                            # a frame whose smallest extent is under this fraction of its largest is flat
+MAX_SPEED = 12.0                       # m/s: faster than any body moves; a frame-to-frame jump beyond it is an error
+MIN_JUMP = 1.0                         # m: never call a displacement under this a jump, whatever the frame rate
+ISLAND_GAP = 0.05                      # of the body's size: parts nearer its box belong to it (eyes, hair)
+
+# T-pose (SPEC 4) tolerances, measured on 390 Anny T-pose bodies over the whole phenotype space (ranges seen
+# there in brackets) and on posed frames, A-poses and non-human shapes, which all fail at least one
+SPAN = (0.8, 1.35)                     # widest horizontal extent / height                       [0.96, 1.09]
+ARM_ANGLE = 20.0                       # degrees from horizontal of each arm                      [0.7, 3.0]
+ARM_BAND = 0.12                        # 5-95 % spread of the outer arm points' heights / height  [0.026, 0.038]
+ARM_HEIGHT = (0.6, 0.95)               # median height of the outer arm points / height           [0.71, 0.83]
+LEG_WIDTH = 0.40                       # lower body (under 40 % of the height): width / height    [0.17, 0.26]
+LEG_DEPTH = 0.32                       #                                         depth / height   [0.14, 0.21]
+HEAD_WIDTH = 0.35                      # top 8 % of the height: width / height                    [0.09, 0.18]
+DEPTH = 0.6                            # front-to-back extent / height above this: not a human    [0.15, 0.25]
+
+
+class InputError(ValueError):
+    """Bad input; the message says what is wrong and what to do."""
+
+
+@dataclass
+class Fix:
+    """What a check changed: ``scale`` then ``rotation`` (3 x 3, applied as ``p @ rotation.T``), and notes."""
+    scale: float = 1.0
+    rotation: np.ndarray | None = None
+    notes: list = field(default_factory=list)
+
+    def apply(self, p: np.ndarray) -> np.ndarray:
+        p = np.asarray(p, np.float32)
+        if self.scale != 1.0:
+            p = p * np.float32(self.scale)
+        if self.rotation is not None:
+            p = p @ self.rotation.T
+        return p
+
+    @property
+    def identity(self) -> bool:
+        return self.scale == 1.0 and self.rotation is None
+
+
+def _choice(value, allowed, option):
+    if value not in allowed:
+        raise InputError(f"{option} {value}: give one of {', '.join(allowed)}")
+
+
+def units_scale(size: float, what: str, units: str = "auto", measured: str = "tall") -> tuple[float, str | None]:
+    """The factor to metres of a body ``size`` units tall: (factor, note or None); refuses what fits no unit."""
+    _choice(units, ("auto", *UNITS), "--units")
+    lo, hi = HEIGHT_M
+    if units != "auto":
+        f = UNITS[units]
+        if not lo <= size * f <= hi:
+            raise InputError(f"{what} is {size * f:.3g} m {measured} read in {units}: a body is {lo}-{hi} m "
+                             "(give the right --units, or --units auto)")
+        return f, (None if units == "m" else f"{what}: read in {units} as asked (--units {units}), scaled to metres")
+    for name in ("m", "cm", "mm"):
+        f = UNITS[name]
+        if lo <= size * f <= hi:
+            if name == "m":
+                return 1.0, None
+            return f, (f"{what} is {size:.4g} units {measured}: read as {name}, scaled by {f:g} to metres "
+                       f"(--units m to refuse instead)")
+    raise InputError(f"{what} is {size:.3g} units {measured}: not a body in metres ({lo}-{hi}), centimetres or "
+                     "millimetres; check its scale (a human, whole, in one file per frame)")
+
+
+# ----------------------------------------------------------------------------------------------------- source
+
+def frame_stats(points: np.ndarray) -> np.ndarray:
+    """(N, 3) points of one frame -> (10,) summary: N, the box's min (3) and max (3), the median point (3)."""
+    p = np.asarray(points, np.float32)
+    with np.errstate(all="ignore"):
+        return np.concatenate([[len(p)], p.min(0), p.max(0), np.median(p, 0)]).astype(np.float64)
+
+
+def check_source(stats: np.ndarray, names: list[str], what: str = "source", units: str = "auto",
+                 up: str = "auto", fps: float = 30.0) -> Fix:
+    """Units, up axis, flatness, size and jumps of a scan sequence from its :func:`frame_stats` (F, 10).
+
+    ``names`` name each frame in messages (file names). Returns the :class:`Fix` to apply to every frame.
+    """
+    _choice(up, ("auto", "z", "y"), "--up")
+    stats = np.asarray(stats, np.float64).reshape(-1, 10)
+    F = len(stats)
+    if F == 0:
+        raise InputError(f"{what} has no frames; give at least 2 scans")
+    fix = Fix()
+    with np.errstate(all="ignore"):
+        ext = stats[:, 4:7] - stats[:, 1:4]                            # (F, 3)
+        big, small = ext.max(1), ext.min(1)
+        flat = small < FLAT * big
+        if flat.any():
+            i = int(np.argmax(flat))
+            ax = "xyz"[int(np.argmin(ext[i]))]
+            n = int(flat.sum())
+            raise InputError(f"{names[i]}: the points are flat (extent along {ax} {ext[i].min():.3g} for "
+                             f"{big[i]:.3g} across{f'; {n} of {F} frames are' if n > 1 else ''}): a scan of a "
+                             "body has depth; give the 3D points, not a projection")
+        E = np.median(ext, 0)
+        if up == "y" or (up == "auto" and np.argmax(E) == 1 and E[1] > 1.2 * E[2]):
+            fix.rotation = Y_UP
+            fix.notes.append(f"{what}: tallest along Y ({E[1]:.3g} vs {E[2]:.3g} along Z): read as Y-up and "
+                             "turned to Z-up" + (" (--up y)" if up == "y" else " (--up z to refuse instead)"))
+            ext = ext[:, [0, 2, 1]]
+            E = E[[0, 2, 1]]
+        size = float(np.median(big))
+        fix.scale, note = units_scale(size, what, units, "across")
+        if note:
+            fix.notes.append(note)
+        ratio = big / size
+        odd = (ratio > 2.5) | (ratio < 0.4)
+        if odd.any():
+            i = int(np.argmax(odd))
+            raise InputError(f"{names[i]}: its points span {big[i]:.3g} while the frames span about {size:.3g} "
+                             "(stray points, another unit or another object?); fix or remove that frame")
+        c = fix.apply(stats[:, 7:10]).astype(np.float64)               # median points in metres, Z up
+        step = np.linalg.norm(np.diff(c, axis=0), axis=1)
+        limit = max(MIN_JUMP, MAX_SPEED / fps)
+        if (step > limit).any():
+            i = int(np.argmax(step > limit)) + 1
+            raise InputError(f"{names[i]}: the body jumps {step[i - 1]:.2f} m from {names[i - 1]} (more than "
+                             f"{limit:.2g} m a frame at {fps:g} fps); remove or fix that frame, or check the order")
+    return fix
+
+
+# ----------------------------------------------------------------------------------------------------- target
+
+def check_faces(faces, n_vertices: int, what: str = "target"):
+    """Faces (M, 3) int64 of a mesh of ``n_vertices``, or None for no faces; refuses bad indices."""
+    if faces is None:
+        return None
+    F = np.asarray(faces)
+    if F.size == 0:
+        return None
+    if F.ndim != 2 or F.shape[1] != 3 or not np.issubdtype(F.dtype, np.integer):
+        raise InputError(f"{what}: faces must be triangles (M, 3) of vertex indices, got {F.shape} {F.dtype}; "
+                         "triangulate the mesh")
+    F = F.astype(np.int64)
+    if F.min() < 0 or F.max() >= n_vertices:
+        raise InputError(f"{what}: face indices out of range ({F.min()}..{F.max()} for {n_vertices} vertices); "
+                         "the file is damaged, export it again")
+    return F
+
+
+def face_areas(V: np.ndarray, F: np.ndarray) -> np.ndarray:
+    with np.errstate(all="ignore"):
+        a, b, c = (np.asarray(V, np.float64)[F[:, i]] for i in range(3))
+        return 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1)
+
+
+def surface_samples(V: np.ndarray, F, n: int = 4096, seed: int = 0) -> np.ndarray:
+    """n area-weighted random points on the faces of a mesh (the vertices when it has none) (n, 3)."""
+    V = np.asarray(V, np.float64)
+    if F is None or not len(F):
+        return V
+    area = face_areas(V, F)
+    total = area.sum()
+    if not np.isfinite(total) or total <= 0:
+        return V
+    rng = np.random.default_rng(seed)
+    f = rng.choice(len(F), n, p=area / total)
+    u, v = rng.random((2, n, 1))
+    flip = (u + v) > 1
+    u, v = np.where(flip, 1 - u, u), np.where(flip, 1 - v, v)
+    a = V[F[f, 0]]
+    return a + u * (V[F[f, 1]] - a) + v * (V[F[f, 2]] - a)
+
+
+def _components(n: int, edges: np.ndarray) -> np.ndarray:
+    """Connected components of a graph of n nodes: (n,) labels (the smallest node of each component)."""
+    lab = np.arange(n)
+    if not len(edges):
+        return lab
+    a, b = edges[:, 0], edges[:, 1]
+    while True:
+        la, lb = lab[a], lab[b]
+        if (la == lb).all():
+            return lab
+        m = np.minimum(la, lb)
+        np.minimum.at(lab, la, m)                 # hook each root onto the smaller neighbouring label
+        np.minimum.at(lab, lb, m)
+        while True:                               # pointer jumping until every node points at its root
+            nxt = lab[lab]
+            if (nxt == lab).all():
+                break
+            lab = nxt
+
+
+def _voxel_edges(P: np.ndarray, h: float) -> np.ndarray:
+    """Edges joining each point to one point of every occupied neighbouring cell of a grid of size h (and its own)."""
+    key = np.floor((P - P.min(0)) / h).astype(np.int64)
+    dims = key.max(0) + 3
+    lin = ((key[:, 0] + 1) * dims[1] + key[:, 1] + 1) * dims[2] + key[:, 2] + 1
+    cells, first, inv = np.unique(lin, return_index=True, return_inverse=True)
+    inv = inv.ravel()
+    edges = [np.stack([np.arange(len(P)), first[inv]], 1)]              # every point to its cell's first point
+    offs = [(i, j, k) for i in (-1, 0, 1) for j in (-1, 0, 1) for k in (-1, 0, 1) if (i, j, k) > (0, 0, 0)]
+    for i, j, k in offs:
+        nb = cells + (i * dims[1] + j) * dims[2] + k
+        pos = np.searchsorted(cells, nb).clip(0, len(cells) - 1)
+        hit = cells[pos] == nb
+        edges.append(np.stack([first[hit], first[pos[hit]]], 1))
+    return np.concatenate(edges)
+
+
+def islands(V: np.ndarray, F=None) -> np.ndarray:
+    """(N,) labels of the spatially separate parts of a body: faces join their vertices, and points in the
+    same or neighbouring cells of a grid of 1/20 of the body's size join too (gaps under that always join)."""
+    V = np.asarray(V, np.float64)
+    size = float((np.percentile(V, 99, 0) - np.percentile(V, 1, 0)).max()) or 1.0
+    edges = [_voxel_edges(V, size / 20)]
+    if F is not None and len(F):
+        edges += [F[:, [0, 1]], F[:, [1, 2]]]
+    return _components(len(V), np.concatenate(edges))
+
+
+@dataclass
+class Body:
+    """A target after :func:`prepare_target`: vertices, faces, which input vertices were kept, and the fix."""
+    vertices: np.ndarray
+    faces: np.ndarray | None
+    kept: np.ndarray | None              # indices into the input vertices, or None for all
+    fix: Fix
+
+
+def prepare_target(V, F=None, what: str = "target", units: str = "auto", up: str = "auto",
+                   keep_largest_island: bool = False) -> Body:
+    """Islands, up axis and units of a target (:func:`normalise_target`), then :func:`check_tpose`.
+    Returns the body in metres, Z up."""
+    body = normalise_target(V, F, what, units, up, keep_largest_island)
+    check_tpose(body.vertices, body.faces, what)
+    return body
+
+
+def normalise_target(V, F=None, what: str = "target", units: str = "auto", up: str = "auto",
+                     keep_largest_island: bool = False) -> Body:
+    """Faces, stray islands, up axis and units of a target: the body in metres, Z up, and what was done."""
+    _choice(up, ("auto", "z", "y"), "--up")
+    V = np.asarray(V, np.float32)
+    F = check_faces(F, len(V), what)
+    fix, kept = Fix(), None
+    with np.errstate(all="ignore"):
+        if F is not None and not (face_areas(V, F) > 0).any():
+            raise InputError(f"{what}: every face has zero area (degenerate); export the mesh again, "
+                             "or give its points alone as a point cloud")
+        lab = islands(V, F)
+        ids, count = np.unique(lab, return_counts=True)
+        if len(ids) > 1 and count.max() >= 0.3 * len(V):          # else too sparse to tell parts apart
+            main = lab == ids[np.argmax(count)]
+            lo, hi = V[main].min(0), V[main].max(0)
+            gap = ISLAND_GAP * float((hi - lo).max())
+            far = [i for i in ids if (V[lab == i].max(0) < lo - gap).any() or (V[lab == i].min(0) > hi + gap).any()]
+            if far:
+                farm = np.isin(lab, far)
+                dist = float(np.max(np.maximum(lo - V[farm], V[farm] - hi).clip(0).max(1)))
+                n_far, n_main = int(farm.sum()), int(main.sum())
+                biggest = max(int((lab == i).sum()) for i in far)
+                if biggest > 0.3 * n_main:
+                    raise InputError(f"{what}: holds more than one body ({n_main} and {biggest} points, apart); "
+                                     "give one body")
+                if not keep_largest_island:
+                    raise InputError(f"{what}: {len(far)} stray part(s) of {n_far} vertices lie up to {dist:.3g} "
+                                     f"away from the body ({n_main} vertices, {float((hi - lo).max()):.3g} across); "
+                                     "remove them, or add --keep-largest-island")
+                kept = np.nonzero(~farm)[0]
+                V = V[kept]
+                if F is not None:
+                    remap = np.full(len(farm), -1, np.int64)
+                    remap[kept] = np.arange(len(kept))
+                    F = remap[F]
+                    F = F[(F >= 0).all(1)]
+                    if not len(F):
+                        F = None
+                fix.notes.append(f"{what}: dropped {len(far)} stray part(s) of {n_far} vertices up to {dist:.3g} "
+                                 f"away from the body (--keep-largest-island); the output has the {len(kept)} vertices "
+                                 "left, in the file's order")
+        E = np.ptp(V, 0)
+        if up == "y" or (up == "auto" and np.argmin(E) == 2 and E[2] < 0.6 * min(E[0], E[1])):
+            fix.rotation = Y_UP
+            fix.notes.append(f"{what}: lies flat in XY (extents {E[0]:.3g} x {E[1]:.3g} x {E[2]:.3g}): read as Y-up "
+                             "and turned to Z-up" + (" (--up y)" if up == "y" else " (--up z to refuse instead)"))
+            E = E[[0, 2, 1]]
+        if E[2] < 0.5 * max(E[0], E[1]):
+            raise InputError(f"{what} is not standing upright ({E[0]:.3g} x {E[1]:.3g} across, {E[2]:.3g} along Z): "
+                             "lying down? stand it up with Z up (or --up y for a Y-up file)")
+        fix.scale, note = units_scale(float(E[2]), what, units)
+        if note:
+            fix.notes.append(note)
+    return Body(fix.apply(V), F, kept, fix)
+
+
+def tpose_features(V, F=None) -> dict:
+    """Shape measures of a body, Z up (see the module constants), from area-weighted samples of a mesh."""
+    P = surface_samples(V, F) if F is not None and len(F) else np.asarray(V, np.float64)
+    with np.errstate(all="ignore"):
+        lo, hi = np.asarray(V).min(0), np.asarray(V).max(0)
+        H = float(hi[2] - lo[2])
+        c = np.median(P, 0)
+        x = P[:, :2] - c[:2]
+        _, U = np.linalg.eigh(x.T @ x / len(x))
+        u, v = x @ U[:, 1], x @ U[:, 0]                  # along the widest horizontal axis, across it
+        z = (P[:, 2] - lo[2]) / H
+        r = np.abs(u)
+        out = {"height": H, "span": float(np.ptp(u)) / H, "depth": float(np.ptp(v)) / H}
+        outer = z[r > 0.6 * r.max()]
+        out["arm_height"] = float(np.median(outer))
+        out["arm_band"] = float(np.percentile(outer, 95) - np.percentile(outer, 5))
+        ang = []
+        for s in (1, -1):
+            m = s * u > 0.35 * r.max()
+            if m.sum() < 3:
+                ang.append(90.0)
+                continue
+            k = np.polyfit(s * u[m], z[m] * H, 1)[0]
+            ang.append(float(np.degrees(np.arctan(k))))
+        out["arm_angles"] = ang
+        leg = z < 0.4
+        out["leg_width"] = float(np.ptp(u[leg])) / H if leg.any() else 0.0
+        out["leg_depth"] = float(np.ptp(v[leg])) / H if leg.any() else 0.0
+        top = z > 0.92
+        out["head_width"] = float(np.ptp(u[top])) / H if top.any() else 0.0
+    return out
+
+
+def check_tpose(V, F=None, what: str = "target") -> dict:
+    """Refuses what is not a standing human in T-pose (SPEC 4), Z up, in metres; returns the measures."""
+    f = tpose_features(V, F)
+    H = f["height"]
+    lo, hi = HEIGHT_M
+    todo = "give a standing human in T-pose (SPEC 4: arms straight and horizontal, legs straight)"
+    if not lo <= H <= hi:
+        raise InputError(f"{what} is {H:.3g} m tall: expected a standing human of {lo}-{hi} m, Z up, in metres; "
+                         "check the units and the up axis (--units, --up)")
+    if f["depth"] > DEPTH or f["span"] < 0.2:
+        raise InputError(f"{what} does not look like a human body ({f['span'] * H:.2f} x {f['depth'] * H:.2f} m "
+                         f"across for {H:.2f} m tall); {todo}")
+    a = f["arm_angles"]
+    if f["span"] < SPAN[0]:
+        raise InputError(f"{what} is not in T-pose: it spans {f['span'] * H:.2f} m across for {H:.2f} m tall (a "
+                         "T-pose spans about its height): arms down or bent, a posed body or an A-pose? " + todo)
+    if f["span"] > SPAN[1]:
+        raise InputError(f"{what} is not in T-pose: it spans {f['span'] * H:.2f} m across for {H:.2f} m tall "
+                         f"(a T-pose spans about its height); {todo}")
+    if not ARM_HEIGHT[0] <= f["arm_height"] <= ARM_HEIGHT[1]:
+        hint = ("a posed body, or lying on its side or upside down?" if f["arm_height"] < ARM_HEIGHT[0]
+                else "no head above the arms?")
+        raise InputError(f"{what} is not standing in T-pose: its widest part is at {100 * f['arm_height']:.0f} % "
+                         f"of its height, not at the shoulders (about 80 %) ({hint}); {todo}")
+    worst = max(a, key=abs)
+    if abs(worst) > ARM_ANGLE:
+        how = "below" if worst < 0 else "above"
+        raise InputError(f"{what} is not in T-pose: an arm is {abs(worst):.0f} degrees {how} horizontal (at most "
+                         f"{ARM_ANGLE:.0f}){' (an A-pose?)' if worst < 0 else ''}; {todo}")
+    if f["arm_band"] > ARM_BAND:
+        raise InputError(f"{what} is not in T-pose: the arms are not straight and level ({f['arm_band'] * H:.2f} m "
+                         f"between their highest and lowest points); {todo}")
+    if f["leg_width"] > LEG_WIDTH:
+        raise InputError(f"{what} is not in T-pose: the legs are spread ({f['leg_width'] * H:.2f} m wide at the feet "
+                         f"for {H:.2f} m tall); {todo}")
+    if f["leg_depth"] > LEG_DEPTH:
+        raise InputError(f"{what} is not in T-pose: the legs are not straight ({f['leg_depth'] * H:.2f} m from front "
+                         f"to back below the hips: a step or bent knees?); {todo}")
+    if f["head_width"] > HEAD_WIDTH:
+        raise InputError(f"{what} is not in T-pose: nothing narrow above the arms (no head?); {todo}")
+    return f
+
+
+__all__ = ["InputError", "Fix", "Body", "units_scale", "frame_stats", "check_source", "check_faces", "face_areas",
+           "surface_samples", "islands", "prepare_target", "normalise_target", "tpose_features", "check_tpose"]
