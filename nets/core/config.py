@@ -29,6 +29,7 @@ class SMRMConfig:
     dropout: float = 0.2
     context: int = 30
     disc_hidden: int = 256
+    joint_filter: tuple = (1.0, 0.0)   # causal alpha-beta filter on the source joints before SMRM (1, 0: none)
 
 
 @dataclasses.dataclass(frozen=True)

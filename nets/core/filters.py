@@ -15,7 +15,8 @@ ALPHA, BETA = 0.3, 0.1
 
 
 class RootFilter:
-    """Feed positions (3,) one frame at a time; returns the filtered position."""
+    """Feed positions (3,) (or any fixed shape, e.g. (22, 3) joints) one frame at a time; returns the
+    filtered position."""
 
     def __init__(self, alpha: float = ALPHA, beta: float = BETA):
         self.alpha, self.beta = alpha, beta
@@ -24,7 +25,7 @@ class RootFilter:
     def __call__(self, p: np.ndarray) -> np.ndarray:
         p = np.asarray(p, np.float64)
         if self.x is None:
-            self.x, self.v = p.copy(), np.zeros(3)
+            self.x, self.v = p.copy(), np.zeros_like(p)
         else:
             pred = self.x + self.v
             r = p - pred
@@ -33,5 +34,5 @@ class RootFilter:
         return self.x.copy()
 
     def run(self, ps: np.ndarray) -> np.ndarray:
-        """(T, 3) -> (T, 3), continuing the filter's state."""
+        """(T, ...) -> (T, ...), continuing the filter's state."""
         return np.stack([self(p) for p in ps]).astype(np.float32)

@@ -35,7 +35,8 @@ from ..core.checks import check_source, frame_stats, prepare_target
 from ..core.inputs import FORMATS, InputError, check_points, load_points_file, open_source
 from .retargeter import WEIGHTS_DIR, Retargeter
 
-CHUNK = 256
+CHUNK = 256           # frames read, checked and run through SKR and SMRM at a time
+POSE = 16             # frames posed (LBS) at a time: its temporaries are about 2 MB a frame for 14k vertices
 PER_FRAME = ("joints", "rotations", "root", "source_joints")
 WIDTH = {"joints": (22, 3), "rotations": (22, 4), "root": (3,), "source_joints": (22, 3)}
 
@@ -184,8 +185,8 @@ def retarget_to_file(r: Retargeter, src, fix, file, fps: float, progress=None) -
                 res = r._retarget(r._scan_joints([fix.apply(p) for p in chunk]))
                 for k in PER_FRAME:
                     spool[k].write(np.ascontiguousarray(res[k], np.float32).tobytes())
-                for c in range(0, len(res["joints"]), 64):
-                    v = r.pose_vertices(res, c, c + 64)
+                for c in range(0, len(res["joints"]), POSE):
+                    v = r.pose_vertices(res, c, c + POSE)
                     if not np.isfinite(v).all():
                         raise RuntimeError(f"the result is not finite at frame {done + c}: the weights or the "
                                            "input are broken")

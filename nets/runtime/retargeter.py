@@ -45,7 +45,9 @@ class Retargeter:
         folder = Path(weights_dir) if weights_dir else WEIGHTS_DIR / preset
         P, cfg = load(folder, "skr")
         self.skr, self.n_points = networks.SKR(P, cfg), n_points or cfg["points"]
-        self.smrm = networks.SMRM(*load(folder, "smrm"))
+        P, cfg = load(folder, "smrm")
+        self.smrm = networks.SMRM(P, cfg)
+        self.joint_filter = tuple(cfg.get("joint_filter", (1.0, 0.0)))   # as SMRM was trained
         self.skin = networks.SKIN(*load(folder, "skin"))
         V = check_target(target_points)
         self.vertices = V
@@ -68,6 +70,7 @@ class Retargeter:
         """Start a new sequence."""
         self.state, self.prev, self.frame, self.legs = None, None, 0, []
         self.root_filter = RootFilter()
+        self.source_filter = RootFilter(*self.joint_filter) if self.joint_filter[0] < 1 else None
 
     def _scan_joints(self, scans) -> np.ndarray:
         f0 = self.frame
@@ -92,6 +95,9 @@ class Retargeter:
 
     def _retarget(self, src: np.ndarray) -> dict:
         """src (T, 22, 3) source joints of the next T frames -> the outputs of those frames."""
+        raw = src
+        if self.source_filter is not None:    # SKR's per-frame jitter, causally smoothed as in training
+            src = self.source_filter.run(src)
         heights = self._source_heights(src)
         prev = src[:1] if self.prev is None else self.prev
         # one SMRM call over the T frames (the GRU runs frame by frame inside), each frame with the source
@@ -102,7 +108,7 @@ class Retargeter:
         root = self.root_filter.run(src[:, 0]) * (self.rest_joints[0, 2] / heights)[:, None]
         joints, G = forward_kinematics(q, root.astype(np.float32), self.rest_joints)
         return {"joints": joints.astype(np.float32), "rotations": q, "root": root.astype(np.float32),
-                "source_joints": src, "_G": G}
+                "source_joints": raw, "_G": G}
 
     def pose_vertices(self, out: dict, start: int = 0, stop: int | None = None) -> np.ndarray:
         """The retargeted target's vertices (F, V, 3) for frames start:stop of a :meth:`_retarget` result."""

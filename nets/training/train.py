@@ -206,6 +206,20 @@ class SKRStage(Stage):
         return float(np.mean(errs))
 
 
+def alpha_beta(x: torch.Tensor, alpha: float, beta: float) -> torch.Tensor:
+    """The runtime's causal alpha-beta filter (``nets.core.filters.RootFilter``) along dim 1 of (n, T, ...)."""
+    if alpha >= 1:
+        return x
+    out = [x[:, 0]]
+    s, v = x[:, 0], torch.zeros_like(x[:, 0])
+    for t in range(1, x.shape[1]):
+        pred = s + v
+        r = x[:, t] - pred
+        s, v = pred + alpha * r, v + beta * r
+        out.append(s)
+    return torch.stack(out, 1)
+
+
 def perturb_skeleton(R: torch.Tensor, g: torch.Generator, sigma: float) -> torch.Tensor:
     """Rest joints with the errors of a predicted skeleton: per-joint noise of up to ``sigma`` (m, scaled by
     the pelvis height over 0.95 m) and a small global offset."""
@@ -267,12 +281,15 @@ class SMRMStage(Stage):
     VAL_WINDOW = 60
 
     def __init__(self, preset, data, out, seed, batch=32, w_adv=1.0, w_rot=0.01, w_smooth=0.001, context=None,
-                 losses="paired", noise=0.015, **_):
+                 losses="paired", noise=0.015, skr_windows=None, init=None, joint_filter=None, **_):
         super().__init__(preset, data, out, seed)
         cfg = PRESETS[preset][1]
         if context:   # the context length (the paper's Table 3)
             import dataclasses
             cfg = dataclasses.replace(cfg, context=context)
+        if joint_filter:
+            import dataclasses
+            cfg = dataclasses.replace(cfg, joint_filter=tuple(joint_filter))
         self.model, self.disc = SMRM(cfg), Discriminator(cfg)
         self.opt = torch.optim.Adam(self.model.parameters(), lr=1e-4)
         self.opt_d = torch.optim.Adam(self.disc.parameters(), lr=1e-4)
@@ -282,6 +299,14 @@ class SMRMStage(Stage):
         if losses not in ("paired", "paper"):
             raise ValueError(f"losses must be 'paired' or 'paper', got {losses!r}")
         self.scale = torch.full((22, 3), 0.1)
+        self.filt = cfg.joint_filter
+        self.skr_windows = None
+        if skr_windows:   # windows whose source joints a trained SKR read (nets.training.skr_windows)
+            with np.load(skr_windows, allow_pickle=False) as d:
+                self.skr_windows = {k: torch.from_numpy(d[k]) for k in d.files}
+        if init:
+            from safetensors.torch import load_file
+            self.model.load_state_dict(load_file(str(init)))
 
     def train_mode(self, on):
         self.model.train(on)
@@ -293,13 +318,25 @@ class SMRMStage(Stage):
         return J + torch.randn(J.shape, generator=g, device=J.device) * s + \
             torch.randn(n, 1, 22, 3, generator=g, device=J.device) * s * 0.5
 
+    def _skr_batch(self, pool, n, g, prefix=""):
+        """A batch of SKR-read windows (the same tuple as :meth:`_batch`), source joints filtered as online."""
+        w = self.skr_windows
+        i = torch.randint(0, len(w[prefix + "a"]), (n,), generator=g)
+        q, root, a, b = (w[prefix + k][i] for k in ("rotations", "root", "a", "b"))
+        Ra, Rb = pool.R[a], pool.R[b]
+        ha, hb = Ra[:, 0, 2], Rb[:, 0, 2]
+        JA, _ = forward_kinematics(q, root * ha[:, None, None], Ra[:, None])
+        JB, _ = forward_kinematics(q[:, 1:], root[:, 1:] * hb[:, None, None], Rb[:, None])
+        JAn = alpha_beta(w[prefix + "source_skr"][i], *self.filt)
+        return q[:, 1:], JAn, ha, Rb, w[prefix + "rest_skr"][i], hb, JB, JA[:, 1:], Ra
+
     def _batch(self, pool, n, T, g, sigma):
         q, root, a, b = pool.windows(n, T, g)
         Ra, Rb = pool.R[a], pool.R[b]
         ha, hb = Ra[:, 0, 2], Rb[:, 0, 2]
         JA, _ = forward_kinematics(q, root * ha[:, None, None], Ra[:, None])     # (n, T+1, 22, 3)
         JB, _ = forward_kinematics(q[:, 1:], root[:, 1:] * hb[:, None, None], Rb[:, None])
-        JAn = self._noisy(JA, g, sigma) if sigma > 0 else JA
+        JAn = alpha_beta(self._noisy(JA, g, sigma), *self.filt) if sigma > 0 else JA
         Rbn = perturb_skeleton(Rb, g, 0.015) if sigma > 0 else Rb
         return q[:, 1:], JAn, ha, Rb, Rbn, hb, JB, JA[:, 1:], Ra
 
@@ -314,8 +351,11 @@ class SMRMStage(Stage):
         return q, J, root_pred
 
     def train_step(self):
-        q_gt, JAn, ha, Rb, Rbn, hb, JB_gt, JA, Ra = self._batch(self.data["train"], self.batch, self.T, self.g,
-                                                            self.noise)
+        if self.skr_windows is not None and torch.rand(1, generator=self.g).item() < 0.5:
+            q_gt, JAn, ha, Rb, Rbn, hb, JB_gt, JA, Ra = self._skr_batch(self.data["train"], self.batch, self.g)
+        else:
+            q_gt, JAn, ha, Rb, Rbn, hb, JB_gt, JA, Ra = self._batch(self.data["train"], self.batch, self.T,
+                                                                    self.g, self.noise)
         qB, JB, rootB = self._retarget(JAn, ha, Rbn)
         w_adv, w_rot, w_smooth = self.w
         l_smooth = (((JB[:, 2:] - 2 * JB[:, 1:-1] + JB[:, :-2]) / hb[:, None, None, None] / self.scale) ** 2).mean()
@@ -353,13 +393,21 @@ class SMRMStage(Stage):
         _, JBn, _ = self._retarget(JAn, ha, Rbn)
         qan = analytic_rotations(JAn[:, 1:], Rbn[:, None])
         Jan, _ = forward_kinematics(qan, JBn[:, :, 0], Rbn[:, None])
-        self.last_val = {"val_mpjpe_m": (JB - JB_gt).norm(dim=-1).mean().item(),
+        extra = {}
+        if self.skr_windows is not None:   # on SKR's own readings of validation bodies and clips
+            q_s, JAs, ha_s, Rb_s, Rbn_s, hb_s, JB_s, _, _ = self._skr_batch(self.data["val"], 256, g, "val_")
+            _, JBs, _ = self._retarget(JAs, ha_s, Rbn_s)
+            acc = lambda x: x[:, 2:] - 2 * x[:, 1:-1] + x[:, :-2]
+            extra = {"val_skr_mpjpe_m": (JBs - JB_s).norm(dim=-1).mean().item(),
+                     "val_skr_acc_m": (acc(JBs) - acc(JB_s)).norm(dim=-1).mean().item()}
+            extra["val_skr_score"] = extra["val_skr_mpjpe_m"] + 10 * extra["val_skr_acc_m"]
+        self.last_val = {**extra, "val_mpjpe_m": (JB - JB_gt).norm(dim=-1).mean().item(),
                          "val_rot_geodesic_rad": rot.angle_between(qB, q_gt).mean().item(),
                          "val_analytic_mpjpe_m": (Ja - JB_gt).norm(dim=-1).mean().item(),
                          "val_analytic_rot_rad": rot.angle_between(qa, q_gt).mean().item(),
                          "val_noisy_mpjpe_m": (JBn - JB_gt).norm(dim=-1).mean().item(),
                          "val_noisy_analytic_mpjpe_m": (Jan - JB_gt).norm(dim=-1).mean().item()}
-        return self.last_val["val_mpjpe_m"]
+        return self.last_val.get("val_skr_score", self.last_val["val_mpjpe_m"])
 
 
 STAGES = {"skr": SKRStage, "smrm": SMRMStage, "skin": SKINStage}
@@ -488,6 +536,11 @@ def main(argv=None) -> None:
     ap.add_argument("--noise", type=float, default=0.015, help="SMRM: joint noise of a predicted skeleton (m)")
     ap.add_argument("--head", choices=["votes", "global"], default=None, help="SKR head (default: the preset's)")
     ap.add_argument("--bodies", type=int, default=384, help="training bodies in the pool")
+    ap.add_argument("--skr-windows", type=Path, default=None, help="SMRM: windows read by a trained SKR "
+                    "(nets.training.skr_windows), half of each batch")
+    ap.add_argument("--joint-filter", type=float, nargs=2, default=None, metavar=("ALPHA", "BETA"),
+                    help="SMRM: the causal filter on the source joints (stored in its config, used online)")
+    ap.add_argument("--init", type=Path, default=None, help="SMRM: start from these weights (.safetensors)")
     a = ap.parse_args(argv)
     if a.threads:
         torch.set_num_threads(a.threads)
@@ -506,7 +559,8 @@ def main(argv=None) -> None:
         if device == "cuda" and int(os.environ.get("WORLD_SIZE", "1")) > 1:
             device = f"cuda:{os.environ.get('LOCAL_RANK', '0')}"
         extra = {"w_rot": a.w_rot, "context": a.context or None, "losses": a.losses, "noise": a.noise,
-                 "head": a.head}
+                 "head": a.head, "skr_windows": a.skr_windows, "init": a.init,
+                 "joint_filter": a.joint_filter}
         stage = STAGES[name](a.preset, data, out, a.seed, **extra).to(device)
         for opt in (stage.opt, getattr(stage, "opt_d", None)):
             for group in (opt.param_groups if opt else []):
