@@ -1,0 +1,83 @@
+"""Choose the runtime's online filters on validation cases (never on the test set).
+
+    python -m nets.evaluation.tune [--weights DIR]
+
+Builds (once, cached in ``cache/valset``) six cases like the test set's, from
+validation clips (CMU subjects 03, 08) and validation bodies drawn over the
+whole phenotype space, runs SKR once per case, then scores the rest of the
+pipeline (SMRM, root rule, FK) for a grid of causal alpha-beta filters on the
+SKR source joints and on the source pelvis. Prints the table and the best
+setting by MPJPE + 10 Acc (metres; Acc is per frame squared, ten times smaller).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+
+from ..core.filters import RootFilter
+from ..core.inputs import load_points_file, load_source
+from ..core.kinematics import forward_kinematics
+from ..engine.bodies import cache_dir, get_bodies
+from ..engine.dataset import build_test_case, splits
+from ..engine.pool import sample_phenotypes
+from ..runtime import Retargeter
+from .metrics import acc_error, mpjpe
+
+GRID_JOINTS = [(1.0, 0.0), (0.7, 0.3), (0.5, 0.2), (0.4, 0.1), (0.3, 0.1)]
+GRID_ROOT = [(1.0, 0.0), (0.5, 0.2), (0.3, 0.1)]
+
+
+def valset(n: int = 6, frames: int = 150) -> list[Path]:
+    out = cache_dir() / "valset"
+    clips = [c for c in splits()["val"]]
+    bodies = get_bodies(sample_phenotypes(2 * n, np.random.default_rng(2024)))
+    cases = []
+    for i in range(n):
+        case = out / f"val_{i}_{clips[(3 * i) % len(clips)]}"
+        if not (case / "gt.npz").exists():
+            build_test_case(case, clips[(3 * i) % len(clips)], bodies[2 * i], bodies[2 * i + 1], frames,
+                            np.random.default_rng(i))
+        cases.append(case)
+    return cases
+
+
+def run_pipeline(r: Retargeter, src, joint_filter, root_filter) -> np.ndarray:
+    """Joints of the target for SKR source joints ``src`` with the given (alpha, beta) filters."""
+    f = RootFilter(*joint_filter).run(src) if joint_filter[0] < 1 else src
+    r.reset()
+    heights = r._source_heights(f)
+    q, _, _ = r.smrm(f[None], f[:1], heights[None], r.rest_joints[None])
+    root = RootFilter(*root_filter).run(f[:, 0]) * (r.rest_joints[0, 2] / heights)[:, None]
+    J, _ = forward_kinematics(q[0], root.astype(np.float32), r.rest_joints)
+    return J
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(prog="python -m nets.evaluation.tune", description=__doc__.splitlines()[0])
+    ap.add_argument("--weights", type=Path, default=None)
+    a = ap.parse_args(argv)
+    data = []
+    for case in valset():
+        V, F = load_points_file(case / "target.ply")
+        r = Retargeter(V, F, a.weights)
+        src = r.run(load_source(case / "source"), vertices=False)["source_joints"]
+        data.append((r, src, np.load(case / "gt.npz")["joints"]))
+    rows = []
+    for jf in GRID_JOINTS:
+        for rf in GRID_ROOT:
+            res = [(mpjpe(J, g), acc_error(J, g)) for J, g in ((run_pipeline(r, s, jf, rf), g) for r, s, g in data)]
+            m, acc = np.mean(res, 0)
+            rows.append((jf, rf, float(m), float(acc)))
+    print("| joint filter (alpha, beta) | root filter | MPJPE | Acc | MPJPE + 10 Acc |\n|---|---|---:|---:|---:|")
+    for jf, rf, m, acc in rows:
+        print(f"| {jf} | {rf} | {m:.4f} | {acc:.4f} | {m + 10 * acc:.4f} |")
+    best = min(rows, key=lambda x: x[2] + 10 * x[3])
+    print(f"best: joints {best[0]}, root {best[1]}")
+    (cache_dir() / "valset" / "tune.json").write_text(json.dumps(rows))
+
+
+if __name__ == "__main__":
+    main()

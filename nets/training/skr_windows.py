@@ -1,0 +1,86 @@
+"""SMRM training windows whose source joints come from a trained SKR (its real errors and jitter).
+
+    python -m nets.training.skr_windows --skr cache/runs/compact/skr_best.safetensors [--windows 600]
+
+Each window: a training clip segment on a pool body (the source), scanned fresh
+every frame as at inference (area-weighted samples, sensor noise, some partial
+views), read by SKR; and a target body of the pool with its rest joints as SKR
+reads them from its T-pose (mean over samples and mirror images, as the runtime
+does). Written to ``cache/skr_windows.npz`` for ``nets.training.train smrm --skr-windows``.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from ..core.config import SKRConfig, from_dict
+from ..core.skeleton import MIRROR
+from ..engine.bodies import cache_dir
+from ..models.skr import SKR
+from .train import load_data
+
+
+def load_skr(path: Path) -> SKR:
+    from safetensors import safe_open
+    from safetensors.torch import load_file
+    with safe_open(str(path), framework="pt") as f:
+        cfg = from_dict(SKRConfig, json.loads(f.metadata()["config"]))
+    m = SKR(cfg)
+    m.load_state_dict(load_file(str(path)))
+    return m.eval()
+
+
+@torch.no_grad()
+def rest_by_skr(skr: SKR, pool, b: torch.Tensor, g, samples: int = 4) -> torch.Tensor:
+    """SKR's reading of T-pose bodies b (n,): mean over point samples and their mirror images."""
+    V = pool.V[b]
+    outs = []
+    for _ in range(samples):
+        pts = pool.sample_surface(V, skr.cfg.points, g)[0]
+        outs.append(skr(pts))
+        m = pts * torch.tensor([-1.0, 1, 1])
+        outs.append(skr(m)[:, list(MIRROR)] * torch.tensor([-1.0, 1, 1]))
+    return torch.stack(outs).mean(0)
+
+
+@torch.no_grad()
+def build(skr: SKR, pool, n: int, T: int, seed: int) -> dict:
+    g = torch.Generator().manual_seed(seed)
+    q, root, a, b = pool.windows(n, T, g)
+    h = pool.R[a, 0, 2]
+    src = torch.empty(n, T + 1, 22, 3)
+    for i in range(n):
+        verts, _ = pool.pose(a[i].repeat(T + 1), q[i], root[i] * h[i])
+        pts, nrm, _, _ = pool.sample_surface(verts, skr.cfg.points, g)
+        pts = pts + torch.randn(pts.shape, generator=g) * 0.003
+        src[i] = skr(pts)
+    return {"rotations": q.numpy(), "root": root.numpy(), "a": a.numpy(), "b": b.numpy(),
+            "source_skr": src.numpy(), "rest_skr": rest_by_skr(skr, pool, b, g).numpy()}
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(prog="python -m nets.training.skr_windows", description=__doc__.splitlines()[0])
+    ap.add_argument("--skr", type=Path, required=True)
+    ap.add_argument("--windows", type=int, default=600)
+    ap.add_argument("--context", type=int, default=60)
+    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--out", type=Path, default=None)
+    a = ap.parse_args(argv)
+    torch.set_num_threads(a.threads)
+    t0 = time.time()
+    data = load_data(None)
+    skr = load_skr(a.skr)
+    out = a.out or cache_dir() / "skr_windows.npz"
+    tr = build(skr, data["train"], a.windows, a.context, 0)
+    va = build(skr, data["val"], max(32, a.windows // 10), a.context, 1)
+    np.savez(out, **tr, **{f"val_{k}": v for k, v in va.items()})
+    print(f"wrote {out}: {a.windows} windows of {a.context + 1} frames in {time.time() - t0:.0f} s")
+
+
+if __name__ == "__main__":
+    main()
