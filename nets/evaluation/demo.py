@@ -94,6 +94,46 @@ def scene_scan(out: Path, case_dir: Path) -> Path:
                        resolution=(1600, 1000))
 
 
+def scene_rest_joints(out: Path, testset: Path, weights=None) -> Path:
+    """The six test bodies in T-pose with their true rest joints (green) and SKR's (red)."""
+    import json
+    from ..core.inputs import load_points_file
+    from ..runtime import Retargeter
+    cases = json.loads((testset / "cases.json").read_text())
+    items = []
+    for c in cases:
+        V, F = load_points_file(testset / c["name"] / "target.ply")
+        items.append((V, F, np.load(testset / c["name"] / "gt.npz")["rest_joints"], Retargeter(V, F, weights).rest_joints))
+    offs = _row([v for v, *_ in items])
+    return write_scene(out / "test_bodies_skr_rest_joints.scene.npz",
+                       meshes=[(v + o, f, GREY) for (v, f, _, _), o in zip(items, offs)],
+                       skeletons=[x for (_, _, g, p), o in zip(items, offs)
+                                  for x in ((g + o, PARENTS, GREEN), (p + o, PARENTS, RED))],
+                       resolution=(2400, 700), floor=True)
+
+
+def scene_case(out: Path, case: Path, result: Path, frames=None) -> Path:
+    """One test case at four frames: source scan (blue points), truth (green mesh), ours (grey mesh, red
+    skeleton), each frame in its own column, the three rows one above the other."""
+    import trimesh
+    from ..core.inputs import load_source
+    r, g = np.load(result), np.load(case / "gt.npz")
+    scans = load_source(case / "source")
+    faces = trimesh.load(case / "target.ply", process=False).faces
+    frames = frames or [int(f) for f in np.linspace(0, len(r["vertices"]) - 1, 4)]
+    meshes, points, skels = [], [], []
+    for k, f in enumerate(frames):
+        off = np.array([1.4 * k - g["root"][f, 0], -g["root"][f, 1], 0], np.float32)
+        up = np.array([0, 0, 2.4], np.float32)
+        src_off = np.array([1.4 * k - g["source_joints"][f, 0, 0], -g["source_joints"][f, 0, 1], 0], np.float32)
+        points.append((scans[f] + src_off + 2 * up, BLUE, 0.006))
+        meshes.append((g["vertices"][f] + off + up, faces, (0.55, 0.8, 0.55)))
+        meshes.append((r["vertices"][f] + off, faces, GREY))
+        skels.append((r["joints"][f] + off, PARENTS, RED))
+    return write_scene(out / f"{case.name}.scene.npz", meshes=meshes, points=points, skeletons=skels,
+                       resolution=(1800, 2000))
+
+
 BUNDLED = Path(__file__).resolve().parent.parent / "data" / "demo"
 
 
@@ -133,11 +173,21 @@ def main(argv=None) -> None:
     ap.add_argument("--out", type=Path, default=Path("out/demo"))
     ap.add_argument("--frames", type=int, default=60)
     ap.add_argument("--bundle", action="store_true", help="rewrite the bundled demo sequence in nets/data/demo")
+    ap.add_argument("--pictures", nargs="*", default=None, help="test cases (after the evaluation): the rest-joint "
+                    "picture of the test bodies and a source/truth/ours picture of each named case")
     ap.add_argument("--preview", type=Path, default=None, help="a retarget result .npz: write its preview scene")
     a = ap.parse_args(argv)
     if a.bundle:
         bundle()
         print(f"wrote {BUNDLED}")
+        return
+    if a.pictures:
+        from ..engine.bodies import cache_dir
+        testset, ev = cache_dir() / "testset", cache_dir() / "eval" / "compact"
+        a.out.mkdir(parents=True, exist_ok=True)
+        print(f"scene: {scene_rest_joints(a.out, testset)}")
+        for name in a.pictures:
+            print(f"scene: {scene_case(a.out, testset / name, ev / f'{name}.npz')}")
         return
     if a.preview:
         print(f"scene: {scene_preview(a.preview, BUNDLED / 'source', a.out / 'preview.scene.npz')}")
