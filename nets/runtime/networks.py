@@ -51,9 +51,13 @@ class SKR:
         f = _relu(_lin(P, f"{prefix}.fc.2", f))
         return _lin(P, f"{prefix}.fc.4", f).reshape(-1, k, k) + np.eye(k, dtype=np.float32)
 
-    def __call__(self, points: np.ndarray) -> np.ndarray:
+    def __call__(self, points: np.ndarray, flip: bool = False) -> np.ndarray:
+        """(B, N, 3) -> (B, 22, 3). ``flip``: read the cloud turned half a turn in its canonical frame (the
+        other front/back hypothesis; the output is mapped back to the same world)."""
         P = self.P
         frame = canonical_frame(points.astype(np.float32))
+        if flip:
+            frame = (frame[0], frame[1], -frame[2], -frame[3])
         x = to_canonical(points, *frame).astype(np.float32)
         x = x @ self._tnet("stn", x).transpose(0, 2, 1)
         local = _relu(_lin(P, "conv1.0", x))

@@ -29,6 +29,8 @@ from .weights import load
 WEIGHTS_DIR = Path(__file__).resolve().parent.parent / "weights"
 HEIGHT_FRAMES = 90
 TARGET_SAMPLES = 4      # SKR on the target: this many point samples, each also mirrored, averaged
+HYPOTHESES = 4          # SKR on a scan: the cloud, its mirror image, each read both ways round (see below)
+CLOSE = 0.02            # hypotheses within this of the best one (mean joint distance, m) are averaged
 
 
 def leg_length(j):
@@ -41,7 +43,10 @@ class Retargeter:
     """step(scan) -> per-frame outputs; run(scans); reset(); static_outputs() (SPEC 7 keys)."""
 
     def __init__(self, target_points, faces=None, weights_dir: Path | None = None, preset: str = "compact",
-                 n_points: int | None = None):
+                 n_points: int | None = None, hypotheses: int = HYPOTHESES):
+        if hypotheses not in (1, 2, 4):
+            raise ValueError(f"hypotheses must be 1, 2 or 4, got {hypotheses}")
+        self.hypotheses = hypotheses
         folder = Path(weights_dir) if weights_dir else WEIGHTS_DIR / preset
         P, cfg = load(folder, "skr")
         self.skr, self.n_points = networks.SKR(P, cfg), n_points or cfg["points"]
@@ -68,7 +73,7 @@ class Retargeter:
 
     def reset(self) -> None:
         """Start a new sequence."""
-        self.state, self.prev, self.frame, self.legs = None, None, 0, []
+        self.state, self.prev, self.frame, self.legs, self.chosen = None, None, 0, [], None
         self.root_filter = RootFilter()
         self.source_filter = RootFilter(*self.joint_filter) if self.joint_filter[0] < 1 else None
 
@@ -76,12 +81,45 @@ class Retargeter:
         f0 = self.frame
         pts = [subsample(check_points(s, f"scan {f0 + i}"), self.n_points, f0 + i) for i, s in enumerate(scans)]
         self.frame += len(pts)
-        out = np.empty((len(pts), 22, 3), np.float32)
+        H = np.empty((len(pts), self.hypotheses, 22, 3), np.float32)
         sizes = np.array([len(p) for p in pts])
         for n in np.unique(sizes):             # frames of equal point count go through SKR together
             idx = np.nonzero(sizes == n)[0]
             for s in range(0, len(idx), 64):
-                out[idx[s:s + 64]] = self.skr(np.stack([pts[i] for i in idx[s:s + 64]]))
+                H[idx[s:s + 64]] = self._hypotheses(np.stack([pts[i] for i in idx[s:s + 64]]))
+        return self._choose(H)
+
+    def _hypotheses(self, P: np.ndarray) -> np.ndarray:
+        """(B, N, 3) scans -> (B, H, 22, 3) SKR readings: as they are, turned half a turn in SKR's canonical
+        frame (front and back swapped: the one thing that frame leaves to the network), and the same for
+        the mirror image (x -> -x about the centroid; joints mirrored back, left <-> right)."""
+        out = [self.skr(P)]
+        if self.hypotheses >= 2:
+            out.append(self.skr(P, flip=True))
+        if self.hypotheses == 4:
+            c = P.mean(1, keepdims=True)
+            Pm = P.copy()
+            Pm[..., 0] = 2 * c[..., 0] - Pm[..., 0]
+            for flip in (False, True):
+                J = self.skr(Pm, flip=flip)[:, MIRROR]
+                J[..., 0] = 2 * c[..., 0] - J[..., 0]
+                out.append(J)
+        return np.stack(out, 1)
+
+    def _choose(self, H: np.ndarray) -> np.ndarray:
+        """Online choice among the hypotheses (B, H, 22, 3): the one whose root-relative pose is nearest the
+        previous frame's choice (a body turns and moves little in a frame), averaged with those within
+        :data:`CLOSE` of it. The first frame takes the hypothesis nearest all others (their medoid)."""
+        out = np.empty(H.shape[:1] + H.shape[2:], np.float32)
+        for t in range(len(H)):
+            rel = H[t] - H[t, :, :1]
+            if self.chosen is None:
+                d = np.linalg.norm(rel[:, None] - rel[None], axis=-1).mean(-1).sum(1)
+                d = d - d.min()
+            else:
+                d = np.linalg.norm(rel - (self.chosen - self.chosen[:1]), axis=-1).mean(-1)
+            close = d <= d.min() + CLOSE
+            out[t] = self.chosen = H[t][close].mean(0)
         return out
 
     def _source_heights(self, src) -> np.ndarray:
