@@ -54,18 +54,18 @@ def scans_2048(n: int, seed: int = 0) -> list[np.ndarray]:
     return out
 
 
-def bench_current(frames: int, weights: Path | None) -> dict:
+def bench_current(frames: int, weights: Path | None, hypotheses: int = 4) -> dict:
     from ..core.inputs import load_points_file
     from ..core.kinematics import forward_kinematics, linear_blend_skinning
     from ..runtime import Retargeter
     V, F = load_points_file(DEMO / "target.ply")
     t0 = time.perf_counter()
-    r = Retargeter(V, F, weights)
+    r = Retargeter(V, F, weights, hypotheses=hypotheses)
     setup = time.perf_counter() - t0
     scans = scans_2048(max(frames, 600))
     from ..core.inputs import subsample
     pts = subsample(scans[0], r.n_points)[None]
-    t_skr = _timeit(lambda: r.skr(pts), frames)
+    t_skr = _timeit(lambda: r._choose(r._hypotheses(pts)), frames)
     src = r.skr(pts)
     r._retarget(src)
     h = np.array([r.rest_joints[0, 2]], np.float32)
@@ -142,9 +142,14 @@ def main(argv=None) -> None:
         now = bench_current(a.frames, a.weights)
         now["e2e_fps"] = end_to_end([sys.executable, "-m", "nets.retarget"] +
                                     (["--weights", str(a.weights)] if a.weights else []), ROOT, work / "n")
+        fast = bench_current(a.frames, a.weights, hypotheses=1)
+        fast["e2e_fps"] = end_to_end([sys.executable, "-m", "nets.retarget", "--hypotheses", "1"] +
+                                     (["--weights", str(a.weights)] if a.weights else []), ROOT, work / "f")
     t_start, torch_loaded = startup()
     rows = []
-    for label, r in ((f"before (numpy runtime at {a.before})", before), ("now (nets.runtime)", now)):
+    for label, r in ((f"before (numpy runtime at {a.before})", before),
+                     ("now (nets.runtime, 4 SKR hypotheses: the default)", now),
+                     ("now (nets.runtime, 1 SKR hypothesis: `--hypotheses 1`)", fast)):
         if r is None:
             continue
         rows.append(f"| {label} | {r['skr']:.2f} | {r['smrm']:.2f} | {r['fk_lbs']:.2f} | {r['step']:.2f} | "
@@ -157,7 +162,7 @@ def main(argv=None) -> None:
         f"{now['n_points']}); per-frame figures are medians over {a.frames} frames; end to end = "
         "`python -m nets.retarget` on 600 frames with the output written, start-up subtracted (a 2-frame run); "
         "whole sequence = one `Retargeter.run` call on 600 frames (SKR batched).\n",
-        "| runtime | SKR ms | SMRM step ms | FK + LBS ms | whole online step ms | online frames/s | "
+        "| runtime | SKR ms (all hypotheses) | SMRM step ms | FK + LBS ms | whole online step ms | online frames/s | "
         "end to end frames/s | whole sequence frames/s |",
         "|---|---:|---:|---:|---:|---:|---:|---:|", *rows, "",
         f"Start-up (import `nets.runtime`, load the weights, read the target, SKR + SKIN on it): {t_start:.2f} s; "
