@@ -1,43 +1,88 @@
-"""The paper's SMRM ablations at `compact` scale: L_rot on/off (its Table 2) and the training
-context length (its Table 3), scored on the same validation windows.
+"""The ablations at `compact` scale, from the runs' logs and best-weight metadata, written to a file.
 
-    ./ablate: python -m nets.train smrm --steps 1500 --out cache/runs/ablation_<name> [--w-rot 0 | --context N]
-    python -m nets.ablation [--out docs/ablations.md]
+    python -m nets.training.ablation [--out docs/ablations.md]
 
-Each run trains 1,500 steps (batch 32, lr 1e-4, seed 0) from scratch; the table gives the best
-validation figures of each run (60-frame windows of validation motions on other validation bodies,
-ground-truth source joints): MPJPE of the retargeted joints and the mean geodesic angle of the rotations.
+SMRM: the loss recipe (``--losses paired`` with the data engine's ground truth
+vs ``--losses paper``, the paper's unsupervised cycle / adversarial / rotation /
+smoothing recipe) and the context length (60 vs 30 frames, the paper's Table 3),
+scored on the same validation windows (60 frames of validation clips on other
+validation bodies, exact source joints; the analytic rule on the same windows is
+given too). SKR: the point-anchored "votes" head vs the paper's global
+regression head. Runs share the 2-core machine with other jobs, so they are
+compared at equal wall-clock minutes (the best validation reached within the
+budget of the shortest run), and each also at its own end.
 """
 from __future__ import annotations
 
 import argparse
+import csv
 from pathlib import Path
 
 from ..engine.bodies import cache_dir
 from .train import _meta
 
-RUNS = [("base", "L_rot on, context 30 (shipped setting)"), ("norot", "without L_rot"),
-        ("ctx5", "context 5"), ("ctx15", "context 15"), ("ctx60", "context 60")]
+SMRM_RUNS = [("compact", "paired losses, context 60 (shipped recipe)"),
+             ("abl_smrm_paper", "paper losses (cycle, adversarial, rotation, smoothing), context 60"),
+             ("abl_smrm_ctx30", "paired losses, context 30")]
+SKR_RUNS = [("compact", "votes head (shipped)"), ("abl_skr_global", "global regression head (the paper's)")]
+
+
+def _log(run: Path, stage: str) -> list[tuple[int, float, float]]:
+    f = run / f"{stage}_log.csv"
+    if not f.exists():
+        return []
+    rows, offset, last = [], 0.0, 0.0
+    for r in csv.reader(open(f)):
+        if not r or r[0] == "step":
+            continue
+        t = float(r[1])
+        if t < last:          # a resumed segment: its clock restarts
+            offset += last
+        last = t
+        rows.append((int(r[0]), offset + t, float(r[3])))
+    return rows
+
+
+def _best_within(rows, seconds):
+    ok = [r for r in rows if r[1] <= seconds]
+    return min(ok, key=lambda r: r[2]) if ok else None
+
+
+def section(runs_dir: Path, stage: str, runs, what: str) -> list[str]:
+    logs = {name: _log(runs_dir / name, stage) for name, _ in runs}
+    budget = min((rows[-1][1] for rows in logs.values() if rows), default=0)
+    lines = [f"| run | best val {what} within {budget / 60:.0f} min | at step | best val of the whole run | "
+             "at step | minutes trained |", "|---|---:|---:|---:|---:|---:|"]
+    for name, label in runs:
+        rows = logs[name]
+        if not rows:
+            lines.append(f"| {label} | not run | | | | |")
+            continue
+        b, w = _best_within(rows, budget), min(rows, key=lambda r: r[2])
+        lines.append(f"| {label} | {b[2]:.4f} | {b[0]} | {w[2]:.4f} | {w[0]} | {rows[-1][1] / 60:.0f} |")
+    return lines
 
 
 def main(argv=None) -> None:
-    ap = argparse.ArgumentParser(prog="python -m nets.ablation", description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(prog="python -m nets.training.ablation", description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=Path, default=cache_dir() / "runs")
     ap.add_argument("--out", type=Path, default=Path("docs/ablations.md"))
     a = ap.parse_args(argv)
-    lines = ["## SMRM ablations (`compact`, 1,500 steps each)\n",
-             "Command: `python -m nets.ablation` over runs of `python -m nets.train smrm --steps 1500 "
-             "--out cache/runs/ablation_<name> [--w-rot 0 | --context N]`. Best validation of each run, "
-             "60-frame windows, exact source joints; the identity-rotation baseline is 0.202 m.\n",
-             "| run | best val MPJPE (m) | at step | rotation error there (rad) |", "|---|---:|---:|---:|"]
-    for name, label in RUNS:
-        f = a.runs / f"ablation_{name}" / "smrm_best.safetensors"
-        if not f.exists():
-            lines.append(f"| {label} | not run | | |")
-            continue
-        m = _meta(f)
-        lines.append(f"| {label} | {float(m['val_mpjpe_m']):.4f} | {int(m['step'])} | "
-                     f"{float(m['val_rot_geodesic_rad']):.3f} |")
+    lines = ["## Ablations (`compact`)\n", __doc__.split("\n\n")[2].replace("\n", " ") + "\n",
+             "Command: `python -m nets.training.ablation` over `cache/runs/*` (the training commands are in "
+             "`nets/weights/compact/TRAINING.md`).\n", "### SMRM\n"]
+    lines += section(a.runs, "smrm", SMRM_RUNS, "MPJPE (m)")
+    extra = []
+    for name, label in SMRM_RUNS:
+        f = a.runs / name / "smrm_best.safetensors"
+        if f.exists():
+            m = _meta(f)
+            extra.append(f"| {label} | {float(m['val_mpjpe_m']):.4f} | {float(m['val_rot_geodesic_rad']):.3f} | "
+                         f"{float(m['val_analytic_mpjpe_m']):.4f} | {float(m['val_analytic_rot_rad']):.3f} |")
+    lines += ["", "At each run's best weights (the same validation windows):\n",
+              "| run | MPJPE (m) | rotation error (rad) | analytic rule: MPJPE (m) | analytic: rotation (rad) |",
+              "|---|---:|---:|---:|---:|", *extra, "", "### SKR\n"]
+    lines += section(a.runs, "skr", SKR_RUNS, "MPJPE (m)")
     text = "\n".join(lines) + "\n"
     a.out.write_text(text)
     print(text)
