@@ -50,8 +50,18 @@ zip: $(STAMP)
 	$(PY) $(BLENDER_EXT) validate dist/scan_retarget-*.zip
 
 # training (resumable; weights and logs in cache/runs/<preset>), evaluation, speed
+# all stages from scratch as the shipped weights were trained (about 2 hours of this 2-core machine):
+# SKR on one core; SKIN, SMRM, the SKR-read windows and the SMRM fine-tuning on the other
+TRAIN := $(PY) -m nets.training.train
 train: $(STAMP)
-	$(PY) -m nets.training.train all --preset compact
+	$(TRAIN) skr --minutes 62 --steps 200000 --threads 1 --val-every 500 --lr 1e-3 --no-resume & \
+	( $(TRAIN) skin --minutes 10 --steps 100000 --threads 1 --val-every 500 --lr 1e-3 --no-resume && \
+	  $(TRAIN) smrm --minutes 32 --steps 100000 --threads 1 --val-every 500 --lr 1e-3 --context 60 --no-resume && \
+	  $(PY) -m nets.training.skr_windows --skr cache/runs/compact/skr_best.safetensors --windows 300 --context 60 && \
+	  $(TRAIN) smrm --minutes 15 --steps 100000 --threads 1 --val-every 250 --lr 3e-4 --context 60 \
+	    --skr-windows cache/skr_windows.npz --init cache/runs/compact/smrm_best.safetensors --joint-filter 0.4 0.1 \
+	    --out cache/runs/compact_ft --no-resume ) ; wait
+	$(TRAIN) skr --minutes 45 --steps 200000 --threads 1 --val-every 500 --lr 3e-4
 
 eval: $(STAMP)
 	test -f cache/testset/cases.json || $(PY) -m nets.engine.dataset test
@@ -65,7 +75,7 @@ benchmark: $(STAMP)
 
 # ship the trained compact run (weights, loss logs, TRAINING.md with the evaluation table)
 ship: $(STAMP)
-	$(PY) -m nets.training.train ship --run cache/runs/compact --dest nets/weights/compact
+	$(PY) -m nets.training.train ship
 
 # CI's version matrix: `make test` runs the Blender tests on the bpy module of Blender 5.0 (requirements.txt);
 # this runs them again on the bpy module of Blender 4.2 LTS, in its own virtual environment (the headless

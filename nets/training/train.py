@@ -428,7 +428,16 @@ def count_parameters(preset: str) -> dict[str, int]:
     return {k: sum(p.numel() for p in m.parameters()) for k, m in mods.items()}
 
 
-BATCH = {"skr": ("skr_joints", 32), "smrm": ("motion_rotations", 32 * 30), "skin": ("skin_rest_points", 8)}
+SAMPLES = {"skr": ("scans", 32), "smrm": ("windows of 60 frames", 32), "skin": ("bodies x 2048 points x 4 poses", 8)}
+COMMANDS = {
+    "skr": "python -m nets.training.train skr --minutes 62 --lr 1e-3 --threads 1 --val-every 500 --steps 200000, "
+           "then resumed: --minutes 45 --lr 3e-4",
+    "skin": "python -m nets.training.train skin --minutes 10 --lr 1e-3 --threads 1 --val-every 500",
+    "smrm": "python -m nets.training.train smrm --minutes 32 --lr 1e-3 --context 60 --threads 1 --val-every 500; "
+            "then python -m nets.training.skr_windows --skr <that SKR> --windows 300 --context 60 and "
+            "python -m nets.training.train smrm --minutes 15 --lr 3e-4 --context 60 --skr-windows "
+            "cache/skr_windows.npz --init <the first SMRM> --joint-filter 0.4 0.1 --out cache/runs/compact_ft",
+}
 
 
 def last_step(log: Path, default: int = 0) -> int:
@@ -451,51 +460,48 @@ def _logged_minutes(log: Path) -> float:
     return (total + last) / 60
 
 
-def ship(run: Path, dest: Path, data_dir: Path, eval_md: Path | None = None) -> str:
-    """Copy a run's weights and loss logs to ``dest`` and write ``TRAINING.md`` from their metadata."""
+def ship(runs: dict[str, list[Path]], dest: Path, eval_md: Path | None = None) -> str:
+    """Copy the best weights of each stage's (last) run to ``dest`` with the loss logs of all its runs, and
+    write ``TRAINING.md`` from their metadata. ``runs``: stage -> runs in training order."""
     import platform
     import shutil
-    from safetensors import safe_open
     dest.mkdir(parents=True, exist_ok=True)
-    with np.load(data_dir / "train.npz", allow_pickle=False) as d:
-        sizes = {k: d[k].shape for k in ("skr_points", "skr_joints", "motion_rotations", "body_rest_joints", "skin_rest_points",
-                                         "skin_posed_points")}
-    rows, preset = [], "?"
-    for name in STAGES:
-        f = run / f"{name}_best.safetensors"   # the best validation weights of the run
+    rows, total = [], 0.0
+    for name, folders in runs.items():
+        run = folders[-1]
+        f = run / f"{name}_best.safetensors"
         if not f.exists():
             f = run / f"{name}.safetensors"
-        if not f.exists():
-            continue
         shutil.copy(f, dest / f"{name}.safetensors")
-        if (run / f"{name}_log.csv").exists():
-            shutil.copy(run / f"{name}_log.csv", dest / f"{name}_log.csv")
-        with safe_open(str(f), framework="pt") as t:
-            meta = t.metadata()
-        preset = meta.get("preset", preset)
-        key, per_step = BATCH[name]
-        epochs = max(last_step(run / f"{name}_log.csv"), int(meta["step"])) * per_step / sizes[key][0]
-        extra = {k: v for k, v in meta.items() if k.startswith("val_") and k != "val_loss"}
-        minutes = _logged_minutes(run / f"{name}_log.csv") or float(meta["wall_s"]) / 60
-        which = "best validation" if meta.get("best") else "last"
-        trained = max(last_step(run / f"{name}_log.csv"), int(meta["step"]))
-        rows.append(f"| {name.upper()}: step {int(meta['step']):,} ({which}) | {trained:,} | "
-                    f"{epochs:.1f} | {minutes:.1f} | "
-                    f"{float(meta['train_loss']):.4g} | {float(meta['val_loss']):.4g} | "
-                    + ", ".join(f"{k} {float(v):.4g}" for k, v in extra.items()) + " |")
-    import os
-    text = [f"# Training record: preset `{preset}`\n",
+        meta = _meta(f)
+        minutes, steps = 0.0, 0
+        for i, r in enumerate(folders):
+            log = r / f"{name}_log.csv"
+            if log.exists():
+                shutil.copy(log, dest / (f"{name}_log.csv" if len(folders) == 1 else f"{name}_log_{i + 1}.csv"))
+                minutes += _logged_minutes(log)
+                steps += last_step(log)
+        total += minutes
+        what, per = SAMPLES[name]
+        extra = ", ".join(f"{k} {float(v):.4g}" for k, v in meta.items() if k.startswith("val_") and k != "val_loss")
+        rows.append(f"| {name.upper()} | {steps:,} | {steps * per:,} {what} | {minutes:.0f} | "
+                    f"step {int(meta['step']):,} of the last run | {float(meta['val_loss']):.4g} | {extra} |")
+    text = [f"# Training record: preset `compact`\n",
             f"Machine: {platform.machine()} CPU, {os.cpu_count()} cores, no GPU; torch {torch.__version__}; "
-            "Adam, lr 1e-4, seed 0; each stage one process with 1 thread, SKR and SMRM side by side.",
-            f"Data (`python -m nets.dataset train`): {sizes['body_rest_joints'][0]} training bodies, "
-            f"{sizes['motion_rotations'][0]:,} motion frames at 30 fps, {sizes['skr_points'][0]:,} SKR scans of "
-            f"{sizes['skr_points'][1]} points, SKIN {sizes['skin_rest_points'][0]} bodies x "
-            f"{sizes['skin_rest_points'][1]} points x {sizes['skin_posed_points'][1]} poses.\n",
-            "Losses: SKR val = MPJPE (m) on validation scans; SMRM val = MPJPE (m) of the retargeted joints "
-            "(ground-truth source joints, other bodies); SKIN val = mean vertex error (m) of LBS with the predicted "
-            "weights. Train columns are the training objectives. Logs: the `*_log.csv` files here.\n",
-            "| stage: shipped weights | steps trained | epochs | minutes | train loss there | val there | other validation figures there |",
-            "|---|---:|---:|---:|---:|---:|---|", *rows]
+            "Adam with the learning rate decaying exponentially to 1/20 over each run's budget, seed 0; one thread "
+            "per stage, SKR on one core and SKIN then SMRM on the other, side by side (so the stages took "
+            f"{total:.0f} process-minutes, about {max(total / 2, 1):.0f} minutes of the 2-core machine, besides "
+            "the other work done on it meanwhile).",
+            "Data: drawn on the fly from a pool of 384 Anny bodies over the whole phenotype space (ages 0-1; "
+            "boxes of +-0.08 around the six named test bodies held out) and the 131 training clips (CMU subjects "
+            "01, 02, 05, 06, 16, 29; 42,094 frames at 30 fps); validation: 16 other bodies, clips of subjects 03 "
+            "and 08 (`nets.engine.pool`).\n",
+            "Validation: SKR = MPJPE (m) of fresh validation scans; SKIN = LBS vertex error (m) through "
+            "perturbed skeletons; SMRM = MPJPE (m) of the retargeted joints from exact source joints, and, for "
+            "the fine-tuned run, MPJPE + 10 Acc on windows read by SKR (`val_skr_*`).\n",
+            "| stage | steps | samples drawn | minutes | shipped weights | val there | other validation figures there |",
+            "|---|---:|---:|---:|---|---:|---|", *rows, "", "Commands:\n",
+            *[f"- {k.upper()}: `{v}`" for k, v in COMMANDS.items() if k in runs]]
     if eval_md and Path(eval_md).exists():
         text += ["", Path(eval_md).read_text()]
     out = "\n".join(text) + "\n"
@@ -508,15 +514,17 @@ def main(argv=None) -> None:
         import sys
         argv = sys.argv[1:]
     if argv and argv[0] == "ship":
-        sp = argparse.ArgumentParser(prog="python -m nets.train ship")
-        sp.add_argument("--run", type=Path, default=cache_dir() / "runs" / "compact")
+        sp = argparse.ArgumentParser(prog="python -m nets.training.train ship")
+        runs = cache_dir() / "runs"
+        sp.add_argument("--skr", type=Path, nargs="+", default=[runs / "compact"])
+        sp.add_argument("--skin", type=Path, nargs="+", default=[runs / "compact"])
+        sp.add_argument("--smrm", type=Path, nargs="+", default=[runs / "compact", runs / "compact_ft"])
         sp.add_argument("--dest", type=Path, default=WEIGHTS_DIR / "compact")
-        sp.add_argument("--data", type=Path, default=cache_dir() / "train")
         sp.add_argument("--eval", type=Path, default=Path("docs/eval_compact.md"))
         b = sp.parse_args(argv[1:])
-        print(ship(b.run, b.dest, b.data, b.eval))
+        print(ship({"skr": b.skr, "skin": b.skin, "smrm": b.smrm}, b.dest, b.eval))
         return
-    ap = argparse.ArgumentParser(prog="python -m nets.train", description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(prog="python -m nets.training.train", description=__doc__.splitlines()[0])
     ap.add_argument("stage", choices=[*STAGES, "all"])
     ap.add_argument("--preset", choices=list(PRESETS), default="compact")
     ap.add_argument("--steps", type=int, default=20000)
