@@ -246,6 +246,12 @@ def test_target_a_pose(capsys, weights, work, demo):
     check_target(a_pose(V, 10), F)                                      # within the tolerance
 
 
+def test_target_off_the_floor_is_moved_onto_it(capsys, weights, work, demo):
+    _, V, F = demo
+    save_target(work / "lifted.ply", V + np.float32([0, 0, 1.0]), F)
+    assert "moved -1 m along Z" in ok(capsys, weights, *job(work, target="lifted.ply"))
+
+
 # ----------------------------------------------------------------------------------------------- 3. point clouds
 
 def test_point_cloud_target(capsys, weights, work, demo):

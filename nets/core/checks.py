@@ -23,6 +23,7 @@ Y_UP = np.array([[1, 0, 0], [0, 0, -1], [0, 1, 0]], np.float32)   # (x, y, z) ->
 FLAT = 0.03                            # a frame whose smallest extent is under this fraction of its largest is flat
 MAX_SPEED = 12.0                       # m/s: faster than any body moves; a frame-to-frame jump beyond it is an error
 MIN_JUMP = 1.0                         # m: never call a displacement under this a jump, whatever the frame rate
+FLOOR = 0.01                           # m: a target's lowest point further than this from z = 0 is moved onto it
 ISLAND_GAP = 0.05                      # of the body's size: parts nearer its box belong to it (eyes, hair)
 
 # T-pose (SPEC 4) tolerances, measured on 390 Anny T-pose bodies over the whole phenotype space (ranges seen
@@ -43,9 +44,11 @@ class InputError(ValueError):
 
 @dataclass
 class Fix:
-    """What a check changed: ``scale`` then ``rotation`` (3 x 3, applied as ``p @ rotation.T``), and notes."""
+    """What a check changed: ``scale``, then ``rotation`` (3 x 3, applied as ``p @ rotation.T``), then
+    ``offset`` (3,) added; and notes saying so."""
     scale: float = 1.0
     rotation: np.ndarray | None = None
+    offset: np.ndarray | None = None
     notes: list = field(default_factory=list)
 
     def apply(self, p: np.ndarray) -> np.ndarray:
@@ -54,11 +57,13 @@ class Fix:
             p = p * np.float32(self.scale)
         if self.rotation is not None:
             p = p @ self.rotation.T
+        if self.offset is not None:
+            p = p + self.offset.astype(np.float32)
         return p
 
     @property
     def identity(self) -> bool:
-        return self.scale == 1.0 and self.rotation is None
+        return self.scale == 1.0 and self.rotation is None and self.offset is None
 
 
 def _choice(value, allowed, option):
@@ -247,17 +252,19 @@ class Body:
 
 
 def prepare_target(V, F=None, what: str = "target", units: str = "auto", up: str = "auto",
-                   keep_largest_island: bool = False) -> Body:
-    """Islands, up axis and units of a target (:func:`normalise_target`), then :func:`check_tpose`.
-    Returns the body in metres, Z up."""
-    body = normalise_target(V, F, what, units, up, keep_largest_island)
+                   keep_largest_island: bool = False, floor: bool = False) -> Body:
+    """Islands, up axis, units (and with ``floor`` the floor) of a target (:func:`normalise_target`), then
+    :func:`check_tpose`. Returns the body in metres, Z up."""
+    body = normalise_target(V, F, what, units, up, keep_largest_island, floor)
     check_tpose(body.vertices, body.faces, what)
     return body
 
 
 def normalise_target(V, F=None, what: str = "target", units: str = "auto", up: str = "auto",
-                     keep_largest_island: bool = False) -> Body:
-    """Faces, stray islands, up axis and units of a target: the body in metres, Z up, and what was done."""
+                     keep_largest_island: bool = False, floor: bool = False) -> Body:
+    """Faces, stray islands, up axis and units of a target: the body in metres, Z up, and what was done.
+    With ``floor``, a body whose lowest point is off z = 0 (SPEC 4: feet on the floor; the networks read
+    its height above it) by more than :data:`FLOOR` is moved onto it."""
     _choice(up, ("auto", "z", "y"), "--up")
     V = np.asarray(V, np.float32)
     F = check_faces(F, len(V), what)
@@ -309,7 +316,14 @@ def normalise_target(V, F=None, what: str = "target", units: str = "auto", up: s
         fix.scale, note = units_scale(float(E[2]), what, units)
         if note:
             fix.notes.append(note)
-    return Body(fix.apply(V), F, kept, fix)
+    V = fix.apply(V)
+    lowest = float(V[:, 2].min())
+    if floor and abs(lowest) > FLOOR:
+        fix.offset = np.array([0.0, 0.0, -lowest], np.float32)
+        fix.notes.append(f"{what}: its lowest point is at z = {lowest:.3g} m, not on the floor (SPEC 4): moved "
+                         f"{-lowest:+.3g} m along Z (rest_joints are given on the floor)")
+        V = V + fix.offset
+    return Body(V, F, kept, fix)
 
 
 def tpose_features(V, F=None) -> dict:

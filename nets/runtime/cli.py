@@ -36,7 +36,7 @@ from ..core.inputs import FORMATS, InputError, check_points, load_points_file, o
 from .retargeter import WEIGHTS_DIR, Retargeter
 
 CHUNK = 256           # frames read, checked and run through SKR and SMRM at a time
-POSE = 16             # frames posed (LBS) at a time: its temporaries are about 2 MB a frame for 14k vertices
+POSE = 64             # frames posed (LBS) at a time (its temporaries: about 2 MB a frame for 14k vertices)
 PER_FRAME = ("joints", "rotations", "root", "source_joints")
 WIDTH = {"joints": (22, 3), "rotations": (22, 4), "root": (3,), "source_joints": (22, 3)}
 
@@ -91,6 +91,8 @@ def check_output(out, inputs: list[Path]) -> tuple[Path, list[Path]]:
     while not p.exists():
         created.append(p)
         p = p.parent
+    if not p.is_dir():
+        raise InputError(f"--out {text}: {p} is a file, not a folder; give another path")
     try:
         res.parent.mkdir(parents=True, exist_ok=True)
     except OSError as e:
@@ -263,15 +265,21 @@ def _weights(a) -> Path:
 
 def _retargeter(V, faces, folder: Path, preset: str, first: np.ndarray) -> Retargeter:
     """The Retargeter, tried on one frame, so that weights that do not fit fail before any output."""
+    def why(e):
+        return f"{type(e).__name__}: {(str(e).splitlines() or [''])[0][:160]}"
     try:
         r = Retargeter(V, faces, folder, preset)
-        r.step(first)
-        r.reset()
     except InputError:
         raise
     except (ValueError, KeyError, IndexError, TypeError) as e:
-        raise InputError(f"weights {folder}: they do not fit this version of the networks ({type(e).__name__}: "
-                         f"{str(e).splitlines()[0][:160]}); give --weights with weights trained by this version")
+        raise InputError(f"weights {folder}: cannot use them ({why(e)}); give --weights with skr, smrm and skin "
+                         ".safetensors written by nets.training") from None
+    try:
+        r.step(first)
+        r.reset()
+    except (ValueError, KeyError, IndexError, TypeError) as e:
+        raise InputError(f"weights {folder}: they do not fit this version of the networks ({why(e)}); give "
+                         "--weights with weights trained by this version") from None
     return r
 
 
@@ -317,7 +325,7 @@ def run(a, say: Reporter) -> int:
         for n in fix.notes:
             say.line(f"note: {n}")
         V, faces = load_points_file(target, target.name)
-        body = prepare_target(V, faces, target.name, a.units, a.up, a.keep_largest_island)
+        body = prepare_target(V, faces, target.name, a.units, a.up, a.keep_largest_island, floor=True)
         for n in body.fix.notes:
             say.line(f"note: {n}")
         first = fix.apply(next(iter(src.chunks(1)))[0])
