@@ -65,31 +65,14 @@ def subsample(points: np.ndarray, n: int, seed: int = 0) -> np.ndarray:
     return points[np.random.default_rng(seed).choice(len(points), n, replace=False)]
 
 
-CELL = 0.025          # of the height: the grid over which a point-cloud target's density is evened out
-
-
-def even_subsample(points: np.ndarray, n: int, seed: int = 0) -> np.ndarray:
-    """At most n of the points, seeded, each point drawn with a weight inversely proportional to the number
-    of points in its grid cell (:data:`CELL`): about uniform over the surface, as the samples of a mesh are,
-    where a bare vertex set is dense (hands, face) and sparse (limbs)."""
-    P = np.asarray(points, np.float32)
-    if len(P) <= n:
-        return P
-    h = CELL * float(np.ptp(P[:, 2])) or 1.0
-    key = np.floor((P - P.min(0)) / h).astype(np.int64)
-    _, inv, count = np.unique(key, axis=0, return_inverse=True, return_counts=True)
-    w = 1.0 / count[inv.ravel()]
-    return P[np.random.default_rng(seed).choice(len(P), n, replace=False, p=w / w.sum())]
-
-
 def target_sample(vertices: np.ndarray, faces, n: int, seed: int = 0) -> np.ndarray:
-    """n points of the target for SKR: area-weighted surface samples of a mesh, else its points evened out
-    over the surface (:func:`even_subsample`)."""
+    """n points of the target for SKR: area-weighted surface samples of a mesh (with faces of some area),
+    else a seeded subset of its points."""
     if faces is not None and len(faces) and (face_areas(vertices, np.asarray(faces)) > 0).any():
         import trimesh
         pts = trimesh.Trimesh(vertices, faces, process=False).sample(n, seed=seed)
         return np.asarray(pts, np.float32)
-    return even_subsample(vertices, n, seed)
+    return subsample(np.asarray(vertices, np.float32), n, seed)
 
 
 def natural_key(s: str):
