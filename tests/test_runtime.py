@@ -380,7 +380,7 @@ def check_demo_parity(folder, V, F, scans):
     from nets.runtime import retargeter as rt
     # first the torch models: weights that do not fit the current networks fail here, with torch's message
     skr, smrm, skin = (torch_model(folder / f"{n}.safetensors") for n in ("skr", "smrm", "skin"))
-    r = rt.Retargeter(V, F, folder)
+    r = rt.Retargeter(V, F, folder, hypotheses=1)   # the torch reference below reads each scan once
     out = r.run(scans)
     t = lambda a: torch.from_numpy(np.ascontiguousarray(a, np.float32))
     with torch.no_grad():

@@ -18,8 +18,10 @@ class RootFilter:
     """Feed positions (3,) (or any fixed shape, e.g. (22, 3) joints) one frame at a time; returns the
     filtered position."""
 
-    def __init__(self, alpha: float = ALPHA, beta: float = BETA):
-        self.alpha, self.beta = alpha, beta
+    def __init__(self, alpha: float = ALPHA, beta: float = BETA, clip: float = 0.0):
+        """``clip`` > 0: each point's innovation (observation minus prediction) is shortened to at most this
+        length (metres) first, so that a single wrong reading (a swapped limb) moves the estimate little."""
+        self.alpha, self.beta, self.clip = alpha, beta, clip
         self.x = self.v = None
 
     def __call__(self, p: np.ndarray) -> np.ndarray:
@@ -29,6 +31,9 @@ class RootFilter:
         else:
             pred = self.x + self.v
             r = p - pred
+            if self.clip > 0:
+                n = np.linalg.norm(r, axis=-1, keepdims=True)
+                r = r * np.minimum(1.0, self.clip / np.maximum(n, 1e-12))
             self.x = pred + self.alpha * r
             self.v = self.v + self.beta * r
         return self.x.copy()

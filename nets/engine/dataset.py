@@ -151,7 +151,9 @@ def build_test_case(out: Path, clip: str, source: Body, target: Body, frames: in
                     scan_config: ScanConfig = ScanConfig()) -> None:
     """One case: ``source/NNNN.ply`` scans, ``target.ply`` T-pose mesh, ``gt.npz``."""
     m = motion(clip)
-    rots, root = m["rotations"][:frames], m["root"][:frames]
+    # a few CMU files hold more calibration frames (root exactly at the origin, rest pose): not motion
+    start = int(np.argmax(np.abs(m["root"]).sum(1) > 0))
+    rots, root = m["rotations"][start:start + frames], m["root"][start:start + frames]
     src = pose_sequence(source, rots, retarget_root(root, source))
     gt = pose_sequence(target, rots, retarget_root(root, target))
     (out / "source").mkdir(parents=True, exist_ok=True)

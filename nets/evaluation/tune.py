@@ -7,7 +7,8 @@ validation clips (CMU subjects 03, 08) and validation bodies drawn over the
 whole phenotype space, runs SKR once per case, then scores the rest of the
 pipeline (SMRM, root rule, FK) for a grid of causal alpha-beta filters on the
 SKR source joints and on the source pelvis. Prints the table and the best
-setting by MPJPE + 10 Acc (metres; Acc is per frame squared, ten times smaller).
+setting: the lowest MPJPE among those whose MPJPE and Acc are both below the still T-pose's
+on the same cases (else the lowest MPJPE + 10 Acc).
 """
 from __future__ import annotations
 
@@ -26,8 +27,10 @@ from ..engine.pool import sample_phenotypes
 from ..runtime import Retargeter
 from .metrics import acc_error, mpjpe
 
-GRID_JOINTS = [(1.0, 0.0), (0.7, 0.3), (0.5, 0.2), (0.4, 0.1), (0.3, 0.1)]
-GRID_ROOT = [(1.0, 0.0), (0.5, 0.2), (0.3, 0.1)]
+GRID_JOINTS = [(1.0, 0.0, 0.0), (0.5, 0.15, 0.0), (0.4, 0.1, 0.0), (0.3, 0.05, 0.0), (0.2, 0.02, 0.0),
+               (0.15, 0.012, 0.0), (0.5, 0.15, 0.05), (0.5, 0.15, 0.03), (0.4, 0.1, 0.03), (0.3, 0.05, 0.03),
+               (0.5, 0.15, 0.015), (0.7, 0.3, 0.01), (0.5, 0.15, 0.01), (0.3, 0.05, 0.01)]
+GRID_ROOT = [(0.5, 0.2), (0.3, 0.1)]
 
 
 def valset(n: int = 6, frames: int = 150) -> list[Path]:
@@ -59,23 +62,30 @@ def main(argv=None) -> None:
     ap = argparse.ArgumentParser(prog="python -m nets.evaluation.tune", description=__doc__.splitlines()[0])
     ap.add_argument("--weights", type=Path, default=None)
     a = ap.parse_args(argv)
-    data = []
+    data, still = [], []
     for case in valset():
         V, F = load_points_file(case / "target.ply")
         r = Retargeter(V, F, a.weights)
         src = r.run(load_source(case / "source"), vertices=False)["source_joints"]
-        data.append((r, src, np.load(case / "gt.npz")["joints"]))
+        g = np.load(case / "gt.npz")
+        data.append((r, src, g["joints"]))
+        still.append((mpjpe(g["rest_joints"][None] + (g["root"] - g["rest_joints"][0])[:, None], g["joints"]),
+                      acc_error(g["rest_joints"][None] + (g["root"] - g["rest_joints"][0])[:, None], g["joints"])))
     rows = []
     for jf in GRID_JOINTS:
         for rf in GRID_ROOT:
             res = [(mpjpe(J, g), acc_error(J, g)) for J, g in ((run_pipeline(r, s, jf, rf), g) for r, s, g in data)]
             m, acc = np.mean(res, 0)
             rows.append((jf, rf, float(m), float(acc)))
-    print("| joint filter (alpha, beta) | root filter | MPJPE | Acc | MPJPE + 10 Acc |\n|---|---|---:|---:|---:|")
+    print("| joint filter (alpha, beta, clip) | root filter | MPJPE | Acc | MPJPE + 10 Acc |\n|---|---|---:|---:|---:|")
     for jf, rf, m, acc in rows:
         print(f"| {jf} | {rf} | {m:.4f} | {acc:.4f} | {m + 10 * acc:.4f} |")
-    best = min(rows, key=lambda x: x[2] + 10 * x[3])
-    print(f"best: joints {best[0]}, root {best[1]}")
+    sm, sa = np.mean(still, 0)
+    print(f"| still T-pose | | {sm:.4f} | {sa:.4f} | |")
+    ok = [r for r in rows if r[2] < sm and r[3] < sa]
+    best = min(ok or rows, key=lambda x: x[2] + 10 * x[3] if not ok else x[2])
+    print(f"best ({'lowest MPJPE with both below the still T-pose' if ok else 'lowest MPJPE + 10 Acc'}): "
+          f"joints {best[0]}, root {best[1]}")
     (cache_dir() / "valset" / "tune.json").write_text(json.dumps(rows))
 
 
