@@ -61,6 +61,8 @@ def run_pipeline(r: Retargeter, src, joint_filter, root_filter) -> np.ndarray:
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(prog="python -m nets.evaluation.tune", description=__doc__.splitlines()[0])
     ap.add_argument("--weights", type=Path, default=None)
+    ap.add_argument("--write", action="store_true", help="write the best setting to <weights>/runtime.json")
+    ap.add_argument("--out", type=Path, default=None, help="also write the table to this file")
     a = ap.parse_args(argv)
     data, still = [], []
     for case in valset():
@@ -77,16 +79,26 @@ def main(argv=None) -> None:
             res = [(mpjpe(J, g), acc_error(J, g)) for J, g in ((run_pipeline(r, s, jf, rf), g) for r, s, g in data)]
             m, acc = np.mean(res, 0)
             rows.append((jf, rf, float(m), float(acc)))
-    print("| joint filter (alpha, beta, clip) | root filter | MPJPE | Acc | MPJPE + 10 Acc |\n|---|---|---:|---:|---:|")
-    for jf, rf, m, acc in rows:
-        print(f"| {jf} | {rf} | {m:.4f} | {acc:.4f} | {m + 10 * acc:.4f} |")
+    lines = ["| joint filter (alpha, beta, clip) | root filter (alpha, beta) | MPJPE | Acc | MPJPE + 10 Acc |",
+             "|---|---|---:|---:|---:|"]
+    lines += [f"| {jf} | {rf} | {m:.4f} | {acc:.4f} | {m + 10 * acc:.4f} |" for jf, rf, m, acc in rows]
     sm, sa = np.mean(still, 0)
-    print(f"| still T-pose | | {sm:.4f} | {sa:.4f} | |")
+    lines.append(f"| still T-pose | | {sm:.4f} | {sa:.4f} | |")
     ok = [r for r in rows if r[2] < sm and r[3] < sa]
     best = min(ok or rows, key=lambda x: x[2] + 10 * x[3] if not ok else x[2])
-    print(f"best ({'lowest MPJPE with both below the still T-pose' if ok else 'lowest MPJPE + 10 Acc'}): "
-          f"joints {best[0]}, root {best[1]}")
-    (cache_dir() / "valset" / "tune.json").write_text(json.dumps(rows))
+    lines.append(f"\nChosen ({'lowest MPJPE with both below the still T-pose' if ok else 'none beats the still T-pose on both: lowest MPJPE + 10 Acc'}): "
+                 f"joint filter {best[0]}, root filter {best[1]}.")
+    print("\n".join(lines))
+    if a.out:
+        a.out.write_text("## Online filters chosen on validation cases\n\nCommand: `python -m nets.evaluation.tune"
+                         " --write`; six cases of validation clips and bodies (`cache/valset`), metres.\n\n"
+                         + "\n".join(lines) + "\n")
+    if a.write:
+        from ..runtime import WEIGHTS_DIR
+        f = (a.weights or WEIGHTS_DIR / "compact") / "runtime.json"
+        f.write_text(json.dumps({"joint_filter": list(best[0]), "root_filter": list(best[1])}) + "\n")
+        print(f"wrote {f}")
+
 
 
 if __name__ == "__main__":

@@ -15,11 +15,12 @@ robust to SKR's per-frame errors, then frozen.
 """
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
 
-from ..core.filters import RootFilter
+from ..core.filters import ALPHA, BETA, RootFilter
 from ..core.inputs import InputError, check_points, check_target, subsample, target_sample
 from ..core.kinematics import forward_kinematics, linear_blend_skinning, sparse_weights
 from ..core.skeleton import MIRROR
@@ -52,7 +53,11 @@ class Retargeter:
         self.skr, self.n_points = networks.SKR(P, cfg), n_points or cfg["points"]
         P, cfg = load(folder, "smrm")
         self.smrm = networks.SMRM(P, cfg)
-        self.joint_filter = tuple(cfg.get("joint_filter", (1.0, 0.0)))   # as SMRM was trained
+        # the online filters: as chosen on validation cases (runtime.json, nets.evaluation.tune), else as
+        # SMRM was trained
+        settings = json.loads((folder / "runtime.json").read_text()) if (folder / "runtime.json").exists() else {}
+        self.joint_filter = tuple(settings.get("joint_filter", cfg.get("joint_filter", (1.0, 0.0))))
+        self.root_filter_args = tuple(settings.get("root_filter", (ALPHA, BETA)))
         self.skin = networks.SKIN(*load(folder, "skin"))
         V = check_target(target_points)
         self.vertices = V
@@ -74,7 +79,7 @@ class Retargeter:
     def reset(self) -> None:
         """Start a new sequence."""
         self.state, self.prev, self.frame, self.legs, self.chosen = None, None, 0, [], None
-        self.root_filter = RootFilter()
+        self.root_filter = RootFilter(*self.root_filter_args)
         self.source_filter = RootFilter(*self.joint_filter) if self.joint_filter[0] < 1 else None
 
     def _scan_joints(self, scans) -> np.ndarray:
