@@ -1,4 +1,4 @@
-"""Scan sequences and targets as Blender data, from the numpy arrays of ``nets.scanfiles``.
+"""Scan sequences and targets as Blender data, from the numpy arrays of ``nets.core.inputs``.
 
 A source sequence is kept compact: all frames packed in one float32 array
 (sum of N_t, 3) with frame offsets, held in memory once per source (folder or
@@ -147,7 +147,7 @@ def signature(path: str, files=()):
 def read_frames(path: str, files=(), progress=None) -> list[np.ndarray]:
     """The raw frames of a source: a folder (all its frames or the chosen ``files``) or an ``.npz``.
 
-    Raises ``nets.scanfiles.InputError`` on bad input.
+    Raises ``nets.core.inputs.InputError`` on bad input.
     """
     from pathlib import Path
 
@@ -168,7 +168,7 @@ def read_frames(path: str, files=(), progress=None) -> list[np.ndarray]:
 def load_sequence(path: str, files=(), up: str = "Z", scale: float = 1.0, wm=None) -> PackedSequence:
     """The converted source sequence, read again when its files changed since it was cached.
 
-    Shows progress on the window manager ``wm`` if given; raises ``nets.scanfiles.InputError`` on bad input.
+    Shows progress on the window manager ``wm`` if given; raises ``nets.core.inputs.InputError`` on bad input.
     """
     key = source_key(path, files, up, scale)
     sig = signature(path, files)

@@ -3,7 +3,7 @@
 A :class:`RetargetJob` runs in stages:
 1. checks, before any work: Object Mode, source and target in the scene and editable, weights,
    the ``save_npz`` path (folder created, never an input file);
-2. the networks (``nets.runtime_np.NumpyRetargeter``), one online step per frame: from the sidebar a
+2. the networks (``nets.runtime.Retargeter``), one online step per frame: from the sidebar a
    modal operator runs them a slice at a time on a timer, with a progress bar in the sidebar and the
    status bar, Esc cancels; from a script or in the background they run at once;
 3. the scene, all or nothing (OBJECT mode throughout, EDIT mode only inside ``build_armature``): the

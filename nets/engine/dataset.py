@@ -2,13 +2,13 @@
 
 Commands (each shows a progress bar and prints where it wrote and how long it took)::
 
-    python -m nets.dataset motions              # convert every CMU clip (cached)
-    python -m nets.dataset train [--bodies 64]  # training data for SKR, SMRM, SKIN
-    python -m nets.dataset test                 # the test set: PLY scans, PLY target, gt.npz
+    python -m nets.engine.dataset motions              # convert every CMU clip (cached)
+    python -m nets.engine.dataset train [--bodies 64]  # training data for SKR, SMRM, SKIN
+    python -m nets.engine.dataset test                 # the test set: PLY scans, PLY target, gt.npz
 
 Motion clips are split by CMU subject (``nets/data/splits.json``); training
 bodies are drawn from ``ADULT_RANGE`` and the test bodies sit on phenotype
-corners outside it (``nets.bodies.TEST_BODIES``, plus a child and an elderly body).
+corners outside it (``nets.engine.bodies.TEST_BODIES``, plus a child and an elderly body).
 """
 from __future__ import annotations
 

@@ -5,11 +5,11 @@ a random yaw and position, a fresh area-weighted surface sample (or, for
 T-poses, bare vertex subsets as point-cloud targets give), a point count,
 sensor noise and, for some, a partial view (points whose face turns away from
 1-3 random horizontal cameras are dropped). Posing is FK + LBS in torch
-(``nets.kinematics``), so this runs where training runs (CPU or GPU).
+(``nets.models.kinematics``), so this runs where training runs (CPU or GPU).
 
 Bodies: phenotypes uniform over all six Anny parameters (ages 0-1, every
 gender, weight, muscle, height and proportion), except a box of +-0.08 around
-each named test body (``nets.bodies.TEST_BODIES``, ``EXTRA_TEST_BODIES``),
+each named test body (``nets.engine.bodies.TEST_BODIES``, ``EXTRA_TEST_BODIES``),
 which stay held out.
 """
 from __future__ import annotations

@@ -1,9 +1,9 @@
 """The bundled demo of the data engine: one synthetic case and its pictures.
 
-``python -m nets.demo --out out/demo`` builds one test case (PLY scans of a
+``python -m nets.evaluation.demo --out out/demo`` builds one test case (PLY scans of a
 CMU walk on one body, the T-pose target mesh of a very different body, the
 ground-truth retarget as ``gt.npz``) and writes picture scenes
-(``*.scene.npz``) that ``python -m addon.render out/demo/*.scene.npz`` renders
+(``*.scene.npz``) that ``python -m dev.render out/demo/*.scene.npz`` renders
 with Blender's Workbench (``make demo`` runs both).
 """
 from __future__ import annotations
@@ -24,7 +24,7 @@ GREY, RED, BLUE, GREEN = (0.75, 0.75, 0.78), (0.85, 0.1, 0.1), (0.15, 0.35, 0.85
 
 def write_scene(path: Path, meshes=(), points=(), skeletons=(), resolution=(1600, 800), view="front",
                 floor=False) -> Path:
-    """Store a picture as plain arrays for :func:`addon.render.render_scene_file`."""
+    """Store a picture as plain arrays for :func:`dev.render.render_scene_file`."""
     d = {"n_meshes": len(meshes), "n_points": len(points), "n_skeletons": len(skeletons),
          "resolution": np.array(resolution), "view": np.array(view), "floor": np.array(floor)}
     for i, (v, f, c) in enumerate(meshes):
@@ -169,7 +169,7 @@ def scene_preview(result: Path, source: Path, out: Path, frames=(0, 13, 26, 39))
 
 
 def main(argv=None) -> None:
-    ap = argparse.ArgumentParser(prog="python -m nets.demo", description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(prog="python -m nets.evaluation.demo", description=__doc__.splitlines()[0])
     ap.add_argument("--out", type=Path, default=Path("out/demo"))
     ap.add_argument("--frames", type=int, default=60)
     ap.add_argument("--bundle", action="store_true", help="rewrite the bundled demo sequence in nets/data/demo")

@@ -9,7 +9,7 @@ Over frames t and joints/vertices i, prediction x^ and ground truth x (F, N, 3):
 - MDEL: each ground-truth point of a frame joined to its 6 nearest neighbours in
   that frame; mean |predicted edge length - ground-truth edge length|.
 
-Usage: ``python -m nets.metrics PRED.npz GT.npz [--label NAME]`` prints a
+Usage: ``python -m nets.evaluation.metrics PRED.npz GT.npz [--label NAME]`` prints a
 Markdown table row (keys ``joints`` and ``vertices`` of SPEC section 7).
 """
 from __future__ import annotations
@@ -113,7 +113,7 @@ def score_files(pred_path, gt_path) -> dict[str, float]:
 
 
 def main(argv=None) -> None:
-    ap = argparse.ArgumentParser(prog="python -m nets.metrics", description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(prog="python -m nets.evaluation.metrics", description=__doc__.splitlines()[0])
     ap.add_argument("pred")
     ap.add_argument("gt")
     ap.add_argument("--label", default=None)

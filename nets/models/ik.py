@@ -4,7 +4,7 @@ Per joint, parents first, the rotation that takes the template's bone
 directions (the target's rest skeleton) to the observed ones: a minimal swing
 from the parent's orientation for one child, a Kabsch fit for several (pelvis:
 hips and spine; spine3: neck and collars). Leaves (head, feet, wrists) keep
-their parent's orientation. The numpy twin is ``nets.runtime_np.analytic_rotations``.
+their parent's orientation. The numpy twin is ``nets.core.ik.analytic_rotations``.
 """
 from __future__ import annotations
 

@@ -1,12 +1,17 @@
-"""Stage-wise training of SKR, SMRM and SKIN on the data of ``nets.dataset train``.
+"""Stage-wise training of SKR, SMRM and SKIN on data drawn on the fly (``nets.engine.pool``).
 
-    python -m nets.train skr|smrm|skin|all --preset compact [--minutes M] [--steps N]
+    python -m nets.training.train skr|smrm|skin|all --preset compact [--minutes M] [--steps N] [--lr LR]
+    python -m nets.training.train ship          # the best weights + TRAINING.md into nets/weights/compact
 
-Adam, lr 1e-4, seeded. ``torchrun --nproc_per_node N -m nets.train ...`` trains data
-parallel (gradients averaged over the processes, each drawing its own batches). Each stage logs losses to ``<out>/<stage>_log.csv``,
-validates every ``--val-every`` steps, writes a resume checkpoint
-(``<stage>_ckpt.pt``, tensors only, loaded with ``weights_only=True``) and the
-weights as safetensors (``<stage>.safetensors``, config in the metadata).
+Adam, the learning rate decaying exponentially to 1/20 over the budget, seeded.
+``torchrun --nproc_per_node N -m nets.training.train ...`` trains data parallel
+(gradients averaged over the processes, each drawing its own batches). Each
+stage logs losses to ``<out>/<stage>_log.csv``, validates every
+``--val-every`` steps, keeps the best validation weights
+(``<stage>_best.safetensors``), writes a resume checkpoint (``<stage>_ckpt.pt``,
+tensors only, loaded with ``weights_only=True``) and the last weights
+(``<stage>.safetensors``, config in the metadata). ``make train`` runs the
+shipped recipe.
 """
 from __future__ import annotations
 
