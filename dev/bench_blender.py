@@ -15,9 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
-# a development tool run from the repository (not shipped in the zip): nets is importable
-from nets.runtime.networks import prune_weights as prune
-from nets.core.skeleton import JOINT_NAMES, PARENTS
+# a development tool run from the repository (not shipped in the zip); nets is used through the
+# extension package the headless loader registers (scan_retarget.nets), so it is loaded once
 
 def main(argv=None) -> None:
     import sys
@@ -28,7 +27,9 @@ def main(argv=None) -> None:
     load_extension()
     from scan_retarget.addon.armature import animate, bind, build_armature, write_vertex_groups
     from scan_retarget.addon.scan_io import mesh_from_arrays
-    ap = argparse.ArgumentParser(prog="python -m addon.bench_blender")
+    from scan_retarget.nets.core.skeleton import JOINT_NAMES, PARENTS
+    from scan_retarget.nets.runtime.networks import prune_weights as prune
+    ap = argparse.ArgumentParser(prog="python -m dev.bench_blender")
     ap.add_argument("case", type=Path)
     ap.add_argument("--frames", type=int, default=1000)
     ap.add_argument("--out", type=Path, default=Path("docs/benchmark_blender.md"))

@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from ..core.filters import RootFilter
-from ..core.inputs import load_points_file, load_source
+from ..core.inputs import load_points_file, load_source, subsample
 from ..core.kinematics import forward_kinematics
 from ..engine.bodies import cache_dir, get_bodies
 from ..engine.dataset import build_test_case, splits
@@ -28,9 +28,9 @@ from ..runtime import Retargeter
 from .metrics import acc_error, mpjpe
 
 GRID_JOINTS = [(1.0, 0.0, 0.0), (0.5, 0.15, 0.0), (0.4, 0.1, 0.0), (0.3, 0.05, 0.0), (0.2, 0.02, 0.0),
-               (0.15, 0.012, 0.0), (0.5, 0.15, 0.05), (0.5, 0.15, 0.03), (0.4, 0.1, 0.03), (0.3, 0.05, 0.03),
-               (0.5, 0.15, 0.015), (0.7, 0.3, 0.01), (0.5, 0.15, 0.01), (0.3, 0.05, 0.01)]
+               (0.15, 0.012, 0.0), (0.5, 0.15, 0.05), (0.4, 0.1, 0.05), (0.3, 0.05, 0.05)]
 GRID_ROOT = [(0.5, 0.2), (0.3, 0.1)]
+GRID_CLOSE = [0.02, 0.05, 0.1, 10.0]
 
 
 def valset(n: int = 6, frames: int = 150) -> list[Path]:
@@ -68,26 +68,33 @@ def main(argv=None) -> None:
     for case in valset():
         V, F = load_points_file(case / "target.ply")
         r = Retargeter(V, F, a.weights)
-        src = r.run(load_source(case / "source"), vertices=False)["source_joints"]
+        scans = load_source(case / "source")
+        H = r._hypotheses(np.stack([subsample(s, r.n_points, i) for i, s in enumerate(scans)]))
         g = np.load(case / "gt.npz")
-        data.append((r, src, g["joints"]))
+        data.append((r, H, g["joints"]))
         still.append((mpjpe(g["rest_joints"][None] + (g["root"] - g["rest_joints"][0])[:, None], g["joints"]),
                       acc_error(g["rest_joints"][None] + (g["root"] - g["rest_joints"][0])[:, None], g["joints"])))
     rows = []
-    for jf in GRID_JOINTS:
-        for rf in GRID_ROOT:
-            res = [(mpjpe(J, g), acc_error(J, g)) for J, g in ((run_pipeline(r, s, jf, rf), g) for r, s, g in data)]
-            m, acc = np.mean(res, 0)
-            rows.append((jf, rf, float(m), float(acc)))
-    lines = ["| joint filter (alpha, beta, clip) | root filter (alpha, beta) | MPJPE | Acc | MPJPE + 10 Acc |",
-             "|---|---|---:|---:|---:|"]
-    lines += [f"| {jf} | {rf} | {m:.4f} | {acc:.4f} | {m + 10 * acc:.4f} |" for jf, rf, m, acc in rows]
+    for close in GRID_CLOSE:
+        srcs = []
+        for r, H, _ in data:
+            r.close, r.chosen = close, None
+            srcs.append(r._choose(H))
+        for jf in GRID_JOINTS:
+            for rf in GRID_ROOT:
+                res = [(mpjpe(J, g), acc_error(J, g))
+                       for J, g in ((run_pipeline(r, s, jf, rf), g) for (r, _, g), s in zip(data, srcs))]
+                m, acc = np.mean(res, 0)
+                rows.append((close, jf, rf, float(m), float(acc)))
+    lines = ["| SKR hypotheses averaged within (m) | joint filter (alpha, beta, clip) | root filter (alpha, beta) | "
+             "MPJPE | Acc | MPJPE + 10 Acc |", "|---:|---|---|---:|---:|---:|"]
+    lines += [f"| {c} | {jf} | {rf} | {m:.4f} | {acc:.4f} | {m + 10 * acc:.4f} |" for c, jf, rf, m, acc in rows]
     sm, sa = np.mean(still, 0)
-    lines.append(f"| still T-pose | | {sm:.4f} | {sa:.4f} | |")
-    ok = [r for r in rows if r[2] < sm and r[3] < sa]
-    best = min(ok or rows, key=lambda x: x[2] + 10 * x[3] if not ok else x[2])
+    lines.append(f"| still T-pose | | | {sm:.4f} | {sa:.4f} | |")
+    ok = [r for r in rows if r[3] < sm and r[4] < sa]
+    best = min(ok or rows, key=lambda x: x[3] + 10 * x[4] if not ok else x[3])
     lines.append(f"\nChosen ({'lowest MPJPE with both below the still T-pose' if ok else 'none beats the still T-pose on both: lowest MPJPE + 10 Acc'}): "
-                 f"joint filter {best[0]}, root filter {best[1]}.")
+                 f"hypotheses within {best[0]} m, joint filter {best[1]}, root filter {best[2]}.")
     print("\n".join(lines))
     if a.out:
         a.out.write_text("## Online filters chosen on validation cases\n\nCommand: `python -m nets.evaluation.tune"
@@ -96,7 +103,7 @@ def main(argv=None) -> None:
     if a.write:
         from ..runtime import WEIGHTS_DIR
         f = (a.weights or WEIGHTS_DIR / "compact") / "runtime.json"
-        f.write_text(json.dumps({"joint_filter": list(best[0]), "root_filter": list(best[1])}) + "\n")
+        f.write_text(json.dumps({"close": best[0], "joint_filter": list(best[1]), "root_filter": list(best[2])}) + "\n")
         print(f"wrote {f}")
 
 

@@ -58,6 +58,7 @@ class Retargeter:
         settings = json.loads((folder / "runtime.json").read_text()) if (folder / "runtime.json").exists() else {}
         self.joint_filter = tuple(settings.get("joint_filter", cfg.get("joint_filter", (1.0, 0.0))))
         self.root_filter_args = tuple(settings.get("root_filter", (ALPHA, BETA)))
+        self.close = float(settings.get("close", CLOSE))
         self.skin = networks.SKIN(*load(folder, "skin"))
         V = check_target(target_points)
         self.vertices = V
@@ -114,7 +115,7 @@ class Retargeter:
     def _choose(self, H: np.ndarray) -> np.ndarray:
         """Online choice among the hypotheses (B, H, 22, 3): the one whose root-relative pose is nearest the
         previous frame's choice (a body turns and moves little in a frame), averaged with those within
-        :data:`CLOSE` of it. The first frame takes the hypothesis nearest all others (their medoid)."""
+        :data:`CLOSE` (or ``runtime.json``'s ``close``) of it. The first frame takes the hypothesis nearest all others (their medoid)."""
         out = np.empty(H.shape[:1] + H.shape[2:], np.float32)
         for t in range(len(H)):
             rel = H[t] - H[t, :, :1]
@@ -123,7 +124,7 @@ class Retargeter:
                 d = d - d.min()
             else:
                 d = np.linalg.norm(rel - (self.chosen - self.chosen[:1]), axis=-1).mean(-1)
-            close = d <= d.min() + CLOSE
+            close = d <= d.min() + self.close
             out[t] = self.chosen = H[t][close].mean(0)
         return out
 
