@@ -8,7 +8,7 @@ whole phenotype space, runs SKR once per case, then scores the rest of the
 pipeline (SMRM, root rule, FK) for a grid of causal alpha-beta filters on the
 SKR source joints and on the source pelvis. Prints the table and the best
 setting: the lowest MPJPE among those whose MPJPE and Acc are both below the still T-pose's
-on the same cases (else the lowest MPJPE + 10 Acc).
+on the same cases (else the lowest MPJPE + 5 Acc).
 """
 from __future__ import annotations
 
@@ -87,13 +87,13 @@ def main(argv=None) -> None:
                 m, acc = np.mean(res, 0)
                 rows.append((close, jf, rf, float(m), float(acc)))
     lines = ["| SKR hypotheses averaged within (m) | joint filter (alpha, beta, clip) | root filter (alpha, beta) | "
-             "MPJPE | Acc | MPJPE + 10 Acc |", "|---:|---|---|---:|---:|---:|"]
-    lines += [f"| {c} | {jf} | {rf} | {m:.4f} | {acc:.4f} | {m + 10 * acc:.4f} |" for c, jf, rf, m, acc in rows]
+             "MPJPE | Acc | MPJPE + 5 Acc |", "|---:|---|---|---:|---:|---:|"]
+    lines += [f"| {c} | {jf} | {rf} | {m:.4f} | {acc:.4f} | {m + 5 * acc:.4f} |" for c, jf, rf, m, acc in rows]
     sm, sa = np.mean(still, 0)
     lines.append(f"| still T-pose | | | {sm:.4f} | {sa:.4f} | |")
     ok = [r for r in rows if r[3] < sm and r[4] < sa]
-    best = min(ok or rows, key=lambda x: x[3] + 10 * x[4] if not ok else x[3])
-    lines.append(f"\nChosen ({'lowest MPJPE with both below the still T-pose' if ok else 'none beats the still T-pose on both: lowest MPJPE + 10 Acc'}): "
+    best = min(ok or rows, key=lambda x: x[3] + 5 * x[4] if not ok else x[3])
+    lines.append(f"\nChosen ({'lowest MPJPE with both below the still T-pose' if ok else 'none beats the still T-pose on both: lowest MPJPE + 5 Acc'}): "
                  f"hypotheses within {best[0]} m, joint filter {best[1]}, root filter {best[2]}.")
     print("\n".join(lines))
     if a.out:
