@@ -263,12 +263,12 @@ def _weights(a) -> Path:
     return folder
 
 
-def _retargeter(V, faces, folder: Path, preset: str, first: np.ndarray) -> Retargeter:
+def _retargeter(V, faces, folder: Path, preset: str, first: np.ndarray, hypotheses: int = 4) -> Retargeter:
     """The Retargeter, tried on one frame, so that weights that do not fit fail before any output."""
     def why(e):
         return f"{type(e).__name__}: {(str(e).splitlines() or [''])[0][:160]}"
     try:
-        r = Retargeter(V, faces, folder, preset)
+        r = Retargeter(V, faces, folder, preset, hypotheses=hypotheses)
     except InputError:
         raise
     except (ValueError, KeyError, IndexError, TypeError) as e:
@@ -295,6 +295,9 @@ def parser() -> argparse.ArgumentParser:
                     help="units of the source and target (auto: from the body's size, said on stderr)")
     ap.add_argument("--up", choices=("auto", "z", "y"), default="auto",
                     help="up axis of the source and target (auto: Y-up detected and turned, said on stderr)")
+    ap.add_argument("--hypotheses", type=int, choices=(1, 2, 4), default=4,
+                    help="SKR readings per scan (4: as is, front/back swapped, and both mirrored, the one that "
+                         "fits the previous frame kept; 1: fastest)")
     ap.add_argument("--keep-largest-island", action="store_true",
                     help="drop parts of the target that lie apart from the body (the output has the rest)")
     return ap
@@ -329,7 +332,7 @@ def run(a, say: Reporter) -> int:
         for n in body.fix.notes:
             say.line(f"note: {n}")
         first = fix.apply(next(iter(src.chunks(1)))[0])
-        r = _retargeter(body.vertices, body.faces, folder, a.preset, first)
+        r = _retargeter(body.vertices, body.faces, folder, a.preset, first, a.hypotheses)
         need = len(stats) * len(body.vertices) * 12 + len(stats) * 1024 + (1 << 20)
         free = shutil.disk_usage(out.parent).free
         if need > free:
