@@ -397,10 +397,12 @@ def check_demo_parity(folder, V, F, scans):
         src = np.concatenate([skr(t(subsample(s, r.n_points, i)[None])).numpy() for i, s in enumerate(scans)])
         assert_close(out["source_joints"], src, what="source joints")
         src = out["source_joints"]
+        if r.joint_filter[0] < 1:   # the online filter of the SKR joints, as runtime.json or SMRM's config says
+            src = RootFilter(*r.joint_filter).run(src)
         legs = rt.leg_length(src)
-        heights = np.array([r.rest_joints[0, 2] * np.median(legs[:min(i + 1, rt.HEIGHT_FRAMES)]) / r.rest_leg
+        heights = np.array([r.rest_joints[0, 2] * np.percentile(legs[:min(i + 1, rt.HEIGHT_FRAMES)], rt.HEIGHT_QUANTILE) / r.rest_leg
                             for i in range(len(src))], np.float32)
-        root = RootFilter().run(src[:, 0]) * (r.rest_joints[0, 2] / heights)[:, None]
+        root = RootFilter(*r.root_filter_args).run(src[:, 0]) * (r.rest_joints[0, 2] / heights)[:, None]
         assert_close(out["root"], root, what="root")
         # SMRM online, one frame per call, the state carried; then FK and LBS in torch
         state, prev, qs = None, src[:1], []

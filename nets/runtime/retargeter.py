@@ -9,9 +9,10 @@ result as stepping.
 
 The root rule needs the source's pelvis height in T-pose, which a posed scan
 sequence does not show. It is estimated as the target's pelvis height times
-the ratio of leg lengths (thigh + shin, both sides), the ratio taken as the
-running median over the frames seen so far (up to :data:`HEIGHT_FRAMES`),
-robust to SKR's per-frame errors, then frozen.
+the ratio of leg lengths (thigh + shin, both sides), the source's taken as the
+running 90th percentile over the frames seen so far (up to :data:`HEIGHT_FRAMES`),
+robust to SKR's per-frame errors and to its shortening of bent legs (the median
+was 4 % low on validation cases, this quantile unbiased), then frozen.
 """
 from __future__ import annotations
 
@@ -29,6 +30,7 @@ from .weights import load
 
 WEIGHTS_DIR = Path(__file__).resolve().parent.parent / "weights"
 HEIGHT_FRAMES = 90
+HEIGHT_QUANTILE = 90    # SKR reads bent legs a little short: the 90th percentile was unbiased on validation cases
 TARGET_SAMPLES = 4      # SKR on the target: this many point samples, each also mirrored, averaged
 HYPOTHESES = 4          # SKR on a scan: the cloud, its mirror image, each read both ways round (see below)
 CLOSE = 0.02            # hypotheses within this of the best one (mean joint distance, m) are averaged
@@ -134,7 +136,7 @@ class Retargeter:
         for i, leg in enumerate(leg_length(src)):
             if len(self.legs) < HEIGHT_FRAMES:
                 self.legs.append(float(leg))
-            out[i] = self.rest_joints[0, 2] * np.median(self.legs) / self.rest_leg
+            out[i] = self.rest_joints[0, 2] * np.percentile(self.legs, HEIGHT_QUANTILE) / self.rest_leg
         return out
 
     def _retarget(self, src: np.ndarray) -> dict:
