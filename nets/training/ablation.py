@@ -10,7 +10,9 @@ validation bodies, exact source joints; the analytic rule on the same windows is
 given too). SKR: the point-anchored "votes" head vs the paper's global
 regression head. Runs share the 2-core machine with other jobs, so they are
 compared at equal wall-clock minutes (the best validation reached within the
-budget of the shortest run), and each also at its own end.
+budget of the shortest run) and at equal steps (the machine's load differed between runs: the context-30
+run had the machine nearly to itself and ran about three times as many steps a minute), and each also at
+its own end. The shipped SMRM is the context-60 run fine-tuned on windows read by SKR (``docs/tune.md``).
 """
 from __future__ import annotations
 
@@ -51,15 +53,17 @@ def _best_within(rows, seconds):
 def section(runs_dir: Path, stage: str, runs, what: str) -> list[str]:
     logs = {name: _log(runs_dir / name, stage) for name, _ in runs}
     budget = min((rows[-1][1] for rows in logs.values() if rows), default=0)
-    lines = [f"| run | best val {what} within {budget / 60:.0f} min | at step | best val of the whole run | "
-             "at step | minutes trained |", "|---|---:|---:|---:|---:|---:|"]
+    steps = min((rows[-1][0] for rows in logs.values() if rows), default=0)
+    lines = [f"| run | best val {what} within {budget / 60:.0f} min | at step | within {steps:,} steps | "
+             "best val of the whole run | at step | minutes trained |", "|---|---:|---:|---:|---:|---:|---:|"]
     for name, label in runs:
         rows = logs[name]
         if not rows:
-            lines.append(f"| {label} | not run | | | | |")
+            lines.append(f"| {label} | not run | | | | | |")
             continue
         b, w = _best_within(rows, budget), min(rows, key=lambda r: r[2])
-        lines.append(f"| {label} | {b[2]:.4f} | {b[0]} | {w[2]:.4f} | {w[0]} | {rows[-1][1] / 60:.0f} |")
+        k = min((r for r in rows if r[0] <= steps), key=lambda r: r[2])
+        lines.append(f"| {label} | {b[2]:.4f} | {b[0]} | {k[2]:.4f} | {w[2]:.4f} | {w[0]} | {rows[-1][1] / 60:.0f} |")
     return lines
 
 
