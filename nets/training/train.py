@@ -436,7 +436,7 @@ def count_parameters(preset: str) -> dict[str, int]:
 SAMPLES = {"skr": ("scans", 32), "smrm": ("windows of 60 frames", 32), "skin": ("bodies x 2048 points x 4 poses", 8)}
 COMMANDS = {
     "skr": "python -m nets.training.train skr --minutes 62 --lr 1e-3 --threads 1 --val-every 500 --steps 200000, "
-           "then resumed: --minutes 45 --lr 3e-4",
+           "then resumed with --minutes 45 --lr 3e-4 and stopped after 30 minutes (the best weights kept)",
     "skin": "python -m nets.training.train skin --minutes 10 --lr 1e-3 --threads 1 --val-every 500",
     "smrm": "python -m nets.training.train smrm --minutes 32 --lr 1e-3 --context 60 --threads 1 --val-every 500; "
             "then python -m nets.training.skr_windows --skr <that SKR> --windows 300 --context 60 and "
@@ -471,7 +471,7 @@ def ship(runs: dict[str, list[Path]], dest: Path, eval_md: Path | None = None) -
     import platform
     import shutil
     dest.mkdir(parents=True, exist_ok=True)
-    rows, total = [], 0.0
+    rows, total, per_stage = [], 0.0, {}
     for name, folders in runs.items():
         run = folders[-1]
         f = run / f"{name}_best.safetensors"
@@ -487,6 +487,7 @@ def ship(runs: dict[str, list[Path]], dest: Path, eval_md: Path | None = None) -
                 minutes += _logged_minutes(log)
                 steps += last_step(log)
         total += minutes
+        per_stage[name] = minutes
         what, per = SAMPLES[name]
         extra = ", ".join(f"{k} {float(v):.4g}" for k, v in meta.items() if k.startswith("val_") and k != "val_loss")
         rows.append(f"| {name.upper()} | {steps:,} | {steps * per:,} {what} | {minutes:.0f} | "
@@ -494,9 +495,10 @@ def ship(runs: dict[str, list[Path]], dest: Path, eval_md: Path | None = None) -
     text = [f"# Training record: preset `compact`\n",
             f"Machine: {platform.machine()} CPU, {os.cpu_count()} cores, no GPU; torch {torch.__version__}; "
             "Adam with the learning rate decaying exponentially to 1/20 over each run's budget, seed 0; one thread "
-            "per stage, SKR on one core and SKIN then SMRM on the other, side by side (so the stages took "
-            f"{total:.0f} process-minutes, about {max(total / 2, 1):.0f} minutes of the 2-core machine, besides "
-            "the other work done on it meanwhile).",
+            "per stage, SKR on one core and SKIN then SMRM (and the SKR-read windows, about 6 minutes) on the "
+            f"other, side by side: {total:.0f} process-minutes in all, about "
+            f"{max(per_stage.get('skr', 0), total - per_stage.get('skr', 0)):.0f} minutes of the 2-core machine "
+            "(the longer of the two sides), while other work shared it.",
             "Data: drawn on the fly from a pool of 384 Anny bodies over the whole phenotype space (ages 0-1; "
             "boxes of +-0.08 around the six named test bodies held out) and the 131 training clips (CMU subjects "
             "01, 02, 05, 06, 16, 29; 42,094 frames at 30 fps); validation: 16 other bodies, clips of subjects 03 "
