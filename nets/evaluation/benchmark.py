@@ -73,17 +73,19 @@ def bench_current(frames: int, weights: Path | None, hypotheses: int = 4) -> dic
     q = np.tile(np.array([1, 0, 0, 0], np.float32), (1, 22, 1))
     root = r.rest_joints[:1, 0].copy()
 
-    def fk_lbs():
+    def fk_lbs(weights):
         J, G = forward_kinematics(q, root, r.rest_joints)
-        linear_blend_skinning(r.vertices, r.sparse, G, J, r.rest_joints)
-    t_lbs = _timeit(fk_lbs, frames)
+        linear_blend_skinning(r.vertices, weights, G, J, r.rest_joints)
+    t_lbs = _timeit(lambda: fk_lbs(r.weights), frames)
+    t_sparse = _timeit(lambda: fk_lbs(r.sparse), frames)
     r.reset()
     it = iter(range(10 ** 9))
     t_step = _timeit(lambda: r.step(scans[next(it) % len(scans)]), frames)
     t0 = time.perf_counter()
     r.run(scans[:600])
     t_run = time.perf_counter() - t0
-    return {"skr": t_skr, "smrm": t_smrm, "fk_lbs": t_lbs, "step": t_step, "run_fps": 600 / t_run,
+    return {"skr": t_skr, "smrm": t_smrm, "fk_lbs": t_lbs, "fk_lbs_sparse": t_sparse, "step": t_step,
+            "run_fps": 600 / t_run,
             "setup_s": setup, "n_points": r.n_points}
 
 
@@ -165,6 +167,9 @@ def main(argv=None) -> None:
         "| runtime | SKR ms (all hypotheses) | SMRM step ms | FK + LBS ms | whole online step ms | online frames/s | "
         "end to end frames/s | whole sequence frames/s |",
         "|---|---:|---:|---:|---:|---:|---:|---:|", *rows, "",
+        f"FK + LBS with the 4 kept influences gathered per vertex instead of the dense (V, 22) product of the "
+        f"pruned weights: {now['fk_lbs_sparse']:.2f} ms (dense: {now['fk_lbs']:.2f} ms), so the runtime uses the dense "
+        "product.\n",
         f"Start-up (import `nets.runtime`, load the weights, read the target, SKR + SKIN on it): {t_start:.2f} s; "
         f"torch imported: {'yes' if torch_loaded else 'no'}.\n"])
     a.out.parent.mkdir(parents=True, exist_ok=True)

@@ -159,7 +159,9 @@ class Retargeter:
     def pose_vertices(self, out: dict, start: int = 0, stop: int | None = None) -> np.ndarray:
         """The retargeted target's vertices (F, V, 3) for frames start:stop of a :meth:`_retarget` result."""
         s = slice(start, stop)
-        return linear_blend_skinning(self.vertices, self.sparse, out["_G"][s], out["joints"][s], self.rest_joints)
+        # the dense (V, 22) product of the pruned weights: one BLAS call, measured 0.6 ms a frame against 1.5 ms
+        # for blending the 4 kept influences by gathering (docs/benchmark.md); the result is the same
+        return linear_blend_skinning(self.vertices, self.weights, out["_G"][s], out["joints"][s], self.rest_joints)
 
     def step(self, scan_points) -> dict:
         """One frame: (N, 3) scan -> dict of (1, ...) arrays (the keys of SPEC 7 that vary per frame)."""
