@@ -11,8 +11,8 @@ The root rule needs the source's pelvis height in T-pose, which a posed scan
 sequence does not show. It is estimated as the target's pelvis height times
 the ratio of leg lengths (thigh + shin, both sides), the source's taken as the
 running 90th percentile over the frames seen so far (up to :data:`HEIGHT_FRAMES`),
-robust to SKR's per-frame errors and to its shortening of bent legs (the median
-was 4 % low on validation cases, this quantile unbiased), then frozen.
+robust to SKR's per-frame errors and to its shortening of bent legs (chosen on
+the validation cases of ``nets.evaluation.tune``, where the median read low), then frozen.
 """
 from __future__ import annotations
 
@@ -30,7 +30,7 @@ from .weights import load
 
 WEIGHTS_DIR = Path(__file__).resolve().parent.parent / "weights"
 HEIGHT_FRAMES = 90
-HEIGHT_QUANTILE = 90    # SKR reads bent legs a little short: the 90th percentile was unbiased on validation cases
+HEIGHT_QUANTILE = 90    # SKR reads bent legs a little short; chosen on the validation cases over the median
 TARGET_SAMPLES = 4      # SKR on the target: this many point samples, each also mirrored, averaged
 HYPOTHESES = 4          # SKR on a scan: the cloud, its mirror image, each read both ways round (see below)
 CLOSE = 0.02            # hypotheses within this of the best one (mean joint distance, m) are averaged
