@@ -49,6 +49,17 @@ def object_mode_message(context) -> str:
     return f"{what}: Scan Retarget works in Object Mode (press Tab)"
 
 
+class ObjectModePoll:
+    """``poll()`` for operators that work in Object Mode only: greyed out elsewhere, saying why."""
+
+    @classmethod
+    def poll(cls, context):
+        msg = object_mode_message(context)
+        if msg:
+            cls.poll_message_set(msg)
+        return not msg
+
+
 def editable_message(obj, what: str) -> str:
     """Why ``obj`` cannot be changed by Retarget ('' if it can): linked, overridden or shared data."""
     if obj.library is not None or (obj.data is not None and obj.data.library is not None):

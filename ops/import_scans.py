@@ -15,7 +15,7 @@ from bpy_extras.io_utils import ImportHelper
 
 from ..addon import scan_io
 from ..addon.state import Rollback, deselect_all
-from .base import ReportingOperator, RetargetError, object_mode_message, settings
+from .base import ObjectModePoll, ReportingOperator, RetargetError, settings
 
 FRAME_GLOB = "*.ply;*.obj;*.stl;*.off;*.glb;*.npz"
 UP_ITEMS = [("AUTO", "Automatic", "The format's convention (glTF: Y up, others: Z up), or whichever axis gives a "
@@ -45,7 +45,7 @@ def chosen_source(directory: str, filepath: str, files) -> tuple[str, tuple]:
     return folder, ()   # no file or one frame clicked: the whole folder
 
 
-class SCAN_RETARGET_OT_import_scans(ReportingOperator, bpy.types.Operator, ImportHelper):
+class SCAN_RETARGET_OT_import_scans(ObjectModePoll, ReportingOperator, bpy.types.Operator, ImportHelper):
     """Import an untracked 4D scan sequence (one point cloud or mesh per frame, no correspondence): a folder \
 of .ply/.obj/.stl/.off/.glb frames, some selected frames, or an .npz"""
     bl_idname = "scan_retarget.import_scans"
@@ -62,13 +62,6 @@ of .ply/.obj/.stl/.off/.glb frames, some selected frames, or an .npz"""
     units: EnumProperty(name="Units", items=UNIT_ITEMS, default="AUTO")
     set_scene_range: BoolProperty(name="Set Frame Range and Frame Rate", default=True,
                                   description="Make the scene's frame range and frame rate those of the sequence")
-
-    @classmethod
-    def poll(cls, context):
-        msg = object_mode_message(context)
-        if msg:
-            cls.poll_message_set(msg)
-        return not msg
 
     def invoke(self, context, event):
         return self.invoke_popup(context)   # dropped files: a confirmation popup; else the file browser

@@ -20,7 +20,7 @@ from mathutils import Matrix
 
 from ..addon import scan_io
 from ..addon.state import Rollback, deselect_all
-from .base import ReportingOperator, RetargetError, editable_message, in_scene, object_mode_message, settings
+from .base import ObjectModePoll, ReportingOperator, RetargetError, editable_message, in_scene, settings
 from .import_scans import UNIT_ITEMS, UP_ITEMS
 
 TARGET_GLOB = "*.ply;*.obj;*.stl;*.off;*.glb;*.gltf"
@@ -99,7 +99,7 @@ def remove_unused(ids) -> None:
         ids = [i for i in ids if all(i is not u for u in unused)]
 
 
-class SCAN_RETARGET_OT_import_target(ReportingOperator, bpy.types.Operator, ImportHelper):
+class SCAN_RETARGET_OT_import_target(ObjectModePoll, ReportingOperator, bpy.types.Operator, ImportHelper):
     """Use a body in T-pose as the retarget target: a mesh or point-cloud file (.ply/.obj/.stl/.off/.glb/.gltf) \
 through Blender's importers, or, without a file, the active mesh object"""
     bl_idname = "scan_retarget.import_target"
@@ -110,13 +110,6 @@ through Blender's importers, or, without a file, the active mesh object"""
     filepath: StringProperty(name="File", subtype="FILE_PATH", options={"SKIP_SAVE", "HIDDEN"})
     up_axis: EnumProperty(name="Up Axis", items=UP_ITEMS, default="AUTO")
     units: EnumProperty(name="Units", items=UNIT_ITEMS, default="AUTO")
-
-    @classmethod
-    def poll(cls, context):
-        msg = object_mode_message(context)
-        if msg:
-            cls.poll_message_set(msg)
-        return not msg
 
     def invoke(self, context, event):
         return self.invoke_popup(context)
