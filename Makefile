@@ -69,7 +69,8 @@ eval: $(STAMP)
 
 benchmark: $(STAMP)
 	$(PY) -m nets.evaluation.benchmark
-	$(PY) -m nets.evaluation.benchmark --end-to-end
+	$(PY) -m nets.evaluation.stability --frames 10000
+	$(PY) -m nets.evaluation.memory
 	test -f out/demo/case_07_01/gt.npz || $(PY) -m nets.evaluation.demo --out out/demo
 	$(PY) -m dev.bench_blender out/demo/case_07_01
 
