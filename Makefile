@@ -33,9 +33,8 @@ test: $(STAMP)
 motions: $(STAMP)
 	$(PY) -m nets.engine.dataset motions
 
-# training data (cache/train) and the test set (cache/testset)
+# the test set (cache/testset); training draws its data on the fly from a body pool built on first use
 data: $(STAMP)
-	$(PY) -m nets.engine.dataset train
 	$(PY) -m nets.engine.dataset test
 
 clean:
