@@ -6,30 +6,26 @@ from __future__ import annotations
 import bpy
 
 
-def _viewport(context) -> bool:
-    return context.area is not None and context.area.type == "VIEW_3D"
+class _ViewportDrop:
+    """Drops are taken on the 3D viewport only."""
+
+    @classmethod
+    def poll_drop(cls, context):
+        return context.area is not None and context.area.type == "VIEW_3D"
 
 
-class SCAN_RETARGET_FH_scans(bpy.types.FileHandler):
+class SCAN_RETARGET_FH_scans(_ViewportDrop, bpy.types.FileHandler):
     bl_idname = "SCAN_RETARGET_FH_scans"
     bl_label = "Scan Sequence (Scan Retarget)"
     bl_import_operator = "scan_retarget.import_scans"
     bl_file_extensions = ".ply;.obj;.stl;.off;.glb;.npz"
 
-    @classmethod
-    def poll_drop(cls, context):
-        return _viewport(context)
 
-
-class SCAN_RETARGET_FH_target(bpy.types.FileHandler):
+class SCAN_RETARGET_FH_target(_ViewportDrop, bpy.types.FileHandler):
     bl_idname = "SCAN_RETARGET_FH_target"
     bl_label = "Retarget Target (Scan Retarget)"
     bl_import_operator = "scan_retarget.import_target"
     bl_file_extensions = ".ply;.obj;.stl;.off;.glb;.gltf"
-
-    @classmethod
-    def poll_drop(cls, context):
-        return _viewport(context)
 
 
 classes = (SCAN_RETARGET_FH_scans, SCAN_RETARGET_FH_target)

@@ -13,6 +13,7 @@ import dataclasses
 import numpy as np
 import torch
 
+from ..core.checks import face_areas
 from .bodies import Body
 from ..models.kinematics import forward_kinematics, linear_blend_skinning
 
@@ -52,11 +53,6 @@ def pose_sequence(body: Body, rotations: np.ndarray, root: np.ndarray, chunk: in
             joints.append(J.numpy())
     return PosedSequence(np.concatenate(verts), np.concatenate(joints),
                          np.asarray(rotations, np.float32), np.asarray(root, np.float32))
-
-
-def face_areas(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    a, b, c = (vertices[faces[:, i]] for i in range(3))
-    return 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=-1)
 
 
 def sample_surface(vertices: np.ndarray, faces: np.ndarray, n: int, rng: np.random.Generator,
