@@ -134,14 +134,15 @@ class RetargetJob:
         V, F = target_arrays(self.tgt)
         self.n_vertices = len(V)
         self.net = NumpyRetargeter(V, F, self.weights_dir, self.preset, self.points or None)
-        self.frames, self.t_net = [], 0.0
+        self.frames, self.t_net, self.fed = [], 0.0, 0
 
     def __len__(self) -> int:
         return len(self.seq)
 
     @property
     def done(self) -> int:
-        return len(self.frames)
+        """Scans fed to the network (its outputs lag by the latency, collected at the end)."""
+        return self.fed
 
     @property
     def fraction(self) -> float:
@@ -153,6 +154,9 @@ class RetargetJob:
         stop = len(self) if max_frames is None else min(len(self), self.done + max_frames)
         while self.done < stop and time.perf_counter() - t0 < budget_s:
             self.frames.append(self.net.step(self.seq.frame(self.done)))
+            self.fed += 1
+            if self.fed == len(self):
+                self.frames.append(self.net.finish())     # the frames the latency still held
         self.t_net += time.perf_counter() - t0
         return self.done == len(self)
 

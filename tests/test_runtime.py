@@ -290,14 +290,15 @@ def demo_inputs():
     return V, F, load_source(DEMO / "source")
 
 
-def test_retargeter_step_equals_run(weights, demo_inputs):
+@pytest.mark.parametrize("latency", [0, 3])
+def test_retargeter_step_equals_run(weights, demo_inputs, latency):
     from nets.runtime.retargeter import Retargeter
     folder, _ = weights
     V, F, scans = demo_inputs
     scans = list(scans[:6])
     scans[2] = scans[2][:900]                       # scans of another point count go through SKR apart
     scans[4] = np.concatenate([scans[4], scans[3][:300]])   # more points than SKR takes: subsampled
-    r = Retargeter(V, F, folder)
+    r = Retargeter(V, F, folder, latency=latency)
     st = r.static_outputs()
     assert st["rest_joints"].shape == (22, 3) and st["weights"].shape == (len(V), 22)
     assert np.allclose(st["weights"].sum(-1), 1, atol=1e-5) and ((st["weights"] > 0).sum(-1) <= 4).all()
@@ -305,7 +306,10 @@ def test_retargeter_step_equals_run(weights, demo_inputs):
     assert set(whole) == set(PER_FRAME)
     r.reset()
     steps = [r.step(s) for s in scans]
-    assert all(s["vertices"].shape == (1, len(V), 3) for s in steps)
+    # with a latency of L frames the first L scans give nothing yet, then one frame each; finish gives L
+    assert [len(s["vertices"]) for s in steps] == [0] * latency + [1] * (len(scans) - latency)
+    steps.append(r.finish())
+    assert len(steps[-1]["vertices"]) == latency and steps[-1]["vertices"].shape[1:] == (len(V), 3)
     for k in PER_FRAME:
         assert_close(np.concatenate([s[k] for s in steps]), whole[k], what=k)
     again = r.run(scans)                            # run resets: the same again
@@ -374,7 +378,7 @@ def test_shipped_weights_numpy_equals_torch_on_the_demo(tmp_path, demo_inputs):
 
 def check_demo_parity(folder, V, F, scans):
     folder = Path(folder)
-    from nets.core.filters import RootFilter
+    from nets.core.filters import LagSmoother, RootFilter
     from nets.core.inputs import subsample, target_sample
     from nets.core.skeleton import MIRROR
     from nets.runtime import retargeter as rt
@@ -395,6 +399,8 @@ def check_demo_parity(folder, V, F, scans):
         assert_close(r.weights, W, what="weights")
         # the source: SKR per scan (subsampled as the runtime does), the source height by the leg-length rule
         src = np.concatenate([skr(t(subsample(s, r.n_points, i)[None])).numpy() for i, s in enumerate(scans)])
+        # smoothed over the runtime's latency (a fixed-lag local quadratic fit, nets.core.filters)
+        src = LagSmoother(r.latency).run(src)
         assert_close(out["source_joints"], src, what="source joints")
         src = out["source_joints"]
         if r.joint_filter[0] < 1:   # the online filter of the SKR joints, as runtime.json or SMRM's config says

@@ -41,3 +41,70 @@ class RootFilter:
     def run(self, ps: np.ndarray) -> np.ndarray:
         """(T, ...) -> (T, ...), continuing the filter's state."""
         return np.stack([self(p) for p in ps]).astype(np.float32)
+
+
+class LagSmoother:
+    """Fixed-lag smoothing of a stream of frames (T, ...): frame t is given out once frame t + ``lag`` is in
+    (or at :meth:`flush`), as a local quadratic fit over frames t - lag .. t + lag, Gaussian-weighted, taken
+    at t. Unlike a causal filter it has no lag in its estimate (a quadratic trajectory passes unchanged), at
+    the price of ``lag`` frames of latency; ``lag`` 0 passes frames through.
+
+    Written here rather than taken from scipy (``savgol_filter``) because the extension runs on the numpy of
+    a stock Blender, and because the stream needs the one-sided windows of its first and last frames."""
+
+    def __init__(self, lag: int = 0, degree: int = 2):
+        if lag < 0:
+            raise ValueError(f"lag must be >= 0, got {lag}")
+        self.lag, self.degree = int(lag), degree
+        self._coef: dict = {}
+        self.reset()
+
+    def reset(self) -> None:
+        self.buf: list = []      # the frames from index self.base on
+        self.base = self.next = self.n = 0
+
+    def coefficients(self, past: int, future: int) -> np.ndarray:
+        """Weights (past + 1 + future,) of frames t - past .. t + future giving frame t."""
+        key = (past, future)
+        if key not in self._coef:
+            tt = np.arange(-past, future + 1, dtype=np.float64)
+            w = np.exp(-0.5 * (tt / (0.5 * self.lag + 0.5)) ** 2)
+            A = np.vander(tt, min(self.degree, past + future) + 1, increasing=True)
+            # the intercept of the weighted least-squares fit: row 0 of (A^T W A)^-1 A^T W
+            self._coef[key] = np.linalg.solve(A.T @ (w[:, None] * A), A.T * w)[0]
+        return self._coef[key]
+
+    def _emit(self, last: int) -> np.ndarray:
+        """Frames self.next .. last - 1, each from the frames within lag of it that are in."""
+        out = []
+        for t in range(self.next, last):
+            a, b = min(t, self.lag), min(self.lag, self.n - 1 - t)
+            win = np.stack(self.buf[t - a - self.base:t + b + 1 - self.base])
+            out.append(np.tensordot(self.coefficients(a, b), win, axes=1))
+        self.next = last
+        drop = max(0, self.next - self.lag - self.base)   # frames no window will need again
+        del self.buf[:drop]
+        self.base += drop
+        return np.stack(out).astype(np.float32) if out else np.empty((0,) + self.shape, np.float32)
+
+    def push(self, frames: np.ndarray) -> np.ndarray:
+        """Add frames (T, ...); returns the frames that are now final (T', ...), in order."""
+        frames = np.asarray(frames, np.float32)
+        self.shape = frames.shape[1:]
+        if self.lag == 0:
+            self.next = self.n = self.n + len(frames)
+            return frames
+        self.buf.extend(frames)
+        self.n += len(frames)
+        return self._emit(max(self.next, self.n - self.lag))
+
+    def flush(self) -> np.ndarray:
+        """The frames still held (their windows cut at the last frame in); the stream ends."""
+        if not hasattr(self, "shape"):
+            return np.empty((0,), np.float32)
+        return self._emit(self.n)
+
+    def run(self, frames: np.ndarray) -> np.ndarray:
+        """A whole sequence (T, ...) -> (T, ...), from a fresh start."""
+        self.reset()
+        return np.concatenate([self.push(frames), self.flush()])

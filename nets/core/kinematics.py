@@ -44,7 +44,7 @@ def skinning_transforms(G, J, rest):
     """(F, 22, 4), (F, 22, 3), (22, 3) -> per-joint affine maps (F, 22, 12): 9 of A_j, 3 of b_j = p_j - A_j R_j."""
     A = quat.to_matrix(G)                                   # (F, 22, 3, 3)
     b = J - (A * rest[None, :, None, :]).sum(-1)
-    return np.concatenate([A.reshape(A.shape[0], -1, 9), b], -1).astype(np.float32)
+    return np.concatenate([A.reshape(*A.shape[:2], 9), b], -1).astype(np.float32)
 
 
 def sparse_weights(W, k: int = 4):

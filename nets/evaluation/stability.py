@@ -38,9 +38,12 @@ def main(argv=None) -> None:
     t0 = time.time()
     q, root = [], []
     for s in range(0, a.frames, 500):
-        res = r._retarget(r._scan_joints([base[order[i % cyc]] for i in range(s, min(a.frames, s + 500))]))
+        res = r.push([base[order[i % cyc]] for i in range(s, min(a.frames, s + 500))])
         q.append(res["rotations"])
         root.append(res["root"])
+    res = r.finish(vertices=False)
+    q.append(res["rotations"])
+    root.append(res["root"])
     wall = time.time() - t0
     q, root = np.concatenate(q), np.concatenate(root)
     n = a.frames // cyc

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..core.filters import RootFilter
+from ..core.filters import LagSmoother, RootFilter
 from ..core.inputs import load_points_file, load_source, subsample
 from ..core.kinematics import forward_kinematics
 from ..engine.bodies import cache_dir, get_bodies
@@ -30,6 +30,11 @@ from .metrics import acc_error, mpjpe
 GRID_JOINTS = [(1.0, 0.0, 0.0), (0.5, 0.15, 0.0), (0.4, 0.1, 0.0), (0.3, 0.05, 0.0), (0.2, 0.02, 0.0),
                (0.15, 0.012, 0.0), (0.5, 0.15, 0.05), (0.4, 0.1, 0.05), (0.3, 0.05, 0.05)]
 GRID_ROOT = [(0.5, 0.2), (0.3, 0.1)]
+# frames of latency (fixed-lag smoothing of the SKR joints); with latency, the lighter filters only. At most 5
+# frames (1/6 s at 30 fps): what a live preview still tolerates
+GRID_LATENCY = [0, 2, 3, 5]
+GRID_JOINTS_LAG = [(1.0, 0.0, 0.0), (0.5, 0.15, 0.0)]
+GRID_ROOT_LAG = [(1.0, 0.0), (0.5, 0.2)]
 GRID_CLOSE = [0.02, 0.05, 0.1, 10.0]
 
 
@@ -47,8 +52,9 @@ def valset(n: int = 6, frames: int = 150) -> list[Path]:
     return cases
 
 
-def run_pipeline(r: Retargeter, src, joint_filter, root_filter) -> np.ndarray:
-    """Joints of the target for SKR source joints ``src`` with the given (alpha, beta) filters."""
+def run_pipeline(r: Retargeter, src, joint_filter, root_filter, latency: int = 0) -> np.ndarray:
+    """Joints of the target for SKR source joints ``src`` with the given latency and (alpha, beta) filters."""
+    src = LagSmoother(latency).run(src)
     f = RootFilter(*joint_filter).run(src) if joint_filter[0] < 1 else src
     r.reset()
     heights = r._source_heights(f)
@@ -80,21 +86,23 @@ def main(argv=None) -> None:
         for r, H, _ in data:
             r.close, r.chosen = close, None
             srcs.append(r._choose(H))
-        for jf in GRID_JOINTS:
-            for rf in GRID_ROOT:
-                res = [(mpjpe(J, g), acc_error(J, g))
-                       for J, g in ((run_pipeline(r, s, jf, rf), g) for (r, _, g), s in zip(data, srcs))]
-                m, acc = np.mean(res, 0)
-                rows.append((close, jf, rf, float(m), float(acc)))
-    lines = ["| SKR hypotheses averaged within (m) | joint filter (alpha, beta, clip) | root filter (alpha, beta) | "
-             "MPJPE | Acc | MPJPE + 5 Acc |", "|---:|---|---|---:|---:|---:|"]
-    lines += [f"| {c} | {jf} | {rf} | {m:.4f} | {acc:.4f} | {m + 5 * acc:.4f} |" for c, jf, rf, m, acc in rows]
+        for lat in GRID_LATENCY:
+            for jf in (GRID_JOINTS_LAG if lat else GRID_JOINTS):
+                for rf in (GRID_ROOT_LAG if lat else GRID_ROOT):
+                    res = [(mpjpe(J, g), acc_error(J, g))
+                           for J, g in ((run_pipeline(r, s, jf, rf, lat), g) for (r, _, g), s in zip(data, srcs))]
+                    m, acc = np.mean(res, 0)
+                    rows.append((close, jf, rf, float(m), float(acc), lat))
+    lines = ["| SKR hypotheses averaged within (m) | latency (frames) | joint filter (alpha, beta, clip) | "
+             "root filter (alpha, beta) | MPJPE | Acc | MPJPE + 5 Acc |", "|---:|---:|---|---|---:|---:|---:|"]
+    lines += [f"| {c} | {lat} | {jf} | {rf} | {m:.4f} | {acc:.4f} | {m + 5 * acc:.4f} |"
+              for c, jf, rf, m, acc, lat in rows]
     sm, sa = np.mean(still, 0)
-    lines.append(f"| still T-pose | | | {sm:.4f} | {sa:.4f} | |")
+    lines.append(f"| still T-pose | | | | {sm:.4f} | {sa:.4f} | |")
     ok = [r for r in rows if r[3] < sm and r[4] < sa]
     best = min(ok or rows, key=lambda x: x[3] + 5 * x[4] if not ok else x[3])
     lines.append(f"\nChosen ({'lowest MPJPE with both below the still T-pose' if ok else 'none beats the still T-pose on both: lowest MPJPE + 5 Acc'}): "
-                 f"hypotheses within {best[0]} m, joint filter {best[1]}, root filter {best[2]}.")
+                 f"hypotheses within {best[0]} m, latency {best[5]} frames, joint filter {best[1]}, root filter {best[2]}.")
     print("\n".join(lines))
     if a.out:
         a.out.write_text("## Online filters chosen on validation cases\n\nCommand: `python -m nets.evaluation.tune"
@@ -103,7 +111,8 @@ def main(argv=None) -> None:
     if a.write:
         from ..runtime import WEIGHTS_DIR
         f = (a.weights or WEIGHTS_DIR / "compact") / "runtime.json"
-        f.write_text(json.dumps({"close": best[0], "joint_filter": list(best[1]), "root_filter": list(best[2])}) + "\n")
+        f.write_text(json.dumps({"close": best[0], "latency": best[5], "joint_filter": list(best[1]),
+                                 "root_filter": list(best[2])}) + "\n")
         print(f"wrote {f}")
 
 

@@ -183,8 +183,10 @@ def retarget_to_file(r: Retargeter, src, fix, file, fps: float, progress=None) -
         r.reset()
         done = 0
         with w.open_stream("vertices", (F, V, 3)) as f:
-            for chunk in src.chunks(CHUNK):
-                res = r._retarget(r._scan_joints([fix.apply(p) for p in chunk]))
+            read = 0
+
+            def write(res):
+                nonlocal done
                 for k in PER_FRAME:
                     spool[k].write(np.ascontiguousarray(res[k], np.float32).tobytes())
                 for c in range(0, len(res["joints"]), POSE):
@@ -193,7 +195,13 @@ def retarget_to_file(r: Retargeter, src, fix, file, fps: float, progress=None) -
                         raise RuntimeError(f"the result is not finite at frame {done + c}: the weights or the "
                                            "input are broken")
                     f.write(np.ascontiguousarray(v, np.float32).tobytes())
-                done += len(chunk)
+                done += len(res["joints"])
+
+            for chunk in src.chunks(CHUNK):
+                write(r.push([fix.apply(p) for p in chunk]))
+                read += len(chunk)
+                if read == F:
+                    write(r.finish(vertices=False))     # the frames the latency still held
                 if progress:
                     progress("retarget", done, F)
         if done != F:
@@ -263,19 +271,21 @@ def _weights(a) -> Path:
     return folder
 
 
-def _retargeter(V, faces, folder: Path, preset: str, first: np.ndarray, hypotheses: int = 4) -> Retargeter:
+def _retargeter(V, faces, folder: Path, preset: str, first: np.ndarray, hypotheses: int = 4,
+                latency: int | None = None) -> Retargeter:
     """The Retargeter, tried on one frame, so that weights that do not fit fail before any output."""
     def why(e):
         return f"{type(e).__name__}: {(str(e).splitlines() or [''])[0][:160]}"
     try:
-        r = Retargeter(V, faces, folder, preset, hypotheses=hypotheses)
+        r = Retargeter(V, faces, folder, preset, hypotheses=hypotheses, latency=latency)
     except InputError:
         raise
     except (ValueError, KeyError, IndexError, TypeError) as e:
         raise InputError(f"weights {folder}: cannot use them ({why(e)}); give --weights with skr, smrm and skin "
                          ".safetensors written by nets.training") from None
     try:
-        r.step(first)
+        r.push([first])
+        r.finish()      # the one frame through every network, whatever the latency
         r.reset()
     except (ValueError, KeyError, IndexError, TypeError) as e:
         raise InputError(f"weights {folder}: they do not fit this version of the networks ({why(e)}); give "
@@ -295,6 +305,9 @@ def parser() -> argparse.ArgumentParser:
                     help="units of the source and target (auto: from the body's size, said on stderr)")
     ap.add_argument("--up", choices=("auto", "z", "y"), default="auto",
                     help="up axis of the source and target (auto: Y-up detected and turned, said on stderr)")
+    ap.add_argument("--latency", type=int, choices=range(0, 31), default=None, metavar="FRAMES",
+                    help="frames of latency for smoothing SKR's source joints over both sides (0: strictly causal; "
+                         "default: the weights' runtime.json, chosen on validation cases)")
     ap.add_argument("--hypotheses", type=int, choices=(1, 2, 4), default=4,
                     help="SKR readings per scan (4: as is, front/back swapped, and both mirrored, the one that "
                          "fits the previous frame kept; 1: fastest)")
@@ -332,7 +345,7 @@ def run(a, say: Reporter) -> int:
         for n in body.fix.notes:
             say.line(f"note: {n}")
         first = fix.apply(next(iter(src.chunks(1)))[0])
-        r = _retargeter(body.vertices, body.faces, folder, a.preset, first, a.hypotheses)
+        r = _retargeter(body.vertices, body.faces, folder, a.preset, first, a.hypotheses, a.latency)
         need = len(stats) * len(body.vertices) * 12 + len(stats) * 1024 + (1 << 20)
         free = shutil.disk_usage(out.parent).free
         if need > free:

@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..core.filters import ALPHA, BETA, RootFilter
+from ..core.filters import ALPHA, BETA, LagSmoother, RootFilter
 from ..core.inputs import InputError, check_points, check_target, subsample, target_sample
 from ..core.kinematics import forward_kinematics, linear_blend_skinning, sparse_weights
 from ..core.skeleton import MIRROR
@@ -34,6 +34,7 @@ HEIGHT_QUANTILE = 90    # SKR reads bent legs a little short; chosen on the vali
 TARGET_SAMPLES = 4      # SKR on the target: this many point samples, each also mirrored, averaged
 HYPOTHESES = 4          # SKR on a scan: the cloud, its mirror image, each read both ways round (see below)
 CLOSE = 0.02            # hypotheses within this of the best one (mean joint distance, m) are averaged
+PER_FRAME_SHAPES = {"joints": (22, 3), "rotations": (22, 4), "root": (3,), "source_joints": (22, 3)}
 
 
 def leg_length(j):
@@ -46,9 +47,11 @@ class Retargeter:
     """step(scan) -> per-frame outputs; run(scans); reset(); static_outputs() (SPEC 7 keys)."""
 
     def __init__(self, target_points, faces=None, weights_dir: Path | None = None, preset: str = "compact",
-                 n_points: int | None = None, hypotheses: int = HYPOTHESES):
+                 n_points: int | None = None, hypotheses: int = HYPOTHESES, latency: int | None = None):
         if hypotheses not in (1, 2, 4):
             raise ValueError(f"hypotheses must be 1, 2 or 4, got {hypotheses}")
+        if latency is not None and not (isinstance(latency, (int, np.integer)) and 0 <= latency <= 30):
+            raise ValueError(f"latency must be a whole number of frames from 0 to 30, got {latency}")
         self.hypotheses = hypotheses
         folder = Path(weights_dir) if weights_dir else WEIGHTS_DIR / preset
         P, cfg = load(folder, "skr")
@@ -61,6 +64,9 @@ class Retargeter:
         self.joint_filter = tuple(settings.get("joint_filter", cfg.get("joint_filter", (1.0, 0.0))))
         self.root_filter_args = tuple(settings.get("root_filter", (ALPHA, BETA)))
         self.close = float(settings.get("close", CLOSE))
+        # frames of latency: SKR's source joints are smoothed over this many frames on either side
+        # (nets.core.filters.LagSmoother); 0 is strictly causal
+        self.latency = int(settings.get("latency", 0) if latency is None else latency)
         self.skin = networks.SKIN(*load(folder, "skin"))
         V = check_target(target_points)
         self.vertices = V
@@ -82,6 +88,7 @@ class Retargeter:
     def reset(self) -> None:
         """Start a new sequence."""
         self.state, self.prev, self.frame, self.legs, self.chosen = None, None, 0, [], None
+        self.smoother = LagSmoother(self.latency)
         self.root_filter = RootFilter(*self.root_filter_args)
         self.source_filter = RootFilter(*self.joint_filter) if self.joint_filter[0] < 1 else None
 
@@ -140,7 +147,10 @@ class Retargeter:
         return out
 
     def _retarget(self, src: np.ndarray) -> dict:
-        """src (T, 22, 3) source joints of the next T frames -> the outputs of those frames."""
+        """src (T, 22, 3) source joints of the next T frames (smoothed) -> the outputs of those frames."""
+        if not len(src):
+            return {**{k: np.empty((0, *s), np.float32) for k, s in PER_FRAME_SHAPES.items()},
+                    "_G": np.empty((0, 22, 4), np.float32)}
         raw = src
         if self.source_filter is not None:    # SKR's per-frame jitter, causally smoothed as in training
             src = self.source_filter.run(src)
@@ -163,22 +173,34 @@ class Retargeter:
         # for blending the 4 kept influences by gathering (docs/benchmark.md); the result is the same
         return linear_blend_skinning(self.vertices, self.weights, out["_G"][s], out["joints"][s], self.rest_joints)
 
-    def step(self, scan_points) -> dict:
-        """One frame: (N, 3) scan -> dict of (1, ...) arrays (the keys of SPEC 7 that vary per frame)."""
-        out = self._retarget(self._scan_joints([scan_points]))
+    def push(self, scans) -> dict:
+        """The next scans (list of (N_t, 3)) -> the outputs of the frames that became final (without
+        vertices, see :meth:`pose_vertices`): with a latency of L frames, frame t comes out once scan t + L is
+        in, and the last L frames at :meth:`finish`."""
+        return self._retarget(self.smoother.push(self._scan_joints(scans)))
+
+    def finish(self, vertices: bool = True) -> dict:
+        """The end of the sequence: the outputs of the frames still held (as many as the latency)."""
+        out = self._retarget(self.smoother.flush())
+        return self._with_vertices(out) if vertices else out
+
+    def _with_vertices(self, out: dict) -> dict:
         out["vertices"] = self.pose_vertices(out)
         del out["_G"]
         return out
 
+    def step(self, scan_points) -> dict:
+        """One scan (N, 3) -> dict of (n, ...) arrays (the keys of SPEC 7 that vary per frame) for the n frames
+        that became final: n = 1, except 0 for the first ``latency`` scans; :meth:`finish` gives the rest."""
+        return self._with_vertices(self.push([scan_points]))
+
     def run(self, scans, vertices: bool = True) -> dict:
-        """A whole sequence (list of (N_t, 3) scans) in one call; equal to :meth:`step` per frame.
-        With ``vertices=False`` the vertices are left to :meth:`pose_vertices` (e.g. in chunks)."""
+        """A whole sequence (list of (N_t, 3) scans) in one call; equal to :meth:`step` per frame, then
+        :meth:`finish`. With ``vertices=False`` the vertices are left to :meth:`pose_vertices` (e.g. in chunks)."""
         self.reset()
-        out = self._retarget(self._scan_joints(scans))
-        if vertices:
-            out["vertices"] = self.pose_vertices(out)
-            del out["_G"]
-        return out
+        out = [self.push(scans), self.finish(vertices=False)]
+        out = {k: np.concatenate([o[k] for o in out]) for k in out[0]}
+        return self._with_vertices(out) if vertices else out
 
     def static_outputs(self) -> dict:
         """The per-target outputs: rest_joints (22, 3) and weights (V, 22)."""

@@ -180,8 +180,9 @@ class SKRStage(Stage):
     """SKR on fresh scans of the pool (``nets.pool.Pool.skr_batch``); loss: mean joint distance (m)."""
     name = "skr"
 
-    def __init__(self, preset, data, out, seed, batch=32, head=None, **_):
+    def __init__(self, preset, data, out, seed, batch=32, head=None, partial=0.3, scan_noise=0.008, **_):
         super().__init__(preset, data, out, seed)
+        self.partial, self.scan_noise = partial, scan_noise
         cfg = PRESETS[preset][0]
         if head:
             import dataclasses
@@ -197,7 +198,7 @@ class SKRStage(Stage):
     def train_step(self):
         # point count per batch: 1/2 to 1 of the network's (scans of 500 points and more are read as they are)
         n = int(self.n * (0.5 + 0.5 * torch.rand(1, generator=self.g).item()))
-        pts, j = self.data["train"].skr_batch(self.batch, n, self.g)
+        pts, j = self.data["train"].skr_batch(self.batch, n, self.g, partial=self.partial, noise=self.scan_noise)
         loss = (self.model(pts.to(self.device)) - j.to(self.device)).norm(dim=-1).mean()
         update(self.opt, loss)
         return loss.item()
@@ -549,6 +550,8 @@ def main(argv=None) -> None:
     ap.add_argument("--losses", choices=["paired", "paper"], default="paired",
                     help="SMRM: paired ground truth of the data engine, or the paper's unsupervised recipe")
     ap.add_argument("--noise", type=float, default=0.015, help="SMRM: joint noise of a predicted skeleton (m)")
+    ap.add_argument("--partial", type=float, default=0.3, help="SKR: fraction of training scans that are partial views")
+    ap.add_argument("--scan-noise", type=float, default=0.008, help="SKR: largest sensor noise of training scans (m)")
     ap.add_argument("--head", choices=["votes", "global"], default=None, help="SKR head (default: the preset's)")
     ap.add_argument("--bodies", type=int, default=384, help="training bodies in the pool")
     ap.add_argument("--skr-windows", type=Path, default=None, help="SMRM: windows read by a trained SKR "
@@ -575,7 +578,7 @@ def main(argv=None) -> None:
             device = f"cuda:{os.environ.get('LOCAL_RANK', '0')}"
         extra = {"w_rot": a.w_rot, "context": a.context or None, "losses": a.losses, "noise": a.noise,
                  "head": a.head, "skr_windows": a.skr_windows, "init": a.init,
-                 "joint_filter": a.joint_filter}
+                 "joint_filter": a.joint_filter, "partial": a.partial, "scan_noise": a.scan_noise}
         stage = STAGES[name](a.preset, data, out, a.seed, **extra).to(device)
         for opt in (stage.opt, getattr(stage, "opt_d", None)):
             for group in (opt.param_groups if opt else []):
