@@ -29,6 +29,7 @@ from tqdm import tqdm
 from ..models import rotations as rot
 from ..engine.bodies import cache_dir
 from ..core.config import PRESETS, to_dict
+from ..core.filters import LagSmoother
 from ..models.kinematics import forward_kinematics, linear_blend_skinning
 from ..models.skin import SKIN
 from ..models.skr import SKR
@@ -287,7 +288,7 @@ class SMRMStage(Stage):
     VAL_WINDOW = 60
 
     def __init__(self, preset, data, out, seed, batch=32, w_adv=1.0, w_rot=0.01, w_smooth=0.001, context=None,
-                 losses="paired", noise=0.015, skr_windows=None, init=None, joint_filter=None, **_):
+                 losses="paired", noise=0.015, skr_windows=None, init=None, joint_filter=None, latency=0, **_):
         super().__init__(preset, data, out, seed)
         cfg = PRESETS[preset][1]
         if context:   # the context length (the paper's Table 3)
@@ -306,10 +307,16 @@ class SMRMStage(Stage):
             raise ValueError(f"losses must be 'paired' or 'paper', got {losses!r}")
         self.scale = torch.full((22, 3), 0.1)
         self.filt = cfg.joint_filter
+        # the runtime's fixed-lag smoothing of the source joints (nets.core.filters.LagSmoother), applied to
+        # every training window as the runtime does with this latency (0: none)
+        self.smoother = LagSmoother(latency) if latency else None
         self.skr_windows = None
         if skr_windows:   # windows whose source joints a trained SKR read (nets.training.skr_windows)
             with np.load(skr_windows, allow_pickle=False) as d:
                 self.skr_windows = {k: torch.from_numpy(d[k]) for k in d.files}
+            for k in ("source_skr", "val_source_skr"):
+                if k in self.skr_windows:
+                    self.skr_windows[k] = self._smooth(self.skr_windows[k])
         if init:
             from safetensors.torch import load_file
             self.model.load_state_dict(load_file(str(init)))
@@ -317,6 +324,13 @@ class SMRMStage(Stage):
     def train_mode(self, on):
         self.model.train(on)
         self.disc.train(on)
+
+    def _smooth(self, J: torch.Tensor) -> torch.Tensor:
+        """(n, T, ...) windows smoothed along time as the runtime's latency does (each window on its own)."""
+        if self.smoother is None:
+            return J
+        x = J.detach().cpu().numpy().swapaxes(0, 1)                       # (T, n, ...)
+        return torch.from_numpy(self.smoother.run(x).swapaxes(0, 1).copy()).to(J.device)
 
     def _noisy(self, J, g, sigma):
         n = J.shape[0]
@@ -333,7 +347,7 @@ class SMRMStage(Stage):
         ha, hb = Ra[:, 0, 2], Rb[:, 0, 2]
         JA, _ = forward_kinematics(q, root * ha[:, None, None], Ra[:, None])
         JB, _ = forward_kinematics(q[:, 1:], root[:, 1:] * hb[:, None, None], Rb[:, None])
-        JAn = alpha_beta(w[prefix + "source_skr"][i], *self.filt)
+        JAn = alpha_beta(w[prefix + "source_skr"][i], *self.filt)      # smoothed once, at loading
         return q[:, 1:], JAn, ha, Rb, w[prefix + "rest_skr"][i], hb, JB, JA[:, 1:], Ra
 
     def _batch(self, pool, n, T, g, sigma):
@@ -342,7 +356,7 @@ class SMRMStage(Stage):
         ha, hb = Ra[:, 0, 2], Rb[:, 0, 2]
         JA, _ = forward_kinematics(q, root * ha[:, None, None], Ra[:, None])     # (n, T+1, 22, 3)
         JB, _ = forward_kinematics(q[:, 1:], root[:, 1:] * hb[:, None, None], Rb[:, None])
-        JAn = alpha_beta(self._noisy(JA, g, sigma), *self.filt) if sigma > 0 else JA
+        JAn = alpha_beta(self._smooth(self._noisy(JA, g, sigma)), *self.filt) if sigma > 0 else JA
         Rbn = perturb_skeleton(Rb, g, 0.015) if sigma > 0 else Rb
         return q[:, 1:], JAn, ha, Rb, Rbn, hb, JB, JA[:, 1:], Ra
 
@@ -550,6 +564,8 @@ def main(argv=None) -> None:
     ap.add_argument("--losses", choices=["paired", "paper"], default="paired",
                     help="SMRM: paired ground truth of the data engine, or the paper's unsupervised recipe")
     ap.add_argument("--noise", type=float, default=0.015, help="SMRM: joint noise of a predicted skeleton (m)")
+    ap.add_argument("--latency", type=int, default=0, help="SMRM: the runtime latency (frames) whose fixed-lag "
+                    "smoothing the source joints of every window get")
     ap.add_argument("--partial", type=float, default=0.3, help="SKR: fraction of training scans that are partial views")
     ap.add_argument("--scan-noise", type=float, default=0.008, help="SKR: largest sensor noise of training scans (m)")
     ap.add_argument("--head", choices=["votes", "global"], default=None, help="SKR head (default: the preset's)")
@@ -578,7 +594,8 @@ def main(argv=None) -> None:
             device = f"cuda:{os.environ.get('LOCAL_RANK', '0')}"
         extra = {"w_rot": a.w_rot, "context": a.context or None, "losses": a.losses, "noise": a.noise,
                  "head": a.head, "skr_windows": a.skr_windows, "init": a.init,
-                 "joint_filter": a.joint_filter, "partial": a.partial, "scan_noise": a.scan_noise}
+                 "joint_filter": a.joint_filter, "partial": a.partial, "scan_noise": a.scan_noise,
+                 "latency": a.latency}
         stage = STAGES[name](a.preset, data, out, a.seed, **extra).to(device)
         for opt in (stage.opt, getattr(stage, "opt_d", None)):
             for group in (opt.param_groups if opt else []):
