@@ -330,7 +330,7 @@ def test_command_writes_what_run_returns(weights, demo_inputs, tmp_path):
     out = tmp_path / "sub dir" / "out.npz"
     p = subprocess.run([sys.executable, "-m", "nets.retarget", "--source", str(tmp_path / "src.npz"),
                         "--target", str(DEMO / "target.ply"), "--out", str(out), "--weights", str(folder),
-                        "--fps", "24"], cwd=ROOT, capture_output=True, text=True, timeout=300)
+                        "--fps", "24", "--latency", "3"], cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert p.returncode == 0, p.stderr[-3000:]
     assert list(tmp_path.rglob("*.part")) == []
     with np.load(out, allow_pickle=False) as d:
@@ -343,7 +343,7 @@ def test_command_writes_what_run_returns(weights, demo_inputs, tmp_path):
     assert all(v.dtype == np.float32 for v in res.values())
     assert float(res["fps"]) == 24.0
     assert np.allclose(np.linalg.norm(res["rotations"], axis=-1), 1, atol=1e-5)
-    r = Retargeter(V, F, folder)
+    r = Retargeter(V, F, folder, latency=3)      # the frames the latency held are written too
     ref = {**r.run(list(pts)), **r.static_outputs()}
     for k in SPEC7 - {"fps"}:
         assert_close(res[k], ref[k], 1e-6, k)

@@ -2,10 +2,12 @@
 
 :class:`Retargeter` predicts the target's rest joints (SKR) and skinning
 weights (SKIN) once, then :meth:`Retargeter.step` takes one scan per frame:
-SKR on the scan, one SMRM step carrying the GRU state, the root by SPEC 5's
-rule, FK, and LBS from the 4 kept influences per vertex. :meth:`run` does a
-whole sequence in one call (frames batched through SKR and FK) with the same
-result as stepping.
+SKR on the scan, the source joints smoothed over a fixed lag (``latency``
+frames, :class:`nets.core.filters.LagSmoother`), one SMRM step carrying the GRU
+state, the root by SPEC 5's rule, FK, and LBS of the pruned weights. With a
+latency of L frames, ``step`` gives frame t once scan t + L is in, and
+:meth:`finish` the last L frames. :meth:`run` does a whole sequence in one call
+(frames batched through SKR and FK) with the same result as stepping.
 
 The root rule needs the source's pelvis height in T-pose, which a posed scan
 sequence does not show. It is estimated as the target's pelvis height times
