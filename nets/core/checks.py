@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-HEIGHT_M = (0.5, 2.6)                  # a body's height in metres (README)
+HEIGHT_M = (0.4, 2.6)                  # a body's height in metres: an Anny newborn (age 0) is under 0.5 m
 UNITS = {"m": 1.0, "cm": 0.01, "mm": 0.001}
 Y_UP = np.array([[1, 0, 0], [0, 0, -1], [0, 1, 0]], np.float32)   # (x, y, z) -> (x, -z, y): Y up, +Z front -> SPEC 2
 FLAT = 0.03                            # a frame whose smallest extent is under this fraction of its largest is flat

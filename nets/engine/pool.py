@@ -24,23 +24,26 @@ from ..models.kinematics import forward_kinematics, linear_blend_skinning
 HELD_OUT = 0.08
 
 
-def sample_phenotypes(n: int, rng: np.random.Generator) -> list[dict]:
+def sample_phenotypes(n: int, rng: np.random.Generator, corners: bool = False) -> list[dict]:
+    """n phenotypes outside the held-out boxes: uniform over [0, 1]^6, or with ``corners`` from the arcsine
+    law (Beta(1/2, 1/2) per parameter), which puts more bodies near the extremes of every parameter (the
+    very short, tall, heavy, thin, young and old bodies that SKR reads worst) and still covers the middle."""
     held = np.array([[b[k] for k in PHENOTYPES] for b in {**TEST_BODIES, **EXTRA_TEST_BODIES}.values()])
     out = []
     while len(out) < n:
-        p = rng.random(len(PHENOTYPES))
+        p = rng.beta(0.5, 0.5, len(PHENOTYPES)) if corners else rng.random(len(PHENOTYPES))
         if (np.abs(held - p).max(1) < HELD_OUT).any():
             continue
         out.append(dict(zip(PHENOTYPES, map(float, p))))
     return out
 
 
-def build_pool(n: int, seed: int, batch: int = 16) -> dict:
-    """Arrays of n bodies (cached as ``cache/pool/pool_<n>_<seed>.npz``)."""
-    f = cache_dir() / "pool" / f"pool_{n}_{seed}.npz"
+def build_pool(n: int, seed: int, batch: int = 16, corners: bool = False) -> dict:
+    """Arrays of n bodies (cached as ``cache/pool/pool_<n>_<seed>[_corners].npz``)."""
+    f = cache_dir() / "pool" / f"pool_{n}_{seed}{'_corners' if corners else ''}.npz"
     if not f.exists():
         f.parent.mkdir(exist_ok=True)
-        ph = sample_phenotypes(n, np.random.default_rng(seed))
+        ph = sample_phenotypes(n, np.random.default_rng(seed), corners)
         bodies: list[Body] = []
         for s in range(0, n, batch):
             bodies += make_bodies(ph[s:s + batch])

@@ -2,7 +2,7 @@
 
     python -m nets.evaluation.tune [--weights DIR]
 
-Builds (once, cached in ``cache/valset``) six cases like the test set's, from
+Builds (once, cached in ``cache/valset``) ten cases like the test set's (four with bodies near the extremes), from
 validation clips (CMU subjects 03, 08) and validation bodies drawn over the
 whole phenotype space, runs SKR once per case, then scores the rest of the
 pipeline (SMRM, root rule, FK) for a grid of causal alpha-beta filters on the
@@ -38,16 +38,20 @@ GRID_ROOT_LAG = [(1.0, 0.0), (0.5, 0.2)]
 GRID_CLOSE = [0.02, 0.05, 0.1, 10.0]
 
 
-def valset(n: int = 6, frames: int = 150) -> list[Path]:
+def valset(n: int = 6, corners: int = 4, frames: int = 150) -> list[Path]:
+    """n cases of validation bodies drawn uniformly over the phenotype space, then ``corners`` more whose
+    bodies come from the arcsine law (near the extremes, as the test bodies are)."""
     out = cache_dir() / "valset"
     clips = [c for c in splits()["val"]]
     bodies = get_bodies(sample_phenotypes(2 * n, np.random.default_rng(2024)))
+    if corners:
+        bodies += get_bodies(sample_phenotypes(2 * corners, np.random.default_rng(2025), corners=True))
     cases = []
-    for i in range(n):
-        case = out / f"val_{i}_{clips[(3 * i) % len(clips)]}"
+    for i in range(n + corners):
+        clip = clips[(3 * i + (1 if i >= n else 0)) % len(clips)]
+        case = out / (f"val_{i}_{clip}" if i < n else f"val_corner_{i}_{clip}")
         if not (case / "gt.npz").exists():
-            build_test_case(case, clips[(3 * i) % len(clips)], bodies[2 * i], bodies[2 * i + 1], frames,
-                            np.random.default_rng(i))
+            build_test_case(case, clip, bodies[2 * i], bodies[2 * i + 1], frames, np.random.default_rng(i))
         cases.append(case)
     return cases
 
@@ -106,7 +110,7 @@ def main(argv=None) -> None:
     print("\n".join(lines))
     if a.out:
         a.out.write_text("## Online filters chosen on validation cases\n\nCommand: `python -m nets.evaluation.tune"
-                         " --write`; six cases of validation clips and bodies (`cache/valset`), metres.\n\n"
+                         " --write`; ten cases of validation clips and bodies, four of them near the extremes of the phenotype space (`cache/valset`), metres.\n\n"
                          + "\n".join(lines) + "\n")
     if a.write:
         from ..runtime import WEIGHTS_DIR

@@ -433,11 +433,11 @@ class SMRMStage(Stage):
 STAGES = {"skr": SKRStage, "smrm": SMRMStage, "skin": SKINStage}
 
 
-def load_data(folder: Path | None = None, bodies: int = 384, device: str = "cpu") -> dict:
+def load_data(folder: Path | None = None, bodies: int = 384, device: str = "cpu", corners: bool = False) -> dict:
     """The pools of the training and validation splits (bodies built once and cached)."""
     from ..engine.dataset import concat_motions, motions
     from ..engine.pool import Pool, build_pool
-    return {"train": Pool(build_pool(bodies, 0), concat_motions(motions("train")), device),
+    return {"train": Pool(build_pool(bodies, 0, corners=corners), concat_motions(motions("train")), device),
             "val": Pool(build_pool(16, 1000), concat_motions(motions("val")), device)}
 
 
@@ -566,6 +566,8 @@ def main(argv=None) -> None:
     ap.add_argument("--noise", type=float, default=0.015, help="SMRM: joint noise of a predicted skeleton (m)")
     ap.add_argument("--latency", type=int, default=0, help="SMRM: the runtime latency (frames) whose fixed-lag "
                     "smoothing the source joints of every window get")
+    ap.add_argument("--corners", action="store_true", help="training bodies from the arcsine law over the "
+                    "phenotype space (more of them near its extremes, nets.engine.pool.sample_phenotypes)")
     ap.add_argument("--partial", type=float, default=0.3, help="SKR: fraction of training scans that are partial views")
     ap.add_argument("--scan-noise", type=float, default=0.008, help="SKR: largest sensor noise of training scans (m)")
     ap.add_argument("--head", choices=["votes", "global"], default=None, help="SKR head (default: the preset's)")
@@ -586,7 +588,7 @@ def main(argv=None) -> None:
         print(f"{a.preset} {k}: {v:,} parameters")
     out = a.out or cache_dir() / "runs" / a.preset
     out.mkdir(parents=True, exist_ok=True)
-    data = load_data(None, a.bodies)
+    data = load_data(None, a.bodies, corners=a.corners)
     record = {"preset": a.preset, "parameters": counts}
     for name in (STAGES if a.stage == "all" else [a.stage]):
         device = a.device
