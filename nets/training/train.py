@@ -288,8 +288,10 @@ class SMRMStage(Stage):
     VAL_WINDOW = 60
 
     def __init__(self, preset, data, out, seed, batch=32, w_adv=1.0, w_rot=0.01, w_smooth=0.001, context=None,
-                 losses="paired", noise=0.015, skr_windows=None, init=None, joint_filter=None, latency=0, **_):
+                 losses="paired", noise=0.015, skr_windows=None, init=None, joint_filter=None, latency=0,
+                 w_acc=0.0, **_):
         super().__init__(preset, data, out, seed)
+        self.w_acc = w_acc
         cfg = PRESETS[preset][1]
         if context:   # the context length (the paper's Table 3)
             import dataclasses
@@ -384,6 +386,9 @@ class SMRMStage(Stage):
             l_rot = rot.angle_between(qB, q_gt).mean()
             l_pos = ((JB_true - JB_gt).norm(dim=-1) / hb[:, None, None]).mean()
             loss = l_rot + 10 * l_pos + w_smooth * l_smooth
+            if self.w_acc:   # the acceleration error of SPEC 8 (joints of the predicted rotations, true root)
+                acc = lambda x: x[:, 2:] - 2 * x[:, 1:-1] + x[:, :-2]
+                loss = loss + self.w_acc * ((acc(JB_true) - acc(JB_gt)).norm(dim=-1) / hb[:, None, None]).mean()
             update(self.opt, loss)
             return loss.item()
         # the paper's recipe: cycle back onto the source body, adversarial, rotation cycle, smoothing
@@ -564,6 +569,8 @@ def main(argv=None) -> None:
     ap.add_argument("--losses", choices=["paired", "paper"], default="paired",
                     help="SMRM: paired ground truth of the data engine, or the paper's unsupervised recipe")
     ap.add_argument("--noise", type=float, default=0.015, help="SMRM: joint noise of a predicted skeleton (m)")
+    ap.add_argument("--w-acc", type=float, default=0.0, help="SMRM (paired): weight of the acceleration error "
+                    "of the joints (SPEC 8's Acc, in source pelvis heights)")
     ap.add_argument("--latency", type=int, default=0, help="SMRM: the runtime latency (frames) whose fixed-lag "
                     "smoothing the source joints of every window get")
     ap.add_argument("--corners", action="store_true", help="training bodies from the arcsine law over the "
@@ -597,7 +604,7 @@ def main(argv=None) -> None:
         extra = {"w_rot": a.w_rot, "context": a.context or None, "losses": a.losses, "noise": a.noise,
                  "head": a.head, "skr_windows": a.skr_windows, "init": a.init,
                  "joint_filter": a.joint_filter, "partial": a.partial, "scan_noise": a.scan_noise,
-                 "latency": a.latency}
+                 "latency": a.latency, "w_acc": a.w_acc}
         stage = STAGES[name](a.preset, data, out, a.seed, **extra).to(device)
         for opt in (stage.opt, getattr(stage, "opt_d", None)):
             for group in (opt.param_groups if opt else []):
