@@ -439,3 +439,12 @@ def test_checks_are_shared_with_blender_side(demo):
     with pytest.raises(InputError, match="mm"):
         check_target(V * 1000, F)
     assert prepare_target(V * 1000, F).fix.scale == 0.001
+
+
+def test_newborn_sized_body_is_read_in_metres():
+    """An Anny body of age 0 is under half a metre tall: metres still, not refused and not read as centimetres."""
+    from nets.core.checks import units_scale
+    assert units_scale(0.45, "source")[0] == 1.0
+    assert units_scale(45.0, "source")[0] == 0.01
+    with pytest.raises(InputError):
+        units_scale(0.2, "source")

@@ -104,3 +104,13 @@ def test_windows_are_contiguous_frames_of_one_clip(pool):
         assert torch.allclose(rot.canonical(yaw), rot.canonical(yaw[:1]).expand_as(yaw), atol=1e-5)
         assert torch.allclose(yaw[:, 1:3], torch.zeros(21, 2), atol=1e-5)
         assert torch.allclose(rot.apply(yaw[:1], pool.root[f:f + 21]), root[i], atol=1e-5)
+
+
+def test_corner_phenotypes_favour_the_extremes_and_keep_the_test_bodies_out():
+    uni = np.array([[p[k] for k in PHENOTYPES] for p in sample_phenotypes(3000, np.random.default_rng(0))])
+    cor = np.array([[p[k] for k in PHENOTYPES] for p in sample_phenotypes(3000, np.random.default_rng(0), corners=True)])
+    edge = lambda a: ((a < 0.1) | (a > 0.9)).mean()
+    assert edge(uni) < 0.25 and edge(cor) > 0.35     # arcsine law: about 41 % of draws within 0.1 of an end
+    assert 0.4 < cor.mean() < 0.6 and cor.min() >= 0 and cor.max() <= 1
+    held = np.array([[b[k] for k in PHENOTYPES] for b in {**TEST_BODIES, **EXTRA_TEST_BODIES}.values()])
+    assert not (np.abs(cor[:, None] - held[None]).max(-1) < HELD_OUT).any()
