@@ -1,0 +1,47 @@
+"""SKR alone on the validation cases: how far its source and rest joints are from the truth, for a weights folder.
+
+    python -m nets.evaluation.skr_check [--weights DIR] [--out FILE]
+
+Runs the whole online retarget (``Retargeter.run``, the runtime's hypotheses and smoothing) on each case of
+``nets.evaluation.tune.valset`` and reports the mean distance of the source joints it used and of the
+target's rest joints to the truth: the figure used to decide whether a new SKR is worth shipping.
+"""
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+
+from ..core.inputs import load_points_file, load_source
+from ..runtime import Retargeter
+from .tune import valset
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(prog="python -m nets.evaluation.skr_check", description=__doc__.splitlines()[0])
+    ap.add_argument("--weights", type=Path, default=None)
+    ap.add_argument("--out", type=Path, default=None)
+    a = ap.parse_args(argv)
+    rows = []
+    for case in valset():
+        V, F = load_points_file(case / "target.ply")
+        r = Retargeter(V, F, a.weights)
+        g = np.load(case / "gt.npz")
+        out = r.run(load_source(case / "source"), vertices=False)
+        rows.append((case.name, float(np.linalg.norm(out["source_joints"] - g["source_joints"], axis=-1).mean()),
+                     float(np.linalg.norm(r.rest_joints - g["rest_joints"], axis=-1).mean())))
+    lines = [f"## SKR on the validation cases: `python -m nets.evaluation.skr_check"
+             f"{' --weights ' + str(a.weights) if a.weights else ''}`\n",
+             "| case | source joints (m) | rest joints (m) |", "|---|---:|---:|"]
+    lines += [f"| {n} | {s:.4f} | {t:.4f} |" for n, s, t in rows]
+    lines.append(f"| **mean** | **{np.mean([r[1] for r in rows]):.4f}** | **{np.mean([r[2] for r in rows]):.4f}** |")
+    text = "\n".join(lines) + "\n"
+    print(text)
+    if a.out:
+        a.out.parent.mkdir(parents=True, exist_ok=True)
+        a.out.write_text(text)
+
+
+if __name__ == "__main__":
+    main()
