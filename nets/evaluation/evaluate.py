@@ -45,12 +45,20 @@ BUDGET = ("SKR rest joints: mean (m)", "SKR rest joints: worst joint (m)", "SKR 
           "SKR source joints: PA-MPJPE (m)", "SMRM on true source joints: MPJPE (m)",
           "SMRM on true source joints: rotation error (rad)", "analytic on true source joints: MPJPE (m)",
           "analytic on true source joints: rotation error (rad)", "SKIN on the predicted skeleton: vertex error (m)",
-          "bones with weights (of 22, fewest over cases)", "floor error, ours (m)", "floor error, still T-pose (m)")
+          "bones with weights (of 22, fewest over cases)", "floor error, ours (m)", "floor error, still T-pose (m)",
+          "root position error, ours (m)", "root heading error, ours (deg)",
+          "root scale (source pelvis height from SKR's legs): relative error")
 
 
 def lbs(V, W, rest, q, root):
     J, G = forward_kinematics(np.asarray(q, np.float32), np.asarray(root, np.float32), np.asarray(rest, np.float32))
     return linear_blend_skinning(V, W, G, J, rest), J
+
+
+def yaw(q) -> np.ndarray:
+    """Heading (rad) of root rotations (F, 4): the direction the body's left (+X) axis points, about Z."""
+    x = quat.to_matrix(np.asarray(q, np.float64))[..., :, 0]
+    return np.arctan2(x[..., 1], x[..., 0])
 
 
 def floor_error(pred_v, gt_v) -> float:
@@ -108,6 +116,11 @@ def evaluate_case(case: Path, preset: str, weights, out_dir: Path) -> dict:
         BUDGET[8]: float(np.linalg.norm(v_skin - g["vertices"], axis=-1).mean()),
         BUDGET[9]: int((p["weights"].max(0) > 0).sum()),
         BUDGET[10]: floor_error(p["vertices"], g["vertices"]), BUDGET[11]: floor_error(V[None] + shift, g["vertices"]),
+        BUDGET[12]: float(np.linalg.norm(p["root"] - g["root"], axis=-1).mean()),
+        BUDGET[13]: float(np.degrees(np.abs(np.angle(np.exp(1j * (yaw(p["rotations"][:, 0]) - yaw(g["rotations"][:, 0])))))).mean()),
+        # the scale of SPEC 5's root rule the runtime used at the last frame, against the true one
+        BUDGET[14]: abs(float(p["root"][-1, 2] / p["source_joints"][-1, 0, 2]) /
+                        float(g["root"][-1, 2] / g["source_joints"][-1, 0, 2]) - 1),
     }
     return {"rows": rows, "budget": budget, "_frames": len(p["joints"]), "_wall_s": wall}
 
@@ -130,6 +143,8 @@ def table(results: dict, cases: list[dict]) -> str:
             v = [results[n]["budget"][b] for n in names]
             if b.startswith("bones"):
                 lines.append(f"| {b} | {min(v)} | {min(v)} |")
+            elif "(deg)" in b:
+                lines.append(f"| {b} | {np.mean(v):.1f} | {max(v):.1f} |")
             else:
                 lines.append(f"| {b} | {np.mean(v):.4f} | {max(v):.4f} |")
     return "\n".join(lines) + "\n"
