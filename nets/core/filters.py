@@ -57,6 +57,7 @@ class LagSmoother:
             raise ValueError(f"lag must be >= 0, got {lag}")
         self.lag, self.degree = int(lag), degree
         self._coef: dict = {}
+        self.shape: tuple | None = None     # of one frame, from the first push
         self.reset()
 
     def reset(self) -> None:
@@ -100,7 +101,7 @@ class LagSmoother:
 
     def flush(self) -> np.ndarray:
         """The frames still held (their windows cut at the last frame in); the stream ends."""
-        if not hasattr(self, "shape"):
+        if self.shape is None:
             return np.empty((0,), np.float32)
         return self._emit(self.n)
 

@@ -183,8 +183,6 @@ def retarget_to_file(r: Retargeter, src, fix, file, fps: float, progress=None) -
         r.reset()
         done = 0
         with w.open_stream("vertices", (F, V, 3)) as f:
-            read = 0
-
             def write(res):
                 nonlocal done
                 for k in PER_FRAME:
@@ -199,11 +197,12 @@ def retarget_to_file(r: Retargeter, src, fix, file, fps: float, progress=None) -
 
             for chunk in src.chunks(CHUNK):
                 write(r.push([fix.apply(p) for p in chunk]))
-                read += len(chunk)
-                if read == F:
-                    write(r.finish(vertices=False))     # the frames the latency still held
                 if progress:
                     progress("retarget", done, F)
+            held = r.finish(vertices=False)             # the frames the latency still held
+            write(held)
+            if progress and len(held["joints"]):
+                progress("retarget", done, F)
         if done != F:
             raise InputError(f"source {src.path}: changed while it was read ({done} frames, {F} expected)")
         for k in PER_FRAME:
