@@ -90,7 +90,7 @@ def test_numpy_fk_identity_reproduces_rest_and_elbow_quarter_turn():
     Rj[16], Rj[18], Rj[20] = [0.2, 0, 1.3], [0.45, 0, 1.3], [0.7, 0, 1.3]
     q = quat.identity(1, 22, dtype=np.float64)
     j, G = K.forward_kinematics(q, Rj[None, 0], Rj)
-    assert np.allclose(j[0], Rj) and np.allclose(G, q)
+    assert np.allclose(j[0], Rj) and np.allclose(G, np.eye(3))          # global rotations as matrices
     q[0, 18] = quat.yaw(np.pi / 2)                       # a quarter turn about +Z at the elbow
     j, G = K.forward_kinematics(q, Rj[None, 0], Rj)
     assert np.allclose(j[0, 20], [0.45, 0.25, 1.3], atol=1e-12)
@@ -108,10 +108,11 @@ def test_numpy_lbs_one_hot_is_rigid_and_sparse_equals_dense():
     part = g.integers(0, 22, 300)
     pts = g.normal(size=(300, 3))
     j, G = K.forward_kinematics(q, root, Rj)
+    assert np.allclose(G @ np.swapaxes(G, -1, -2), np.eye(3)) and np.allclose(np.linalg.det(G), 1)
     v = K.linear_blend_skinning(pts, np.eye(22)[part], G, j, Rj)
     for p in np.unique(part):
         m = part == p
-        assert np.allclose(v[:, m], quat.apply(G[:, None, p], pts[m] - Rj[p]) + j[:, None, p], atol=1e-5)
+        assert np.allclose(v[:, m], (pts[m] - Rj[p]) @ np.swapaxes(G[:, None, p], -1, -2)[:, 0] + j[:, None, p], atol=1e-5)
     # weights with at most 4 influences: the sparse form is the dense product
     W = g.random((300, 22)) * (g.random((300, 22)) < 0.15)
     W[np.arange(300), part] += 0.1

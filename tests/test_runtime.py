@@ -227,7 +227,7 @@ def test_fk_lbs_parity_dense_and_sparse():
     Jn, Gn = K.forward_kinematics(q, root, rest)
     Jt, Gt = tK.forward_kinematics(torch.from_numpy(q), torch.from_numpy(root), torch.from_numpy(rest))
     assert_close(Jn, Jt.numpy(), what="joints")
-    assert_close(Gn, Gt.numpy(), what="global rotations")
+    assert_close(Gn, quat.to_matrix(Gt.numpy()), what="global rotations (as matrices)")
     vt = tK.linear_blend_skinning(torch.from_numpy(V), torch.from_numpy(W), Gt, Jt, torch.from_numpy(rest)).numpy()
     assert_close(K.linear_blend_skinning(V, W, Gn, Jn, rest), vt, what="dense LBS")
     assert_close(K.linear_blend_skinning(V, K.sparse_weights(W), Gn, Jn, rest), vt, what="sparse LBS")
@@ -311,7 +311,11 @@ def test_retargeter_step_equals_run(weights, demo_inputs, latency):
     steps.append(r.finish())
     assert len(steps[-1]["vertices"]) == latency and steps[-1]["vertices"].shape[1:] == (len(V), 3)
     for k in PER_FRAME:
-        assert_close(np.concatenate([s[k] for s in steps]), whole[k], what=k)
+        # SKR reads frames one by one when stepping and together in run: float32 rounding differs (~1e-7),
+        # and the random weights' source skeletons have bones under a millimetre, whose directions (rotations)
+        # it moves up to ~1e-3 (and the vertices with them)
+        assert_close(np.concatenate([s[k] for s in steps]), whole[k], 2e-3 if k in ("rotations", "vertices") else TOL,
+                     what=k)
     again = r.run(scans)                            # run resets: the same again
     for k in PER_FRAME:
         assert np.array_equal(again[k], whole[k]), k
@@ -398,7 +402,7 @@ def check_demo_parity(folder, V, F, scans):
         W = prune_torch(skin(t(V[None]), t(r.rest_joints[None]))[0]).numpy()
         assert_close(r.weights, W, what="weights")
         # the source: SKR per scan (subsampled as the runtime does), the source height by the leg-length rule
-        src = np.concatenate([skr(t(subsample(s, r.n_points, i)[None])).numpy() for i, s in enumerate(scans)])
+        src = np.concatenate([skr(t(subsample(s, r.scan_points, i)[None])).numpy() for i, s in enumerate(scans)])
         # smoothed over the runtime's latency (a fixed-lag local quadratic fit, nets.core.filters)
         src = LagSmoother(r.latency).run(src)
         assert_close(out["source_joints"], src, what="source joints")

@@ -52,6 +52,28 @@ def _levels():
 
 LEVELS, MULTI = _levels()
 PARENT_INDEX = np.array([max(p, 0) for p in PARENTS])
+KIDS = np.array([CHILDREN[j] for j in MULTI])      # (joints fitted by Kabsch, their 3 children)
+
+
+def swing(u, v):
+    """Rotation matrices (..., 3, 3) of the smallest rotation taking direction u to direction v (..., 3):
+    for unit u, v with c = u . v, R = I + 2 v u^T - (u + v)(u + v)^T / (1 + c) (R u = v, and R fixes u x v);
+    half a turn about an axis normal to u when they are opposite. The matrix twin of ``quat.between``."""
+    return _swing_unit(_unit(u), _unit(v))
+
+
+def _swing_unit(u, v):
+    c = (u * v).sum(-1)[..., None, None]
+    w = u + v
+    R = 2 * v[..., :, None] * u[..., None, :]
+    R -= w[..., :, None] * w[..., None, :] / np.maximum(1 + c, 1e-12)
+    R += np.eye(3)
+    anti = (1 + c)[..., 0, 0] < 1e-7
+    if anti.any():
+        alt = np.where(np.abs(u[anti][..., :1]) < 0.9, [1.0, 0, 0], [0, 1.0, 0])
+        n = _unit(np.cross(u[anti], alt))
+        R[anti] = 2 * n[..., :, None] * n[..., None, :] - np.eye(3)
+    return R
 
 
 def analytic_rotations(joints, rest_joints):
@@ -59,24 +81,26 @@ def analytic_rotations(joints, rest_joints):
 
     Vectorised over the joints of each depth of the tree (8 depths rather than 22 joints: this runs
     once per frame online); the Kabsch fits do not depend on the parents and are done first, together.
+    The chain is composed as 3 x 3 matrices, the bones' directions normalised once for all joints (a
+    few array operations a depth; converted to quaternions once at the end).
     """
     joints = np.asarray(joints, np.float64)
     rest = np.broadcast_to(np.asarray(rest_joints, np.float64), joints.shape)
-    G = quat.identity(*joints.shape[:-1], dtype=np.float64)                  # (..., 22, 4)
-    kids = [CHILDREN[j] for j in MULTI]                                       # 3 children each
-    a = _unit(np.stack([rest[..., k, :] - rest[..., j:j + 1, :] for j, k in zip(MULTI, kids)], -3))
-    b = _unit(np.stack([joints[..., k, :] - joints[..., j:j + 1, :] for j, k in zip(MULTI, kids)], -3))
-    G[..., MULTI, :] = quat.from_matrix(kabsch(a, b))
+    # every joint's bone from its parent, as a unit direction: observed and in the template
+    obs = _unit(joints - joints[..., PARENT_INDEX, :])
+    tpl = _unit(rest - rest[..., PARENT_INDEX, :])
+    G = np.broadcast_to(np.eye(3), joints.shape[:-1] + (3, 3)).copy()          # (..., 22, 3, 3)
+    G[..., MULTI, :, :] = kabsch(tpl[..., KIDS, :], obs[..., KIDS, :])
     for one, par, child, leaf, lpar in LEVELS:
         if len(one):
-            Gp = G[..., par, :]
-            u = quat.apply(Gp, rest[..., child, :] - rest[..., one, :])
-            G[..., one, :] = quat.multiply(quat.between(u, joints[..., child, :] - joints[..., one, :]), Gp)
+            Gp = G[..., par, :, :]
+            u = (Gp @ tpl[..., child, :, None])[..., 0]
+            G[..., one, :, :] = _swing_unit(u, obs[..., child, :]) @ Gp
         if len(leaf):
-            G[..., leaf, :] = G[..., lpar, :]
-    q = quat.multiply(quat.conjugate(G[..., PARENT_INDEX, :]), G)
-    q[..., 0, :] = G[..., 0, :]
-    return quat.canonical(q).astype(np.float32)
+            G[..., leaf, :, :] = G[..., lpar, :, :]
+    L = np.swapaxes(G[..., PARENT_INDEX, :, :], -1, -2) @ G
+    L[..., 0, :, :] = G[..., 0, :, :]
+    return quat.from_matrix(L)
 
 
 def heading(joints):

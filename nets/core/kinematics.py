@@ -21,30 +21,49 @@ _DEPTHS = {tuple(PARENTS): _depths(PARENTS)}
 
 
 def forward_kinematics(q, root, rest, parents=PARENTS):
-    """q (F, 22, 4) local rotations, root (F, 3), rest (22, 3) -> joints (F, 22, 3), global rotations (F, 22, 4).
+    """q (F, 22, 4) local rotations, root (F, 3), rest (22, 3) -> joints (F, 22, 3), global rotations as
+    matrices (F, 22, 3, 3).
 
-    Vectorised over the joints of each depth of the tree (parents come first, checked)."""
+    Vectorised over the joints of each depth of the tree (parents come first, checked). The chain is
+    composed as 3 x 3 matrices, which skinning needs anyway: one product per depth rather than the dozen
+    array operations of a quaternion product (this runs every frame online)."""
     key = tuple(parents)
     if key not in _DEPTHS:
         check_topology(parents)
         _DEPTHS[key] = _depths(parents)
     par = np.array([max(p, 0) for p in parents])
-    G = np.empty_like(q)
+    R = quat.to_matrix(q)
+    G = np.empty_like(R)
     P = np.empty(q.shape[:-1] + (3,), q.dtype)
-    G[:, 0], P[:, 0] = q[:, 0], root
-    bones = (rest - rest[par]).astype(q.dtype)
+    G[:, 0], P[:, 0] = R[:, 0], root
+    bones = (rest - rest[par]).astype(q.dtype)[:, :, None]       # (22, 3, 1)
     for js in _DEPTHS[key]:
-        ps = par[js]
-        G[:, js] = quat.multiply(G[:, ps], q[:, js])
-        P[:, js] = P[:, ps] + quat.apply(G[:, ps], np.broadcast_to(bones[js], P[:, js].shape))
+        Gp = G[:, par[js]]
+        G[:, js] = Gp @ R[:, js]
+        P[:, js] = P[:, par[js]] + (Gp @ bones[js])[..., 0]
     return P, G
 
 
 def skinning_transforms(G, J, rest):
-    """(F, 22, 4), (F, 22, 3), (22, 3) -> per-joint affine maps (F, 22, 12): 9 of A_j, 3 of b_j = p_j - A_j R_j."""
-    A = quat.to_matrix(G)                                   # (F, 22, 3, 3)
-    b = J - (A * rest[None, :, None, :]).sum(-1)
-    return np.concatenate([A.reshape(*A.shape[:2], 9), b], -1).astype(np.float32)
+    """(F, 22, 3, 3) global rotations, (F, 22, 3) joints, (22, 3) rest joints -> the per-joint affine maps
+    v -> A_j v + b_j (A_j = G_j, b_j = p_j - A_j r_j) stacked as (F, 22 * 4, 3): rows 4j .. 4j+2 are the
+    columns of A_j, row 4j + 3 is b_j, so that a vertex's position is :func:`skinning_basis` times them."""
+    b = J - (G @ rest[None, :, :, None])[..., 0]
+    T = np.concatenate([np.swapaxes(G, -1, -2), b[:, :, None]], 2)     # (F, 22, 4, 3)
+    return T.reshape(len(T), 4 * G.shape[1], 3).astype(np.float32, copy=False)
+
+
+def skinning_basis(V, weights):
+    """V (V, 3), dense weights (V, 22) -> (22 * 4, V): w_vj * (x, y, z, 1) of each vertex v and joint j, one
+    column a vertex.
+
+    LBS, sum_j w_vj (A_j v + b_j), is then one (3F, 88) x (88, V) product for F frames with
+    :func:`skinning_transforms`; computed once per target. Measured against blending the 4 kept
+    influences by gathering their transforms, and against the dense (V, 22) product of the weights
+    followed by the per-vertex affine map, it is the fastest (``docs/benchmark.md``): the product has
+    88 x V entries on one side, so BLAS runs at full speed, where a (V, 88) x (88, 3) product per frame does not."""
+    Vh = np.concatenate([V, np.ones((len(V), 1), V.dtype)], 1)
+    return np.ascontiguousarray((weights[:, :, None] * Vh[:, None, :]).reshape(len(V), -1).T, np.float32)
 
 
 def sparse_weights(W, k: int = 4):
@@ -53,18 +72,22 @@ def sparse_weights(W, k: int = 4):
     return idx.astype(np.intp), np.take_along_axis(W, idx, 1).astype(np.float32)
 
 
+def blend(basis, G, J, rest):
+    """LBS from a :func:`skinning_basis`: (88, V), (F, 22, 3, 3), (F, 22, 3), (22, 3) -> (F, V, 3)."""
+    T = np.swapaxes(skinning_transforms(G, J, rest), 1, 2).reshape(-1, basis.shape[0])   # (3F, 88)
+    return np.ascontiguousarray(np.swapaxes((T @ basis).reshape(len(G), 3, -1), 1, 2))
+
+
 def linear_blend_skinning(V, weights, G, J, rest):
-    """V (V, 3), weights: dense (V, 22) or sparse (idx, w) from :func:`sparse_weights`, G (F, 22, 4),
-    J (F, 22, 3), rest (22, 3) -> (F, V, 3). The sparse form blends only the kept influences."""
-    T = skinning_transforms(G, J, rest)                     # (F, 22, 12)
-    if isinstance(weights, tuple):
-        idx, w = weights
-        M = w[None, :, 0, None] * T[:, idx[:, 0]]
-        for k in range(1, idx.shape[1]):
-            M += w[None, :, k, None] * T[:, idx[:, k]]      # (F, V, 12)
-    else:
-        M = weights @ T
-    out = M[..., 9:]
-    for c in range(3):
-        out = out + M[..., c:9:3] * V[None, :, c:c + 1]     # column c of each A times coordinate c
+    """V (V, 3), weights: dense (V, 22) or sparse (idx, w) from :func:`sparse_weights`, G (F, 22, 3, 3),
+    J (F, 22, 3), rest (22, 3) -> (F, V, 3). The sparse form gathers and blends only the kept influences
+    (kept to measure it against; the runtime uses :func:`blend`)."""
+    if not isinstance(weights, tuple):
+        return blend(skinning_basis(V, weights), G, J, rest)
+    idx, w = weights
+    T = skinning_transforms(G, J, rest).reshape(len(G), -1, 4, 3)          # (F, 22, 4, 3)
+    Vh = np.concatenate([V, np.ones((len(V), 1), V.dtype)], 1)
+    out = 0
+    for k in range(idx.shape[1]):
+        out = out + np.einsum("vc,fvcd->fvd", w[:, k, None] * Vh, T[:, idx[:, k]])
     return out.astype(np.float32, copy=False)

@@ -48,27 +48,65 @@ def apply(q, v):
     return v + w * t + cross(u, t)
 
 
+def _to_matrix_map():
+    """(16, 9): the rotation matrix's entries as a linear map of the products q_a q_b (a, b in w, x, y, z)."""
+    A = np.zeros((4, 4, 9))
+    w, x, y, z = range(4)
+    for e, terms in enumerate([[(0, 0, 1), (y, y, -2), (z, z, -2)], [(x, y, 2), (w, z, -2)], [(x, z, 2), (w, y, 2)],
+                               [(x, y, 2), (w, z, 2)], [(0, 0, 1), (x, x, -2), (z, z, -2)], [(y, z, 2), (w, x, -2)],
+                               [(x, z, 2), (w, y, -2)], [(y, z, 2), (w, x, 2)], [(0, 0, 1), (x, x, -2), (y, y, -2)]]):
+        for a, b, c in terms:
+            if (a, b, c) == (0, 0, 1):          # the constant 1 = |q|^2 for a unit q
+                for k in range(4):
+                    A[k, k, e] += 1
+            else:
+                A[a, b, e] += c
+    return A.reshape(16, 9)
+
+
+def _from_matrix_map():
+    """(10, 20): Shepperd's four candidate quaternions (4 x 4) and the four diagonal measures that pick one,
+    as a linear map of the 9 entries of a rotation matrix and a constant 1."""
+    A = np.zeros((10, 4, 4))
+    m = lambda i, j: 3 * i + j
+    one = 9
+    rows = [[[(one, 1), (m(0, 0), 1), (m(1, 1), 1), (m(2, 2), 1)], [(m(2, 1), 1), (m(1, 2), -1)],
+             [(m(0, 2), 1), (m(2, 0), -1)], [(m(1, 0), 1), (m(0, 1), -1)]],
+            [[(m(2, 1), 1), (m(1, 2), -1)], [(one, 1), (m(0, 0), 1), (m(1, 1), -1), (m(2, 2), -1)],
+             [(m(0, 1), 1), (m(1, 0), 1)], [(m(0, 2), 1), (m(2, 0), 1)]],
+            [[(m(0, 2), 1), (m(2, 0), -1)], [(m(0, 1), 1), (m(1, 0), 1)],
+             [(one, 1), (m(0, 0), -1), (m(1, 1), 1), (m(2, 2), -1)], [(m(1, 2), 1), (m(2, 1), 1)]],
+            [[(m(1, 0), 1), (m(0, 1), -1)], [(m(0, 2), 1), (m(2, 0), 1)], [(m(1, 2), 1), (m(2, 1), 1)],
+             [(one, 1), (m(0, 0), -1), (m(1, 1), -1), (m(2, 2), 1)]]]
+    for r, row in enumerate(rows):
+        for c, terms in enumerate(row):
+            for i, k in terms:
+                A[i, r, c] += k
+    D = np.zeros((10, 4))                                   # trace, m00, m11, m22
+    D[[m(0, 0), m(1, 1), m(2, 2)], 0] = 1
+    D[m(0, 0), 1] = D[m(1, 1), 2] = D[m(2, 2), 3] = 1
+    return np.concatenate([A.reshape(10, 16), D], 1)
+
+
+_TO_MATRIX, _FROM_MATRIX = _to_matrix_map(), _from_matrix_map()
+
+
 def to_matrix(q):
-    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
-    return np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
-                     2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
-                     2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1).reshape(q.shape[:-1] + (3, 3))
+    """(..., 4) unit quaternions -> (..., 3, 3) rotation matrices: one product of the outer product q q^T
+    with a constant map (a few array operations, whatever the batch: it runs every frame online)."""
+    q = np.asarray(q)
+    qq = (q[..., :, None] * q[..., None, :]).reshape(q.shape[:-1] + (16,))
+    return (qq @ _TO_MATRIX.astype(q.dtype)).reshape(q.shape[:-1] + (3, 3))
 
 
 def from_matrix(m):
-    """Rotation matrices (..., 3, 3) -> unit quaternions (..., 4) with w >= 0 (Shepperd's method)."""
+    """Rotation matrices (..., 3, 3) -> unit quaternions (..., 4) with w >= 0 (Shepperd's method: of the four
+    formulas, the one whose pivot is largest; all four and the pivots come from one linear map)."""
     m = np.asarray(m, np.float64)
-    tr = m[..., 0, 0] + m[..., 1, 1] + m[..., 2, 2]
-    cands = np.stack([
-        np.stack([1 + tr, m[..., 2, 1] - m[..., 1, 2], m[..., 0, 2] - m[..., 2, 0], m[..., 1, 0] - m[..., 0, 1]], -1),
-        np.stack([m[..., 2, 1] - m[..., 1, 2], 1 + m[..., 0, 0] - m[..., 1, 1] - m[..., 2, 2],
-                  m[..., 0, 1] + m[..., 1, 0], m[..., 0, 2] + m[..., 2, 0]], -1),
-        np.stack([m[..., 0, 2] - m[..., 2, 0], m[..., 0, 1] + m[..., 1, 0],
-                  1 - m[..., 0, 0] + m[..., 1, 1] - m[..., 2, 2], m[..., 1, 2] + m[..., 2, 1]], -1),
-        np.stack([m[..., 1, 0] - m[..., 0, 1], m[..., 0, 2] + m[..., 2, 0], m[..., 1, 2] + m[..., 2, 1],
-                  1 - m[..., 0, 0] - m[..., 1, 1] + m[..., 2, 2]], -1)], -2)       # (..., 4, 4)
-    diag = np.stack([tr, m[..., 0, 0], m[..., 1, 1], m[..., 2, 2]], -1)
-    best = np.take_along_axis(cands, diag.argmax(-1)[..., None, None].repeat(4, -1), -2)[..., 0, :]
+    v = np.concatenate([m.reshape(m.shape[:-2] + (9,)), np.ones(m.shape[:-2] + (1,))], -1)
+    out = v @ _FROM_MATRIX                                   # (..., 20)
+    cands, diag = out[..., :16].reshape(m.shape[:-2] + (4, 4)), out[..., 16:]
+    best = np.take_along_axis(cands, diag.argmax(-1)[..., None, None], -2)[..., 0, :]
     return canonical(normalize(best)).astype(np.float32)
 
 

@@ -64,7 +64,7 @@ def bench_current(frames: int, weights: Path | None, hypotheses: int = 4) -> dic
     setup = time.perf_counter() - t0
     scans = scans_2048(max(frames, 600))
     from ..core.inputs import subsample
-    pts = subsample(scans[0], r.n_points)[None]
+    pts = subsample(scans[0], r.scan_points)[None]
     t_skr = _timeit(lambda: r._choose(r._hypotheses(pts)), frames)
     src = r.skr(pts)
     r._retarget(src)

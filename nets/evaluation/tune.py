@@ -79,7 +79,7 @@ def main(argv=None) -> None:
         V, F = load_points_file(case / "target.ply")
         r = Retargeter(V, F, a.weights)
         scans = load_source(case / "source")
-        H = r._hypotheses(np.stack([subsample(s, r.n_points, i) for i, s in enumerate(scans)]))
+        H = r._hypotheses(np.stack([subsample(s, r.scan_points, i) for i, s in enumerate(scans)]))
         g = np.load(case / "gt.npz")
         data.append((r, H, g["joints"]))
         still.append((mpjpe(g["rest_joints"][None] + (g["root"] - g["rest_joints"][0])[:, None], g["joints"]),

@@ -270,7 +270,7 @@ def _weights(a) -> Path:
     return folder
 
 
-def _retargeter(V, faces, folder: Path, preset: str, first: np.ndarray, hypotheses: int = 4,
+def _retargeter(V, faces, folder: Path, preset: str, first: np.ndarray, hypotheses: int | None = None,
                 latency: int | None = None) -> Retargeter:
     """The Retargeter, tried on one frame, so that weights that do not fit fail before any output."""
     def why(e):
@@ -307,9 +307,9 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument("--latency", type=int, choices=range(0, 31), default=None, metavar="FRAMES",
                     help="frames of latency for smoothing SKR's source joints over both sides (0: strictly causal; "
                          "default: the weights' runtime.json, chosen on validation cases)")
-    ap.add_argument("--hypotheses", type=int, choices=(1, 2, 4), default=4,
+    ap.add_argument("--hypotheses", type=int, choices=(1, 2, 4), default=None,
                     help="SKR readings per scan (4: as is, front/back swapped, and both mirrored, the one that "
-                         "fits the previous frame kept; 1: fastest)")
+                         "fits the previous frame kept; 1: fastest; default: the weights' runtime.json)")
     ap.add_argument("--keep-largest-island", action="store_true",
                     help="drop parts of the target that lie apart from the body (the output has the rest)")
     return ap

@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..core import quat
-from ..core.canonical import canonical_frame, from_canonical, to_canonical
+from ..core.canonical import canonical_frame, canonical_maps
 from ..core.ik import analytic_rotations, heading
 from .weights import Params
 
@@ -29,52 +29,99 @@ def _sigmoid(x):
     return 1.0 / (1.0 + np.exp(-x))
 
 
+def _wt(P, prefix):
+    """A layer's weight as a contiguous (in, out) matrix and its bias."""
+    w = P[f"{prefix}.weight"]
+    return np.ascontiguousarray(w.reshape(w.shape[0], -1).T), P[f"{prefix}.bias"]
+
+
+def _dense_relu(x, wt, b):
+    """relu(x @ wt + b), with the sum and the relu done in place (one new array a layer)."""
+    y = x @ wt
+    y += b
+    return np.maximum(y, 0, out=y)
+
+
+def _max_relu(x, wt, b):
+    """The last per-point layer and the max-pool over the points at once: max_n relu(x_n W + b) equals
+    relu(max_n (x_n W) + b) (b is the same for every point and relu is monotone), so the bias and the
+    relu are applied to the pooled (B, C) feature only."""
+    y = (x @ wt).max(axis=1)
+    y += b
+    return np.maximum(y, 0, out=y)
+
+
 class SKR:
-    """PointNet skeleton regressor (``nets.models.skr.SKR``): (B, N, 3) -> (B, 22, 3)."""
+    """PointNet skeleton regressor (``nets.models.skr.SKR``): (B, N, 3) -> (B, 22, 3).
+
+    The same function as the torch model, computed in fewer passes over the points (measured in
+    ``docs/benchmark.md``; equal to it within float32 rounding, ``tests/test_runtime.py``): the last layer
+    before each max-pool takes its bias and relu after the pool; with the ``votes`` head, a joint's offset
+    is linear in the per-point feature h, so sum_n w_nj (h_n Wo_j + bo_j) = (sum_n w_nj h_n) Wo_j + bo_j
+    (the weights sum to 1) is taken on the 22 pooled features rather than on every point, and the
+    scores' bias is dropped (a softmax over the points is unchanged by a constant per joint)."""
 
     def __init__(self, P: Params, cfg: dict):
         self.P, self.head = P, cfg.get("head", "global")
         self.c1, self.c2 = cfg["conv1"], cfg["conv2"]
-        if self.head == "votes":   # split the first vote layer by its three inputs once
+        self.tnets = {t: ([_wt(P, f"{t}.conv.{i}") for i in (0, 2, 4)], [_wt(P, f"{t}.fc.{i}") for i in (0, 2, 4)])
+                      for t in ("stn", "fstn")}
+        self.conv1, self.conv20, self.conv22 = _wt(P, "conv1.0"), _wt(P, "conv2.0"), _wt(P, "conv2.2")
+        if self.head == "global":
+            self.fc = [_wt(P, f"head.{i}") for i in (0, 2, 5)]
+        else:   # split the first vote layer by its three inputs, and the second into scores and offsets
             W = P["vote.0.weight"]
-            self.wl, self.wm, self.wg = W[:, :self.c1].T.copy(), W[:, self.c1:self.c1 + self.c2].T.copy(), \
-                W[:, self.c1 + self.c2:].T.copy()
+            c1, c2 = self.c1, self.c2
+            self.wl, self.wm, self.wg = (np.ascontiguousarray(W[:, a:b].T) for a, b in
+                                         ((0, c1), (c1, c1 + c2), (c1 + c2, W.shape[1])))
+            self.bv = P["vote.0.bias"]
+            W2, b2 = P["vote.2.weight"].reshape(22, 4, -1), P["vote.2.bias"].reshape(22, 4)
+            self.ws = np.ascontiguousarray(W2[:, 0].T)          # (H, 22) per-point scores
+            self.wo = np.ascontiguousarray(W2[:, 1:])           # (22, 3, H) offsets, applied after pooling
+            self.bo = b2[:, 1:].copy()                          # (22, 3)
+            P["vote.2.weight"], P["vote.2.bias"]                # both read (the scores' bias has no effect)
         self(np.zeros((1, 8, 3), np.float32) + np.arange(8, dtype=np.float32)[None, :, None] * [1, 2, 3])
         P.check_all_used("SKR")
 
-    def _tnet(self, prefix, x):                  # x (B, N, k) -> (B, k, k)
-        P, k = self.P, x.shape[-1]
-        for i in (0, 2, 4):
-            x = _relu(_lin(P, f"{prefix}.conv.{i}", x))
-        f = x.max(axis=1)
-        f = _relu(_lin(P, f"{prefix}.fc.0", f))
-        f = _relu(_lin(P, f"{prefix}.fc.2", f))
-        return _lin(P, f"{prefix}.fc.4", f).reshape(-1, k, k) + np.eye(k, dtype=np.float32)
+    def _tnet(self, name, x):                    # x (B, N, k) -> (B, k, k)
+        convs, fcs = self.tnets[name]
+        k = x.shape[-1]
+        for wt, b in convs[:-1]:
+            x = _dense_relu(x, wt, b)
+        f = _max_relu(x, *convs[-1])
+        f = _dense_relu(f, *fcs[0])
+        f = _dense_relu(f, *fcs[1])
+        return (f @ fcs[2][0] + fcs[2][1]).reshape(-1, k, k) + np.eye(k, dtype=np.float32)
 
     def __call__(self, points: np.ndarray, flip: bool = False) -> np.ndarray:
         """(B, N, 3) -> (B, 22, 3). ``flip``: read the cloud turned half a turn in its canonical frame (the
         other front/back hypothesis; the output is mapped back to the same world)."""
-        P = self.P
-        frame = canonical_frame(points.astype(np.float32))
-        if flip:
-            frame = (frame[0], frame[1], -frame[2], -frame[3])
-        x = to_canonical(points, *frame).astype(np.float32)
+        points = np.asarray(points, np.float32)
+        c, s, cos, sin = canonical_frame(points)
+        to, back = canonical_maps(c, s, -cos, -sin) if flip else canonical_maps(c, s, cos, sin)
+        x = (points - c) @ to.astype(np.float32)
         x = x @ self._tnet("stn", x).transpose(0, 2, 1)
-        local = _relu(_lin(P, "conv1.0", x))
-        local = local @ self._tnet("fstn", local).transpose(0, 2, 1)
-        mid = _relu(_lin(P, "conv2.0", local))
-        g = _relu(_lin(P, "conv2.2", mid)).max(axis=1)
+        local = _dense_relu(x, *self.conv1)
+        T2t = self._tnet("fstn", local).transpose(0, 2, 1)      # local @ T2t is the transformed feature
+        # the feature transform folded into the layers that read the transformed feature
+        mid = _dense_relu(local, T2t @ self.conv20[0], self.conv20[1])
+        g = _max_relu(mid, *self.conv22)
         if self.head == "global":
-            f = _relu(_lin(P, "head.0", g))
-            f = _relu(_lin(P, "head.2", f))
-            return from_canonical(_lin(P, "head.5", f).reshape(-1, 22, 3), *frame).astype(np.float32)
-        h = _relu(local @ self.wl + mid @ self.wm + (g @ self.wg + P["vote.0.bias"])[:, None])
-        v = _lin(P, "vote.2", h).reshape(h.shape[0], h.shape[1], 22, 4)     # (B, N, 22, 4)
-        s = v[..., 0]
-        w = np.exp(s - s.max(1, keepdims=True))
-        w /= w.sum(1, keepdims=True)                                         # softmax over the points
-        joints = np.einsum("bnj,bnc->bjc", w, x) + np.einsum("bnj,bnjc->bjc", w, v[..., 1:])
-        return from_canonical(joints, *frame).astype(np.float32)
+            f = _dense_relu(g, *self.fc[0])
+            f = _dense_relu(f, *self.fc[1])
+            joints = (f @ self.fc[2][0] + self.fc[2][1]).reshape(-1, 22, 3)
+            return (joints @ back + c).astype(np.float32)
+        h = local @ (T2t @ self.wl)
+        h += mid @ self.wm
+        h += (g @ self.wg + self.bv)[:, None]
+        np.maximum(h, 0, out=h)
+        s = h @ self.ws                                                        # (B, N, 22)
+        s -= s.max(1, keepdims=True)
+        w = np.exp(s, out=s)
+        w /= w.sum(1, keepdims=True)                                           # softmax over the points
+        wt = w.transpose(0, 2, 1)                                              # (B, 22, N)
+        joints = wt @ x + np.einsum("bjh,jch->bjc", wt @ h, self.wo) + self.bo
+        return (joints @ back + c).astype(np.float32)
 
 
 class GRU:
@@ -107,22 +154,30 @@ class GRU:
 
 
 def source_features(joints, prev_joints, height, rest_joints):
-    """numpy twin of ``nets.models.smrm.source_features`` -> features (B, T, 159), analytic rotations."""
+    """numpy twin of ``nets.models.smrm.source_features`` -> features (B, T, 159), analytic rotations.
+
+    The heading is removed with a 2 x 2 rotation of the horizontal coordinates and the pelvis quaternion
+    turned by the closed form of a product with a yaw quaternion (this runs every frame online)."""
     allj = np.concatenate([prev_joints[:, None], joints], 1)
     psi = heading(allj)
-    yq = quat.yaw(-psi[:, 1:]).astype(np.float32)
+    c, s = np.cos(-psi[:, 1:]), np.sin(-psi[:, 1:])                   # yaw(-psi) of each frame (B, T)
     root = allj[:, :, 0]
     h = np.asarray(height, np.float32)                 # (B,) or, online with a running estimate, (B, T)
     h = (h[:, None] if h.ndim == 1 else h)[..., None]  # (B, T, 1)
-    rel = quat.apply(yq[:, :, None], joints - root[:, 1:, None]) / h[..., None]
-    vel = quat.apply(yq, root[:, 1:] - root[:, :-1]) / h
+
+    def turn(v):                                       # v (B, T, ..., 3) turned by yaw(-psi)
+        cc, ss = (c, s) if v.ndim == 3 else (c[..., None], s[..., None])
+        return np.stack([cc * v[..., 0] - ss * v[..., 1], ss * v[..., 0] + cc * v[..., 1], v[..., 2]], -1)
+    rel = turn(joints - root[:, 1:, None]) / h[..., None]
+    vel = turn(root[:, 1:] - root[:, :-1]) / h
     dpsi = np.remainder(psi[:, 1:] - psi[:, :-1] + np.pi, 2 * np.pi) - np.pi
     qa = analytic_rotations(joints, rest_joints[:, None])
-    qa0 = quat.canonical(quat.multiply(yq, qa[:, :, 0]))
-    qin = np.concatenate([qa0[:, :, None], qa[:, :, 1:]], 2)
+    w, x, y, z = (qa[:, :, 0, i] for i in range(4))
+    ch, sh = np.cos(-0.5 * psi[:, 1:]), np.sin(-0.5 * psi[:, 1:])     # yaw quaternion (ch, 0, 0, sh) * qa0
+    qa0 = quat.canonical(np.stack([ch * w - sh * z, ch * x - sh * y, ch * y + sh * x, ch * z + sh * w], -1))
     B, T = joints.shape[:2]
     feats = np.concatenate([rel.reshape(B, T, 66), vel, 10 * dpsi[..., None], root[:, 1:, 2:] / h,
-                            qin.reshape(B, T, 88)], -1)
+                            qa0, qa[:, :, 1:].reshape(B, T, 84)], -1)
     return feats.astype(np.float32), qa
 
 

@@ -19,13 +19,15 @@ the validation cases of ``nets.evaluation.tune``, where the median read low), th
 from __future__ import annotations
 
 import json
+import os
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
 
 from ..core.filters import ALPHA, BETA, LagSmoother, RootFilter
 from ..core.inputs import InputError, check_points, check_target, subsample, target_sample
-from ..core.kinematics import forward_kinematics, linear_blend_skinning, sparse_weights
+from ..core.kinematics import blend, forward_kinematics, skinning_basis
 from ..core.skeleton import MIRROR
 from . import networks
 from .weights import load
@@ -36,6 +38,22 @@ HEIGHT_QUANTILE = 90    # SKR reads bent legs a little short; chosen on the vali
 TARGET_SAMPLES = 4      # SKR on the target: this many point samples, each also mirrored, averaged
 HYPOTHESES = 4          # SKR on a scan: the cloud, its mirror image, each read both ways round (see below)
 CLOSE = 0.02            # hypotheses within this of the best one (mean joint distance, m) are averaged
+CHUNK = 16              # frames per SKR batch and per skinning batch when a call has many frames
+WORKERS = min(4, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1)
+_pool: ThreadPoolExecutor | None = None
+
+
+def _map(fn, items: list) -> list:
+    """fn over items, in WORKERS threads when there are several: numpy releases the GIL in its array loops and
+    BLAS calls, so batches of frames go through SKR (or skinning) on all cores at once (docs/benchmark.md)."""
+    global _pool
+    if len(items) < 2 or WORKERS < 2:
+        return [fn(i) for i in items]
+    if _pool is None:
+        _pool = ThreadPoolExecutor(WORKERS, thread_name_prefix="scan-retarget")
+    return list(_pool.map(fn, items))
+
+
 PER_FRAME_SHAPES = {"joints": (22, 3), "rotations": (22, 4), "root": (3,), "source_joints": (22, 3)}
 
 
@@ -49,20 +67,25 @@ class Retargeter:
     """step(scan) -> per-frame outputs; run(scans); reset(); static_outputs() (SPEC 7 keys)."""
 
     def __init__(self, target_points, faces=None, weights_dir: Path | None = None, preset: str = "compact",
-                 n_points: int | None = None, hypotheses: int = HYPOTHESES, latency: int | None = None):
-        if hypotheses not in (1, 2, 4):
+                 scan_points: int | None = None, hypotheses: int | None = None, latency: int | None = None):
+        if hypotheses is not None and hypotheses not in (1, 2, 4):
             raise ValueError(f"hypotheses must be 1, 2 or 4, got {hypotheses}")
         if latency is not None and not (isinstance(latency, (int, np.integer)) and 0 <= latency <= 30):
             raise ValueError(f"latency must be a whole number of frames from 0 to 30, got {latency}")
-        self.hypotheses = hypotheses
+        if scan_points is not None and not (isinstance(scan_points, (int, np.integer)) and 64 <= scan_points <= 8192):
+            raise ValueError(f"scan_points must be a whole number from 64 to 8192, got {scan_points}")
         folder = Path(weights_dir) if weights_dir else WEIGHTS_DIR / preset
+        # the online settings: as chosen on validation cases (runtime.json, nets.evaluation.tune), else as
+        # SKR and SMRM were trained; arguments override them
+        settings = json.loads((folder / "runtime.json").read_text()) if (folder / "runtime.json").exists() else {}
         P, cfg = load(folder, "skr")
-        self.skr, self.n_points = networks.SKR(P, cfg), n_points or cfg["points"]
+        # SKR reads the target from cfg["points"] points (once); each scan from scan_points (every frame:
+        # the runtime's largest cost, docs/benchmark.md)
+        self.skr, self.n_points = networks.SKR(P, cfg), cfg["points"]
+        self.scan_points = int(scan_points or settings.get("scan_points", cfg["points"]))
+        self.hypotheses = int(hypotheses or settings.get("hypotheses", HYPOTHESES))
         P, cfg = load(folder, "smrm")
         self.smrm = networks.SMRM(P, cfg)
-        # the online filters: as chosen on validation cases (runtime.json, nets.evaluation.tune), else as
-        # SMRM was trained
-        settings = json.loads((folder / "runtime.json").read_text()) if (folder / "runtime.json").exists() else {}
         self.joint_filter = tuple(settings.get("joint_filter", cfg.get("joint_filter", (1.0, 0.0))))
         self.root_filter_args = tuple(settings.get("root_filter", (ALPHA, BETA)))
         self.close = float(settings.get("close", CLOSE))
@@ -74,7 +97,7 @@ class Retargeter:
         self.vertices = V
         self.rest_joints = self.target_skeleton(V, faces)
         self.weights = networks.prune_weights(self.skin(V[None], self.rest_joints[None])[0])
-        self.sparse = sparse_weights(self.weights)
+        self.basis = skinning_basis(V, self.weights)        # LBS of a frame is then one product
         self.rest_leg = float(leg_length(self.rest_joints))
         self.reset()
 
@@ -91,19 +114,21 @@ class Retargeter:
         """Start a new sequence."""
         self.state, self.prev, self.frame, self.legs, self.chosen = None, None, 0, [], None
         self.smoother = LagSmoother(self.latency)
-        self.root_filter = RootFilter(*self.root_filter_args)
+        # (1, 0) passes positions through unchanged: no filter then
+        self.root_filter = RootFilter(*self.root_filter_args) if tuple(self.root_filter_args) != (1, 0) else None
         self.source_filter = RootFilter(*self.joint_filter) if self.joint_filter[0] < 1 else None
 
     def _scan_joints(self, scans) -> np.ndarray:
         f0 = self.frame
-        pts = [subsample(check_points(s, f"scan {f0 + i}"), self.n_points, f0 + i) for i, s in enumerate(scans)]
+        pts = [subsample(check_points(s, f"scan {f0 + i}"), self.scan_points, f0 + i) for i, s in enumerate(scans)]
         self.frame += len(pts)
         H = np.empty((len(pts), self.hypotheses, 22, 3), np.float32)
         sizes = np.array([len(p) for p in pts])
-        for n in np.unique(sizes):             # frames of equal point count go through SKR together
-            idx = np.nonzero(sizes == n)[0]
-            for s in range(0, len(idx), 64):
-                H[idx[s:s + 64]] = self._hypotheses(np.stack([pts[i] for i in idx[s:s + 64]]))
+        # frames of equal point count go through SKR together, CHUNK at a time
+        chunks = [idx[s:s + CHUNK] for n in np.unique(sizes) for idx in [np.nonzero(sizes == n)[0]]
+                  for s in range(0, len(idx), CHUNK)]
+        for idx, h in zip(chunks, _map(lambda idx: self._hypotheses(np.stack([pts[i] for i in idx])), chunks)):
+            H[idx] = h
         return self._choose(H)
 
     def _hypotheses(self, P: np.ndarray) -> np.ndarray:
@@ -127,6 +152,10 @@ class Retargeter:
         """Online choice among the hypotheses (B, H, 22, 3): the one whose root-relative pose is nearest the
         previous frame's choice (a body turns and moves little in a frame), averaged with those within
         :data:`CLOSE` (or ``runtime.json``'s ``close``) of it. The first frame takes the hypothesis nearest all others (their medoid)."""
+        if H.shape[1] == 1:
+            if len(H):
+                self.chosen = H[-1, 0]
+            return H[:, 0]
         out = np.empty(H.shape[:1] + H.shape[2:], np.float32)
         for t in range(len(H)):
             rel = H[t] - H[t, :, :1]
@@ -140,19 +169,20 @@ class Retargeter:
         return out
 
     def _source_heights(self, src) -> np.ndarray:
-        """The source pelvis height in T-pose for each of the next frames (running median, then frozen)."""
+        """The source pelvis height in T-pose for each of the next frames (running percentile, then frozen)."""
         out = np.empty(len(src), np.float32)
         for i, leg in enumerate(leg_length(src)):
             if len(self.legs) < HEIGHT_FRAMES:
                 self.legs.append(float(leg))
-            out[i] = self.rest_joints[0, 2] * np.percentile(self.legs, HEIGHT_QUANTILE) / self.rest_leg
+                self.leg = float(np.percentile(self.legs, HEIGHT_QUANTILE))
+            out[i] = self.rest_joints[0, 2] * self.leg / self.rest_leg
         return out
 
     def _retarget(self, src: np.ndarray) -> dict:
         """src (T, 22, 3) source joints of the next T frames (smoothed) -> the outputs of those frames."""
         if not len(src):
             return {**{k: np.empty((0, *s), np.float32) for k, s in PER_FRAME_SHAPES.items()},
-                    "_G": np.empty((0, 22, 4), np.float32)}
+                    "_G": np.empty((0, 22, 3, 3), np.float32)}
         raw = src
         if self.source_filter is not None:    # SKR's per-frame jitter, causally smoothed as in training
             src = self.source_filter.run(src)
@@ -163,17 +193,23 @@ class Retargeter:
         q, _, self.state = self.smrm(src[None], prev, heights[None], self.rest_joints[None], self.state)
         q = q[0]
         self.prev = src[-1:]
-        root = self.root_filter.run(src[:, 0]) * (self.rest_joints[0, 2] / heights)[:, None]
+        root = src[:, 0] if self.root_filter is None else self.root_filter.run(src[:, 0])
+        root = root * (self.rest_joints[0, 2] / heights)[:, None]
         joints, G = forward_kinematics(q, root.astype(np.float32), self.rest_joints)
         return {"joints": joints.astype(np.float32), "rotations": q, "root": root.astype(np.float32),
                 "source_joints": raw, "_G": G}
 
     def pose_vertices(self, out: dict, start: int = 0, stop: int | None = None) -> np.ndarray:
         """The retargeted target's vertices (F, V, 3) for frames start:stop of a :meth:`_retarget` result."""
-        s = slice(start, stop)
-        # the dense (V, 22) product of the pruned weights: one BLAS call, measured 0.6 ms a frame against 1.5 ms
-        # for blending the 4 kept influences by gathering (docs/benchmark.md); the result is the same
-        return linear_blend_skinning(self.vertices, self.weights, out["_G"][s], out["joints"][s], self.rest_joints)
+        G, J = out["_G"][start:stop], out["joints"][start:stop]
+        # one (V, 88) x (88, 3) product a frame (nets.core.kinematics.skinning_basis; the fastest of the three
+        # forms measured in docs/benchmark.md), CHUNK frames at a time in threads
+        res = np.empty((len(G), len(self.vertices), 3), np.float32)
+
+        def chunk(a):
+            res[a:a + CHUNK] = blend(self.basis, G[a:a + CHUNK], J[a:a + CHUNK], self.rest_joints)
+        _map(chunk, list(range(0, len(G), CHUNK)))
+        return res
 
     def push(self, scans) -> dict:
         """The next scans (list of (N_t, 3)) -> the outputs of the frames that became final (without

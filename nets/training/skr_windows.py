@@ -49,14 +49,16 @@ def rest_by_skr(skr: SKR, pool, b: torch.Tensor, g, samples: int = 4) -> torch.T
 
 
 @torch.no_grad()
-def build(skr: SKR, pool, n: int, T: int, seed: int) -> dict:
+def build(skr: SKR, pool, n: int, T: int, seed: int, points: int | None = None) -> dict:
+    """n windows of T + 1 frames; each scan read by SKR from ``points`` surface samples (default: as SKR was
+    trained; the runtime reads scans from runtime.json's ``scan_points``)."""
     g = torch.Generator().manual_seed(seed)
     q, root, a, b = pool.windows(n, T, g)
     h = pool.R[a, 0, 2]
     src = torch.empty(n, T + 1, 22, 3)
     for i in range(n):
         verts, _ = pool.pose(a[i].repeat(T + 1), q[i], root[i] * h[i])
-        pts, nrm, _, _ = pool.sample_surface(verts, skr.cfg.points, g)
+        pts, nrm, _, _ = pool.sample_surface(verts, points or skr.cfg.points, g)
         pts = pts + torch.randn(pts.shape, generator=g) * 0.003
         src[i] = skr(pts)
     return {"rotations": q.numpy(), "root": root.numpy(), "a": a.numpy(), "b": b.numpy(),
@@ -69,6 +71,7 @@ def main(argv=None) -> None:
     ap.add_argument("--windows", type=int, default=600)
     ap.add_argument("--context", type=int, default=60)
     ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--points", type=int, default=None, help="points SKR reads per scan (default: as trained)")
     ap.add_argument("--out", type=Path, default=None)
     a = ap.parse_args(argv)
     torch.set_num_threads(a.threads)
@@ -76,8 +79,8 @@ def main(argv=None) -> None:
     data = load_data(None)
     skr = load_skr(a.skr)
     out = a.out or cache_dir() / "skr_windows.npz"
-    tr = build(skr, data["train"], a.windows, a.context, 0)
-    va = build(skr, data["val"], max(32, a.windows // 10), a.context, 1)
+    tr = build(skr, data["train"], a.windows, a.context, 0, a.points)
+    va = build(skr, data["val"], max(32, a.windows // 10), a.context, 1, a.points)
     np.savez(out, **tr, **{f"val_{k}": v for k, v in va.items()})
     print(f"wrote {out}: {a.windows} windows of {a.context + 1} frames in {time.time() - t0:.0f} s")
 
