@@ -359,12 +359,11 @@ def test_threads_capped_unless_set(work):
             "'--fps', '0']\ntry:\n    runpy.run_module('nets.retarget', run_name='__main__')\nexcept SystemExit:\n"
             "    print(*(os.environ[v + '_NUM_THREADS'] for v in ('OMP', 'OPENBLAS', 'MKL')))")
     env = {k: v for k, v in os.environ.items() if not k.endswith("_NUM_THREADS")}
-    cores = len(os.sched_getaffinity(0))
     got = subprocess.run([sys.executable, "-c", code], cwd=ROOT, env=env, capture_output=True, text=True).stdout.split()
-    assert got == [str(min(4, cores))] * 3
-    env["OMP_NUM_THREADS"] = "1"
+    assert got == ["1"] * 3          # BLAS single-threaded: the runtime spreads frame batches over the cores itself
+    env["OMP_NUM_THREADS"] = "3"
     got = subprocess.run([sys.executable, "-c", code], cwd=ROOT, env=env, capture_output=True, text=True).stdout.split()
-    assert got[0] == "1"
+    assert got == ["3", "1", "1"]    # the caller's setting is kept
 
 
 # ----------------------------------------------------------------------------------------------- 10. minor

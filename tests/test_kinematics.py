@@ -122,3 +122,23 @@ def test_numpy_lbs_one_hot_is_rigid_and_sparse_equals_dense():
     assert idx.shape == w.shape == (300, 4) and np.allclose(w.sum(1), 1, atol=1e-6)
     assert np.allclose(K.linear_blend_skinning(pts, (idx, w), G, j, Rj),
                        K.linear_blend_skinning(pts, W, G, j, Rj), atol=1e-5)
+
+
+def test_swing_matrix_hand_cases_and_quaternion_twin():
+    from nets.core import quat
+    from nets.core.ik import swing
+    # X to Y: a quarter turn about +Z
+    assert np.allclose(swing(np.array([1.0, 0, 0]), np.array([0, 2.0, 0])), [[0, -1, 0], [1, 0, 0], [0, 0, 1]])
+    # the same direction: identity; opposite: half a turn that takes u to -u
+    assert np.allclose(swing(np.array([0, 0, 3.0]), np.array([0, 0, 1.0])), np.eye(3))
+    R = swing(np.array([0, 0, 1.0]), np.array([0, 0, -1.0]))
+    assert np.allclose(R @ [0, 0, 1], [0, 0, -1]) and np.allclose(R @ R.T, np.eye(3)) and np.isclose(np.linalg.det(R), 1)
+    g = np.random.default_rng(4)
+    u, v = g.normal(size=(100, 3)), g.normal(size=(100, 3))
+    R = swing(u, v)
+    assert np.allclose((R @ u[..., None])[..., 0], v / np.linalg.norm(v, axis=1, keepdims=True) *
+                       np.linalg.norm(u, axis=1, keepdims=True))
+    assert np.allclose(R, quat.to_matrix(quat.between(u, v)), atol=1e-12)
+    # the axis u x v is left where it is (the smallest rotation)
+    a = np.cross(u, v)
+    assert np.allclose((R @ a[..., None])[..., 0], a)

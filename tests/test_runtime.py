@@ -290,15 +290,15 @@ def demo_inputs():
     return V, F, load_source(DEMO / "source")
 
 
-@pytest.mark.parametrize("latency", [0, 3])
-def test_retargeter_step_equals_run(weights, demo_inputs, latency):
+@pytest.mark.parametrize("latency,rotation_lag", [(0, 0), (3, 0), (2, 2), (0, 1)])
+def test_retargeter_step_equals_run(weights, demo_inputs, latency, rotation_lag):
     from nets.runtime.retargeter import Retargeter
     folder, _ = weights
     V, F, scans = demo_inputs
     scans = list(scans[:6])
     scans[2] = scans[2][:900]                       # scans of another point count go through SKR apart
     scans[4] = np.concatenate([scans[4], scans[3][:300]])   # more points than SKR takes: subsampled
-    r = Retargeter(V, F, folder, latency=latency)
+    r = Retargeter(V, F, folder, latency=latency, rotation_lag=rotation_lag)
     st = r.static_outputs()
     assert st["rest_joints"].shape == (22, 3) and st["weights"].shape == (len(V), 22)
     assert np.allclose(st["weights"].sum(-1), 1, atol=1e-5) and ((st["weights"] > 0).sum(-1) <= 4).all()
@@ -306,10 +306,13 @@ def test_retargeter_step_equals_run(weights, demo_inputs, latency):
     assert set(whole) == set(PER_FRAME)
     r.reset()
     steps = [r.step(s) for s in scans]
-    # with a latency of L frames the first L scans give nothing yet, then one frame each; finish gives L
-    assert [len(s["vertices"]) for s in steps] == [0] * latency + [1] * (len(scans) - latency)
+    # with a delay of L frames (latency + rotation lag) the first L scans give nothing yet, then one frame
+    # each; finish gives the last L
+    L = latency + rotation_lag
+    assert [len(s["vertices"]) for s in steps] == [0] * L + [1] * (len(scans) - L)
     steps.append(r.finish())
-    assert len(steps[-1]["vertices"]) == latency and steps[-1]["vertices"].shape[1:] == (len(V), 3)
+    assert len(steps[-1]["vertices"]) == L and steps[-1]["vertices"].shape[1:] == (len(V), 3)
+    assert all(len(s[k]) == len(s["vertices"]) for s in steps for k in PER_FRAME)
     for k in PER_FRAME:
         # SKR reads frames one by one when stepping and together in run: float32 rounding differs (~1e-7),
         # and the random weights' source skeletons have bones under a millimetre, whose directions (rotations)
@@ -334,7 +337,8 @@ def test_command_writes_what_run_returns(weights, demo_inputs, tmp_path):
     out = tmp_path / "sub dir" / "out.npz"
     p = subprocess.run([sys.executable, "-m", "nets.retarget", "--source", str(tmp_path / "src.npz"),
                         "--target", str(DEMO / "target.ply"), "--out", str(out), "--weights", str(folder),
-                        "--fps", "24", "--latency", "3"], cwd=ROOT, capture_output=True, text=True, timeout=300)
+                        "--fps", "24", "--latency", "3", "--rotation-lag", "2", "--scan-points", "700"], cwd=ROOT,
+                       capture_output=True, text=True, timeout=300)
     assert p.returncode == 0, p.stderr[-3000:]
     assert list(tmp_path.rglob("*.part")) == []
     with np.load(out, allow_pickle=False) as d:
@@ -347,7 +351,7 @@ def test_command_writes_what_run_returns(weights, demo_inputs, tmp_path):
     assert all(v.dtype == np.float32 for v in res.values())
     assert float(res["fps"]) == 24.0
     assert np.allclose(np.linalg.norm(res["rotations"], axis=-1), 1, atol=1e-5)
-    r = Retargeter(V, F, folder, latency=3)      # the frames the latency held are written too
+    r = Retargeter(V, F, folder, latency=3, rotation_lag=2, scan_points=700)   # the frames held are written too
     ref = {**r.run(list(pts)), **r.static_outputs()}
     for k in SPEC7 - {"fps"}:
         assert_close(res[k], ref[k], 1e-6, k)
@@ -421,8 +425,71 @@ def check_demo_parity(folder, V, F, scans):
             prev = src[i:i + 1]
             qs.append(q[0].numpy())
         q = np.concatenate(qs)
+        if r.rotation_lag:   # then smoothed over the rotation lag: signs made continuous, a local linear fit
+            for i in range(1, len(q)):
+                q[i][(q[i] * q[i - 1]).sum(-1) < 0] *= -1
+            q = LagSmoother(r.rotation_lag, degree=1).run(q)
+            q /= np.linalg.norm(q, axis=-1, keepdims=True)
         same_rotation(out["rotations"], q, TOL, "rotations")
         joints, G = tK.forward_kinematics(t(out["rotations"]), t(out["root"]), t(r.rest_joints))
         assert_close(out["joints"], joints.numpy(), what="joints")
         verts = tK.linear_blend_skinning(t(V), t(r.weights), G, joints, t(r.rest_joints)).numpy()
         assert_close(out["vertices"], verts, what="vertices")
+
+
+def test_long_run_in_threads_equals_stepping(weights, demo_inputs):
+    """More frames than one batch: run() sends CHUNK-frame batches through SKR and skinning in threads; the
+    result is stepping's, frame for frame, and in order."""
+    from nets.runtime import retargeter as rt
+    folder, _ = weights
+    V, F, scans = demo_inputs
+    scans = list(scans[: 2 * rt.CHUNK + 3])
+    r = rt.Retargeter(V, F, folder, latency=0, hypotheses=1, scan_points=300)
+    assert (r.hypotheses, r.scan_points) == (1, 300)
+    whole = r.run(scans)
+    r.reset()
+    steps = [r.step(s) for s in scans]
+    for k in ("source_joints", "joints", "vertices"):
+        assert_close(np.concatenate([s[k] for s in steps]), whole[k], 2e-3 if k == "vertices" else TOL, what=k)
+    # frames in order: each frame's source joints are SKR's reading of that frame's own scan (subsampled
+    # with the frame's index as the seed)
+    from nets.core.inputs import subsample
+    for i in (0, rt.CHUNK + 1, len(scans) - 1):
+        own = r.skr(subsample(scans[i], 300, i)[None])[0]
+        assert np.abs(whole["source_joints"][i] - own).max() < 1e-4, i
+
+
+def test_runtime_settings_file_and_overrides(weights, demo_inputs, tmp_path):
+    """runtime.json's scan points and hypotheses are used, constructor arguments override them, and bad
+    values are refused."""
+    import json
+    import shutil
+    from nets.runtime.retargeter import Retargeter
+    folder, _ = weights
+    V, F, _ = demo_inputs
+    w = tmp_path / "w"
+    shutil.copytree(folder, w)
+    (w / "runtime.json").write_text(json.dumps({"scan_points": 256, "hypotheses": 2, "latency": 1}))
+    r = Retargeter(V, F, w)
+    assert (r.scan_points, r.hypotheses, r.latency) == (256, 2, 1)
+    r = Retargeter(V, F, w, scan_points=512, hypotheses=4, latency=0)
+    assert (r.scan_points, r.hypotheses, r.latency) == (512, 4, 0)
+    for bad in ({"scan_points": 10}, {"hypotheses": 3}, {"latency": -1}):
+        with pytest.raises(ValueError):
+            Retargeter(V, F, w, **bad)
+
+
+def test_rotation_lag_smooths_the_output(demo_inputs):
+    """The shipped networks on the bundled demo: smoothing SMRM's rotations over a few frames lowers the
+    joints' mean acceleration (the jitter) and moves them little."""
+    from nets.evaluation.metrics import acceleration
+    from nets.runtime.retargeter import Retargeter
+    V, F, scans = demo_inputs
+    acc, joints = {}, {}
+    for lag in (0, 3):
+        out = Retargeter(V, F, SHIPPED, rotation_lag=lag).run(scans, vertices=False)
+        rel = out["joints"] - out["joints"][:, :1]
+        acc[lag] = float(np.linalg.norm(acceleration(rel), axis=-1).mean())
+        joints[lag] = rel
+    assert acc[3] < 0.8 * acc[0], acc
+    assert np.linalg.norm(joints[3] - joints[0], axis=-1).mean() < 0.02

@@ -54,16 +54,32 @@ def scans_2048(n: int, seed: int = 0) -> list[np.ndarray]:
     return out
 
 
-def bench_current(frames: int, weights: Path | None, hypotheses: int = 4) -> dict:
-    from ..core.inputs import load_points_file
-    from ..core.kinematics import forward_kinematics, linear_blend_skinning
+def _dense_product_lbs(V, W, G, J, rest):
+    """LBS the way the runtime did it before the basis: the dense (V, 22) weights times the per-joint affine
+    maps (F, 22, 12), then each vertex's own map applied to it (kept here only to measure it against)."""
+    A = G
+    b = J - (A @ rest[None, :, :, None])[..., 0]
+    M = W @ np.concatenate([A.reshape(*A.shape[:2], 9), b], -1)               # (F, V, 12)
+    out = M[..., 9:]
+    for c in range(3):
+        out = out + M[..., c:9:3] * V[None, :, c:c + 1]
+    return out
+
+
+def bench_current(frames: int, weights: Path | None, hypotheses: int | None = None,
+                  scan_points: int | None = None) -> dict:
+    """Per-frame figures of the runtime in this process: SKR (all hypotheses), one SMRM step (features and
+    GRUs), FK + LBS, the whole online ``step`` and where its time goes; a whole sequence in one ``run``."""
+    import functools
+    from ..core.inputs import load_points_file, subsample
+    from ..core import kinematics as K
     from ..runtime import Retargeter
+    from ..runtime import retargeter as rt
     V, F = load_points_file(DEMO / "target.ply")
     t0 = time.perf_counter()
-    r = Retargeter(V, F, weights, hypotheses=hypotheses)
+    r = Retargeter(V, F, weights, hypotheses=hypotheses, scan_points=scan_points)
     setup = time.perf_counter() - t0
     scans = scans_2048(max(frames, 600))
-    from ..core.inputs import subsample
     pts = subsample(scans[0], r.scan_points)[None]
     t_skr = _timeit(lambda: r._choose(r._hypotheses(pts)), frames)
     src = r.skr(pts)
@@ -73,20 +89,50 @@ def bench_current(frames: int, weights: Path | None, hypotheses: int = 4) -> dic
     q = np.tile(np.array([1, 0, 0, 0], np.float32), (1, 22, 1))
     root = r.rest_joints[:1, 0].copy()
 
-    def fk_lbs(weights):
-        J, G = forward_kinematics(q, root, r.rest_joints)
-        linear_blend_skinning(r.vertices, weights, G, J, r.rest_joints)
-    t_lbs = _timeit(lambda: fk_lbs(r.weights), frames)
-    t_sparse = _timeit(lambda: fk_lbs(r.sparse), frames)
+    def fk_lbs(how):
+        J, G = K.forward_kinematics(q, root, r.rest_joints)
+        how(G, J)
+    t_lbs = _timeit(lambda: fk_lbs(lambda G, J: K.blend(r.basis, G, J, r.rest_joints)), frames)
+    sparse = K.sparse_weights(r.weights)
+    t_sparse = _timeit(lambda: fk_lbs(lambda G, J: K.linear_blend_skinning(r.vertices, sparse, G, J, r.rest_joints)),
+                       frames)
+    t_dense = _timeit(lambda: fk_lbs(lambda G, J: _dense_product_lbs(r.vertices, r.weights, G, J, r.rest_joints)),
+                      frames)
+    # the online step, and its parts timed inside it
+    parts: dict = {}
+
+    def timed(obj, name, label):
+        f = getattr(obj, name)
+
+        @functools.wraps(f)
+        def g(*a, **k):
+            t = time.perf_counter()
+            out = f(*a, **k)
+            parts[label] = parts.get(label, 0.0) + time.perf_counter() - t
+            return out
+        return g
     r.reset()
     it = iter(range(10 ** 9))
     t_step = _timeit(lambda: r.step(scans[next(it) % len(scans)]), frames)
+    saved = (r._hypotheses, r.smrm, rt.forward_kinematics, rt.blend, rt.subsample)
+    r._hypotheses, r.smrm = timed(r, "_hypotheses", "SKR"), timed(r, "smrm", "SMRM")
+    rt.forward_kinematics, rt.blend = timed(rt, "forward_kinematics", "FK"), timed(rt, "blend", "LBS")
+    rt.subsample = timed(rt, "subsample", "subsample")
+    r.reset()
+    t0 = time.perf_counter()
+    for i in range(frames):
+        r.step(scans[i % len(scans)])
+    total = time.perf_counter() - t0
+    r._hypotheses, r.smrm, rt.forward_kinematics, rt.blend, rt.subsample = saved
+    del r._hypotheses, r.smrm
+    parts = {k: 1000 * v / frames for k, v in parts.items()}
+    parts["the rest (checks, smoothing, choice, root rule, results)"] = 1000 * total / frames - sum(parts.values())
     t0 = time.perf_counter()
     r.run(scans[:600])
     t_run = time.perf_counter() - t0
-    return {"skr": t_skr, "smrm": t_smrm, "fk_lbs": t_lbs, "fk_lbs_sparse": t_sparse, "step": t_step,
-            "run_fps": 600 / t_run,
-            "setup_s": setup, "n_points": r.n_points}
+    return {"skr": t_skr, "smrm": t_smrm, "fk_lbs": t_lbs, "fk_lbs_sparse": t_sparse, "fk_lbs_dense": t_dense,
+            "step": t_step, "run_fps": 600 / t_run, "parts": parts, "setup_s": setup, "scan_points": r.scan_points,
+            "hypotheses": r.hypotheses, "workers": rt.WORKERS}
 
 
 def bench_before(commit: str, frames: int, work: Path) -> dict | None:
@@ -108,7 +154,7 @@ def bench_before(commit: str, frames: int, work: Path) -> dict | None:
         subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(wt)], capture_output=True)
 
 
-def end_to_end(cmd: list[str], cwd: Path, work: Path) -> float:
+def end_to_end(cmd: list[str], cwd: Path, work: Path, env: dict | None = None) -> float:
     """Frames/s of the command on 600 frames, with its start-up (timed on 2 frames) subtracted."""
     work.mkdir(parents=True, exist_ok=True)
     scans = np.stack(scans_2048(600, seed=1))
@@ -118,7 +164,8 @@ def end_to_end(cmd: list[str], cwd: Path, work: Path) -> float:
         np.savez(src, points=scans[:n])
         t0 = time.perf_counter()
         subprocess.run(cmd + ["--source", str(src), "--target", str(DEMO / "target.ply"), "--out",
-                              str(work / f"out{n}.npz")], cwd=cwd, capture_output=True, check=True)
+                              str(work / f"out{n}.npz")], cwd=cwd, capture_output=True, check=True,
+                       env={**os.environ, **(env or {})})
         times[n] = time.perf_counter() - t0
     return 598 / (times[600] - times[2])
 
@@ -131,45 +178,84 @@ def startup() -> tuple[float, bool]:
     return float(out[0]), out[1] == "True"
 
 
+THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+
+
+def child(config: dict, frames: int, weights: Path | None) -> dict:
+    """bench_current in a fresh process with the BLAS threads of ``config`` (they must be set before numpy
+    loads)."""
+    import json
+    env = {**os.environ, **{v: str(config["blas"]) for v in THREAD_VARS}}
+    args = [sys.executable, "-m", "nets.evaluation.benchmark", "--child", "--frames", str(frames)]
+    for k in ("hypotheses", "scan_points"):
+        if config.get(k):
+            args += [f"--{k.replace('_', '-')}", str(config[k])]
+    if weights:
+        args += ["--weights", str(weights)]
+    out = subprocess.run(args, cwd=ROOT, env=env, capture_output=True, text=True, check=True).stdout
+    return json.loads(out.strip().splitlines()[-1])
+
+
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(prog="python -m nets.evaluation.benchmark", description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=200)
     ap.add_argument("--weights", type=Path, default=None)
     ap.add_argument("--before", default=BEFORE, help="the commit whose runtime is the 'before' row ('' to skip)")
     ap.add_argument("--out", type=Path, default=Path("docs/benchmark.md"))
+    ap.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
+    ap.add_argument("--hypotheses", type=int, default=None, help=argparse.SUPPRESS)
+    ap.add_argument("--scan-points", type=int, default=None, help=argparse.SUPPRESS)
     a = ap.parse_args(argv)
+    if a.child:
+        import json
+        print(json.dumps(bench_current(a.frames, a.weights, a.hypotheses, a.scan_points)))
+        return
+    configs = [("now, shipped settings (runtime.json), BLAS 1 thread: the command's", {"blas": 1}),
+               ("now, shipped settings, BLAS 2 threads", {"blas": 2}),
+               ("now, 1024 points x 4 hypotheses (the settings before), BLAS 1 thread",
+                {"blas": 1, "hypotheses": 4, "scan_points": 1024})]
+    results = []
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(tmp)
         before = bench_before(a.before, a.frames, work) if a.before else None
-        now = bench_current(a.frames, a.weights)
-        now["e2e_fps"] = end_to_end([sys.executable, "-m", "nets.retarget"] +
-                                    (["--weights", str(a.weights)] if a.weights else []), ROOT, work / "n")
-        fast = bench_current(a.frames, a.weights, hypotheses=1)
-        fast["e2e_fps"] = end_to_end([sys.executable, "-m", "nets.retarget", "--hypotheses", "1"] +
-                                     (["--weights", str(a.weights)] if a.weights else []), ROOT, work / "f")
+        for i, (label, cfg) in enumerate(configs):
+            res = child(cfg, a.frames, a.weights)
+            cmd = [sys.executable, "-m", "nets.retarget"] + (["--weights", str(a.weights)] if a.weights else [])
+            cmd += [f"--{k.replace('_', '-')}={cfg[k]}" for k in ("hypotheses", "scan_points") if k in cfg]
+            env = {v: str(cfg["blas"]) for v in THREAD_VARS}
+            res["e2e_fps"] = end_to_end(cmd, ROOT, work / f"c{i}", env)
+            results.append((label, res))
     t_start, torch_loaded = startup()
+    now = results[0][1]
     rows = []
-    for label, r in ((f"before (numpy runtime at {a.before})", before),
-                     ("now (nets.runtime, 4 SKR hypotheses: the default)", now),
-                     ("now (nets.runtime, 1 SKR hypothesis: `--hypotheses 1`)", fast)):
-        if r is None:
-            continue
-        rows.append(f"| {label} | {r['skr']:.2f} | {r['smrm']:.2f} | {r['fk_lbs']:.2f} | {r['step']:.2f} | "
-                    f"{1000 / r['step']:.0f} | {r['e2e_fps']:.0f} | {r.get('run_fps', float('nan')):.0f} |")
-    threads = {k: os.environ.get(k, "-") for k in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS")}
+    if before:
+        rows.append(f"| before (numpy runtime at {a.before}), 1024 x 4 | {before['skr']:.2f} | {before['smrm']:.2f} | "
+                    f"{before['fk_lbs']:.2f} | {before['step']:.2f} | {1000 / before['step']:.0f} | "
+                    f"{before['e2e_fps']:.0f} | nan |")
+    for label, r in results:
+        rows.append(f"| {label}: {r['scan_points']} x {r['hypotheses']} | {r['skr']:.2f} | {r['smrm']:.2f} | "
+                    f"{r['fk_lbs']:.2f} | {r['step']:.2f} | {1000 / r['step']:.0f} | {r['e2e_fps']:.0f} | "
+                    f"{r['run_fps']:.0f} |")
+    parts = now["parts"]
+    total = sum(parts.values())
     text = "\n".join([
         "## Inference speed (numpy runtime, preset `compact`)\n",
-        f"Command: `python -m nets.evaluation.benchmark`; {platform.machine()}, {os.cpu_count()} cores, numpy "
-        f"{np.__version__}, threads {threads}; target 13,718 vertices, scans of 2048 points (SKR reads "
-        f"{now['n_points']}); per-frame figures are medians over {a.frames} frames; end to end = "
-        "`python -m nets.retarget` on 600 frames with the output written, start-up subtracted (a 2-frame run); "
-        "whole sequence = one `Retargeter.run` call on 600 frames (SKR batched).\n",
+        f"Command: `python -m nets.evaluation.benchmark` (`make benchmark`); {platform.machine()}, {os.cpu_count()} "
+        f"cores, numpy {np.__version__}; target 13,718 vertices, scans of 2048 points; SKR reads each scan from the "
+        "points x hypotheses of the row; each row in a fresh process with the BLAS threads given; per-frame figures "
+        f"are medians over {a.frames} frames; end to end = `python -m nets.retarget` on 600 frames with the output "
+        "written, start-up subtracted (a 2-frame run); whole sequence = one `Retargeter.run` call on 600 frames "
+        f"(frames batched through SKR and skinning, {now['workers']} worker threads).\n",
         "| runtime | SKR ms (all hypotheses) | SMRM step ms | FK + LBS ms | whole online step ms | online frames/s | "
         "end to end frames/s | whole sequence frames/s |",
         "|---|---:|---:|---:|---:|---:|---:|---:|", *rows, "",
-        f"FK + LBS with the 4 kept influences gathered per vertex instead of the dense (V, 22) product of the "
-        f"pruned weights: {now['fk_lbs_sparse']:.2f} ms (dense: {now['fk_lbs']:.2f} ms), so the runtime uses the dense "
-        "product.\n",
+        f"Where the online step's time goes (first row, {total:.2f} ms a frame, timed inside `step`):\n",
+        "| part | ms | share |", "|---|---:|---:|",
+        *[f"| {k} | {v:.2f} | {100 * v / total:.0f} % |" for k, v in sorted(parts.items(), key=lambda x: -x[1])], "",
+        f"Skinning forms, FK + LBS of one frame (first row's process): the per-target basis, one (3, 88) x (88, V) "
+        f"product (the runtime's): {now['fk_lbs']:.2f} ms; the 4 kept influences of each vertex gathered and "
+        f"blended: {now['fk_lbs_sparse']:.2f} ms; the dense (V, 22) weights times the joints' maps, then each "
+        f"vertex's map applied: {now['fk_lbs_dense']:.2f} ms.\n",
         f"Start-up (import `nets.runtime`, load the weights, read the target, SKR + SKIN on it): {t_start:.2f} s; "
         f"torch imported: {'yes' if torch_loaded else 'no'}.\n"])
     a.out.parent.mkdir(parents=True, exist_ok=True)

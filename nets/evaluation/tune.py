@@ -5,10 +5,11 @@
 Builds (once, cached in ``cache/valset``) ten cases like the test set's (four with bodies near the extremes), from
 validation clips (CMU subjects 03, 08) and validation bodies drawn over the
 whole phenotype space, runs SKR once per case, then scores the rest of the
-pipeline (SMRM, root rule, FK) for a grid of causal alpha-beta filters on the
-SKR source joints and on the source pelvis. Prints the table and the best
-setting: the lowest MPJPE among those whose MPJPE and Acc are both below the still T-pose's
-on the same cases (else the lowest MPJPE + 5 Acc).
+pipeline (SMRM, root rule, FK) for a grid of SKR readings (points and hypotheses a
+scan), latencies, rotation lags and causal alpha-beta filters on the SKR source joints and on the
+source pelvis. Prints the table and the best setting among the readings the speed
+budget allows: the lowest MPJPE among those whose MPJPE and Acc are both below the
+still T-pose's on the same cases (else the lowest MPJPE + 5 Acc).
 """
 from __future__ import annotations
 
@@ -30,12 +31,18 @@ from .metrics import acc_error, mpjpe
 GRID_JOINTS = [(1.0, 0.0, 0.0), (0.5, 0.15, 0.0), (0.4, 0.1, 0.0), (0.3, 0.05, 0.0), (0.2, 0.02, 0.0),
                (0.15, 0.012, 0.0), (0.5, 0.15, 0.05), (0.4, 0.1, 0.05), (0.3, 0.05, 0.05)]
 GRID_ROOT = [(0.5, 0.2), (0.3, 0.1)]
-# frames of latency (fixed-lag smoothing of the SKR joints); with latency, the lighter filters only. At most 5
-# frames (1/6 s at 30 fps): what a live preview still tolerates
+# frames of latency (fixed-lag smoothing of the SKR joints); with latency, the lighter filters only; and frames
+# more for smoothing SMRM's rotations (with latency only). At most 8 frames in all (0.27 s at 30 fps)
 GRID_LATENCY = [0, 2, 3, 5]
+GRID_ROTATION_LAG = [0, 2, 3]
 GRID_JOINTS_LAG = [(1.0, 0.0, 0.0), (0.5, 0.15, 0.0)]
 GRID_ROOT_LAG = [(1.0, 0.0), (0.5, 0.2)]
 GRID_CLOSE = [0.02, 0.05, 0.1, 10.0]
+# SKR's reading of each scan: (points, hypotheses). Its cost is proportional to points x hypotheses and is most
+# of the online step (docs/benchmark.md); at most READING_BUDGET points a frame keeps the step at >= 300
+# frames/s on the 2-core reference machine, so only those readings can be chosen (the others are shown)
+GRID_READINGS = [(1024, 4), (1024, 1), (512, 2), (512, 1), (384, 1)]
+READING_BUDGET = 512
 
 
 def valset(n: int = 6, corners: int = 4, frames: int = 150) -> list[Path]:
@@ -56,16 +63,17 @@ def valset(n: int = 6, corners: int = 4, frames: int = 150) -> list[Path]:
     return cases
 
 
-def run_pipeline(r: Retargeter, src, joint_filter, root_filter, latency: int = 0) -> np.ndarray:
-    """Joints of the target for SKR source joints ``src`` with the given latency and (alpha, beta) filters."""
+def run_pipeline(r: Retargeter, src, joint_filter, root_filter, latency: int = 0, rotation_lag: int = 0) -> np.ndarray:
+    """Joints of the target for SKR source joints ``src`` with the given latency, rotation lag and (alpha, beta)
+    filters (the runtime's own rotation smoothing, ``Retargeter._smooth_rotations``)."""
     src = LagSmoother(latency).run(src)
     f = RootFilter(*joint_filter).run(src) if joint_filter[0] < 1 else src
+    r.rotation_lag = rotation_lag
     r.reset()
     heights = r._source_heights(f)
     q, _, _ = r.smrm(f[None], f[:1], heights[None], r.rest_joints[None])
     root = RootFilter(*root_filter).run(f[:, 0]) * (r.rest_joints[0, 2] / heights)[:, None]
-    J, _ = forward_kinematics(q[0], root.astype(np.float32), r.rest_joints)
-    return J
+    return r._smooth_rotations(q[0], root.astype(np.float32), f, flush=True)["joints"]
 
 
 def main(argv=None) -> None:
@@ -74,39 +82,51 @@ def main(argv=None) -> None:
     ap.add_argument("--write", action="store_true", help="write the best setting to <weights>/runtime.json")
     ap.add_argument("--out", type=Path, default=None, help="also write the table to this file")
     a = ap.parse_args(argv)
-    data, still = [], []
+    cases, still = [], []
     for case in valset():
         V, F = load_points_file(case / "target.ply")
-        r = Retargeter(V, F, a.weights)
-        scans = load_source(case / "source")
-        H = r._hypotheses(np.stack([subsample(s, r.scan_points, i) for i, s in enumerate(scans)]))
         g = np.load(case / "gt.npz")
-        data.append((r, H, g["joints"]))
-        still.append((mpjpe(g["rest_joints"][None] + (g["root"] - g["rest_joints"][0])[:, None], g["joints"]),
-                      acc_error(g["rest_joints"][None] + (g["root"] - g["rest_joints"][0])[:, None], g["joints"])))
+        cases.append((V, F, load_source(case / "source"), g["joints"]))
+        held = g["rest_joints"][None] + (g["root"] - g["rest_joints"][0])[:, None]
+        still.append((mpjpe(held, g["joints"]), acc_error(held, g["joints"])))
     rows = []
-    for close in GRID_CLOSE:
-        srcs = []
-        for r, H, _ in data:
-            r.close, r.chosen = close, None
-            srcs.append(r._choose(H))
-        for lat in GRID_LATENCY:
-            for jf in (GRID_JOINTS_LAG if lat else GRID_JOINTS):
-                for rf in (GRID_ROOT_LAG if lat else GRID_ROOT):
-                    res = [(mpjpe(J, g), acc_error(J, g))
-                           for J, g in ((run_pipeline(r, s, jf, rf, lat), g) for (r, _, g), s in zip(data, srcs))]
-                    m, acc = np.mean(res, 0)
-                    rows.append((close, jf, rf, float(m), float(acc), lat))
-    lines = ["| SKR hypotheses averaged within (m) | latency (frames) | joint filter (alpha, beta, clip) | "
-             "root filter (alpha, beta) | MPJPE | Acc | MPJPE + 5 Acc |", "|---:|---:|---|---|---:|---:|---:|"]
-    lines += [f"| {c} | {lat} | {jf} | {rf} | {m:.4f} | {acc:.4f} | {m + 5 * acc:.4f} |"
-              for c, jf, rf, m, acc, lat in rows]
+    for points, hyps in GRID_READINGS:
+        data = []
+        for V, F, scans, gj in cases:
+            r = Retargeter(V, F, a.weights, scan_points=points, hypotheses=hyps)
+            H = r._hypotheses(np.stack([subsample(s, r.scan_points, i) for i, s in enumerate(scans)]))
+            data.append((r, H, gj))
+        for close in (GRID_CLOSE if hyps > 1 else GRID_CLOSE[:1]):
+            srcs = []
+            for r, H, _ in data:
+                r.close, r.chosen = close, None
+                srcs.append(r._choose(H))
+            for lat in GRID_LATENCY:
+                for jf in (GRID_JOINTS_LAG if lat else GRID_JOINTS):
+                    for rf in (GRID_ROOT_LAG if lat else GRID_ROOT):
+                        for rl in (GRID_ROTATION_LAG if lat else [0]):
+                            res = [(mpjpe(J, g), acc_error(J, g)) for J, g in
+                                   ((run_pipeline(r, s, jf, rf, lat, rl), g) for (r, _, g), s in zip(data, srcs))]
+                            m, acc = np.mean(res, 0)
+                            rows.append((close, jf, rf, float(m), float(acc), lat, points, hyps, rl))
+    lines = ["| SKR reading (points x hypotheses) | hypotheses averaged within (m) | latency (frames) | "
+             "rotation lag (frames) | joint filter (alpha, beta, clip) | root filter (alpha, beta) | MPJPE | Acc | "
+             "MPJPE + 5 Acc |", "|---|---:|---:|---:|---|---|---:|---:|---:|"]
+    lines += [f"| {p} x {h}{'' if p * h <= READING_BUDGET else ' (over budget)'} | {c if h > 1 else '-'} | {lat} | "
+              f"{rl} | {jf} | {rf} | {m:.4f} | {acc:.4f} | {m + 5 * acc:.4f} |"
+              for c, jf, rf, m, acc, lat, p, h, rl in rows]
     sm, sa = np.mean(still, 0)
-    lines.append(f"| still T-pose | | | | {sm:.4f} | {sa:.4f} | |")
-    ok = [r for r in rows if r[3] < sm and r[4] < sa]
-    best = min(ok or rows, key=lambda x: x[3] + 5 * x[4] if not ok else x[3])
-    lines.append(f"\nChosen ({'lowest MPJPE with both below the still T-pose' if ok else 'none beats the still T-pose on both: lowest MPJPE + 5 Acc'}): "
-                 f"hypotheses within {best[0]} m, latency {best[5]} frames, joint filter {best[1]}, root filter {best[2]}.")
+    lines.append(f"| still T-pose | | | | | | {sm:.4f} | {sa:.4f} | |")
+    eligible = [r for r in rows if r[6] * r[7] <= READING_BUDGET]
+    ok = [r for r in eligible if r[3] < sm and r[4] < sa]
+    best = min(ok or eligible, key=lambda x: x[3] + 5 * x[4] if not ok else x[3])
+    first = min(rows, key=lambda x: x[3] + 5 * x[4])
+    lines.append(f"\nChosen among the readings within {READING_BUDGET} points a frame "
+                 f"({'lowest MPJPE with both below the still T-pose' if ok else 'none beats the still T-pose on both: lowest MPJPE + 5 Acc'}): "
+                 f"SKR reads {best[6]} points x {best[7]} hypotheses (averaged within {best[0]} m), latency {best[5]} "
+                 f"frames, rotation lag {best[8]} frames, joint filter {best[1]}, root filter {best[2]}: MPJPE "
+                 f"{best[3]:.4f}, Acc {best[4]:.4f}. "
+                 f"Best of all rows, budget aside: {first[6]} x {first[7]}, MPJPE {first[3]:.4f}, Acc {first[4]:.4f}.")
     print("\n".join(lines))
     if a.out:
         a.out.write_text("## Online filters chosen on validation cases\n\nCommand: `python -m nets.evaluation.tune"
@@ -115,7 +135,8 @@ def main(argv=None) -> None:
     if a.write:
         from ..runtime import WEIGHTS_DIR
         f = (a.weights or WEIGHTS_DIR / "compact") / "runtime.json"
-        f.write_text(json.dumps({"close": best[0], "latency": best[5], "joint_filter": list(best[1]),
+        f.write_text(json.dumps({"scan_points": best[6], "hypotheses": best[7], "close": best[0],
+                                 "latency": best[5], "rotation_lag": best[8], "joint_filter": list(best[1]),
                                  "root_filter": list(best[2])}) + "\n")
         print(f"wrote {f}")
 

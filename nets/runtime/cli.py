@@ -271,12 +271,14 @@ def _weights(a) -> Path:
 
 
 def _retargeter(V, faces, folder: Path, preset: str, first: np.ndarray, hypotheses: int | None = None,
-                latency: int | None = None) -> Retargeter:
+                latency: int | None = None, scan_points: int | None = None,
+                rotation_lag: int | None = None) -> Retargeter:
     """The Retargeter, tried on one frame, so that weights that do not fit fail before any output."""
     def why(e):
         return f"{type(e).__name__}: {(str(e).splitlines() or [''])[0][:160]}"
     try:
-        r = Retargeter(V, faces, folder, preset, hypotheses=hypotheses, latency=latency)
+        r = Retargeter(V, faces, folder, preset, hypotheses=hypotheses, latency=latency, scan_points=scan_points,
+                       rotation_lag=rotation_lag)
     except InputError:
         raise
     except (ValueError, KeyError, IndexError, TypeError) as e:
@@ -292,6 +294,16 @@ def _retargeter(V, faces, folder: Path, preset: str, first: np.ndarray, hypothes
     return r
 
 
+def _scan_points(text: str) -> int:
+    try:
+        n = int(text)
+    except ValueError:
+        n = 0
+    if not 64 <= n <= 8192:
+        raise argparse.ArgumentTypeError(f"must be a whole number from 64 to 8192, got {text!r}")
+    return n
+
+
 def parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="python -m nets.retarget", description="retarget a scan sequence onto a target")
     ap.add_argument("--source", required=True, type=Path, help="a folder of per-frame files, or an .npz with points")
@@ -305,11 +317,17 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument("--up", choices=("auto", "z", "y"), default="auto",
                     help="up axis of the source and target (auto: Y-up detected and turned, said on stderr)")
     ap.add_argument("--latency", type=int, choices=range(0, 31), default=None, metavar="FRAMES",
-                    help="frames of latency for smoothing SKR's source joints over both sides (0: strictly causal; "
-                         "default: the weights' runtime.json, chosen on validation cases)")
+                    help="frames of latency for smoothing SKR's source joints over both sides (with --rotation-lag 0, "
+                         "0 is strictly causal; default: the weights' runtime.json, chosen on validation cases)")
+    ap.add_argument("--rotation-lag", type=int, choices=range(0, 31), default=None, metavar="FRAMES",
+                    help="frames more for smoothing the retargeted rotations (a frame is written once the scan "
+                         "latency + rotation lag frames later is in; default: the weights' runtime.json)")
     ap.add_argument("--hypotheses", type=int, choices=(1, 2, 4), default=None,
                     help="SKR readings per scan (4: as is, front/back swapped, and both mirrored, the one that "
                          "fits the previous frame kept; 1: fastest; default: the weights' runtime.json)")
+    ap.add_argument("--scan-points", type=_scan_points, default=None, metavar="N",
+                    help="points SKR reads from each scan, 64 to 8192 (its cost grows with them; default: the "
+                         "weights' runtime.json)")
     ap.add_argument("--keep-largest-island", action="store_true",
                     help="drop parts of the target that lie apart from the body (the output has the rest)")
     return ap
@@ -344,7 +362,8 @@ def run(a, say: Reporter) -> int:
         for n in body.fix.notes:
             say.line(f"note: {n}")
         first = fix.apply(next(iter(src.chunks(1)))[0])
-        r = _retargeter(body.vertices, body.faces, folder, a.preset, first, a.hypotheses, a.latency)
+        r = _retargeter(body.vertices, body.faces, folder, a.preset, first, a.hypotheses, a.latency, a.scan_points,
+                        a.rotation_lag)
         need = len(stats) * len(body.vertices) * 12 + len(stats) * 1024 + (1 << 20)
         free = shutil.disk_usage(out.parent).free
         if need > free:

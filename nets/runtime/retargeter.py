@@ -28,6 +28,7 @@ import numpy as np
 from ..core.filters import ALPHA, BETA, LagSmoother, RootFilter
 from ..core.inputs import InputError, check_points, check_target, subsample, target_sample
 from ..core.kinematics import blend, forward_kinematics, skinning_basis
+from ..core import quat
 from ..core.skeleton import MIRROR
 from . import networks
 from .weights import load
@@ -67,11 +68,13 @@ class Retargeter:
     """step(scan) -> per-frame outputs; run(scans); reset(); static_outputs() (SPEC 7 keys)."""
 
     def __init__(self, target_points, faces=None, weights_dir: Path | None = None, preset: str = "compact",
-                 scan_points: int | None = None, hypotheses: int | None = None, latency: int | None = None):
+                 scan_points: int | None = None, hypotheses: int | None = None, latency: int | None = None,
+                 rotation_lag: int | None = None):
         if hypotheses is not None and hypotheses not in (1, 2, 4):
             raise ValueError(f"hypotheses must be 1, 2 or 4, got {hypotheses}")
-        if latency is not None and not (isinstance(latency, (int, np.integer)) and 0 <= latency <= 30):
-            raise ValueError(f"latency must be a whole number of frames from 0 to 30, got {latency}")
+        for name, v in (("latency", latency), ("rotation_lag", rotation_lag)):
+            if v is not None and not (isinstance(v, (int, np.integer)) and 0 <= v <= 30):
+                raise ValueError(f"{name} must be a whole number of frames from 0 to 30, got {v}")
         if scan_points is not None and not (isinstance(scan_points, (int, np.integer)) and 64 <= scan_points <= 8192):
             raise ValueError(f"scan_points must be a whole number from 64 to 8192, got {scan_points}")
         folder = Path(weights_dir) if weights_dir else WEIGHTS_DIR / preset
@@ -92,6 +95,9 @@ class Retargeter:
         # frames of latency: SKR's source joints are smoothed over this many frames on either side
         # (nets.core.filters.LagSmoother); 0 is strictly causal
         self.latency = int(settings.get("latency", 0) if latency is None else latency)
+        # and SMRM's rotations over this many more (a local linear fit, nets.core.filters.LagSmoother): frame t
+        # is final once scan t + latency + rotation_lag is in
+        self.rotation_lag = int(settings.get("rotation_lag", 0) if rotation_lag is None else rotation_lag)
         self.skin = networks.SKIN(*load(folder, "skin"))
         V = check_target(target_points)
         self.vertices = V
@@ -114,6 +120,9 @@ class Retargeter:
         """Start a new sequence."""
         self.state, self.prev, self.frame, self.legs, self.chosen = None, None, 0, [], None
         self.smoother = LagSmoother(self.latency)
+        self.rotation_smoother = LagSmoother(self.rotation_lag, degree=1)
+        self.held: list = []            # (root, source joints) of the frames whose rotations are being smoothed
+        self.q_last = None              # the last rotations pushed, for the sign continuity of the quaternions
         # (1, 0) passes positions through unchanged: no filter then
         self.root_filter = RootFilter(*self.root_filter_args) if tuple(self.root_filter_args) != (1, 0) else None
         self.source_filter = RootFilter(*self.joint_filter) if self.joint_filter[0] < 1 else None
@@ -181,8 +190,7 @@ class Retargeter:
     def _retarget(self, src: np.ndarray) -> dict:
         """src (T, 22, 3) source joints of the next T frames (smoothed) -> the outputs of those frames."""
         if not len(src):
-            return {**{k: np.empty((0, *s), np.float32) for k, s in PER_FRAME_SHAPES.items()},
-                    "_G": np.empty((0, 22, 3, 3), np.float32)}
+            return self._smooth_rotations(np.empty((0, 22, 4), np.float32), np.empty((0, 3), np.float32), src)
         raw = src
         if self.source_filter is not None:    # SKR's per-frame jitter, causally smoothed as in training
             src = self.source_filter.run(src)
@@ -195,9 +203,34 @@ class Retargeter:
         self.prev = src[-1:]
         root = src[:, 0] if self.root_filter is None else self.root_filter.run(src[:, 0])
         root = root * (self.rest_joints[0, 2] / heights)[:, None]
-        joints, G = forward_kinematics(q, root.astype(np.float32), self.rest_joints)
-        return {"joints": joints.astype(np.float32), "rotations": q, "root": root.astype(np.float32),
-                "source_joints": raw, "_G": G}
+        return self._smooth_rotations(q, root.astype(np.float32), raw)
+
+    def _smooth_rotations(self, q, root, raw, flush: bool = False) -> dict:
+        """SMRM's rotations (T, 22, 4) through the rotation smoother (their roots and source joints held
+        until they come out), then FK: the outputs of the frames that are final."""
+        if self.rotation_lag:
+            if len(q):
+                q = q.copy()
+                for t in range(len(q)):        # q and -q are one rotation: keep each joint's sign continuous
+                    if self.q_last is not None:
+                        q[t][(q[t] * self.q_last).sum(-1) < 0] *= -1
+                    self.q_last = q[t]
+                self.held.append((root, raw))
+                q = self.rotation_smoother.push(q)
+            if flush:
+                q = np.concatenate([q.reshape(-1, 22, 4), self.rotation_smoother.flush().reshape(-1, 22, 4)])
+            q = quat.normalize(q).astype(np.float32)
+            if self.held:
+                roots, raws = (np.concatenate(a) for a in zip(*self.held))
+            else:
+                roots, raws = np.empty((0, 3), np.float32), np.empty((0, 22, 3), np.float32)
+            root, raw = roots[:len(q)], raws[:len(q)]
+            self.held = [(roots[len(q):], raws[len(q):])] if len(q) < len(roots) else []
+        if not len(q):
+            return {**{k: np.empty((0, *s), np.float32) for k, s in PER_FRAME_SHAPES.items()},
+                    "_G": np.empty((0, 22, 3, 3), np.float32)}
+        joints, G = forward_kinematics(q, root, self.rest_joints)
+        return {"joints": joints.astype(np.float32), "rotations": q, "root": root, "source_joints": raw, "_G": G}
 
     def pose_vertices(self, out: dict, start: int = 0, stop: int | None = None) -> np.ndarray:
         """The retargeted target's vertices (F, V, 3) for frames start:stop of a :meth:`_retarget` result."""
@@ -218,8 +251,11 @@ class Retargeter:
         return self._retarget(self.smoother.push(self._scan_joints(scans)))
 
     def finish(self, vertices: bool = True) -> dict:
-        """The end of the sequence: the outputs of the frames still held (as many as the latency)."""
-        out = self._retarget(self.smoother.flush())
+        """The end of the sequence: the outputs of the frames still held (latency + rotation_lag of them)."""
+        a = self._retarget(self.smoother.flush())
+        b = self._smooth_rotations(np.empty((0, 22, 4), np.float32), np.empty((0, 3), np.float32),
+                                   np.empty((0, 22, 3), np.float32), flush=True)
+        out = {k: np.concatenate([a[k], b[k]]) for k in a}
         return self._with_vertices(out) if vertices else out
 
     def _with_vertices(self, out: dict) -> dict:
