@@ -35,8 +35,9 @@ class ScanRetargetSettings(bpy.types.PropertyGroup):
     preset: EnumProperty(name="Model", items=[("compact", "Compact", "Small networks, fast on a CPU"),
                                               ("paper", "Paper", "The paper's widths (if its weights are installed)")],
                          default="compact")
-    points: IntProperty(name="Points per frame", default=0, min=0, max=16384,
-                        description="Scan points given to the skeleton regressor each frame (0: the model's own)")
+    points: IntProperty(name="Points per frame", default=0, min=0, max=8192,
+                        description="Scan points given to the skeleton regressor each frame, 64 or more (0: the "
+                                    "weights' own setting; more is slower)")
     fps: FloatProperty(name="FPS", default=30.0, min=1.0, max=240.0,
                        description="Frame rate of the scan sequence (written with the result arrays)")
     in_place: BoolProperty(name="In place", default=False, description="Remove the horizontal root motion")

@@ -126,6 +126,8 @@ class RetargetJob:
         if len(self.seq) < 2:
             raise RetargetError(f"the sequence has {len(self.seq)} frame(s): a motion needs at least 2")
         self.preset, self.points = s.preset, s.points
+        if 0 < self.points < 64:
+            raise RetargetError(f"Points per frame is {self.points}: give 0 (the weights' setting) or 64 to 8192")
         self.fps = float(self.src.get(scan_io.FPS_KEY, s.fps))   # the rate the sequence was imported at
         self.in_place, self.keep_previous = s.in_place, s.keep_previous
         self.start = int(self.src.get(scan_io.START_KEY, context.scene.frame_start))

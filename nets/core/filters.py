@@ -76,17 +76,22 @@ class LagSmoother:
         return self._coef[key]
 
     def _emit(self, last: int) -> np.ndarray:
-        """Frames self.next .. last - 1, each from the frames within lag of it that are in."""
-        out = []
-        for t in range(self.next, last):
-            a, b = min(t, self.lag), min(self.lag, self.n - 1 - t)
-            win = np.stack(self.buf[t - a - self.base:t + b + 1 - self.base])
-            out.append(np.tensordot(self.coefficients(a, b), win, axes=1))
+        """Frames self.next .. last - 1, each from the frames within lag of it that are in (frames with the
+        same window shape, e.g. all of a long sequence's inner frames, in one product)."""
+        ts = np.arange(self.next, last)
+        out = np.empty((len(ts),) + self.shape, np.float32)
+        if len(ts):
+            held = np.stack(self.buf)                          # frames self.base .. self.base + len - 1
+            past, future = np.minimum(ts, self.lag), np.minimum(self.lag, self.n - 1 - ts)
+            for a, b in set(zip(past.tolist(), future.tolist())):
+                sel = (past == a) & (future == b)
+                idx = ts[sel, None] + np.arange(-a, b + 1)[None] - self.base
+                out[sel] = np.tensordot(held[idx], self.coefficients(a, b), axes=([1], [0]))
         self.next = last
         drop = max(0, self.next - self.lag - self.base)   # frames no window will need again
         del self.buf[:drop]
         self.base += drop
-        return np.stack(out).astype(np.float32) if out else np.empty((0,) + self.shape, np.float32)
+        return out
 
     def push(self, frames: np.ndarray) -> np.ndarray:
         """Add frames (T, ...); returns the frames that are now final (T', ...), in order."""
