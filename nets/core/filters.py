@@ -80,7 +80,12 @@ class LagSmoother:
         same window shape, e.g. all of a long sequence's inner frames, in one product)."""
         ts = np.arange(self.next, last)
         out = np.empty((len(ts),) + self.shape, np.float32)
-        if len(ts):
+        if 0 < len(ts) <= 2:                                   # online: a frame at a time
+            for i, t in enumerate(ts.tolist()):
+                a, b = min(t, self.lag), min(self.lag, self.n - 1 - t)
+                win = np.stack(self.buf[t - a - self.base:t + b + 1 - self.base])
+                out[i] = np.tensordot(self.coefficients(a, b), win, axes=1)
+        elif len(ts):
             held = np.stack(self.buf)                          # frames self.base .. self.base + len - 1
             past, future = np.minimum(ts, self.lag), np.minimum(self.lag, self.n - 1 - ts)
             for a, b in set(zip(past.tolist(), future.tolist())):

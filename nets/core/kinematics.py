@@ -47,23 +47,33 @@ def forward_kinematics(q, root, rest, parents=PARENTS):
 def skinning_transforms(G, J, rest):
     """(F, 22, 3, 3) global rotations, (F, 22, 3) joints, (22, 3) rest joints -> the per-joint affine maps
     v -> A_j v + b_j (A_j = G_j, b_j = p_j - A_j r_j) stacked as (F, 22 * 4, 3): rows 4j .. 4j+2 are the
-    columns of A_j, row 4j + 3 is b_j, so that a vertex's position is :func:`skinning_basis` times them."""
+    columns of A_j, row 4j + 3 is b_j, so that a vertex's position is its row of :class:`SkinningBasis` times them."""
     b = J - (G @ rest[None, :, :, None])[..., 0]
     T = np.concatenate([np.swapaxes(G, -1, -2), b[:, :, None]], 2)     # (F, 22, 4, 3)
     return T.reshape(len(T), 4 * G.shape[1], 3).astype(np.float32, copy=False)
 
 
-def skinning_basis(V, weights):
-    """V (V, 3), dense weights (V, 22) -> (22 * 4, V): w_vj * (x, y, z, 1) of each vertex v and joint j, one
-    column a vertex.
+class SkinningBasis:
+    """A target's skinning weights ready for LBS: w_vj * (x, y, z, 1) of each vertex v and joint j, (V, 88).
 
-    LBS, sum_j w_vj (A_j v + b_j), is then one (3F, 88) x (88, V) product for F frames with
-    :func:`skinning_transforms`; computed once per target. Measured against blending the 4 kept
-    influences by gathering their transforms, and against the dense (V, 22) product of the weights
-    followed by the per-vertex affine map, it is the fastest (``docs/benchmark.md``): the product has
-    88 x V entries on one side, so BLAS runs at full speed, where a (V, 88) x (88, 3) product per frame does not."""
-    Vh = np.concatenate([V, np.ones((len(V), 1), V.dtype)], 1)
-    return np.ascontiguousarray((weights[:, :, None] * Vh[:, None, :]).reshape(len(V), -1).T, np.float32)
+    LBS, sum_j w_vj (A_j v + b_j), is then one product with :func:`skinning_transforms` per frame; built
+    once per target. Measured against blending the 4 kept influences by gathering their transforms, and
+    against the dense (V, 22) product of the weights followed by the per-vertex affine map, it is the
+    fastest (``docs/benchmark.md``). Both layouts are kept: for one frame, (V, 88) x (88, 3); for many, one
+    (3F, 88) x (88, V) product, which BLAS runs at full speed (with F = 1 its 3 rows make it slower)."""
+
+    def __init__(self, V, weights):
+        Vh = np.concatenate([V, np.ones((len(V), 1), V.dtype)], 1)
+        self.rows = np.ascontiguousarray((weights[:, :, None] * Vh[:, None, :]).reshape(len(V), -1), np.float32)
+        self.cols = np.ascontiguousarray(self.rows.T)
+
+    def blend(self, G, J, rest):
+        """(F, 22, 3, 3) global rotations, (F, 22, 3) joints, (22, 3) rest joints -> vertices (F, V, 3)."""
+        T = skinning_transforms(G, J, rest)                                     # (F, 88, 3)
+        if len(T) < 4:
+            return self.rows @ T
+        out = np.swapaxes(T, 1, 2).reshape(-1, T.shape[1]) @ self.cols           # (3F, V)
+        return np.ascontiguousarray(np.swapaxes(out.reshape(len(T), 3, -1), 1, 2))
 
 
 def sparse_weights(W, k: int = 4):
@@ -72,18 +82,12 @@ def sparse_weights(W, k: int = 4):
     return idx.astype(np.intp), np.take_along_axis(W, idx, 1).astype(np.float32)
 
 
-def blend(basis, G, J, rest):
-    """LBS from a :func:`skinning_basis`: (88, V), (F, 22, 3, 3), (F, 22, 3), (22, 3) -> (F, V, 3)."""
-    T = np.swapaxes(skinning_transforms(G, J, rest), 1, 2).reshape(-1, basis.shape[0])   # (3F, 88)
-    return np.ascontiguousarray(np.swapaxes((T @ basis).reshape(len(G), 3, -1), 1, 2))
-
-
 def linear_blend_skinning(V, weights, G, J, rest):
     """V (V, 3), weights: dense (V, 22) or sparse (idx, w) from :func:`sparse_weights`, G (F, 22, 3, 3),
     J (F, 22, 3), rest (22, 3) -> (F, V, 3). The sparse form gathers and blends only the kept influences
-    (kept to measure it against; the runtime uses :func:`blend`)."""
+    (kept to measure it against; the runtime uses :class:`SkinningBasis`)."""
     if not isinstance(weights, tuple):
-        return blend(skinning_basis(V, weights), G, J, rest)
+        return SkinningBasis(V, weights).blend(G, J, rest)
     idx, w = weights
     T = skinning_transforms(G, J, rest).reshape(len(G), -1, 4, 3)          # (F, 22, 4, 3)
     Vh = np.concatenate([V, np.ones((len(V), 1), V.dtype)], 1)

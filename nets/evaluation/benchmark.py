@@ -92,7 +92,7 @@ def bench_current(frames: int, weights: Path | None, hypotheses: int | None = No
     def fk_lbs(how):
         J, G = K.forward_kinematics(q, root, r.rest_joints)
         how(G, J)
-    t_lbs = _timeit(lambda: fk_lbs(lambda G, J: K.blend(r.basis, G, J, r.rest_joints)), frames)
+    t_lbs = _timeit(lambda: fk_lbs(lambda G, J: r.basis.blend(G, J, r.rest_joints)), frames)
     sparse = K.sparse_weights(r.weights)
     t_sparse = _timeit(lambda: fk_lbs(lambda G, J: K.linear_blend_skinning(r.vertices, sparse, G, J, r.rest_joints)),
                        frames)
@@ -114,17 +114,18 @@ def bench_current(frames: int, weights: Path | None, hypotheses: int | None = No
     r.reset()
     it = iter(range(10 ** 9))
     t_step = _timeit(lambda: r.step(scans[next(it) % len(scans)]), frames)
-    saved = (r._hypotheses, r.smrm, rt.forward_kinematics, rt.blend, rt.subsample)
+    saved = (rt.forward_kinematics, rt.subsample)
     r._hypotheses, r.smrm = timed(r, "_hypotheses", "SKR"), timed(r, "smrm", "SMRM")
-    rt.forward_kinematics, rt.blend = timed(rt, "forward_kinematics", "FK"), timed(rt, "blend", "LBS")
+    r.pose_vertices = timed(r, "pose_vertices", "LBS")
+    rt.forward_kinematics = timed(rt, "forward_kinematics", "FK")
     rt.subsample = timed(rt, "subsample", "subsample")
     r.reset()
     t0 = time.perf_counter()
     for i in range(frames):
         r.step(scans[i % len(scans)])
     total = time.perf_counter() - t0
-    r._hypotheses, r.smrm, rt.forward_kinematics, rt.blend, rt.subsample = saved
-    del r._hypotheses, r.smrm
+    rt.forward_kinematics, rt.subsample = saved
+    del r._hypotheses, r.smrm, r.pose_vertices
     parts = {k: 1000 * v / frames for k, v in parts.items()}
     parts["the rest (checks, smoothing, choice, root rule, results)"] = 1000 * total / frames - sum(parts.values())
     t0 = time.perf_counter()
@@ -252,8 +253,8 @@ def main(argv=None) -> None:
         f"Where the online step's time goes (first row, {total:.2f} ms a frame, timed inside `step`):\n",
         "| part | ms | share |", "|---|---:|---:|",
         *[f"| {k} | {v:.2f} | {100 * v / total:.0f} % |" for k, v in sorted(parts.items(), key=lambda x: -x[1])], "",
-        f"Skinning forms, FK + LBS of one frame (first row's process): the per-target basis, one (3, 88) x (88, V) "
-        f"product (the runtime's): {now['fk_lbs']:.2f} ms; the 4 kept influences of each vertex gathered and "
+        f"Skinning forms, FK + LBS of one frame (first row's process): the per-target basis, one (V, 88) x (88, 3) "
+        f"product (the runtime's; (3F, 88) x (88, V) for F frames at once): {now['fk_lbs']:.2f} ms; the 4 kept influences of each vertex gathered and "
         f"blended: {now['fk_lbs_sparse']:.2f} ms; the dense (V, 22) weights times the joints' maps, then each "
         f"vertex's map applied: {now['fk_lbs_dense']:.2f} ms.\n",
         f"Start-up (import `nets.runtime`, load the weights, read the target, SKR + SKIN on it): {t_start:.2f} s; "

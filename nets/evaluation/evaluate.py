@@ -88,7 +88,7 @@ def evaluate_case(case: Path, preset: str, weights, out_dir: Path) -> dict:
     rows[ROWS[0]] = score(g["rest_joints"][None] + shift, g["joints"], V[None] + shift, g["vertices"])
     # analytic rotations from our SKR joints, our rest skeleton, our SKIN, our root
     qa = analytic_rotations(p["source_joints"], p["rest_joints"])
-    va, ja = lbs(V, r.sparse, p["rest_joints"], qa, p["root"])
+    va, ja = lbs(V, r.weights, p["rest_joints"], qa, p["root"])
     rows[ROWS[1]] = score(ja, g["joints"], va, g["vertices"])
     # ground-truth skeleton + our SKIN
     W_gt_skel = r.skin(V[None], g["rest_joints"][None])[0]
@@ -107,7 +107,7 @@ def evaluate_case(case: Path, preset: str, weights, out_dir: Path) -> dict:
     _, j_smrm = lbs(V[:1], g["weights"][:1], g["rest_joints"], q_smrm, g["root"])
     q_an = analytic_rotations(src_true, g["rest_joints"])
     _, j_an = lbs(V[:1], g["weights"][:1], g["rest_joints"], q_an, g["root"])
-    v_skin, _ = lbs(V, r.sparse, p["rest_joints"], g["rotations"], g["root"])
+    v_skin, _ = lbs(V, r.weights, p["rest_joints"], g["rotations"], g["root"])
     budget = {
         BUDGET[0]: float(e_rest.mean()), BUDGET[1]: float(e_rest.max()),
         BUDGET[2]: mpjpe(p["source_joints"], src_true), BUDGET[3]: pa_mpjpe(p["source_joints"], src_true),

@@ -2,7 +2,7 @@
 
     python -m nets.evaluation.tune [--weights DIR]
 
-Builds (once, cached in ``cache/valset``) ten cases like the test set's (four with bodies near the extremes), from
+Builds (once, cached in ``cache/valset``) twenty cases like the test set's (fourteen with bodies near the extremes), from
 validation clips (CMU subjects 03, 08) and validation bodies drawn over the
 whole phenotype space, runs SKR once per case, then scores the rest of the
 pipeline (SMRM, root rule, FK) for a grid of SKR readings (points and hypotheses a
@@ -45,9 +45,15 @@ GRID_READINGS = [(1024, 4), (1024, 1), (512, 2), (512, 1), (384, 1)]
 READING_BUDGET = 512
 
 
-def valset(n: int = 6, corners: int = 4, frames: int = 150) -> list[Path]:
+# the validation clips the first ten cases leave out (03_01 comes twice there): the ten extra cases use them
+EXTRA_CLIPS = ["03_02", "03_03", "08_02", "08_05", "08_08", "08_11"]
+
+
+def valset(n: int = 6, corners: int = 4, frames: int = 150, extra: int = 10) -> list[Path]:
     """n cases of validation bodies drawn uniformly over the phenotype space, then ``corners`` more whose
-    bodies come from the arcsine law (near the extremes, as the test bodies are)."""
+    bodies come from the arcsine law (near the extremes, as the test bodies are), then ``extra`` more from the
+    arcsine law on the validation clips those leave out (added when ten cases disagreed with the test set
+    on how many SKR readings a scan needs: a validation set must be able to tell)."""
     out = cache_dir() / "valset"
     clips = [c for c in splits()["val"]]
     bodies = get_bodies(sample_phenotypes(2 * n, np.random.default_rng(2024)))
@@ -60,6 +66,14 @@ def valset(n: int = 6, corners: int = 4, frames: int = 150) -> list[Path]:
         if not (case / "gt.npz").exists():
             build_test_case(case, clip, bodies[2 * i], bodies[2 * i + 1], frames, np.random.default_rng(i))
         cases.append(case)
+    if extra:
+        more = get_bodies(sample_phenotypes(2 * extra, np.random.default_rng(2026), corners=True))
+        for i in range(extra):
+            clip = EXTRA_CLIPS[i % len(EXTRA_CLIPS)]
+            case = out / f"val_extra_{i}_{clip}"
+            if not (case / "gt.npz").exists():
+                build_test_case(case, clip, more[2 * i], more[2 * i + 1], frames, np.random.default_rng(100 + i))
+            cases.append(case)
     return cases
 
 
@@ -130,7 +144,7 @@ def main(argv=None) -> None:
     print("\n".join(lines))
     if a.out:
         a.out.write_text("## Online filters chosen on validation cases\n\nCommand: `python -m nets.evaluation.tune"
-                         " --write`; ten cases of validation clips and bodies, four of them near the extremes of the phenotype space (`cache/valset`), metres.\n\n"
+                         " --write`; twenty cases of validation clips and bodies, fourteen of them near the extremes of the phenotype space (`cache/valset`), metres.\n\n"
                          + "\n".join(lines) + "\n")
     if a.write:
         from ..runtime import WEIGHTS_DIR

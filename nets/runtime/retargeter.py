@@ -27,7 +27,7 @@ import numpy as np
 
 from ..core.filters import ALPHA, BETA, LagSmoother, RootFilter
 from ..core.inputs import InputError, check_points, check_target, subsample, target_sample
-from ..core.kinematics import blend, forward_kinematics, skinning_basis
+from ..core.kinematics import SkinningBasis, forward_kinematics
 from ..core import quat
 from ..core.skeleton import MIRROR
 from . import networks
@@ -103,7 +103,7 @@ class Retargeter:
         self.vertices = V
         self.rest_joints = self.target_skeleton(V, faces)
         self.weights = networks.prune_weights(self.skin(V[None], self.rest_joints[None])[0])
-        self.basis = skinning_basis(V, self.weights)        # LBS of a frame is then one product
+        self.basis = SkinningBasis(V, self.weights)        # LBS of a frame is then one product
         self.rest_leg = float(leg_length(self.rest_joints))
         self.reset()
 
@@ -131,14 +131,18 @@ class Retargeter:
         f0 = self.frame
         pts = [subsample(check_points(s, f"scan {f0 + i}"), self.scan_points, f0 + i) for i, s in enumerate(scans)]
         self.frame += len(pts)
+        return self._choose(self._readings(pts))
+
+    def _readings(self, pts: list) -> np.ndarray:
+        """The frames' point sets -> SKR's readings (T, hypotheses, 22, 3): frames of equal point count go
+        through SKR together, CHUNK at a time, in threads."""
         H = np.empty((len(pts), self.hypotheses, 22, 3), np.float32)
         sizes = np.array([len(p) for p in pts])
-        # frames of equal point count go through SKR together, CHUNK at a time
-        chunks = [idx[s:s + CHUNK] for n in np.unique(sizes) for idx in [np.nonzero(sizes == n)[0]]
+        chunks = [idx[s:s + CHUNK] for m in np.unique(sizes) for idx in [np.nonzero(sizes == m)[0]]
                   for s in range(0, len(idx), CHUNK)]
         for idx, h in zip(chunks, _map(lambda idx: self._hypotheses(np.stack([pts[i] for i in idx])), chunks)):
             H[idx] = h
-        return self._choose(H)
+        return H
 
     def _hypotheses(self, P: np.ndarray) -> np.ndarray:
         """(B, N, 3) scans -> (B, H, 22, 3) SKR readings: as they are, turned half a turn in SKR's canonical
@@ -235,12 +239,12 @@ class Retargeter:
     def pose_vertices(self, out: dict, start: int = 0, stop: int | None = None) -> np.ndarray:
         """The retargeted target's vertices (F, V, 3) for frames start:stop of a :meth:`_retarget` result."""
         G, J = out["_G"][start:stop], out["joints"][start:stop]
-        # one (V, 88) x (88, 3) product a frame (nets.core.kinematics.skinning_basis; the fastest of the three
-        # forms measured in docs/benchmark.md), CHUNK frames at a time in threads
+        # one product with the target's skinning basis (nets.core.kinematics.SkinningBasis; the fastest of the
+        # three forms measured in docs/benchmark.md), CHUNK frames at a time in threads
         res = np.empty((len(G), len(self.vertices), 3), np.float32)
 
         def chunk(a):
-            res[a:a + CHUNK] = blend(self.basis, G[a:a + CHUNK], J[a:a + CHUNK], self.rest_joints)
+            res[a:a + CHUNK] = self.basis.blend(G[a:a + CHUNK], J[a:a + CHUNK], self.rest_joints)
         _map(chunk, list(range(0, len(G), CHUNK)))
         return res
 
