@@ -114,7 +114,7 @@ def bench_current(frames: int, weights: Path | None, hypotheses: int | None = No
     r.reset()
     it = iter(range(10 ** 9))
     t_step = _timeit(lambda: r.step(scans[next(it) % len(scans)]), frames)
-    saved = (rt.forward_kinematics, rt.subsample)
+    saved = (rt.forward_kinematics, rt.subsample, r.smrm)
     r._hypotheses, r.smrm = timed(r, "_hypotheses", "SKR"), timed(r, "smrm", "SMRM")
     r.pose_vertices = timed(r, "pose_vertices", "LBS")
     rt.forward_kinematics = timed(rt, "forward_kinematics", "FK")
@@ -124,8 +124,8 @@ def bench_current(frames: int, weights: Path | None, hypotheses: int | None = No
     for i in range(frames):
         r.step(scans[i % len(scans)])
     total = time.perf_counter() - t0
-    rt.forward_kinematics, rt.subsample = saved
-    del r._hypotheses, r.smrm, r.pose_vertices
+    rt.forward_kinematics, rt.subsample, r.smrm = saved
+    del r._hypotheses, r.pose_vertices            # the methods again
     parts = {k: 1000 * v / frames for k, v in parts.items()}
     parts["the rest (checks, smoothing, choice, root rule, results)"] = 1000 * total / frames - sum(parts.values())
     t0 = time.perf_counter()
