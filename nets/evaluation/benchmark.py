@@ -2,14 +2,14 @@
 
     python -m nets.evaluation.benchmark [--frames 200] [--out docs/benchmark.md] [--before COMMIT]
 
-Rows: the numpy runtime as it was at ``--before`` (run from a git worktree of
-that commit, its own benchmark command and weights) and the current one
-(``nets.runtime``, shipped weights). Per frame on a 13,718-vertex target and
-2048-point scans: SKR, one SMRM step, FK + LBS, the whole online step; then
-end to end through ``python -m nets.retarget`` on a 600-frame source with the
-output written (start-up excluded by subtracting a 2-frame run), a whole
-sequence in one ``Retargeter.run`` call, and the start-up (import + target
-setup, with a check that torch is never imported).
+Rows: the numpy runtime as it was at ``--before`` (run from a git worktree of that commit, its own
+benchmark command and weights), then the current one (``nets.runtime``, shipped weights) with the shipped
+settings under one and two BLAS threads, with one SKR reading a scan, and with the settings before (1024
+points x 4 readings); each row in a fresh process (BLAS threads are fixed when numpy loads). Per frame on
+a 13,718-vertex target and 2048-point scans: SKR, one SMRM step, FK + LBS, the whole online step and where
+its time goes; then end to end through ``python -m nets.retarget`` on a 600-frame source with the output
+written (start-up excluded by subtracting a 2-frame run), a whole sequence in one ``Retargeter.run`` call,
+three forms of skinning, and the start-up (import + target setup, with a check that torch is never imported).
 """
 from __future__ import annotations
 
@@ -213,6 +213,7 @@ def main(argv=None) -> None:
         return
     configs = [("now, shipped settings (runtime.json), BLAS 1 thread: the command's", {"blas": 1}),
                ("now, shipped settings, BLAS 2 threads", {"blas": 2}),
+               ("now, one reading a scan (`--hypotheses 1`), BLAS 1 thread", {"blas": 1, "hypotheses": 1}),
                ("now, 1024 points x 4 hypotheses (the settings before), BLAS 1 thread",
                 {"blas": 1, "hypotheses": 4, "scan_points": 1024})]
     results = []
@@ -237,8 +238,14 @@ def main(argv=None) -> None:
         rows.append(f"| {label}: {r['scan_points']} x {r['hypotheses']} | {r['skr']:.2f} | {r['smrm']:.2f} | "
                     f"{r['fk_lbs']:.2f} | {r['step']:.2f} | {1000 / r['step']:.0f} | {r['e2e_fps']:.0f} | "
                     f"{r['run_fps']:.0f} |")
-    parts = now["parts"]
-    total = sum(parts.values())
+    breakdown = []
+    for label, r in (results[0], results[2]):
+        parts = r["parts"]
+        total = sum(parts.values())
+        breakdown += [f"Where the online step's time goes ({label}: {r['scan_points']} x {r['hypotheses']}; "
+                      f"{total:.2f} ms a frame, timed inside `step`):\n", "| part | ms | share |", "|---|---:|---:|",
+                      *[f"| {k} | {v:.2f} | {100 * v / total:.0f} % |"
+                        for k, v in sorted(parts.items(), key=lambda x: -x[1])], ""]
     text = "\n".join([
         "## Inference speed (numpy runtime, preset `compact`)\n",
         f"Command: `python -m nets.evaluation.benchmark` (`make benchmark`); {platform.machine()}, {os.cpu_count()} "
@@ -249,10 +256,7 @@ def main(argv=None) -> None:
         f"(frames batched through SKR and skinning, {now['workers']} worker threads).\n",
         "| runtime | SKR ms (all hypotheses) | SMRM step ms | FK + LBS ms | whole online step ms | online frames/s | "
         "end to end frames/s | whole sequence frames/s |",
-        "|---|---:|---:|---:|---:|---:|---:|---:|", *rows, "",
-        f"Where the online step's time goes (first row, {total:.2f} ms a frame, timed inside `step`):\n",
-        "| part | ms | share |", "|---|---:|---:|",
-        *[f"| {k} | {v:.2f} | {100 * v / total:.0f} % |" for k, v in sorted(parts.items(), key=lambda x: -x[1])], "",
+        "|---|---:|---:|---:|---:|---:|---:|---:|", *rows, "", *breakdown,
         f"Skinning forms, FK + LBS of one frame (first row's process): the per-target basis, one (V, 88) x (88, 3) "
         f"product (the runtime's; (3F, 88) x (88, V) for F frames at once): {now['fk_lbs']:.2f} ms; the 4 kept influences of each vertex gathered and "
         f"blended: {now['fk_lbs_sparse']:.2f} ms; the dense (V, 22) weights times the joints' maps, then each "

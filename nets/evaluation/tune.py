@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from ..core.filters import LagSmoother, RootFilter
+from ..core.ik import heading
 from ..core.inputs import load_points_file, load_source, subsample
 from ..core.kinematics import forward_kinematics
 from ..engine.bodies import cache_dir, get_bodies
@@ -46,6 +47,7 @@ GRID_CLOSE = [0.02, 0.05, 0.1, 10.0]
 # the other readings correct), and scored no better on the validation cases than four readings of 512
 GRID_READINGS = [(1024, 4), (512, 4), (1024, 1), (512, 2), (512, 1), (384, 1)]
 READING_BUDGET = 2048
+TIE = 0.001         # m of MPJPE (+ 5 Acc): settings this close to the best are told apart by turning round
 
 
 # the validation clips the first ten cases leave out (03_01 comes twice there): the ten extra cases use them
@@ -78,6 +80,13 @@ def valset(n: int = 6, corners: int = 4, frames: int = 150, extra: int = 10) -> 
                 build_test_case(case, clip, more[2 * i], more[2 * i + 1], frames, np.random.default_rng(100 + i))
             cases.append(case)
     return cases
+
+
+def turned_round(J, gt) -> float:
+    """The fraction of frames whose skeleton faces more than a quarter turn away from the truth's (a
+    front/back swap that the mean joint error dilutes but a user sees at once)."""
+    d = np.angle(np.exp(1j * (heading(np.asarray(J, np.float64)) - heading(np.asarray(gt, np.float64)))))
+    return float((np.abs(d) > np.pi / 2).mean())
 
 
 def run_pipeline(r: Retargeter, src, joint_filter, root_filter, latency: int = 0, rotation_lag: int = 0) -> np.ndarray:
@@ -122,27 +131,32 @@ def main(argv=None) -> None:
                 for jf in (GRID_JOINTS_LAG if lat else GRID_JOINTS):
                     for rf in (GRID_ROOT_LAG if lat else GRID_ROOT):
                         for rl in (GRID_ROTATION_LAG if lat else [0]):
-                            res = [(mpjpe(J, g), acc_error(J, g)) for J, g in
+                            res = [(mpjpe(J, g), acc_error(J, g), turned_round(J, g)) for J, g in
                                    ((run_pipeline(r, s, jf, rf, lat, rl), g) for (r, _, g), s in zip(data, srcs))]
-                            m, acc = np.mean(res, 0)
-                            rows.append((close, jf, rf, float(m), float(acc), lat, points, hyps, rl))
+                            m, acc, turned = np.mean(res, 0)
+                            rows.append((close, jf, rf, float(m), float(acc), lat, points, hyps, rl, float(turned)))
     lines = ["| SKR reading (points x hypotheses) | hypotheses averaged within (m) | latency (frames) | "
              "rotation lag (frames) | joint filter (alpha, beta, clip) | root filter (alpha, beta) | MPJPE | Acc | "
-             "MPJPE + 5 Acc |", "|---|---:|---:|---:|---|---|---:|---:|---:|"]
+             "MPJPE + 5 Acc | frames turned round |", "|---|---:|---:|---:|---|---|---:|---:|---:|---:|"]
     lines += [f"| {p} x {h}{'' if p * h <= READING_BUDGET else ' (over budget)'} | {c if h > 1 else '-'} | {lat} | "
-              f"{rl} | {jf} | {rf} | {m:.4f} | {acc:.4f} | {m + 5 * acc:.4f} |"
-              for c, jf, rf, m, acc, lat, p, h, rl in rows]
+              f"{rl} | {jf} | {rf} | {m:.4f} | {acc:.4f} | {m + 5 * acc:.4f} | {100 * tr:.1f} % |"
+              for c, jf, rf, m, acc, lat, p, h, rl, tr in rows]
     sm, sa = np.mean(still, 0)
-    lines.append(f"| still T-pose | | | | | | {sm:.4f} | {sa:.4f} | |")
+    lines.append(f"| still T-pose | | | | | | {sm:.4f} | {sa:.4f} | | |")
     eligible = [r for r in rows if r[6] * r[7] <= READING_BUDGET]
     ok = [r for r in eligible if r[3] < sm and r[4] < sa]
-    best = min(ok or eligible, key=lambda x: x[3] + 5 * x[4] if not ok else x[3])
+    score = (lambda x: x[3]) if ok else (lambda x: x[3] + 5 * x[4])
+    top = min(score(r) for r in (ok or eligible))
+    # of the settings within TIE of the best score, the one that turns the body round least: a swapped front
+    # and back is the failure a user sees first, and the mean joint error dilutes it
+    best = min((r for r in (ok or eligible) if score(r) <= top + TIE), key=lambda x: (x[9], score(x)))
     first = min(rows, key=lambda x: x[3] + 5 * x[4])
-    lines.append(f"\nChosen among the readings within {READING_BUDGET} points a frame "
+    lines.append(f"\nChosen among the readings within {READING_BUDGET} points a frame, of the settings within "
+                 f"{TIE} m of the best score the one that turns the body round least "
                  f"({'lowest MPJPE with both below the still T-pose' if ok else 'none beats the still T-pose on both: lowest MPJPE + 5 Acc'}): "
                  f"SKR reads {best[6]} points x {best[7]} hypotheses (averaged within {best[0]} m), latency {best[5]} "
                  f"frames, rotation lag {best[8]} frames, joint filter {best[1]}, root filter {best[2]}: MPJPE "
-                 f"{best[3]:.4f}, Acc {best[4]:.4f}. "
+                 f"{best[3]:.4f}, Acc {best[4]:.4f}, turned round in {100 * best[9]:.1f} % of the frames. "
                  f"Best of all rows, budget aside: {first[6]} x {first[7]}, MPJPE {first[3]:.4f}, Acc {first[4]:.4f}.")
     print("\n".join(lines))
     if a.out:
