@@ -231,7 +231,7 @@ def main(argv=None) -> None:
     now = results[0][1]
     rows = []
     if before:
-        rows.append(f"| before (numpy runtime at {a.before}), 1024 x 4 | {before['skr']:.2f} | {before['smrm']:.2f} | "
+        rows.append(f"| before (numpy runtime at {a.before}, its own weights and settings) | {before['skr']:.2f} | {before['smrm']:.2f} | "
                     f"{before['fk_lbs']:.2f} | {before['step']:.2f} | {1000 / before['step']:.0f} | "
                     f"{before['e2e_fps']:.0f} | nan |")
     for label, r in results:

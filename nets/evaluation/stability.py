@@ -6,7 +6,10 @@ The bundled demo's 40 scans are played forth and back (78-frame cycles, no
 jump) for ``--frames`` frames through ``Retargeter.step``-equivalent chunks
 (the GRU state carried all the way). The input repeats, so a stable online
 model repeats its output: each cycle is compared with the second one (the
-first holds the start-up of the filters and the source-height estimate).
+first holds the start-up of the filters and the source-height estimate). The
+scans are first cut to the points SKR reads (``scan_points``): the runtime
+subsamples each frame with its frame number as the seed, which would give each
+cycle other points of the same scan.
 """
 from __future__ import annotations
 
@@ -17,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from ..core import quat
-from ..core.inputs import load_points_file, load_source
+from ..core.inputs import load_points_file, load_source, subsample
 from ..runtime import Retargeter
 
 DEMO = Path(__file__).resolve().parent.parent / "data" / "demo"
@@ -29,11 +32,11 @@ def main(argv=None) -> None:
     ap.add_argument("--weights", type=Path, default=None)
     ap.add_argument("--out", type=Path, default=Path("docs/stability.md"))
     a = ap.parse_args(argv)
-    base = load_source(DEMO / "source")
-    order = list(range(len(base))) + list(range(len(base) - 2, 0, -1))
-    cyc = len(order)
     V, F = load_points_file(DEMO / "target.ply")
     r = Retargeter(V, F, a.weights)
+    base = [subsample(s, r.scan_points, i) for i, s in enumerate(load_source(DEMO / "source"))]
+    order = list(range(len(base))) + list(range(len(base) - 2, 0, -1))
+    cyc = len(order)
     r.reset()
     t0 = time.time()
     q, root = [], []

@@ -9,7 +9,9 @@ pipeline (SMRM, root rule, FK) for a grid of SKR readings (points and hypotheses
 scan), latencies, rotation lags and causal alpha-beta filters on the SKR source joints and on the
 source pelvis. Prints the table and the best setting among the readings the speed
 budget allows: the lowest MPJPE among those whose MPJPE and Acc are both below the
-still T-pose's on the same cases (else the lowest MPJPE + 5 Acc).
+still T-pose's on the same cases (else the lowest MPJPE + 5 Acc), and of the settings
+within 1 mm of that score, the one whose body is turned round (facing more than a
+quarter turn from the truth) in the fewest frames.
 """
 from __future__ import annotations
 
