@@ -148,7 +148,7 @@ class Retargeter:
         """(B, N, 3) scans -> (B, H, 22, 3) SKR readings: as they are, turned half a turn in SKR's canonical
         frame (front and back swapped: the one thing that frame leaves to the network), and the same for
         the mirror image (x -> -x about the centroid; joints mirrored back, left <-> right). (Reading them
-        in threads was measured slower online: 5.8 against 4.4 ms for four readings of 512 points.)"""
+        in threads was slower online when tried: numpy holds the GIL on arrays this small.)"""
         c = P.mean(1, keepdims=True)
         Pm = P.copy()
         Pm[..., 0] = 2 * c[..., 0] - Pm[..., 0]
