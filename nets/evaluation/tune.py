@@ -45,7 +45,7 @@ GRID_CLOSE = [0.02, 0.05, 0.1, 10.0]
 # of the online step (docs/benchmark.md): at most READING_BUDGET points a frame, four readings of 512, keeps
 # the online step above 100 frames/s on the 2-core reference machine (one reading of 512: above 300), so only
 # those readings can be chosen (the others are shown). A budget of one reading of 512 was tried first; its
-# choice turned the demo's target round for 8 frames where the source walks straight on (a front/back swap
+# choice turned the demo's target round for a stretch of frames where the source walks straight on (a front/back swap
 # the other readings correct), and scored no better on the validation cases than four readings of 512
 GRID_READINGS = [(1024, 4), (512, 4), (1024, 1), (512, 2), (512, 1), (384, 1)]
 READING_BUDGET = 2048
