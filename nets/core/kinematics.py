@@ -59,13 +59,14 @@ class SkinningBasis:
     LBS, sum_j w_vj (A_j v + b_j), is then one product with :func:`skinning_transforms` per frame; built
     once per target. Measured against blending the 4 kept influences by gathering their transforms, and
     against the dense (V, 22) product of the weights followed by the per-vertex affine map, it is the
-    fastest (``docs/benchmark.md``). Both layouts are kept: for one frame, (V, 88) x (88, 3); for many, one
-    (3F, 88) x (88, V) product, which BLAS runs at full speed (with F = 1 its 3 rows make it slower)."""
+    fastest (``docs/benchmark.md``). For one frame it is a (V, 88) x (88, 3) product; for many, one
+    (3F, 88) x (88, V) product with the transposed basis (a view, no second copy), which BLAS runs at full
+    speed (with F = 1 its 3 rows make it slower)."""
 
     def __init__(self, V, weights):
         Vh = np.concatenate([V, np.ones((len(V), 1), V.dtype)], 1)
         self.rows = np.ascontiguousarray((weights[:, :, None] * Vh[:, None, :]).reshape(len(V), -1), np.float32)
-        self.cols = np.ascontiguousarray(self.rows.T)
+        self.cols = self.rows.T          # a view: BLAS reads it transposed as fast as a copy, without the memory
 
     def blend(self, G, J, rest):
         """(F, 22, 3, 3) global rotations, (F, 22, 3) joints, (22, 3) rest joints -> vertices (F, V, 3)."""
