@@ -62,8 +62,7 @@ class SKR:
     scores' bias is dropped (a softmax over the points is unchanged by a constant per joint)."""
 
     def __init__(self, P: Params, cfg: dict):
-        self.P, self.head = P, cfg.get("head", "global")
-        self.c1, self.c2 = cfg["conv1"], cfg["conv2"]
+        self.head = cfg.get("head", "global")
         self.tnets = {t: ([_wt(P, f"{t}.conv.{i}") for i in (0, 2, 4)], [_wt(P, f"{t}.fc.{i}") for i in (0, 2, 4)])
                       for t in ("stn", "fstn")}
         self.conv1, self.conv20, self.conv22 = _wt(P, "conv1.0"), _wt(P, "conv2.0"), _wt(P, "conv2.2")
@@ -71,7 +70,7 @@ class SKR:
             self.fc = [_wt(P, f"head.{i}") for i in (0, 2, 5)]
         else:   # split the first vote layer by its three inputs, and the second into scores and offsets
             W = P["vote.0.weight"]
-            c1, c2 = self.c1, self.c2
+            c1, c2 = cfg["conv1"], cfg["conv2"]
             self.wl, self.wm, self.wg = (np.ascontiguousarray(W[:, a:b].T) for a, b in
                                          ((0, c1), (c1, c1 + c2), (c1 + c2, W.shape[1])))
             self.bv = P["vote.0.bias"]
@@ -115,9 +114,9 @@ class SKR:
         h += mid @ self.wm
         h += (g @ self.wg + self.bv)[:, None]
         np.maximum(h, 0, out=h)
-        s = h @ self.ws                                                        # (B, N, 22)
-        s -= s.max(1, keepdims=True)
-        w = np.exp(s, out=s)
+        scores = h @ self.ws                                                   # (B, N, 22)
+        scores -= scores.max(1, keepdims=True)
+        w = np.exp(scores, out=scores)
         w /= w.sum(1, keepdims=True)                                           # softmax over the points
         wt = w.transpose(0, 2, 1)                                              # (B, 22, N)
         joints = wt @ x + np.einsum("bjh,jch->bjc", wt @ h, self.wo) + self.bo

@@ -4,9 +4,9 @@
 weights (SKIN) once, then :meth:`Retargeter.step` takes one scan per frame:
 SKR on the scan, the source joints smoothed over a fixed lag (``latency``
 frames, :class:`nets.core.filters.LagSmoother`), one SMRM step carrying the GRU
-state, the root by SPEC 5's rule, FK, and LBS of the pruned weights. With a
-latency of L frames, ``step`` gives frame t once scan t + L is in, and
-:meth:`finish` the last L frames. :meth:`run` does a whole sequence in one call
+state, SMRM's rotations smoothed over ``rotation_lag`` more frames, the root by
+SPEC 5's rule, FK, and LBS of the pruned weights. With L = latency + rotation_lag,
+``step`` gives frame t once scan t + L is in, and :meth:`finish` the last L frames. :meth:`run` does a whole sequence in one call
 (frames batched through SKR and FK) with the same result as stepping.
 
 The root rule needs the source's pelvis height in T-pose, which a posed scan
@@ -27,8 +27,8 @@ import numpy as np
 
 from ..core.filters import ALPHA, BETA, LagSmoother, RootFilter
 from ..core.inputs import InputError, check_points, check_target, subsample, target_sample
-from ..core.kinematics import SkinningBasis, forward_kinematics
 from ..core import quat
+from ..core.kinematics import SkinningBasis, forward_kinematics
 from ..core.skeleton import MIRROR
 from . import networks
 from .weights import load
@@ -121,7 +121,8 @@ class Retargeter:
         self.state, self.prev, self.frame, self.legs, self.chosen = None, None, 0, [], None
         self.smoother = LagSmoother(self.latency)
         self.rotation_smoother = LagSmoother(self.rotation_lag, degree=1)
-        self.held: list = []            # (root, source joints) of the frames whose rotations are being smoothed
+        # roots and source joints of the frames whose rotations are still being smoothed
+        self.held_root, self.held_raw = np.empty((0, 3), np.float32), np.empty((0, 22, 3), np.float32)
         self.q_last = None              # the last rotations pushed, for the sign continuity of the quaternions
         # (1, 0) passes positions through unchanged: no filter then
         self.root_filter = RootFilter(*self.root_filter_args) if tuple(self.root_filter_args) != (1, 0) else None
@@ -222,17 +223,15 @@ class Retargeter:
                     if self.q_last is not None:
                         q[t][(q[t] * self.q_last).sum(-1) < 0] *= -1
                     self.q_last = q[t]
-                self.held.append((root, raw))
+                self.held_root = np.concatenate([self.held_root, root])
+                self.held_raw = np.concatenate([self.held_raw, raw])
                 q = self.rotation_smoother.push(q)
             if flush:
                 q = np.concatenate([q.reshape(-1, 22, 4), self.rotation_smoother.flush().reshape(-1, 22, 4)])
             q = quat.normalize(q).astype(np.float32)
-            if self.held:
-                roots, raws = (np.concatenate(a) for a in zip(*self.held))
-            else:
-                roots, raws = np.empty((0, 3), np.float32), np.empty((0, 22, 3), np.float32)
-            root, raw = roots[:len(q)], raws[:len(q)]
-            self.held = [(roots[len(q):], raws[len(q):])] if len(q) < len(roots) else []
+            n = len(q)
+            root, raw = self.held_root[:n], self.held_raw[:n]
+            self.held_root, self.held_raw = self.held_root[n:], self.held_raw[n:]
         if not len(q):
             return {**{k: np.empty((0, *s), np.float32) for k, s in PER_FRAME_SHAPES.items()},
                     "_G": np.empty((0, 22, 3, 3), np.float32)}
@@ -253,8 +252,8 @@ class Retargeter:
 
     def push(self, scans) -> dict:
         """The next scans (list of (N_t, 3)) -> the outputs of the frames that became final (without
-        vertices, see :meth:`pose_vertices`): with a latency of L frames, frame t comes out once scan t + L is
-        in, and the last L frames at :meth:`finish`."""
+        vertices, see :meth:`pose_vertices`): with L = latency + rotation_lag, frame t comes out once scan
+        t + L is in, and the last L frames at :meth:`finish`."""
         return self._retarget(self.smoother.push(self._scan_joints(scans)))
 
     def finish(self, vertices: bool = True) -> dict:
@@ -272,7 +271,8 @@ class Retargeter:
 
     def step(self, scan_points) -> dict:
         """One scan (N, 3) -> dict of (n, ...) arrays (the keys of SPEC 7 that vary per frame) for the n frames
-        that became final: n = 1, except 0 for the first ``latency`` scans; :meth:`finish` gives the rest."""
+        that became final: n = 1, except 0 for the first latency + rotation_lag scans; :meth:`finish` gives
+        the rest."""
         return self._with_vertices(self.push([scan_points]))
 
     def run(self, scans, vertices: bool = True) -> dict:
