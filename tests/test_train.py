@@ -1,10 +1,13 @@
 """Smoke tests of training on the pool: each stage's training objective on a fixed batch goes down in a few
 steps; it writes safetensors weights that the numpy runtime reads, a loss log and a resumable checkpoint."""
+import math
+
 import numpy as np
 import pytest
 import torch
 
 from nets.core.config import SKINConfig, SKRConfig, SMRMConfig
+from nets.models.skr import SKR
 from nets.training import train
 
 # narrow networks, so that the smoke tests take seconds: the same code paths as the real presets
@@ -45,8 +48,9 @@ def make(name, data, out, **kw):
 
 
 @pytest.mark.parametrize("name,kw", [("skr", {"batch": 8}), ("skr", {"batch": 8, "head": "global"}),
+                                     ("skr", {"batch": 8, "w_dense": 1.0, "points_range": (128, 256)}),
                                      ("smrm", {"batch": 8}), ("skin", {"bodies": 4})],
-                         ids=["skr-votes", "skr-global", "smrm-paired", "skin"])
+                         ids=["skr-votes", "skr-global", "skr-dense", "smrm-paired", "skin"])
 def test_stage_trains_writes_and_resumes(data, tmp_path, monkeypatch, name, kw):
     stage = make(name, data, tmp_path, **kw)
     before = fixed_loss(stage, monkeypatch)
@@ -82,3 +86,29 @@ def test_smrm_paper_losses_train(data, tmp_path):
     assert any(not torch.equal(a, b) for a, b in zip(disc, stage.disc.parameters()))   # the discriminator learns
     with pytest.raises(ValueError, match="losses"):
         train.SMRMStage("tiny", data, tmp_path, 0, losses="other")
+
+
+def test_dense_vote_loss_hand_checked():
+    """Two points, one joint, identity frame: the target weights are the softmax of -d^2 / (2 (0.08 s)^2);
+    the cross-entropy term is 0.01 (-sum t log w); the vote term is sum t |point + offset - joint|."""
+    from nets.models.skr import canonical_frame
+    pts = torch.tensor([[[0.0, 0, 0], [1.0, 0, 0]]])
+    joints = torch.zeros(1, 22, 3)
+    frame = (torch.zeros(1, 1, 3), torch.ones(1, 1, 1), torch.ones(1, 1), torch.zeros(1, 1))   # no change
+    w = torch.full((1, 2, 22), 0.5)
+    off = torch.zeros(1, 2, 22, 3)
+    t1 = 1 / (1 + math.exp(1 / (2 * 0.08 ** 2)))          # the far point's target weight (tiny)
+    expect = 0.01 * -math.log(0.5) + t1 * 1.0             # its vote misses by 1 m, the near one by 0
+    got = train.dense_vote_loss(pts, joints, frame, pts, w, off).item()
+    assert got == pytest.approx(expect, rel=1e-5)
+    # offsets that move every vote onto the joint, weights on the near point: only the cross-entropy's floor
+    off[0, 1, :, 0] = -1.0
+    w = torch.tensor([1 - 1e-6, 1e-6])[None, :, None].expand(1, 2, 22)
+    assert train.dense_vote_loss(pts, joints, frame, pts, w, off).item() < 1e-6
+    # SKR.votes returns the joints forward() does, and weights that sum to one over the points
+    model = SKR(TINY[0])
+    x = torch.randn(2, 100, 3)
+    with torch.no_grad():
+        j, fr, xc, ww, oo = model.votes(x)
+        assert torch.allclose(j, model(x)) and torch.allclose(ww.sum(1), torch.ones(2, 22))
+        assert all(torch.allclose(a, b) for a, b in zip(fr, canonical_frame(x)))

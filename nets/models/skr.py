@@ -101,6 +101,12 @@ class SKR(nn.Module):
 
     def forward(self, points: torch.Tensor) -> torch.Tensor:
         """points (B, N, 3), any N and order -> joints (B, 22, 3) in the same frame."""
+        if self.cfg.head == "global":
+            frame, x, g = self._features(points)[:3]
+            return from_canonical(self.head(g).view(-1, 22, 3), *frame)
+        return self.votes(points)[0]
+
+    def _features(self, points: torch.Tensor):
         if points.dim() != 3 or points.shape[-1] != 3:
             raise ValueError(f"points must be (B, N, 3), got {tuple(points.shape)}")
         frame = canonical_frame(points)
@@ -110,12 +116,19 @@ class SKR(nn.Module):
         local = local @ self.fstn(local).transpose(1, 2)       # apply the feature transform
         mid = _pointwise(self.conv2[:2], local)                # (B, N, c2)
         g = _pointwise(self.conv2[2:], mid).max(dim=1).values  # (B, c3)
-        if self.cfg.head == "global":
-            return from_canonical(self.head(g).view(-1, 22, 3), *frame)
+        return frame, x, g, local, mid
+
+    def votes(self, points: torch.Tensor):
+        """The vote head in full: joints (B, 22, 3) in the points' frame, and what made them, for the dense
+        training loss: the canonical frame, the points as the head sees them ``x`` (B, N, 3, canonical, after
+        the input transform), the weights over the points ``w`` (B, N, 22) and the offsets (B, N, 22, 3)."""
+        if self.cfg.head != "votes":
+            raise ValueError("votes() needs head='votes'")
+        frame, x, g, local, mid = self._features(points)
         c1, c2 = self.cfg.conv1, self.cfg.conv2
         W, b = self.vote[0].weight, self.vote[0].bias
         h = local @ W[:, :c1].T + mid @ W[:, c1:c1 + c2].T + (g @ W[:, c1 + c2:].T + b)[:, None]
         v = self.vote[2](torch.relu(h)).view(h.shape[0], h.shape[1], 22, 4)   # (B, N, 22, 4)
         w = torch.softmax(v[..., 0], dim=1)                                  # over the points
         joints = torch.einsum("bnj,bnjc->bjc", w, x[:, :, None] + v[..., 1:])
-        return from_canonical(joints, *frame)
+        return from_canonical(joints, *frame), frame, x, w, v[..., 1:]

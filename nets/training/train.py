@@ -178,29 +178,43 @@ class Stage:
 
 
 class SKRStage(Stage):
-    """SKR on fresh scans of the pool (``nets.pool.Pool.skr_batch``); loss: mean joint distance (m)."""
+    """SKR on fresh scans of the pool (``nets.pool.Pool.skr_batch``); loss: mean joint distance (m), and with
+    ``w_dense`` > 0 the dense vote supervision (:func:`dense_vote_loss`)."""
     name = "skr"
 
-    def __init__(self, preset, data, out, seed, batch=32, head=None, partial=0.3, scan_noise=0.008, **_):
+    def __init__(self, preset, data, out, seed, batch=32, head=None, partial=0.3, scan_noise=0.008,
+                 w_dense=0.0, points_range=None, init=None, **_):
         super().__init__(preset, data, out, seed)
-        self.partial, self.scan_noise = partial, scan_noise
+        self.partial, self.scan_noise, self.w_dense = partial, scan_noise, w_dense
         cfg = PRESETS[preset][0]
         if head:
             import dataclasses
             cfg = dataclasses.replace(cfg, head=head)
         self.model = SKR(cfg)
+        if init:
+            from safetensors.torch import load_file
+            self.model.load_state_dict(load_file(str(init)))
         self.opt = torch.optim.Adam(self.model.parameters(), lr=1e-4)
         self.batch = batch
         self.n = self.model.cfg.points
+        # point count per batch, log-uniform in this range (default: 1/2 to 1 of the network's)
+        self.points_range = tuple(points_range) if points_range else (self.n // 2, self.n)
         gv = torch.Generator(device=data["val"].device).manual_seed(4321)
         self.val = [data["val"].skr_batch(64, self.n, gv) for _ in range(6)]
         self.val_t = data["val"].skr_batch(64, self.n, gv, tpose=1.0, partial=0.0, noise=0.0)
+        # the validation at the runtime's reading (nets/weights/<preset>/runtime.json: 512 points)
+        self.val_512 = [data["val"].skr_batch(64, 512, gv) for _ in range(6)]
 
     def train_step(self):
-        # point count per batch: 1/2 to 1 of the network's (scans of 500 points and more are read as they are)
-        n = int(self.n * (0.5 + 0.5 * torch.rand(1, generator=self.g).item()))
+        lo, hi = self.points_range
+        n = int(round(lo * (hi / lo) ** torch.rand(1, generator=self.g).item()))
         pts, j = self.data["train"].skr_batch(self.batch, n, self.g, partial=self.partial, noise=self.scan_noise)
-        loss = (self.model(pts.to(self.device)) - j.to(self.device)).norm(dim=-1).mean()
+        pts, j = pts.to(self.device), j.to(self.device)
+        if self.w_dense > 0:
+            pred, frame, x, w, off = self.model.votes(pts)
+            loss = (pred - j).norm(dim=-1).mean() + self.w_dense * dense_vote_loss(pts, j, frame, x, w, off)
+        else:
+            loss = (self.model(pts) - j).norm(dim=-1).mean()
         update(self.opt, loss)
         return loss.item()
 
@@ -209,8 +223,28 @@ class SKRStage(Stage):
         p, j = self.val_t
         e = (self.model(p) - j).norm(dim=-1)
         self.last_val = {"val_mpjpe_m": float(np.mean(errs)), "val_tpose_mpjpe_m": e.mean().item(),
-                         "val_tpose_worst_joint_m": e.mean(0).max().item()}
-        return float(np.mean(errs))
+                         "val_tpose_worst_joint_m": e.mean(0).max().item(),
+                         "val_512_mpjpe_m": float(np.mean([(self.model(p) - j).norm(dim=-1).mean().item()
+                                                           for p, j in self.val_512]))}
+        # the weights kept are the best at both readings: the preset's point count and the runtime's 512
+        return 0.5 * (self.last_val["val_mpjpe_m"] + self.last_val["val_512_mpjpe_m"])
+
+
+def dense_vote_loss(pts, joints, frame, x, w, off, sigma=0.08, w_vote=1.0):
+    """Dense supervision of SKR's vote head, as voting regressors train theirs: for each joint, a target
+    distribution over the points, ``softmax(-d^2 / (2 (sigma s)^2))`` of their distances d to the true joint
+    (s the cloud's RMS radius, so about 3.5 cm on an adult), which the predicted weights must match
+    (cross-entropy), and each point's vote (point + offset) pulled onto the true joint in proportion to its
+    target weight (metres). Without it only the weighted mean is asked for, and a mean between both legs
+    is a cheap answer for a knee (seen on striding validation scans)."""
+    from ..models.skr import from_canonical
+    B, N, J = w.shape
+    d2 = (pts[:, :, None] - joints[:, None]).pow(2).sum(-1)                  # (B, N, 22)
+    t = torch.softmax(-d2 / (2 * (sigma * frame[1]) ** 2), dim=1)
+    ce = -(t * torch.log(w.clamp_min(1e-12))).sum(1).mean()
+    votes = from_canonical((x[:, :, None] + off).reshape(B, N * J, 3), *frame).view(B, N, J, 3)
+    vote = (t * (votes - joints[:, None]).norm(dim=-1)).sum(1).mean()
+    return 0.01 * ce + w_vote * vote
 
 
 def alpha_beta(x: torch.Tensor, alpha: float, beta: float) -> torch.Tensor:
@@ -583,7 +617,11 @@ def main(argv=None) -> None:
                     "(nets.training.skr_windows), half of each batch")
     ap.add_argument("--joint-filter", type=float, nargs=2, default=None, metavar=("ALPHA", "BETA"),
                     help="SMRM: the causal filter on the source joints (stored in its config, used online)")
-    ap.add_argument("--init", type=Path, default=None, help="SMRM: start from these weights (.safetensors)")
+    ap.add_argument("--init", type=Path, default=None, help="SMRM, SKR: start from these weights (.safetensors)")
+    ap.add_argument("--w-dense", type=float, default=0.0, help="SKR: weight of the dense vote supervision "
+                    "(0: the joint loss alone)")
+    ap.add_argument("--points-range", type=int, nargs=2, default=None, metavar=("LO", "HI"),
+                    help="SKR: training scans' point counts, log-uniform (default: 1/2 to 1 of the preset's)")
     a = ap.parse_args(argv)
     if a.threads:
         torch.set_num_threads(a.threads)
@@ -604,7 +642,7 @@ def main(argv=None) -> None:
         extra = {"w_rot": a.w_rot, "context": a.context or None, "losses": a.losses, "noise": a.noise,
                  "head": a.head, "skr_windows": a.skr_windows, "init": a.init,
                  "joint_filter": a.joint_filter, "partial": a.partial, "scan_noise": a.scan_noise,
-                 "latency": a.latency, "w_acc": a.w_acc}
+                 "latency": a.latency, "w_acc": a.w_acc, "w_dense": a.w_dense, "points_range": a.points_range}
         stage = STAGES[name](a.preset, data, out, a.seed, **extra).to(device)
         for opt in (stage.opt, getattr(stage, "opt_d", None)):
             for group in (opt.param_groups if opt else []):
