@@ -202,20 +202,43 @@ def test_quat_equals_torch_rotations():
     assert np.allclose(quat.yaw(v[:, 0]), tik.yaw_quat(t(v[:, 0])).numpy(), atol=1e-12)
 
 
-def test_canonical_frame_equals_torch_and_inverts():
+@pytest.mark.parametrize("kind", ["whole", "band"])
+def test_canonical_frame_equals_torch_and_inverts(kind):
     from nets.core.canonical import canonical_frame, from_canonical, to_canonical
     from nets.models import skr as tskr
     g = np.random.default_rng(5)
     pts = (g.normal(size=(4, 300, 3)) * [0.4, 0.2, 0.5] + [1, 2, 0.9]).astype(np.float32)
-    fn = canonical_frame(pts)
-    ft = tskr.canonical_frame(torch.from_numpy(pts))
+    fn = canonical_frame(pts, kind)
+    ft = tskr.canonical_frame(torch.from_numpy(pts), kind)
     for a, b in zip(fn, ft):
         assert_close(a, b.numpy(), 1e-5, "frame")
     x = to_canonical(pts, *fn)
     assert_close(x, tskr.to_canonical(torch.from_numpy(pts), *ft).numpy(), 1e-5, "canonical cloud")
     assert_close(from_canonical(x, *fn), pts, 1e-5, "back")
     assert np.allclose(x.mean(1), 0, atol=1e-5) and np.allclose((x ** 2).sum(-1).mean(1), 1, atol=1e-4)
-    assert np.allclose((x[..., 0] * x[..., 1]).mean(1), 0, atol=1e-5)          # principal axes on X and Y
+    if kind == "whole":
+        assert np.allclose((x[..., 0] * x[..., 1]).mean(1), 0, atol=1e-5)      # principal axes on X and Y
+
+
+def test_band_frame_hand_checked():
+    """A cloud whose shoulder band is a bar along Y and whose legs stride along X (longer than the bar):
+    the band's axis, not the stride, goes on X; the feet ahead on one side decide the sign."""
+    from nets.core.canonical import canonical_frame
+    t = np.linspace(-1, 1, 41)
+    bar = np.stack([0 * t, 0.2 * t, 0 * t + 1.3], -1)               # shoulders: along Y, at 3/4 of the height
+    head = np.stack([0 * t[:5], 0 * t[:5], 1.7 + 0 * t[:5]], -1)
+    torso = np.stack([0 * t, 0 * t, 1.0 + 0.3 * t], -1)
+    legs = np.stack([0.45 * t, 0 * t, 0.35 - 0.35 * np.abs(t)], -1)  # a stride along X, 0.9 m long
+    toes = np.array([[0.15, 0.0, 0.0]] * 30)                          # feet ahead (across the band), on +X
+    for cloud, want in ((np.concatenate([bar, head, torso, legs, toes]), 1),
+                        (np.concatenate([bar, head, torso, legs, toes * [-1, 1, 1]]), -1)):
+        c, s, cos, sin = canonical_frame(cloud[None].astype(np.float32), "band")
+        wc, wb = canonical_frame(cloud[None].astype(np.float32), "whole")[2:]
+        assert abs(float(wc[0, 0])) > 0.99                            # the whole cloud's axis: the stride, X
+        # the band's axis is Y: heading +-90 degrees, and the canonical -Y (across, x = Rz(-a) p) is where
+        # the toes are: a = +90 degrees for toes on +X, -90 for toes on -X
+        assert abs(float(cos[0, 0])) < 1e-3 and abs(abs(float(sin[0, 0])) - 1) < 1e-3
+        assert np.sign(float(sin[0, 0])) == want
 
 
 def test_fk_lbs_parity_dense_and_sparse():

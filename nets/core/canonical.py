@@ -1,16 +1,34 @@
 """SKR's canonical frame of a point cloud, numpy (the torch twin is in ``nets.models.skr``).
 
 The cloud is centred on its centroid, divided by its RMS radius and turned
-about Z so that its principal horizontal axis lies on X, the sign chosen by
-the third moment across it: ``x = Rz(-a) (p - c) / s`` and back
-``p = c + s Rz(a) x``.
+about Z: ``x = Rz(-a) (p - c) / s`` and back ``p = c + s Rz(a) x``. Two
+headings ``a`` (``kind``, an SKR config field):
+
+- ``"whole"``: the principal horizontal axis of the whole cloud on X, the sign by
+  the third moment across it. On posed scans this axis is a poor heading: a
+  stride or a swung arm is longer than the shoulders are wide, and on the
+  twenty validation cases it lay 49 degrees from the true left-right axis on
+  average (median 53).
+- ``"band"``: the principal horizontal axis of the shoulder band (the points
+  between :data:`BAND` of the cloud's height: shoulders and upper arms, which
+  a stride or a swinging forearm leaves alone) on X: 8 degrees from the true
+  axis on average there (median 5). The sign: the lowest :data:`FEET` of the
+  cloud (shins and feet, toes ahead of the centroid) when they lean clearly
+  to one side (:data:`SIGN_MIN` of the RMS radius), else the third moment across
+  the axis (T-poses, standing): the front ends up on the same side in 91 % of
+  those posed frames and in all T-pose samples of the validation targets.
 """
 from __future__ import annotations
 
 import numpy as np
 
 
-def canonical_frame(points):
+BAND = (0.70, 0.85)    # the shoulder band, as fractions of the cloud's vertical extent from its lowest point
+FEET = 0.25            # the lowest quarter of the cloud: shins and feet
+SIGN_MIN = 0.01        # their mean lean across the axis (RMS radii, averaged over all points) that decides
+
+
+def canonical_frame(points, kind: str = "whole"):
     """(B, N, 3) -> centre (B, 1, 3), scale (B, 1, 1), cos and sin (B, 1) of the heading angle.
 
     The sums over the points are matrix products (the runtime calls this on every scan, and numpy's
@@ -21,9 +39,30 @@ def canonical_frame(points):
     x = points - c
     C = np.swapaxes(x, 1, 2) @ x / n                                   # (B, 3, 3) second moments
     s = np.sqrt(np.maximum(C[:, 0, 0] + C[:, 1, 1] + C[:, 2, 2], 1e-12))[:, None, None]
-    a = 0.5 * np.arctan2(2 * C[:, 0, 1], C[:, 0, 0] - C[:, 1, 1])
-    y = x[..., :2] @ np.stack([-np.sin(a), np.cos(a)], -1)[..., None].astype(x.dtype)   # (B, N, 1)
-    a = np.where((ones @ (y * y * y)).reshape(B) < 0, a + np.pi, a)
+    if kind == "whole":
+        a = 0.5 * np.arctan2(2 * C[:, 0, 1], C[:, 0, 0] - C[:, 1, 1])
+        y = x[..., :2] @ np.stack([-np.sin(a), np.cos(a)], -1)[..., None].astype(x.dtype)   # (B, N, 1)
+        a = np.where((ones @ (y * y * y)).reshape(B) < 0, a + np.pi, a)
+        return c, s, np.cos(a)[:, None], np.sin(a)[:, None]
+    if kind != "band":
+        raise ValueError(f"canonical frame must be 'whole' or 'band', got {kind!r}")
+    z = x[..., 2]
+    lo, hi = z.min(1, keepdims=True), z.max(1, keepdims=True)
+    u = (z - lo) / np.maximum(hi - lo, 1e-9)                           # (B, N) height fraction
+    m = ((u > BAND[0]) & (u < BAND[1])).astype(points.dtype)
+    m[m.sum(1) < 3] = 1                                                # too few points in the band: all of them
+    k = m.sum(1, keepdims=True)                                        # (B, 1)
+    xy = x[..., :2]
+    cb = (m[:, None] @ xy)[:, 0] / k                                   # (B, 2) the band's centre
+    d = xy - cb[:, None]
+    md = d * m[..., None]
+    Cb = np.swapaxes(md, 1, 2) @ d                                     # (B, 2, 2), scale irrelevant
+    a = 0.5 * np.arctan2(2 * Cb[:, 0, 1], Cb[:, 0, 0] - Cb[:, 1, 1])
+    y = (xy @ np.stack([-np.sin(a), np.cos(a)], -1)[..., None].astype(x.dtype))[..., 0] / s[:, :, 0]   # (B, N)
+    feet = -((y * (u < FEET)).sum(1)) / n
+    third = (y * y * y).sum(1) / n
+    sign = np.where(np.abs(feet) > SIGN_MIN, feet, third)
+    a = np.where(sign < 0, a + np.pi, a)
     return c, s, np.cos(a)[:, None], np.sin(a)[:, None]
 
 

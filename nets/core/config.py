@@ -20,6 +20,7 @@ class SKRConfig:
     points: int = 2048
     head: str = "votes"        # "votes": point-anchored joints; "global": the paper's regression head
     vote_hidden: int = 256
+    frame: str = "whole"       # the canonical heading: "whole" cloud or its shoulder "band" (nets.core.canonical)
 
 
 @dataclasses.dataclass(frozen=True)

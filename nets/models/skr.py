@@ -3,8 +3,9 @@
 What the network is asked (the skeleton issue):
 
 1. **A canonical frame** (:func:`canonical_frame`). The cloud is centred on its
-   centroid, divided by its RMS radius and turned about Z so that its principal
-   horizontal axis lies on X, the sign chosen by the third moment across it.
+   centroid, divided by its RMS radius and turned about Z so that a horizontal
+   axis lies on X: that of the whole cloud (``frame="whole"``) or of its shoulder
+   band (``frame="band"``, far steadier on posed scans, ``nets.core.canonical``).
    A child, a 2.2 m adult and a short heavy body facing anywhere then look
    alike; the frame is a pure function of the points (the same in training and
    inference, batchable, no previous frame needed), and the network maps the
@@ -23,21 +24,41 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from ..core.canonical import BAND, FEET, SIGN_MIN
 from ..core.config import SKRConfig
 
 
-def canonical_frame(points: torch.Tensor):
+def canonical_frame(points: torch.Tensor, kind: str = "whole"):
     """(B, N, 3) -> centre (B, 1, 3), scale (B, 1, 1), cos and sin (B, 1) of the heading angle.
 
     ``x = Rz(-angle) (p - centre) / scale`` is the canonical cloud; ``p = centre + scale Rz(angle) x``.
+    ``kind``: the heading of the whole cloud or of its shoulder band (``nets.core.canonical``, which
+    explains both and is the numpy twin).
     """
     c = points.mean(dim=1, keepdim=True)
     x = points - c
     s = x.pow(2).sum(-1).mean(1).clamp_min(1e-12).sqrt()[:, None, None]
-    cxx, cyy, cxy = (x[..., 0] ** 2).mean(1), (x[..., 1] ** 2).mean(1), (x[..., 0] * x[..., 1]).mean(1)
-    a = 0.5 * torch.atan2(2 * cxy, cxx - cyy)                       # principal horizontal axis
-    y = -torch.sin(a)[:, None] * x[..., 0] + torch.cos(a)[:, None] * x[..., 1]
-    a = torch.where((y ** 3).mean(1) < 0, a + math.pi, a)           # sign: third moment across it
+    if kind == "whole":
+        cxx, cyy, cxy = (x[..., 0] ** 2).mean(1), (x[..., 1] ** 2).mean(1), (x[..., 0] * x[..., 1]).mean(1)
+        a = 0.5 * torch.atan2(2 * cxy, cxx - cyy)                       # principal horizontal axis
+        y = -torch.sin(a)[:, None] * x[..., 0] + torch.cos(a)[:, None] * x[..., 1]
+        a = torch.where((y ** 3).mean(1) < 0, a + math.pi, a)           # sign: third moment across it
+        return c, s, torch.cos(a)[:, None], torch.sin(a)[:, None]
+    if kind != "band":
+        raise ValueError(f"canonical frame must be 'whole' or 'band', got {kind!r}")
+    z = x[..., 2]
+    lo, hi = z.min(1, keepdim=True).values, z.max(1, keepdim=True).values
+    u = (z - lo) / (hi - lo).clamp_min(1e-9)
+    m = ((u > BAND[0]) & (u < BAND[1])).to(x.dtype)
+    m = torch.where(m.sum(1, keepdim=True) < 3, torch.ones_like(m), m)
+    k = m.sum(1)
+    bx, by = (m * x[..., 0]).sum(1) / k, (m * x[..., 1]).sum(1) / k
+    dx, dy = x[..., 0] - bx[:, None], x[..., 1] - by[:, None]
+    a = 0.5 * torch.atan2(2 * (m * dx * dy).sum(1), (m * dx * dx).sum(1) - (m * dy * dy).sum(1))
+    y = (-torch.sin(a)[:, None] * x[..., 0] + torch.cos(a)[:, None] * x[..., 1]) / s[:, :, 0]
+    feet = -(y * (u < FEET).to(x.dtype)).mean(1)
+    sign = torch.where(feet.abs() > SIGN_MIN, feet, (y ** 3).mean(1))
+    a = torch.where(sign < 0, a + math.pi, a)
     return c, s, torch.cos(a)[:, None], torch.sin(a)[:, None]
 
 
@@ -109,7 +130,7 @@ class SKR(nn.Module):
     def _features(self, points: torch.Tensor):
         if points.dim() != 3 or points.shape[-1] != 3:
             raise ValueError(f"points must be (B, N, 3), got {tuple(points.shape)}")
-        frame = canonical_frame(points)
+        frame = canonical_frame(points, self.cfg.frame)
         x = to_canonical(points, *frame)                       # (B, N, 3), channel-last
         x = x @ self.stn(x).transpose(1, 2)                    # apply the input transform
         local = _pointwise(self.conv1, x)                      # (B, N, c1)

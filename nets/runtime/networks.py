@@ -63,6 +63,7 @@ class SKR:
 
     def __init__(self, P: Params, cfg: dict):
         self.head = cfg.get("head", "global")
+        self.frame = cfg.get("frame", "whole")
         self.tnets = {t: ([_wt(P, f"{t}.conv.{i}") for i in (0, 2, 4)], [_wt(P, f"{t}.fc.{i}") for i in (0, 2, 4)])
                       for t in ("stn", "fstn")}
         self.conv1, self.conv20, self.conv22 = _wt(P, "conv1.0"), _wt(P, "conv2.0"), _wt(P, "conv2.2")
@@ -96,7 +97,7 @@ class SKR:
         """(B, N, 3) -> (B, 22, 3). ``flip``: read the cloud turned half a turn in its canonical frame (the
         other front/back hypothesis; the output is mapped back to the same world)."""
         points = np.asarray(points, np.float32)
-        c, s, cos, sin = canonical_frame(points)
+        c, s, cos, sin = canonical_frame(points, self.frame)
         to, back = canonical_maps(c, s, -cos, -sin) if flip else canonical_maps(c, s, cos, sin)
         x = (points - c) @ to.astype(np.float32)
         x = x @ self._tnet("stn", x).transpose(0, 2, 1)

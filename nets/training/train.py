@@ -183,13 +183,12 @@ class SKRStage(Stage):
     name = "skr"
 
     def __init__(self, preset, data, out, seed, batch=32, head=None, partial=0.3, scan_noise=0.008,
-                 w_dense=0.0, points_range=None, init=None, **_):
+                 w_dense=0.0, points_range=None, init=None, frame=None, **_):
         super().__init__(preset, data, out, seed)
         self.partial, self.scan_noise, self.w_dense = partial, scan_noise, w_dense
+        import dataclasses
         cfg = PRESETS[preset][0]
-        if head:
-            import dataclasses
-            cfg = dataclasses.replace(cfg, head=head)
+        cfg = dataclasses.replace(cfg, **{k: v for k, v in (("head", head), ("frame", frame)) if v})
         self.model = SKR(cfg)
         if init:
             from safetensors.torch import load_file
@@ -618,6 +617,8 @@ def main(argv=None) -> None:
     ap.add_argument("--joint-filter", type=float, nargs=2, default=None, metavar=("ALPHA", "BETA"),
                     help="SMRM: the causal filter on the source joints (stored in its config, used online)")
     ap.add_argument("--init", type=Path, default=None, help="SMRM, SKR: start from these weights (.safetensors)")
+    ap.add_argument("--frame", choices=["whole", "band"], default=None,
+                    help="SKR: the canonical heading (default: the preset's; nets.core.canonical)")
     ap.add_argument("--w-dense", type=float, default=0.0, help="SKR: weight of the dense vote supervision "
                     "(0: the joint loss alone)")
     ap.add_argument("--points-range", type=int, nargs=2, default=None, metavar=("LO", "HI"),
@@ -642,7 +643,8 @@ def main(argv=None) -> None:
         extra = {"w_rot": a.w_rot, "context": a.context or None, "losses": a.losses, "noise": a.noise,
                  "head": a.head, "skr_windows": a.skr_windows, "init": a.init,
                  "joint_filter": a.joint_filter, "partial": a.partial, "scan_noise": a.scan_noise,
-                 "latency": a.latency, "w_acc": a.w_acc, "w_dense": a.w_dense, "points_range": a.points_range}
+                 "latency": a.latency, "w_acc": a.w_acc, "w_dense": a.w_dense, "points_range": a.points_range,
+                 "frame": a.frame}
         stage = STAGES[name](a.preset, data, out, a.seed, **extra).to(device)
         for opt in (stage.opt, getattr(stage, "opt_d", None)):
             for group in (opt.param_groups if opt else []):
