@@ -27,6 +27,13 @@ SMRM_RUNS = [("compact", "paired losses, context 60 (shipped recipe)"),
              ("abl_smrm_paper", "paper losses (cycle, adversarial, rotation, smoothing), context 60"),
              ("abl_smrm_ctx30", "paired losses, context 30")]
 SKR_RUNS = [("compact", "votes head (shipped)"), ("abl_skr_global", "global regression head (the paper's)")]
+# SKR fine-tuned from the weights shipped before (step 23,500), one change each; the first row is those
+# weights validated without training (``train skr --steps 0 --init ...``)
+SKR_FT_RUNS = [("skr_start", "the start: shipped weights, whole-cloud heading, not trained further", "skr"),
+               ("skr_dense_A", "whole-cloud heading + dense vote loss 1.0 (stopped at 25 min)", "skr_best"),
+               ("skr_dense_B", "whole-cloud heading + dense vote loss 0.3 (stopped at 25 min)", "skr_best"),
+               ("skr_band", "shoulder-band heading", "skr_best"),
+               ("skr_band_dense", "shoulder-band heading + dense vote loss 0.3", "skr_best")]
 
 
 def _log(run: Path, stage: str) -> list[tuple[int, float, float]]:
@@ -87,6 +94,21 @@ def main(argv=None) -> None:
               "| run | MPJPE (m) | rotation error (rad) | analytic rule: MPJPE (m) | analytic: rotation (rad) |",
               "|---|---:|---:|---:|---:|", *extra, "", "### SKR\n"]
     lines += section(a.runs, "skr", SKR_RUNS, "MPJPE (m)")
+    lines += ["", "### SKR fine-tuning: canonical heading and dense vote supervision\n",
+              "From the same weights, 1,536 arcsine-law pool bodies, point counts log-uniform in 384-2,048, one "
+              "thread each, two runs side by side; at each run's best weights (mean of the 2,048- and 512-point "
+              "validation errors), the same fresh validation scans (metres):\n",
+              "| run | val MPJPE, 2,048 points | val MPJPE, 512 points | T-pose MPJPE | T-pose worst joint | "
+              "at step | minutes trained |", "|---|---:|---:|---:|---:|---:|---:|"]
+    for name, label, file in SKR_FT_RUNS:
+        f = a.runs / name / f"{file}.safetensors"
+        if not f.exists():
+            lines.append(f"| {label} | not run | | | | | |")
+            continue
+        m, rows = _meta(f), _log(a.runs / name, "skr")
+        lines.append(f"| {label} | {float(m['val_mpjpe_m']):.4f} | {float(m['val_512_mpjpe_m']):.4f} | "
+                     f"{float(m['val_tpose_mpjpe_m']):.4f} | {float(m['val_tpose_worst_joint_m']):.4f} | "
+                     f"{m['step']} | {rows[-1][1] / 60 if rows else 0:.0f} |")
     text = "\n".join(lines) + "\n"
     a.out.write_text(text)
     print(text)
