@@ -49,8 +49,9 @@ zip: $(STAMP)
 	$(PY) $(BLENDER_EXT) validate dist/scan_retarget-*.zip
 
 # training (resumable; weights and logs in cache/runs/<preset>), evaluation, speed
-# all stages from scratch as the shipped weights were trained (about 2 hours of this 2-core machine):
-# SKR on one core; SKIN, SMRM, the SKR-read windows and the SMRM fine-tuning on the other
+# all stages from scratch with the recipe of the first shipped weights (about 2 hours of this 2-core machine):
+# SKR on one core; SKIN, SMRM, the SKR-read windows and the SMRM fine-tuning on the other. The shipped
+# weights were then fine-tuned further (nets/weights/compact/TRAINING.md has every command and its minutes)
 TRAIN := $(PY) -m nets.training.train
 train: $(STAMP)
 	$(TRAIN) skr --minutes 62 --steps 200000 --threads 1 --val-every 500 --lr 1e-3 --no-resume & \

@@ -20,7 +20,8 @@ class SKRConfig:
     points: int = 2048
     head: str = "votes"        # "votes": point-anchored joints; "global": the paper's regression head
     vote_hidden: int = 256
-    frame: str = "whole"       # the canonical heading: "whole" cloud or its shoulder "band" (nets.core.canonical)
+    frame: str = "whole"       # the canonical heading: "whole" cloud or its shoulder "band" (nets.core.canonical);
+                               # "whole" for weights saved before the field existed, "band" in the presets
 
 
 @dataclasses.dataclass(frozen=True)
@@ -40,9 +41,9 @@ class SKINConfig:
 
 
 PRESETS = {
-    "paper": (SKRConfig(), SMRMConfig(), SKINConfig()),
+    "paper": (SKRConfig(frame="band"), SMRMConfig(), SKINConfig()),
     "compact": (SKRConfig(conv1=64, conv2=64, conv3=256, fc1=256, fc2=128, stn_widths=(32, 64, 128, 64, 32),
-                          points=1024, vote_hidden=64),
+                          points=1024, vote_hidden=64, frame="band"),
                 SMRMConfig(hidden=128, layers=2, disc_hidden=128),
                 SKINConfig(hidden=128)),
 }

@@ -96,9 +96,9 @@ def main(argv=None) -> None:
     lines += section(a.runs, "skr", SKR_RUNS, "MPJPE (m)")
     lines += ["", "### SKR fine-tuning: canonical heading and dense vote supervision\n",
               "From the same weights, 1,536 arcsine-law pool bodies, point counts log-uniform in 384-2,048, one "
-              "thread each, two runs side by side; at each run's best weights (mean of the 2,048- and 512-point "
-              "validation errors), the same fresh validation scans (metres):\n",
-              "| run | val MPJPE, 2,048 points | val MPJPE, 512 points | T-pose MPJPE | T-pose worst joint | "
+              "thread each, two runs side by side; at each run's best weights (mean of the 1,024- and 512-point "
+              "validation errors, 1,024 being the preset's count), the same fresh validation scans (metres):\n",
+              "| run | val MPJPE, 1,024 points | val MPJPE, 512 points | T-pose MPJPE | T-pose worst joint | "
               "at step | minutes trained |", "|---|---:|---:|---:|---:|---:|---:|"]
     for name, label, file in SKR_FT_RUNS:
         f = a.runs / name / f"{file}.safetensors"
