@@ -30,8 +30,8 @@ SKR_RUNS = [("compact", "votes head (shipped)"), ("abl_skr_global", "global regr
 # SKR fine-tuned from the weights shipped before (step 23,500), one change each; the first row is those
 # weights validated without training (``train skr --steps 0 --init ...``)
 SKR_FT_RUNS = [("skr_start", "the start: shipped weights, whole-cloud heading, not trained further", "skr"),
-               ("skr_dense_A", "whole-cloud heading + dense vote loss 1.0 (stopped at 25 min)", "skr_best"),
-               ("skr_dense_B", "whole-cloud heading + dense vote loss 0.3 (stopped at 25 min)", "skr_best"),
+               ("skr_dense_A", "whole-cloud heading + dense vote loss 1.0 (stopped early)", "skr_best"),
+               ("skr_dense_B", "whole-cloud heading + dense vote loss 0.3 (stopped early)", "skr_best"),
                ("skr_band", "shoulder-band heading", "skr_best"),
                ("skr_band_dense", "shoulder-band heading + dense vote loss 0.3", "skr_best")]
 
