@@ -8,15 +8,15 @@ headings ``a`` (``kind``, an SKR config field):
   the third moment across it. On posed scans this axis is a poor heading: a
   stride or a swung arm is longer than the shoulders are wide, and on the
   twenty validation cases it lay 49 degrees from the true left-right axis on
-  average (median 53).
+  average (median 53; ``docs/heading.md``, ``python -m nets.evaluation.heading``).
 - ``"band"``: the principal horizontal axis of the shoulder band (the points
   between :data:`BAND` of the cloud's height: shoulders and upper arms, which
   a stride or a swinging forearm leaves alone) on X: 8 degrees from the true
   axis on average there (median 5). The sign: the lowest :data:`FEET` of the
   cloud (shins and feet, toes ahead of the centroid) when they lean clearly
   to one side (:data:`SIGN_MIN` of the RMS radius), else the third moment across
-  the axis (T-poses, standing): the front ends up on the same side in 91 % of
-  those posed frames and in all T-pose samples of the validation targets.
+  the axis (T-poses, standing): the front ends up on the T-pose's side in 91 %
+  of those posed scans (43 % for ``"whole"``) and in all T-pose samples of the validation targets.
 """
 from __future__ import annotations
 

@@ -35,9 +35,11 @@ GRID_JOINTS = [(1.0, 0.0, 0.0), (0.5, 0.15, 0.0), (0.4, 0.1, 0.0), (0.3, 0.05, 0
                (0.15, 0.012, 0.0), (0.5, 0.15, 0.05), (0.4, 0.1, 0.05), (0.3, 0.05, 0.05)]
 GRID_ROOT = [(0.5, 0.2), (0.3, 0.1)]
 # frames of latency (fixed-lag smoothing of the SKR joints); with latency, the lighter filters only; and frames
-# more for smoothing SMRM's rotations (with latency only). At most 8 frames in all (0.27 s at 30 fps)
-GRID_LATENCY = [0, 2, 3, 5]
-GRID_ROTATION_LAG = [0, 2, 3]
+# more for smoothing SMRM's rotations (with latency only). At most 13 frames in all (0.43 s at 30 fps): with the
+# shoulder-band SKR the pipeline's Acc was still above the still T-pose's at 8 frames (docs/tune.md), so 8 and 5
+# were added
+GRID_LATENCY = [0, 3, 5, 8]
+GRID_ROTATION_LAG = [0, 3, 5]
 GRID_JOINTS_LAG = [(1.0, 0.0, 0.0), (0.5, 0.15, 0.0)]
 GRID_ROOT_LAG = [(1.0, 0.0), (0.5, 0.2)]
 GRID_CLOSE = [0.02, 0.05, 0.1, 10.0]
@@ -46,8 +48,10 @@ GRID_CLOSE = [0.02, 0.05, 0.1, 10.0]
 # the online step above 100 frames/s on the 2-core reference machine (one reading of 512: above 300), so only
 # those readings can be chosen (the others are shown). A budget of one reading of 512 was tried first; its
 # choice turned the demo's target round for a stretch of frames where the source walks straight on (a front/back swap
-# the other readings correct), and scored no better on the validation cases than four readings of 512
-GRID_READINGS = [(1024, 4), (512, 4), (1024, 1), (512, 2), (512, 1), (384, 1)]
+# the other readings correct), and scored no better on the validation cases than four readings of 512. (1024 x 4,
+# over the budget, is no longer in the grid: it cost a third of the tuner's time, and with the shoulder-band SKR
+# its best row scored 0.0881 in MPJPE + 5 Acc against 0.0870 for 512 x 4, candidates/tune_skr_band.md)
+GRID_READINGS = [(512, 4), (1024, 1), (512, 2), (512, 1), (384, 1)]
 READING_BUDGET = 2048
 TIE = 0.001         # m of MPJPE (+ 5 Acc): settings this close to the best are told apart by turning round
 
