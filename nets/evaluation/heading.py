@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from ..core.canonical import canonical_frame
+from ..core.ik import heading
 from ..core.inputs import load_points_file, load_source, subsample, target_sample
 from .tune import valset
 
@@ -25,12 +26,10 @@ KINDS = ("whole", "band")
 def _axis_and_front(P, J, kind):
     """Clouds (B, N, 3) and their true joints (B, 22, 3) -> axis error (deg, B) and front agreement (B)."""
     _, _, cos, sin = canonical_frame(P.astype(np.float32), kind)
-    a = np.arctan2(sin[:, 0], cos[:, 0])
-    v = J[:, 2] - J[:, 1] + J[:, 17] - J[:, 16]                     # left -> right: hips and shoulders
-    d = (a - np.arctan2(v[:, 1], v[:, 0]) + np.pi / 2) % np.pi - np.pi / 2
-    across = np.stack([-np.sin(a), np.cos(a)], -1)
-    front = (across * np.stack([-v[:, 1], v[:, 0]], -1)).sum(-1) > 0
-    return np.degrees(np.abs(d)), front
+    a = np.arctan2(sin[:, 0], cos[:, 0]) - heading(J)             # from the true right -> left axis
+    d = (a + np.pi / 2) % np.pi - np.pi / 2
+    # the T-pose side: the frame's X axis points from the left of the body to its right
+    return np.degrees(np.abs(d)), np.cos(a) < 0
 
 
 def main(argv=None) -> None:

@@ -93,11 +93,16 @@ class SKR:
         f = _dense_relu(f, *fcs[1])
         return (f @ fcs[2][0] + fcs[2][1]).reshape(-1, k, k) + np.eye(k, dtype=np.float32)
 
-    def __call__(self, points: np.ndarray, flip: bool = False) -> np.ndarray:
+    def canonical_frame(self, points: np.ndarray):
+        """The canonical frame SKR reads ``points`` (B, N, 3) in (``nets.core.canonical``)."""
+        return canonical_frame(np.asarray(points, np.float32), self.frame)
+
+    def __call__(self, points: np.ndarray, flip: bool = False, frame=None) -> np.ndarray:
         """(B, N, 3) -> (B, 22, 3). ``flip``: read the cloud turned half a turn in its canonical frame (the
-        other front/back hypothesis; the output is mapped back to the same world)."""
+        other front/back hypothesis; the output is mapped back to the same world). ``frame``: that frame,
+        if the caller has it already (:meth:`canonical_frame`; a cloud read both ways round needs it once)."""
         points = np.asarray(points, np.float32)
-        c, s, cos, sin = canonical_frame(points, self.frame)
+        c, s, cos, sin = self.canonical_frame(points) if frame is None else frame
         to, back = canonical_maps(c, s, -cos, -sin) if flip else canonical_maps(c, s, cos, sin)
         x = (points - c) @ to.astype(np.float32)
         x = x @ self._tnet("stn", x).transpose(0, 2, 1)

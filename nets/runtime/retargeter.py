@@ -154,9 +154,12 @@ class Retargeter:
         Pm = P.copy()
         Pm[..., 0] = 2 * c[..., 0] - Pm[..., 0]
         tasks = [(P, False), (P, True), (Pm, False), (Pm, True)][:self.hypotheses]
+        frames = {id(P): self.skr.canonical_frame(P)}               # each cloud's frame once, for both ways round
+        if self.hypotheses > 2:
+            frames[id(Pm)] = self.skr.canonical_frame(Pm)
 
         def read(task):
-            J = self.skr(task[0], flip=task[1])
+            J = self.skr(task[0], flip=task[1], frame=frames[id(task[0])])
             if task[0] is Pm:
                 J = J[:, MIRROR]
                 J[..., 0] = 2 * c[..., 0] - J[..., 0]
