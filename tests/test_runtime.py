@@ -420,7 +420,7 @@ def check_demo_parity(folder, V, F, scans):
     t = lambda a: torch.from_numpy(np.ascontiguousarray(a, np.float32))
     with torch.no_grad():
         # the target: SKR over point samples and their mirror images, SKIN, pruned to 4 influences
-        clouds = [target_sample(V, F, r.n_points, seed=s) for s in range(rt.TARGET_SAMPLES)]
+        clouds = [target_sample(V, F, r.n_points, seed=s) for s in range(r.target_samples)]
         flip = np.array([-1, 1, 1], np.float32)
         J = skr(t(np.stack(clouds + [c * flip for c in clouds]))).numpy()
         k = len(clouds)
@@ -500,6 +500,14 @@ def test_runtime_settings_file_and_overrides(weights, demo_inputs, tmp_path):
     for bad in ({"scan_points": 10}, {"hypotheses": 3}, {"latency": -1}):
         with pytest.raises(ValueError):
             Retargeter(V, F, w, **bad)
+    # the target's reading: runtime.json's target_points and target_samples, checked
+    (w / "runtime.json").write_text(json.dumps({"target_points": 300, "target_samples": 2}))
+    r = Retargeter(V, F, w)
+    assert (r.n_points, r.target_samples) == (300, 2)
+    for bad in ({"target_points": 10}, {"target_samples": 0}):
+        (w / "runtime.json").write_text(json.dumps(bad))
+        with pytest.raises(ValueError, match="target_"):
+            Retargeter(V, F, w)
 
 
 def test_rotation_lag_smooths_the_output(demo_inputs):
@@ -517,3 +525,15 @@ def test_rotation_lag_smooths_the_output(demo_inputs):
         joints[lag] = rel
     assert acc[3] < 0.8 * acc[0], acc
     assert np.linalg.norm(joints[3] - joints[0], axis=-1).mean() < 0.05
+
+
+def test_tuner_keeps_the_target_reading(tmp_path):
+    """The tuner rewrites runtime.json's online settings and keeps the target's reading, chosen elsewhere."""
+    import json
+    from nets.evaluation.tune import write_settings
+    f = tmp_path / "runtime.json"
+    f.write_text(json.dumps({"scan_points": 256, "latency": 1, "target_points": 2048, "target_samples": 8}))
+    write_settings(f, {"scan_points": 512, "latency": 8})
+    assert json.loads(f.read_text()) == {"scan_points": 512, "latency": 8, "target_points": 2048, "target_samples": 8}
+    write_settings(tmp_path / "new.json", {"latency": 3})
+    assert json.loads((tmp_path / "new.json").read_text()) == {"latency": 3}

@@ -108,6 +108,13 @@ def run_pipeline(r: Retargeter, src, joint_filter, root_filter, latency: int = 0
     return r._smooth_rotations(q[0], root.astype(np.float32), f, flush=True)["joints"]
 
 
+def write_settings(f: Path, settings: dict) -> None:
+    """runtime.json with the tuner's settings; the target's reading (``target_points``, ``target_samples``,
+    chosen by ``nets.evaluation.skr_check --targets``) is not the tuner's to choose and is kept as it was."""
+    kept = {k: v for k, v in (json.loads(f.read_text()) if f.exists() else {}).items() if k.startswith("target_")}
+    f.write_text(json.dumps({**settings, **kept}) + "\n")
+
+
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(prog="python -m nets.evaluation.tune", description=__doc__.splitlines()[0])
     ap.add_argument("--weights", type=Path, default=None)
@@ -129,11 +136,11 @@ def main(argv=None) -> None:
             H = r._hypotheses(np.stack([subsample(s, r.scan_points, i) for i, s in enumerate(scans)]))
             data.append((r, H, gj))
         for close in (GRID_CLOSE if hyps > 1 else GRID_CLOSE[:1]):
-            srcs = []
-            for r, H, _ in data:
-                r.close, r.chosen = close, None
-                srcs.append(r._choose(H))
             for lat in GRID_LATENCY:
+                srcs = []
+                for r, H, _ in data:       # the first choice looks at latency + 1 frames (Retargeter.first_frames)
+                    r.close, r.chosen, r.latency = close, None, lat
+                    srcs.append(r._choose(H))
                 for jf in (GRID_JOINTS_LAG if lat else GRID_JOINTS):
                     for rf in (GRID_ROOT_LAG if lat else GRID_ROOT):
                         for rl in (GRID_ROTATION_LAG if lat else [0]):
@@ -172,9 +179,8 @@ def main(argv=None) -> None:
     if a.write:
         from ..runtime import WEIGHTS_DIR
         f = (a.weights or WEIGHTS_DIR / "compact") / "runtime.json"
-        f.write_text(json.dumps({"scan_points": best[6], "hypotheses": best[7], "close": best[0],
-                                 "latency": best[5], "rotation_lag": best[8], "joint_filter": list(best[1]),
-                                 "root_filter": list(best[2])}) + "\n")
+        write_settings(f, {"scan_points": best[6], "hypotheses": best[7], "close": best[0], "latency": best[5],
+                           "rotation_lag": best[8], "joint_filter": list(best[1]), "root_filter": list(best[2])})
         print(f"wrote {f}")
 
 

@@ -36,7 +36,9 @@ from .weights import load
 WEIGHTS_DIR = Path(__file__).resolve().parent.parent / "weights"
 HEIGHT_FRAMES = 90
 HEIGHT_QUANTILE = 90    # SKR reads bent legs a little short; chosen on the validation cases over the median
-TARGET_SAMPLES = 4      # SKR on the target: this many point samples, each also mirrored, averaged
+TARGET_SAMPLES = 4      # SKR on the target: this many point samples, each also mirrored, averaged (runtime.json's
+                        # target_samples and target_points override it and SKR's own point count: chosen on the
+                        # validation targets, `python -m nets.evaluation.skr_check --targets`)
 HYPOTHESES = 4          # SKR on a scan: the cloud, its mirror image, each read both ways round (see below)
 CLOSE = 0.02            # hypotheses within this of the best one (mean joint distance, m) are averaged
 CHUNK = 16              # frames per SKR batch and per skinning batch when a call has many frames
@@ -82,9 +84,15 @@ class Retargeter:
         # SKR and SMRM were trained; arguments override them
         settings = json.loads((folder / "runtime.json").read_text()) if (folder / "runtime.json").exists() else {}
         P, cfg = load(folder, "skr")
-        # SKR reads the target from cfg["points"] points (once); each scan from scan_points (every frame:
-        # the runtime's largest cost, docs/benchmark.md)
-        self.skr, self.n_points = networks.SKR(P, cfg), cfg["points"]
+        # SKR reads the target from target_points points (once, target_samples times; SKR's own count and
+        # TARGET_SAMPLES by default); each scan from scan_points (every frame: the runtime's largest cost,
+        # docs/benchmark.md)
+        self.skr = networks.SKR(P, cfg)
+        self.n_points = int(settings.get("target_points", cfg["points"]))
+        self.target_samples = int(settings.get("target_samples", TARGET_SAMPLES))
+        if not (64 <= self.n_points <= 16384 and 1 <= self.target_samples <= 32):
+            raise ValueError(f"{folder / 'runtime.json'}: target_points must be 64 to 16384 and target_samples 1 to "
+                             f"32, got {self.n_points} and {self.target_samples}")
         self.scan_points = int(scan_points or settings.get("scan_points", cfg["points"]))
         self.hypotheses = int(hypotheses or settings.get("hypotheses", HYPOTHESES))
         P, cfg = load(folder, "smrm")
@@ -109,7 +117,7 @@ class Retargeter:
 
     def target_skeleton(self, V, faces) -> np.ndarray:
         """SKR on the T-pose target: the mean over several point samples and their mirror images."""
-        clouds = [target_sample(V, faces, self.n_points, seed=s) for s in range(TARGET_SAMPLES)]
+        clouds = [target_sample(V, faces, self.n_points, seed=s) for s in range(self.target_samples)]
         mirrored = [c * np.array([-1, 1, 1], np.float32) for c in clouds]
         J = self.skr(np.stack(clouds + mirrored))
         k = len(clouds)
@@ -119,6 +127,7 @@ class Retargeter:
     def reset(self) -> None:
         """Start a new sequence."""
         self.state, self.prev, self.frame, self.legs, self.chosen = None, None, 0, [], None
+        self.pending = np.empty((0, self.hypotheses, 22, 3), np.float32)    # readings before the first choice
         self.smoother = LagSmoother(self.latency)
         self.rotation_smoother = LagSmoother(self.rotation_lag, degree=1)
         # roots and source joints of the frames whose rotations are still being smoothed
@@ -128,11 +137,24 @@ class Retargeter:
         self.root_filter = RootFilter(*self.root_filter_args) if tuple(self.root_filter_args) != (1, 0) else None
         self.source_filter = RootFilter(*self.joint_filter) if self.joint_filter[0] < 1 else None
 
-    def _scan_joints(self, scans) -> np.ndarray:
+    def _scan_joints(self, scans, flush: bool = False) -> np.ndarray:
+        """The chosen SKR joints (T, 22, 3) of the frames whose choice is made: the first choice waits for
+        :meth:`first_frames` readings (or the end of the sequence), which the lag smoother holds anyway."""
         f0 = self.frame
         pts = [subsample(check_points(s, f"scan {f0 + i}"), self.scan_points, f0 + i) for i, s in enumerate(scans)]
         self.frame += len(pts)
-        return self._choose(self._readings(pts))
+        H = self._readings(pts) if pts else np.empty((0, self.hypotheses, 22, 3), np.float32)
+        if self.chosen is None and self.hypotheses > 1:
+            self.pending = np.concatenate([self.pending, H])
+            if len(self.pending) < self.first_frames() and not flush:
+                return np.empty((0, 22, 3), np.float32)
+            H, self.pending = self.pending, self.pending[:0]
+        return self._choose(H)
+
+    def first_frames(self) -> int:
+        """How many frames the first choice among the hypotheses looks at: latency + 1 (the lag smoother
+        gives out nothing before that many scans are in, so the wait adds no delay)."""
+        return self.latency + 1
 
     def _readings(self, pts: list) -> np.ndarray:
         """The frames' point sets -> SKR's readings (T, hypotheses, 22, 3): frames of equal point count go
@@ -179,14 +201,31 @@ class Retargeter:
         out = np.empty(H.shape[:1] + H.shape[2:], np.float32)
         for t in range(len(H)):
             rel = H[t] - H[t, :, :1]
-            if self.chosen is None:     # the medoid (ties: the first reading, as is)
-                ref = rel[np.linalg.norm(rel[:, None] - rel[None], axis=-1).mean(-1).sum(1).argmin()]
+            if self.chosen is None:
+                ref = rel[self._first_choice(H[:self.first_frames()])]
             else:
                 ref = self.chosen - self.chosen[:1]
             d = np.linalg.norm(rel - ref, axis=-1).mean(-1)
             close = d <= d.min() + self.close
             out[t] = self.chosen = H[t][close].mean(0)
         return out
+
+    @staticmethod
+    def _first_choice(H: np.ndarray) -> int:
+        """The reading of the first frame to start from, given the first K frames' readings (K, H, 22, 3): the
+        start of the path through the readings (one a frame) whose root-relative poses change least from
+        frame to frame (a Viterbi pass), ties (and K = 1) broken by the medoid of the first frame's readings.
+        (With the first frame's medoid alone, the bundled demo started from a reading with the right forearm
+        across the belly, which two frames later no reading showed.)"""
+        rel = H - H[:, :, :1]
+        cost = np.linalg.norm(rel[0][:, None] - rel[0][None], axis=-1).mean(-1).sum(1) * 1e-3   # the medoid
+        start = np.arange(H.shape[1])
+        for t in range(1, len(H)):
+            step = np.linalg.norm(rel[t - 1][:, None] - rel[t][None], axis=-1).mean(-1)        # (from, to)
+            total = cost[:, None] + step
+            best = total.argmin(0)
+            cost, start = total[best, np.arange(H.shape[1])], start[best]
+        return int(start[cost.argmin()])
 
     def _source_heights(self, src) -> np.ndarray:
         """The source pelvis height in T-pose for each of the next frames (running percentile, then frozen)."""
@@ -261,7 +300,8 @@ class Retargeter:
 
     def finish(self, vertices: bool = True) -> dict:
         """The end of the sequence: the outputs of the frames still held (latency + rotation_lag of them)."""
-        a = self._retarget(self.smoother.flush())
+        a = self._retarget(np.concatenate([self.smoother.push(self._scan_joints([], flush=True)).reshape(-1, 22, 3),
+                                           self.smoother.flush().reshape(-1, 22, 3)]))
         b = self._smooth_rotations(np.empty((0, 22, 4), np.float32), np.empty((0, 3), np.float32),
                                    np.empty((0, 22, 3), np.float32), flush=True)
         out = {k: np.concatenate([a[k], b[k]]) for k in a}
