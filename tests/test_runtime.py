@@ -313,7 +313,8 @@ def demo_inputs():
     return V, F, load_source(DEMO / "source")
 
 
-@pytest.mark.parametrize("latency,rotation_lag", [(0, 0), (3, 0), (2, 2), (0, 1)])
+# (8, 1): the sequence ends before the first choice among the readings is made (latency + 1 frames)
+@pytest.mark.parametrize("latency,rotation_lag", [(0, 0), (3, 0), (2, 2), (0, 1), (8, 1)])
 def test_retargeter_step_equals_run(weights, demo_inputs, latency, rotation_lag):
     from nets.runtime.retargeter import Retargeter
     folder, _ = weights
@@ -332,9 +333,10 @@ def test_retargeter_step_equals_run(weights, demo_inputs, latency, rotation_lag)
     # with a delay of L frames (latency + rotation lag) the first L scans give nothing yet, then one frame
     # each; finish gives the last L
     L = latency + rotation_lag
-    assert [len(s["vertices"]) for s in steps] == [0] * L + [1] * (len(scans) - L)
+    held = min(L, len(scans))
+    assert [len(s["vertices"]) for s in steps] == [0] * held + [1] * (len(scans) - held)
     steps.append(r.finish())
-    assert len(steps[-1]["vertices"]) == L and steps[-1]["vertices"].shape[1:] == (len(V), 3)
+    assert len(steps[-1]["vertices"]) == held and steps[-1]["vertices"].shape[1:] == (len(V), 3)
     assert all(len(s[k]) == len(s["vertices"]) for s in steps for k in PER_FRAME)
     for k in PER_FRAME:
         # SKR reads frames one by one when stepping and together in run: float32 rounding differs (~1e-7),
@@ -537,3 +539,18 @@ def test_tuner_keeps_the_target_reading(tmp_path):
     assert json.loads(f.read_text()) == {"scan_points": 512, "latency": 8, "target_points": 2048, "target_samples": 8}
     write_settings(tmp_path / "new.json", {"latency": 3})
     assert json.loads((tmp_path / "new.json").read_text()) == {"latency": 3}
+
+
+def test_first_choice_follows_the_path_not_the_first_medoid():
+    """Hand-built readings (3 frames x 3 hypotheses, one joint 1 m from the pelvis, the rest at it): in the
+    first frame two readings agree on a wrong pose (their medoid wins alone), but the right one is the only
+    reading that goes on smoothly into the next frames, where every reading agrees."""
+    from nets.runtime.retargeter import Retargeter
+    H = np.zeros((3, 3, 22, 3), np.float32)
+    H[0, :, 21] = [[0, 0, 0.0], [0, 0, 0.05], [1, 0, 0]]          # readings 0 and 1 wrong, 2 right
+    H[1:, :, 21] = [1, 0, 0]
+    assert Retargeter._first_choice(H[:1]) in (0, 1)           # one frame: the medoid
+    assert Retargeter._first_choice(H) == 2
+    # a constant offset of the whole skeleton does not matter (root-relative poses)
+    H[1, 1] += 5
+    assert Retargeter._first_choice(H) == 2

@@ -1,0 +1,99 @@
+"""How well the source's T-pose pelvis height (the scale of SPEC 5's root rule) is estimated, on the validation cases.
+
+    python -m nets.evaluation.root_scale [--weights DIR] [--out docs/root_scale.md]
+
+A posed scan sequence never shows the source in T-pose, so the runtime estimates its pelvis height as the
+target's times the ratio of leg lengths (``nets.runtime.retargeter``, the running 90th percentile of the
+source's thigh + shin over its first frames). This compares that rule with the alternatives a sceptic would
+try, each from the runtime's own SKR source joints (``Retargeter.run`` on each case of
+``nets.evaluation.tune.valset``) and, to separate the rule from SKR's errors, from the true source joints:
+
+- the leg ratio at other percentiles;
+- the stature ratio: the scan's height (highest minus lowest point, a percentile over the frames) over the
+  target's, times the target's pelvis height (no joints needed);
+- a regression of the pelvis height on all 21 bone lengths, least squares over the training pool's bodies
+  (whole phenotype space), the bones a percentile over the frames.
+
+Relative error |estimate / truth - 1|, mean and worst over the cases.
+"""
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+
+from ..core.inputs import load_points_file, load_source
+from ..core.skeleton import PARENTS
+from ..runtime import Retargeter
+from ..runtime.retargeter import HEIGHT_FRAMES, leg_length
+from .tune import valset
+
+BONES = [(c, p) for c, p in enumerate(PARENTS) if p >= 0]
+
+
+def bone_lengths(J: np.ndarray) -> np.ndarray:
+    """(..., 22, 3) -> (..., 21) lengths of the bones."""
+    return np.stack([np.linalg.norm(J[..., c, :] - J[..., p, :], axis=-1) for c, p in BONES], -1)
+
+
+def bone_regression(rest_joints: np.ndarray) -> np.ndarray:
+    """Weights (21,) of pelvis height ~ bone lengths (no intercept: a body scaled by k has k times the
+    height), least squares over bodies' true rest joints (B, 22, 3)."""
+    X = bone_lengths(rest_joints.astype(np.float64))
+    return np.linalg.lstsq(X, rest_joints[:, 0, 2].astype(np.float64), rcond=None)[0]
+
+
+def estimates(src: np.ndarray, scans: list, rest: np.ndarray, target_height: float, w: np.ndarray) -> dict:
+    """The source pelvis-height estimates from source joints (T, 22, 3), the scans and the target's rest
+    joints and stature, each over the first HEIGHT_FRAMES frames as the runtime's rule."""
+    J = src[:HEIGHT_FRAMES].astype(np.float64)
+    legs = leg_length(J)
+    out = {f"leg ratio, {q}th percentile{' (the runtime)' if q == 90 else ''}":
+           rest[0, 2] * np.percentile(legs, q) / leg_length(rest) for q in (50, 75, 90, 95)}
+    stature = np.array([s[:, 2].max() - s[:, 2].min() for s in scans[:HEIGHT_FRAMES]])
+    for q in (90, 100):
+        out[f"stature ratio, {q}th percentile"] = rest[0, 2] * np.percentile(stature, q) / target_height
+    for q in (50, 75, 90):
+        out[f"bone-length regression, {q}th percentile"] = float(np.percentile(bone_lengths(J), q, axis=0) @ w)
+    return out
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(prog="python -m nets.evaluation.root_scale", description=__doc__.splitlines()[0])
+    ap.add_argument("--weights", type=Path, default=None)
+    ap.add_argument("--out", type=Path, default=Path("docs/root_scale.md"))
+    a = ap.parse_args(argv)
+    from ..engine.pool import build_pool        # the training pool's bodies (1,536, the shipped SKR's)
+    w = bone_regression(build_pool(1536, 0, corners=True)["rest_joints"])
+    errs: dict = {}
+    for case in valset():
+        V, F = load_points_file(case / "target.ply")
+        g = np.load(case / "gt.npz")
+        ok = g["root"][:, 2] > 0.1      # the true source pelvis height, from the rule root = s root_source
+        truth = float(np.median(g["source_joints"][ok, 0, 2] / g["root"][ok, 2])) * float(g["rest_joints"][0, 2])
+        scans = load_source(case / "source")
+        r = Retargeter(V, F, a.weights)
+        src = r.run(scans, vertices=False)["source_joints"]
+        height = float(V[:, 2].max() - V[:, 2].min())
+        for kind, J, rest in (("SKR", src, r.rest_joints), ("true", g["source_joints"], g["rest_joints"])):
+            for k, v in estimates(J, scans, rest.astype(np.float64), height, w).items():
+                errs.setdefault(k, {}).setdefault(kind, []).append(abs(v / truth - 1))
+    lines = [f"## The source's pelvis height (the root rule's scale) on the validation cases\n",
+             f"Command: `python -m nets.evaluation.root_scale{' --weights ' + str(a.weights) if a.weights else ''}`; "
+             f"{len(valset())} cases (`cache/valset`); relative error |estimate / truth - 1|. *SKR joints*: the runtime's "
+             "source joints and the target's SKR rest joints; *true joints*: both from `gt.npz` (what the rule "
+             "itself costs).\n",
+             "| estimate | SKR joints: mean | SKR joints: worst | true joints: mean | true joints: worst |",
+             "|---|---:|---:|---:|---:|"]
+    for k, v in errs.items():
+        s, t = np.array(v["SKR"]), np.array(v["true"])
+        lines.append(f"| {k} | {s.mean():.4f} | {s.max():.4f} | {t.mean():.4f} | {t.max():.4f} |")
+    text = "\n".join(lines) + "\n"
+    print(text)
+    a.out.parent.mkdir(parents=True, exist_ok=True)
+    a.out.write_text(text)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,31 @@
+"""The root-scale study's pieces (``nets.evaluation.root_scale``), on hand-built skeletons."""
+import numpy as np
+
+from nets.core.skeleton import PARENTS
+
+
+def _skeleton(lengths: np.ndarray, pelvis_height: float = 10.0) -> np.ndarray:
+    """A skeleton (22, 3) whose bones have the given lengths (21,): each child straight below its parent."""
+    from nets.evaluation.root_scale import BONES
+    J = np.zeros((22, 3))
+    J[0, 2] = pelvis_height
+    for (c, p), L in zip(BONES, lengths):
+        J[c] = J[p] - [0, 0, L]
+    return J
+
+
+def test_bone_lengths_and_regression_recover_a_linear_rule():
+    from nets.evaluation.root_scale import BONES, bone_lengths, bone_regression
+    rng = np.random.default_rng(0)
+    L = rng.uniform(0.05, 0.5, (60, 21))
+    assert len(BONES) == 21 and all(PARENTS[c] == p for c, p in BONES)
+    # pelvis height exactly 1.2 x thigh + 0.9 x shin (left side) + 0.5 x the left hip offset: recovered
+    names = {(c, p): i for i, (c, p) in enumerate(BONES)}
+    truth = np.zeros(21)
+    truth[names[(4, 1)]], truth[names[(7, 4)]], truth[names[(1, 0)]] = 1.2, 0.9, 0.5
+    R = np.stack([_skeleton(l, l @ truth) for l in L])
+    assert np.allclose(bone_lengths(R), L)
+    w = bone_regression(R)
+    assert np.allclose(w, truth, atol=1e-8)
+    # and it scales: a body twice as large, twice as high
+    assert np.isclose((2 * L[0]) @ w, 2 * R[0, 0, 2])
