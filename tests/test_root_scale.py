@@ -29,3 +29,8 @@ def test_bone_lengths_and_regression_recover_a_linear_rule():
     assert np.allclose(w, truth, atol=1e-8)
     # and it scales: a body twice as large, twice as high
     assert np.isclose((2 * L[0]) @ w, 2 * R[0, 0, 2])
+    # restricted to some bones: the others get no weight, and the rule is still found when it uses only those
+    from nets.evaluation.root_scale import LEGS
+    w = bone_regression(R, [names[(4, 1)], names[(7, 4)], names[(1, 0)]])
+    assert np.allclose(w, truth, atol=1e-8)
+    assert len(LEGS) == 4 and {BONES[i] for i in LEGS} == {(4, 1), (5, 2), (7, 4), (8, 5)}

@@ -11,8 +11,8 @@ try, each from the runtime's own SKR source joints (``Retargeter.run`` on each c
 - the leg ratio at other percentiles;
 - the stature ratio: the scan's height (highest minus lowest point, a percentile over the frames) over the
   target's, times the target's pelvis height (no joints needed);
-- a regression of the pelvis height on all 21 bone lengths, least squares over the training pool's bodies
-  (whole phenotype space), the bones a percentile over the frames.
+- a regression of the pelvis height on bone lengths (all 21, or the four of the legs), least squares over
+  the training pool's bodies (whole phenotype space), the bones a percentile over the frames.
 
 Relative error |estimate / truth - 1|, mean and worst over the cases.
 """
@@ -30,6 +30,7 @@ from ..runtime.retargeter import HEIGHT_FRAMES, leg_length
 from .tune import valset
 
 BONES = [(c, p) for c, p in enumerate(PARENTS) if p >= 0]
+LEGS = [BONES.index(b) for b in ((4, 1), (5, 2), (7, 4), (8, 5))]     # thighs and shins
 
 
 def bone_lengths(J: np.ndarray) -> np.ndarray:
@@ -37,14 +38,18 @@ def bone_lengths(J: np.ndarray) -> np.ndarray:
     return np.stack([np.linalg.norm(J[..., c, :] - J[..., p, :], axis=-1) for c, p in BONES], -1)
 
 
-def bone_regression(rest_joints: np.ndarray) -> np.ndarray:
+def bone_regression(rest_joints: np.ndarray, bones: list | None = None) -> np.ndarray:
     """Weights (21,) of pelvis height ~ bone lengths (no intercept: a body scaled by k has k times the
-    height), least squares over bodies' true rest joints (B, 22, 3)."""
+    height), least squares over bodies' true rest joints (B, 22, 3); only ``bones`` (indices into
+    :data:`BONES`) if given, the others weighted 0."""
     X = bone_lengths(rest_joints.astype(np.float64))
-    return np.linalg.lstsq(X, rest_joints[:, 0, 2].astype(np.float64), rcond=None)[0]
+    cols = list(range(X.shape[1])) if bones is None else list(bones)
+    w = np.zeros(X.shape[1])
+    w[cols] = np.linalg.lstsq(X[:, cols], rest_joints[:, 0, 2].astype(np.float64), rcond=None)[0]
+    return w
 
 
-def estimates(src: np.ndarray, scans: list, rest: np.ndarray, target_height: float, w: np.ndarray) -> dict:
+def estimates(src: np.ndarray, scans: list, rest: np.ndarray, target_height: float, ws: dict) -> dict:
     """The source pelvis-height estimates from source joints (T, 22, 3), the scans and the target's rest
     joints and stature, each over the first HEIGHT_FRAMES frames as the runtime's rule."""
     J = src[:HEIGHT_FRAMES].astype(np.float64)
@@ -54,8 +59,9 @@ def estimates(src: np.ndarray, scans: list, rest: np.ndarray, target_height: flo
     stature = np.array([s[:, 2].max() - s[:, 2].min() for s in scans[:HEIGHT_FRAMES]])
     for q in (90, 100):
         out[f"stature ratio, {q}th percentile"] = rest[0, 2] * np.percentile(stature, q) / target_height
-    for q in (50, 75, 90):
-        out[f"bone-length regression, {q}th percentile"] = float(np.percentile(bone_lengths(J), q, axis=0) @ w)
+    for name, w in ws.items():
+        for q in (50, 75, 90):
+            out[f"regression on {name}, {q}th percentile"] = float(np.percentile(bone_lengths(J), q, axis=0) @ w)
     return out
 
 
@@ -65,7 +71,8 @@ def main(argv=None) -> None:
     ap.add_argument("--out", type=Path, default=Path("docs/root_scale.md"))
     a = ap.parse_args(argv)
     from ..engine.pool import build_pool        # the training pool's bodies (1,536, the shipped SKR's)
-    w = bone_regression(build_pool(1536, 0, corners=True)["rest_joints"])
+    pool = build_pool(1536, 0, corners=True)["rest_joints"]
+    ws = {"all 21 bone lengths": bone_regression(pool), "the legs' 4 bone lengths": bone_regression(pool, LEGS)}
     errs: dict = {}
     for case in valset():
         V, F = load_points_file(case / "target.ply")
@@ -77,7 +84,7 @@ def main(argv=None) -> None:
         src = r.run(scans, vertices=False)["source_joints"]
         height = float(V[:, 2].max() - V[:, 2].min())
         for kind, J, rest in (("SKR", src, r.rest_joints), ("true", g["source_joints"], g["rest_joints"])):
-            for k, v in estimates(J, scans, rest.astype(np.float64), height, w).items():
+            for k, v in estimates(J, scans, rest.astype(np.float64), height, ws).items():
                 errs.setdefault(k, {}).setdefault(kind, []).append(abs(v / truth - 1))
     lines = [f"## The source's pelvis height (the root rule's scale) on the validation cases\n",
              f"Command: `python -m nets.evaluation.root_scale{' --weights ' + str(a.weights) if a.weights else ''}`; "
