@@ -1,6 +1,7 @@
 """The paper's evaluation (its Table 4 layout) with the baselines and an error budget, on the project's test set.
 
     python -m nets.evaluation.evaluate [--testset cache/testset] [--preset compact] [--out docs/eval_compact.md]
+    python -m nets.evaluation.evaluate --valset --weights DIR --out FILE     # candidates, on validation cases
 
 For every case it runs the headless retarget command (``python -m nets.retarget``,
 the code path of the Blender operator) on the case's PLY scans and target and
@@ -38,7 +39,8 @@ from .metrics import COLUMNS, mpjpe, pa_mpjpe, score
 
 PAPER_TABLE4 = {"MPJPE": 0.178, "PA-MPJPE": 0.056, "Acc": 0.016, "PA-Acc": 0.008, "MPVD": 0.145,
                 "PA-MPVD": 0.058, "MDEL": 0.001}
-GROUPS = {"adult": "adult test bodies", "child_elderly": "child and elderly bodies"}
+GROUPS = {"adult": "adult test bodies", "child_elderly": "child and elderly bodies",
+          "val": "validation cases (nets.evaluation.tune.valset)"}
 ROWS = ("still T-pose (root by SPEC 5 on the true source pelvis)", "analytic rotations from our SKR joints + our SKIN",
         "ours (SKR + SMRM + SKIN)", "ground-truth skeleton + our SKIN", "our SKR + SMRM + ground-truth weights")
 BUDGET = ("SKR rest joints: mean (m)", "SKR rest joints: worst joint (m)", "SKR source joints: MPJPE (m)",
@@ -156,17 +158,28 @@ def main(argv=None) -> None:
     ap.add_argument("--preset", default="compact")
     ap.add_argument("--weights", type=Path, default=None)
     ap.add_argument("--out", type=Path, default=None)
+    ap.add_argument("--valset", action="store_true",
+                    help="the twenty validation cases instead of the test set (to compare candidate weights)")
     a = ap.parse_args(argv)
-    testset = a.testset or cache_dir() / "testset"
+    if a.valset:
+        from .tune import valset
+        testset = cache_dir() / "valset"
+        (testset / "cases.json").write_text(json.dumps([{"name": c.name, "group": "val"} for c in valset()], indent=1))
+        if a.out is None:
+            raise SystemExit("--valset needs --out (docs/eval_*.md is the test set's)")
+    else:
+        testset = a.testset or cache_dir() / "testset"
     if not (testset / "cases.json").exists():
         raise SystemExit(f"no test set at {testset}: run `python -m nets.engine.dataset test` first")
     cases = json.loads((testset / "cases.json").read_text())
-    work = cache_dir() / "eval" / a.preset
+    # per set and weights folder, so that candidates can be scored side by side
+    work = cache_dir() / "eval" / (a.preset + ("_val" if a.valset else "") + (f"_{a.weights.name}" if a.weights else ""))
     work.mkdir(parents=True, exist_ok=True)
     results = {c["name"]: evaluate_case(testset / c["name"], a.preset, a.weights, work) for c in cases}
     frames = sum(r["_frames"] for r in results.values())
     wall = sum(r["_wall_s"] for r in results.values())
-    cmd = f"python -m nets.evaluation.evaluate --preset {a.preset}" + (f" --weights {a.weights}" if a.weights else "")
+    cmd = (f"python -m nets.evaluation.evaluate --preset {a.preset}" + (" --valset" if a.valset else "") +
+           (f" --weights {a.weights}" if a.weights else "") + (f" --out {a.out}" if a.valset else ""))
     text = (f"## Evaluation, preset `{a.preset}`\n\nMetres, SPEC section 8, means over cases; "
             f"{len(cases)} cases, {frames} frames; retarget command wall time {wall:.1f} s in all "
             f"(file reading included). Command: `{cmd}`. The paper's row is its "
