@@ -1,7 +1,7 @@
 """Benchmark of the Blender side alone: armature, vertex groups and keyframes of a 1000-frame
 result on a 14k-vertex target, next to Blender's own "With Automatic Weights" parenting.
 
-    python -m addon.bench_blender out/demo/case_07_01 [--frames 1000] [--out docs/benchmark_blender.md]
+    python -m dev.bench_blender out/demo/case_07_01 [--frames 1000] [--out docs/benchmark_blender.md]
 
 Inputs come from a test case folder (``target.ply`` and ``gt.npz``: rest joints, ground-truth
 weights pruned like SKIN's, rotations tiled to the frame count).
@@ -73,7 +73,7 @@ def main(argv=None) -> None:
            "keyframes": int(a.frames * (22 * 4 + 3)), **{k: round(v, 3) for k, v in t.items()},
            "blender": bpy.app.version_string}
     text = (f"## Blender side: {a.frames} frames on a {len(V)}-vertex target\n\n"
-            f"Command: `python -m addon.bench_blender {a.case}`; bpy {res['blender']}; "
+            f"Command: `python -m dev.bench_blender {a.case}`; bpy {res['blender']}; "
             f"{res['keyframes']} keyframes, {calls} `vg.add` calls.\n\n"
             "| step | seconds |\n|---|---:|\n"
             f"| armature (22 bones) | {t['armature_s']:.3f} |\n| vertex groups (pruned SKIN weights) | "
