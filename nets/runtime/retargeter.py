@@ -191,9 +191,9 @@ class Retargeter:
     def _choose(self, H: np.ndarray) -> np.ndarray:
         """Online choice among the hypotheses (B, H, 22, 3): the one whose root-relative pose is nearest the
         previous frame's choice (a body turns and moves little in a frame), averaged with those within
-        :data:`CLOSE` (or ``runtime.json``'s ``close``) of it. The first frame takes the hypothesis nearest all
-        others (their medoid; with two, the first), averaged with those within ``close`` of it: a reading and
-        its front/back swap are never averaged."""
+        :data:`CLOSE` (or ``runtime.json``'s ``close``) of it. The first frame starts from the reading that
+        :meth:`_first_choice` picks over the first :meth:`first_frames` frames of ``H``, averaged with those
+        within ``close`` of it: a reading and its front/back swap are never averaged."""
         if H.shape[1] == 1:
             if len(H):
                 self.chosen = H[-1, 0]
