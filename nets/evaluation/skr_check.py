@@ -47,38 +47,35 @@ def target_grid(weights) -> str:
     return "\n".join(lines) + "\n"
 
 
+def source_table(weights) -> str:
+    """Source- and rest-joint errors of the whole online retarget on each validation case."""
+    rows = []
+    for case in valset():
+        V, F = load_points_file(case / "target.ply")
+        r = Retargeter(V, F, weights)
+        g = np.load(case / "gt.npz")
+        out = r.run(load_source(case / "source"), vertices=False)
+        rows.append((case.name, float(np.linalg.norm(out["source_joints"] - g["source_joints"], axis=-1).mean()),
+                     float(np.linalg.norm(r.rest_joints - g["rest_joints"], axis=-1).mean())))
+    lines = [f"## SKR on the validation cases: `python -m nets.evaluation.skr_check"
+             f"{' --weights ' + str(weights) if weights else ''}`\n",
+             "| case | source joints (m) | rest joints (m) |", "|---|---:|---:|"]
+    lines += [f"| {n} | {s:.4f} | {t:.4f} |" for n, s, t in rows]
+    lines.append(f"| **mean** | **{np.mean([r[1] for r in rows]):.4f}** | **{np.mean([r[2] for r in rows]):.4f}** |")
+    return "\n".join(lines) + "\n"
+
+
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(prog="python -m nets.evaluation.skr_check", description=__doc__.splitlines()[0])
     ap.add_argument("--weights", type=Path, default=None)
     ap.add_argument("--out", type=Path, default=None)
     ap.add_argument("--targets", action="store_true", help="the grid of target readings (rest joints only)")
     a = ap.parse_args(argv)
-    if a.targets:
-        text = target_grid(a.weights)
-        print(text)
-        if a.out:
-            a.out.parent.mkdir(parents=True, exist_ok=True)
-            a.out.write_text(text)
-        return
-    rows = []
-    for case in valset():
-        V, F = load_points_file(case / "target.ply")
-        r = Retargeter(V, F, a.weights)
-        g = np.load(case / "gt.npz")
-        out = r.run(load_source(case / "source"), vertices=False)
-        rows.append((case.name, float(np.linalg.norm(out["source_joints"] - g["source_joints"], axis=-1).mean()),
-                     float(np.linalg.norm(r.rest_joints - g["rest_joints"], axis=-1).mean())))
-    lines = [f"## SKR on the validation cases: `python -m nets.evaluation.skr_check"
-             f"{' --weights ' + str(a.weights) if a.weights else ''}`\n",
-             "| case | source joints (m) | rest joints (m) |", "|---|---:|---:|"]
-    lines += [f"| {n} | {s:.4f} | {t:.4f} |" for n, s, t in rows]
-    lines.append(f"| **mean** | **{np.mean([r[1] for r in rows]):.4f}** | **{np.mean([r[2] for r in rows]):.4f}** |")
-    text = "\n".join(lines) + "\n"
+    text = target_grid(a.weights) if a.targets else source_table(a.weights)
     print(text)
     if a.out:
         a.out.parent.mkdir(parents=True, exist_ok=True)
         a.out.write_text(text)
-
 
 if __name__ == "__main__":
     main()
