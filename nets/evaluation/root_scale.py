@@ -26,7 +26,7 @@ import numpy as np
 from ..core.inputs import load_points_file, load_source
 from ..core.skeleton import PARENTS
 from ..runtime import Retargeter
-from ..runtime.retargeter import HEIGHT_FRAMES, leg_length
+from ..runtime.retargeter import HEIGHT_FRAMES, HEIGHT_QUANTILE, leg_length
 from .tune import valset
 
 BONES = [(c, p) for c, p in enumerate(PARENTS) if p >= 0]
@@ -54,7 +54,7 @@ def estimates(src: np.ndarray, scans: list, rest: np.ndarray, target_height: flo
     joints and stature, each over the first HEIGHT_FRAMES frames as the runtime's rule."""
     J = src[:HEIGHT_FRAMES].astype(np.float64)
     legs = leg_length(J)
-    out = {f"leg ratio, {q}th percentile{' (the runtime)' if q == 90 else ''}":
+    out = {f"leg ratio, {q}th percentile{' (the runtime)' if q == HEIGHT_QUANTILE else ''}":
            rest[0, 2] * np.percentile(legs, q) / leg_length(rest) for q in (50, 75, 90, 95)}
     stature = np.array([s[:, 2].max() - s[:, 2].min() for s in scans[:HEIGHT_FRAMES]])
     for q in (90, 100):

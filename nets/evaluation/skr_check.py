@@ -77,5 +77,6 @@ def main(argv=None) -> None:
         a.out.parent.mkdir(parents=True, exist_ok=True)
         a.out.write_text(text)
 
+
 if __name__ == "__main__":
     main()
