@@ -314,15 +314,18 @@ def demo_inputs():
 
 
 # (8, 1): the sequence ends before the first choice among the readings is made (latency + 1 frames)
-@pytest.mark.parametrize("latency,rotation_lag", [(0, 0), (3, 0), (2, 2), (0, 1), (8, 1)])
-def test_retargeter_step_equals_run(weights, demo_inputs, latency, rotation_lag):
+# follow: after the first choice, one reading a scan turned as the frame before (Retargeter._follow)
+@pytest.mark.parametrize("latency,rotation_lag,follow", [(0, 0, False), (3, 0, False), (2, 2, False), (0, 1, False),
+                                                         (8, 1, False), (0, 0, True), (2, 1, True), (8, 1, True)])
+def test_retargeter_step_equals_run(weights, demo_inputs, latency, rotation_lag, follow):
     from nets.runtime.retargeter import Retargeter
     folder, _ = weights
     V, F, scans = demo_inputs
     scans = list(scans[:6])
     scans[2] = scans[2][:900]                       # scans of another point count go through SKR apart
     scans[4] = np.concatenate([scans[4], scans[3][:300]])   # more points than SKR takes: subsampled
-    r = Retargeter(V, F, folder, latency=latency, rotation_lag=rotation_lag)
+    r = Retargeter(V, F, folder, latency=latency, rotation_lag=rotation_lag, hypotheses=4, follow=follow)
+    assert r.follow == follow
     st = r.static_outputs()
     assert st["rest_joints"].shape == (22, 3) and st["weights"].shape == (len(V), 22)
     assert np.allclose(st["weights"].sum(-1), 1, atol=1e-5) and ((st["weights"] > 0).sum(-1) <= 4).all()
@@ -484,6 +487,32 @@ def test_long_run_in_threads_equals_stepping(weights, demo_inputs):
         assert np.abs(whole["source_joints"][i] - own).max() < 1e-4, i
 
 
+def test_following_reading_faces_as_the_frame_before(demo_inputs):
+    """With the shipped SKR: the target's T-pose, read in SKR's canonical frame, has the heading the runtime
+    takes as the frame's (0 or pi); after the first choice, one reading a scan, turned to face as the
+    previous frame's skeleton does: with that skeleton as read, the reading is the plain one; with it
+    turned half a turn, the reading is the one in the frame turned half a turn (the frame's front/back rule
+    is overridden; the network itself may still read this clear scan the right way round)."""
+    from nets.core.ik import heading
+    from nets.core.inputs import subsample
+    from nets.runtime.retargeter import Retargeter
+    V, F, scans = demo_inputs
+    r = Retargeter(V, F, hypotheses=4, follow=True, latency=0)
+    assert r.canonical_heading in (0.0, float(np.pi))
+    P = subsample(scans[5], r.scan_points, 0)[None]
+    c, s, cos, sin = r.skr.canonical_frame(P)
+    plain = r.skr(P)[0]
+    assert np.cos(heading(plain) - np.arctan2(sin[0, 0], cos[0, 0]) - r.canonical_heading) > 0.9
+    r.chosen = plain
+    assert np.allclose(r._follow([P[0]])[0], plain, atol=1e-5)
+    back = plain.copy()                                      # the same skeleton facing the other way
+    back[:, :2] = 2 * plain[0, :2] - plain[:, :2]
+    r.chosen = back
+    J = r._follow([P[0]])[0]
+    assert np.allclose(J, r.skr(P, flip=True)[0], atol=1e-5)
+    assert not np.allclose(J, plain, atol=1e-3)
+
+
 def test_runtime_settings_file_and_overrides(weights, demo_inputs, tmp_path):
     """runtime.json's scan points and hypotheses are used, constructor arguments override them, and bad
     values are refused."""
@@ -499,6 +528,9 @@ def test_runtime_settings_file_and_overrides(weights, demo_inputs, tmp_path):
     assert (r.scan_points, r.hypotheses, r.latency) == (256, 2, 1)
     r = Retargeter(V, F, w, scan_points=512, hypotheses=4, latency=0)
     assert (r.scan_points, r.hypotheses, r.latency) == (512, 4, 0)
+    (w / "runtime.json").write_text(json.dumps({"hypotheses": 4, "follow": True}))
+    assert Retargeter(V, F, w).follow and not Retargeter(V, F, w, follow=False).follow
+    assert not Retargeter(V, F, w, hypotheses=1).follow      # one reading from the start: nothing to follow
     for bad in ({"scan_points": 10}, {"hypotheses": 3}, {"latency": -1}):
         with pytest.raises(ValueError):
             Retargeter(V, F, w, **bad)

@@ -47,34 +47,39 @@ def forward_kinematics(q, root, rest, parents=PARENTS):
 def skinning_transforms(G, J, rest):
     """(F, 22, 3, 3) global rotations, (F, 22, 3) joints, (22, 3) rest joints -> the per-joint affine maps
     v -> A_j v + b_j (A_j = G_j, b_j = p_j - A_j r_j) stacked as (F, 22 * 4, 3): rows 4j .. 4j+2 are the
-    columns of A_j, row 4j + 3 is b_j, so that a vertex's position is its row of :class:`SkinningBasis` times them."""
+    columns of A_j, row 4j + 3 is b_j, so that a vertex's position is sum_j w_vj (x, y, z, 1) times rows 4j .. 4j+3."""
     b = J - (G @ rest[None, :, :, None])[..., 0]
     T = np.concatenate([np.swapaxes(G, -1, -2), b[:, :, None]], 2)     # (F, 22, 4, 3)
     return T.reshape(len(T), 4 * G.shape[1], 3).astype(np.float32, copy=False)
 
 
 class SkinningBasis:
-    """A target's skinning weights ready for LBS: w_vj * (x, y, z, 1) of each vertex v and joint j, (V, 88).
+    """A target's skinning weights ready for LBS, built once per target: the weights by joint (22, V) and
+    the vertices' homogeneous coordinates (4, V), both laid out vertex-last.
 
-    LBS, sum_j w_vj (A_j v + b_j), is then one product with :func:`skinning_transforms` per frame; built
-    once per target. Measured against blending the 4 kept influences by gathering their transforms, and
-    against the dense (V, 22) product of the weights followed by the per-vertex affine map, it is the
-    fastest (``docs/benchmark.md``). For one frame it is a (V, 88) x (88, 3) product; for many, one
-    (3F, 88) x (88, V) product with the transposed basis (a view, no second copy), which BLAS runs at full
-    speed (with F = 1 its 3 rows make it slower)."""
+    LBS, v' = sum_j w_vj (A_j v + b_j), is then per frame one (12, 22) x (22, V) product, the 12 rows being
+    the coefficients of x, y, z and 1 in each output coordinate (the joints' maps blended per vertex), and
+    four multiply-adds over contiguous (V,) rows; for F frames the product is one (12 F, 22) x (22, V).
+    Measured in ``docs/benchmark.md`` against the (V, 88) basis it replaced (w_vj (x, y, z, 1) times the
+    stacked maps: a (V, 88) x (88, 3) product, whose 3 output columns leave BLAS memory-bound on a 4.8 MB
+    matrix for a 13,718-vertex target), against gathering the 4 kept influences, and against the dense
+    (V, 22) product followed by each vertex's map applied in (V, 3) layout."""
 
     def __init__(self, V, weights):
-        Vh = np.concatenate([V, np.ones((len(V), 1), V.dtype)], 1)
-        self.rows = np.ascontiguousarray((weights[:, :, None] * Vh[:, None, :]).reshape(len(V), -1), np.float32)
-        self.cols = self.rows.T          # a view: BLAS reads it transposed as fast as a copy, without the memory
+        self.by_joint = np.ascontiguousarray(np.asarray(weights, np.float32).T)          # (22, V)
+        self.coords = np.ascontiguousarray(np.asarray(V, np.float32).T)                   # (3, V)
 
     def blend(self, G, J, rest):
         """(F, 22, 3, 3) global rotations, (F, 22, 3) joints, (22, 3) rest joints -> vertices (F, V, 3)."""
-        T = skinning_transforms(G, J, rest)                                     # (F, 88, 3)
-        if len(T) < 4:
-            return self.rows @ T
-        out = np.swapaxes(T, 1, 2).reshape(-1, T.shape[1]) @ self.cols           # (3F, V)
-        return np.ascontiguousarray(np.swapaxes(out.reshape(len(T), 3, -1), 1, 2))
+        F, nj = G.shape[:2]
+        b = J - (G @ rest[None, :, :, None])[..., 0]                               # v -> A_j v + b_j, A_j = G_j
+        # C[f, 4c + k, j]: joint j's coefficient of x, y, z, 1 (k) in output coordinate c: [A_j | b_j][c, k]
+        C = np.concatenate([G, b[..., None]], -1).astype(np.float32).transpose(0, 2, 3, 1).reshape(F * 12, nj)
+        M = (C @ self.by_joint).reshape(F, 3, 4, -1)                                # blended maps (F, 3, 4, V)
+        out = M[:, :, 3]                                                           # the translation part
+        for k in range(3):
+            out += M[:, :, k] * self.coords[k]
+        return np.ascontiguousarray(np.swapaxes(out, 1, 2))
 
 
 def sparse_weights(W, k: int = 4):

@@ -51,7 +51,10 @@ GRID_CLOSE = [0.02, 0.05, 0.1, 10.0]
 # the other readings correct), and scored no better on the validation cases than four readings of 512. (1024 x 4,
 # over the budget, is no longer in the grid: it cost a third of the tuner's time, and with the shoulder-band SKR
 # its best row scored 0.0881 in MPJPE + 5 Acc against 0.0870 for 512 x 4, candidates/tune_skr_band.md)
-GRID_READINGS = [(512, 4), (1024, 1), (512, 2), (512, 1), (384, 1)]
+# (512, 4, True): four readings for the first choice, then one a scan turned to face as the frame before did
+# (``Retargeter._follow``): one reading's cost, without the front/back swaps of (512, 1)
+GRID_READINGS = [(512, 4, False), (512, 4, True), (1024, 1, False), (512, 2, False), (512, 1, False),
+                 (384, 1, False)]
 READING_BUDGET = 2048
 TIE = 0.001         # m of MPJPE (+ 5 Acc): settings this close to the best are told apart by turning round
 
@@ -88,6 +91,20 @@ def valset(n: int = 6, corners: int = 4, frames: int = 150, extra: int = 10) -> 
     return cases
 
 
+def _reading_name(points: int, hyps: int, follow: bool) -> str:
+    return f"{points}x{hyps}{'f' if follow else ''}"
+
+
+def _reading_cost(points: int, hyps: int, follow: bool) -> int:
+    """Points SKR reads a frame, once the first choice is made."""
+    return points * (1 if follow else hyps)
+
+
+def _reading_label(points: int, hyps: int, follow: bool) -> str:
+    over = "" if _reading_cost(points, hyps, follow) <= READING_BUDGET else " (over budget)"
+    return (f"{points} x {hyps}, then {points} x 1 following" if follow else f"{points} x {hyps}") + over
+
+
 def turned_round(J, gt) -> float:
     """The fraction of frames whose skeleton faces more than a quarter turn away from the truth's (a
     front/back swap that the mean joint error dilutes but a user sees at once)."""
@@ -120,7 +137,12 @@ def main(argv=None) -> None:
     ap.add_argument("--weights", type=Path, default=None)
     ap.add_argument("--write", action="store_true", help="write the best setting to <weights>/runtime.json")
     ap.add_argument("--out", type=Path, default=None, help="also write the table to this file")
+    ap.add_argument("--readings", nargs="+", default=None, metavar="PxH[f]",
+                    help="only these SKR readings of the grid, e.g. 512x4 512x4f (f: following)")
     a = ap.parse_args(argv)
+    grid = [g for g in GRID_READINGS if a.readings is None or _reading_name(*g) in a.readings]
+    if not grid:
+        ap.error(f"--readings: none of {a.readings} is in the grid {[_reading_name(*g) for g in GRID_READINGS]}")
     cases, still = [], []
     for case in valset():
         V, F = load_points_file(case / "target.ply")
@@ -129,34 +151,41 @@ def main(argv=None) -> None:
         held = g["rest_joints"][None] + (g["root"] - g["rest_joints"][0])[:, None]
         still.append((mpjpe(held, g["joints"]), acc_error(held, g["joints"])))
     rows = []
-    for points, hyps in GRID_READINGS:
+    for points, hyps, follow in grid:
         data = []
         for V, F, scans, gj in cases:
-            r = Retargeter(V, F, a.weights, scan_points=points, hypotheses=hyps)
-            H = r._hypotheses(np.stack([subsample(s, r.scan_points, i) for i, s in enumerate(scans)]))
-            data.append((r, H, gj))
+            r = Retargeter(V, F, a.weights, scan_points=points, hypotheses=hyps, follow=follow)
+            H = None if follow else r._hypotheses(np.stack([subsample(s, r.scan_points, i) for i, s in enumerate(scans)]))
+            data.append((r, H, gj, scans))
         for close in (GRID_CLOSE if hyps > 1 else GRID_CLOSE[:1]):
             for lat in GRID_LATENCY:
                 srcs = []
-                for r, H, _ in data:       # the first choice looks at latency + 1 frames (Retargeter.first_frames)
+                for r, H, _, scans in data:   # the first choice looks at latency + 1 frames (Retargeter.first_frames)
+                    if follow:                # each reading depends on the one before: the runtime's own pass
+                        r.latency = lat
+                        r.reset()
+                        r.close = close
+                        srcs.append(r._scan_joints(scans, flush=True))
+                        continue
                     r.close, r.chosen, r.latency = close, None, lat
                     srcs.append(r._choose(H))
                 for jf in (GRID_JOINTS_LAG if lat else GRID_JOINTS):
                     for rf in (GRID_ROOT_LAG if lat else GRID_ROOT):
                         for rl in (GRID_ROTATION_LAG if lat else [0]):
                             res = [(mpjpe(J, g), acc_error(J, g), turned_round(J, g)) for J, g in
-                                   ((run_pipeline(r, s, jf, rf, lat, rl), g) for (r, _, g), s in zip(data, srcs))]
+                                   ((run_pipeline(r, s, jf, rf, lat, rl), g) for (r, _, g, _), s in zip(data, srcs))]
                             m, acc, turned = np.mean(res, 0)
-                            rows.append((close, jf, rf, float(m), float(acc), lat, points, hyps, rl, float(turned)))
+                            rows.append((close, jf, rf, float(m), float(acc), lat, points, hyps, rl, float(turned),
+                                         follow))
     lines = ["| SKR reading (points x hypotheses) | hypotheses averaged within (m) | latency (frames) | "
              "rotation lag (frames) | joint filter (alpha, beta, clip) | root filter (alpha, beta) | MPJPE | Acc | "
              "MPJPE + 5 Acc | frames turned round |", "|---|---:|---:|---:|---|---|---:|---:|---:|---:|"]
-    lines += [f"| {p} x {h}{'' if p * h <= READING_BUDGET else ' (over budget)'} | {c if h > 1 else '-'} | {lat} | "
+    lines += [f"| {_reading_label(p, h, fo)} | {c if h > 1 else '-'} | {lat} | "
               f"{rl} | {jf} | {rf} | {m:.4f} | {acc:.4f} | {m + 5 * acc:.4f} | {100 * tr:.1f} % |"
-              for c, jf, rf, m, acc, lat, p, h, rl, tr in rows]
+              for c, jf, rf, m, acc, lat, p, h, rl, tr, fo in rows]
     sm, sa = np.mean(still, 0)
     lines.append(f"| still T-pose | | | | | | {sm:.4f} | {sa:.4f} | | |")
-    eligible = [r for r in rows if r[6] * r[7] <= READING_BUDGET]
+    eligible = [r for r in rows if _reading_cost(r[6], r[7], r[10]) <= READING_BUDGET]
     ok = [r for r in eligible if r[3] < sm and r[4] < sa]
     score = (lambda x: x[3]) if ok else (lambda x: x[3] + 5 * x[4])
     top = min(score(r) for r in (ok or eligible))
@@ -167,10 +196,11 @@ def main(argv=None) -> None:
     lines.append(f"\nChosen among the readings within {READING_BUDGET} points a frame, of the settings within "
                  f"{TIE} m of the best score the one that turns the body round least "
                  f"({'lowest MPJPE with both below the still T-pose' if ok else 'none beats the still T-pose on both: lowest MPJPE + 5 Acc'}): "
-                 f"SKR reads {best[6]} points x {best[7]} hypotheses (averaged within {best[0]} m), latency {best[5]} "
+                 f"SKR reads {_reading_label(best[6], best[7], best[10])} (averaged within {best[0]} m), latency {best[5]} "
                  f"frames, rotation lag {best[8]} frames, joint filter {best[1]}, root filter {best[2]}: MPJPE "
                  f"{best[3]:.4f}, Acc {best[4]:.4f}, turned round in {100 * best[9]:.1f} % of the frames. "
-                 f"Best of all rows, budget aside: {first[6]} x {first[7]}, MPJPE {first[3]:.4f}, Acc {first[4]:.4f}.")
+                 f"Best of all rows, budget aside: {_reading_label(first[6], first[7], first[10])}, MPJPE {first[3]:.4f}, "
+                 f"Acc {first[4]:.4f}.")
     print("\n".join(lines))
     if a.out:
         a.out.write_text("## Online filters chosen on validation cases\n\nCommand: `python -m nets.evaluation.tune"
@@ -179,8 +209,9 @@ def main(argv=None) -> None:
     if a.write:
         from ..runtime import WEIGHTS_DIR
         f = (a.weights or WEIGHTS_DIR / "compact") / "runtime.json"
-        write_settings(f, {"scan_points": best[6], "hypotheses": best[7], "close": best[0], "latency": best[5],
-                           "rotation_lag": best[8], "joint_filter": list(best[1]), "root_filter": list(best[2])})
+        write_settings(f, {"scan_points": best[6], "hypotheses": best[7], "follow": best[10], "close": best[0],
+                           "latency": best[5], "rotation_lag": best[8], "joint_filter": list(best[1]),
+                           "root_filter": list(best[2])})
         print(f"wrote {f}")
 
 

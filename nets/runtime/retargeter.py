@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from ..core.filters import ALPHA, BETA, LagSmoother, RootFilter
+from ..core.ik import heading
 from ..core.inputs import InputError, check_points, check_target, subsample, target_sample
 from ..core import quat
 from ..core.kinematics import SkinningBasis, forward_kinematics
@@ -71,7 +72,7 @@ class Retargeter:
 
     def __init__(self, target_points, faces=None, weights_dir: Path | None = None, preset: str = "compact",
                  scan_points: int | None = None, hypotheses: int | None = None, latency: int | None = None,
-                 rotation_lag: int | None = None):
+                 rotation_lag: int | None = None, follow: bool | None = None):
         if hypotheses is not None and hypotheses not in (1, 2, 4):
             raise ValueError(f"hypotheses must be 1, 2 or 4, got {hypotheses}")
         for name, v in (("latency", latency), ("rotation_lag", rotation_lag)):
@@ -95,6 +96,9 @@ class Retargeter:
                              f"32, got {self.n_points} and {self.target_samples}")
         self.scan_points = int(scan_points or settings.get("scan_points", cfg["points"]))
         self.hypotheses = int(hypotheses or settings.get("hypotheses", HYPOTHESES))
+        # after the first choice among the hypotheses, one reading a scan, turned so that it faces as the
+        # previous frame's skeleton did (see _follow)
+        self.follow = bool(settings.get("follow", False) if follow is None else follow) and self.hypotheses > 1
         P, cfg = load(folder, "smrm")
         self.smrm = networks.SMRM(P, cfg)
         self.joint_filter = tuple(settings.get("joint_filter", cfg.get("joint_filter", (1.0, 0.0))))
@@ -110,6 +114,9 @@ class Retargeter:
         V = check_target(target_points)
         self.vertices = V
         self.rest_joints = self.target_skeleton(V, faces)
+        # the heading (nets.core.ik.heading) a skeleton has in SKR's canonical frame, 0 or pi by how the frame
+        # puts the front: read off the target's T-pose, whose front the frame's sign rule gets right
+        self.canonical_heading = self._canonical_heading(V, faces)
         self.weights = networks.prune_weights(self.skin(V[None], self.rest_joints[None])[0])
         self.basis = SkinningBasis(V, self.weights)        # LBS of a frame is then one product
         self.rest_leg = float(leg_length(self.rest_joints))
@@ -123,6 +130,12 @@ class Retargeter:
         k = len(clouds)
         Jm = J[k:][:, MIRROR] * np.array([-1, 1, 1], np.float32)    # mirror back, left <-> right
         return np.concatenate([J[:k], Jm]).mean(0).astype(np.float32)
+
+    def _canonical_heading(self, V, faces) -> float:
+        cloud = target_sample(V, faces, self.n_points, seed=0)[None]
+        _, _, cos, sin = self.skr.canonical_frame(cloud)
+        d = heading(self.rest_joints) - np.arctan2(sin[0, 0], cos[0, 0])
+        return 0.0 if np.cos(d) > 0 else float(np.pi)
 
     def reset(self) -> None:
         """Start a new sequence."""
@@ -143,6 +156,15 @@ class Retargeter:
         f0 = self.frame
         pts = [subsample(check_points(s, f"scan {f0 + i}"), self.scan_points, f0 + i) for i, s in enumerate(scans)]
         self.frame += len(pts)
+        if self.follow and self.chosen is not None:
+            return self._follow(pts)
+        k = max(self.first_frames() - len(self.pending), 0)     # the scans the first choice still needs
+        if self.follow and k < len(pts):    # they complete it: the rest are read following it
+            first = self._choose_readings(pts[:k], flush)
+            return np.concatenate([first, self._follow(pts[k:])])
+        return self._choose_readings(pts, flush)
+
+    def _choose_readings(self, pts: list, flush: bool) -> np.ndarray:
         H = self._readings(pts) if pts else np.empty((0, self.hypotheses, 22, 3), np.float32)
         if self.chosen is None and self.hypotheses > 1:
             self.pending = np.concatenate([self.pending, H])
@@ -150,6 +172,20 @@ class Retargeter:
                 return np.empty((0, 22, 3), np.float32)
             H, self.pending = self.pending, self.pending[:0]
         return self._choose(H)
+
+    def _follow(self, pts: list) -> np.ndarray:
+        """One SKR reading a scan (after the first choice): the canonical frame's heading, which the frame
+        knows only up to half a turn, taken as the one of the two that agrees with the previous frame's
+        skeleton (a body turns little in a frame), rather than by the frame's own front/back rule, which
+        some posed scans fool. Frame by frame, since each turn depends on the reading before."""
+        out = np.empty((len(pts), 22, 3), np.float32)
+        for i, p in enumerate(pts):
+            P = p[None]
+            c, s, cos, sin = self.skr.canonical_frame(P)
+            if np.cos(np.arctan2(sin[0, 0], cos[0, 0]) + self.canonical_heading - heading(self.chosen)) < 0:
+                cos, sin = -cos, -sin
+            out[i] = self.chosen = self.skr(P, frame=(c, s, cos, sin))[0]
+        return out
 
     def first_frames(self) -> int:
         """How many frames the first choice among the hypotheses looks at: latency + 1 (the lag smoother
@@ -170,23 +206,27 @@ class Retargeter:
     def _hypotheses(self, P: np.ndarray) -> np.ndarray:
         """(B, N, 3) scans -> (B, H, 22, 3) SKR readings: as they are, turned half a turn in SKR's canonical
         frame (front and back swapped: the one thing that frame leaves to the network), and the same for
-        the mirror image (x -> -x about the centroid; joints mirrored back, left <-> right). (Reading them
-        in threads was slower online when tried: numpy holds the GIL on arrays this small.)"""
+        the mirror image (x -> -x about the centroid; joints mirrored back, left <-> right). All readings go
+        through SKR in one batch (each cloud's frame computed once, the half turn being its heading's
+        negation): one call on (H B, N, 3) is faster than H calls on (B, N, 3), ``docs/benchmark.md``."""
+        B = len(P)
         c = P.mean(1, keepdims=True)
-        Pm = P.copy()
-        Pm[..., 0] = 2 * c[..., 0] - Pm[..., 0]
-        tasks = [(P, False), (P, True), (Pm, False), (Pm, True)][:self.hypotheses]
-        frames = {id(P): self.skr.canonical_frame(P)}               # each cloud's frame once, for both ways round
+        clouds, frames = [P], [self.skr.canonical_frame(P)]
         if self.hypotheses > 2:
-            frames[id(Pm)] = self.skr.canonical_frame(Pm)
-
-        def read(task):
-            J = self.skr(task[0], flip=task[1], frame=frames[id(task[0])])
-            if task[0] is Pm:
-                J = J[:, MIRROR]
-                J[..., 0] = 2 * c[..., 0] - J[..., 0]
-            return J
-        return np.stack([read(t) for t in tasks], 1)
+            Pm = P.copy()
+            Pm[..., 0] = 2 * c[..., 0] - Pm[..., 0]
+            clouds.append(Pm)
+            frames.append(self.skr.canonical_frame(Pm))
+        if self.hypotheses > 1:       # each cloud as it is, then turned half a turn: (P, P', Pm, Pm')
+            clouds = [x for x in clouds for _ in (0, 1)]
+            frames = [f for (cc, ss, co, si) in frames for f in ((cc, ss, co, si), (cc, ss, -co, -si))]
+        frame = tuple(np.concatenate(parts) for parts in zip(*frames))
+        J = self.skr(np.concatenate(clouds), frame=frame).reshape(self.hypotheses, B, 22, 3)
+        if self.hypotheses > 2:
+            Jm = J[2:][:, :, MIRROR]
+            Jm[..., 0] = 2 * c[None, ..., 0] - Jm[..., 0]
+            J[2:] = Jm
+        return np.ascontiguousarray(np.swapaxes(J, 0, 1))
 
     def _choose(self, H: np.ndarray) -> np.ndarray:
         """Online choice among the hypotheses (B, H, 22, 3): the one whose root-relative pose is nearest the
