@@ -314,9 +314,9 @@ def demo_inputs():
 
 
 # (8, 1): the sequence ends before the first choice among the readings is made (latency + 1 frames)
-# follow: after the first choice, one reading a scan turned as the frame before (Retargeter._follow)
-@pytest.mark.parametrize("latency,rotation_lag,follow", [(0, 0, False), (3, 0, False), (2, 2, False), (0, 1, False),
-                                                         (8, 1, False), (0, 0, True), (2, 1, True), (8, 1, True)])
+# follow: after the first choice, one (or two) readings a scan turned as the frame before (Retargeter._follow)
+@pytest.mark.parametrize("latency,rotation_lag,follow", [(0, 0, 0), (3, 0, 0), (2, 2, 0), (0, 1, 0), (8, 1, 0),
+                                                         (0, 0, 1), (2, 1, 2), (8, 1, 1)])
 def test_retargeter_step_equals_run(weights, demo_inputs, latency, rotation_lag, follow):
     from nets.runtime.retargeter import Retargeter
     folder, _ = weights
@@ -497,7 +497,7 @@ def test_following_reading_faces_as_the_frame_before(demo_inputs):
     from nets.core.inputs import subsample
     from nets.runtime.retargeter import Retargeter
     V, F, scans = demo_inputs
-    r = Retargeter(V, F, hypotheses=4, follow=True, latency=0)
+    r = Retargeter(V, F, hypotheses=4, follow=1, latency=0)
     assert r.canonical_heading in (0.0, float(np.pi))
     P = subsample(scans[5], r.scan_points, 0)[None]
     c, s, cos, sin = r.skr.canonical_frame(P)
@@ -511,6 +511,10 @@ def test_following_reading_faces_as_the_frame_before(demo_inputs):
     J = r._follow([P[0]])[0]
     assert np.allclose(J, r.skr(P, flip=True)[0], atol=1e-5)
     assert not np.allclose(J, plain, atol=1e-3)
+    # two readings: the scan and its mirror image, both faced as the frame before, and averaged when close
+    r.follow, r.chosen = 2, plain
+    J2 = r._follow([P[0]])[0]
+    assert 0 < np.linalg.norm(J2 - plain, axis=-1).mean() < r.close
 
 
 def test_runtime_settings_file_and_overrides(weights, demo_inputs, tmp_path):
@@ -528,10 +532,10 @@ def test_runtime_settings_file_and_overrides(weights, demo_inputs, tmp_path):
     assert (r.scan_points, r.hypotheses, r.latency) == (256, 2, 1)
     r = Retargeter(V, F, w, scan_points=512, hypotheses=4, latency=0)
     assert (r.scan_points, r.hypotheses, r.latency) == (512, 4, 0)
-    (w / "runtime.json").write_text(json.dumps({"hypotheses": 4, "follow": True}))
-    assert Retargeter(V, F, w).follow and not Retargeter(V, F, w, follow=False).follow
-    assert not Retargeter(V, F, w, hypotheses=1).follow      # one reading from the start: nothing to follow
-    for bad in ({"scan_points": 10}, {"hypotheses": 3}, {"latency": -1}):
+    (w / "runtime.json").write_text(json.dumps({"hypotheses": 4, "follow": 2}))
+    assert Retargeter(V, F, w).follow == 2 and Retargeter(V, F, w, follow=0).follow == 0
+    assert Retargeter(V, F, w, hypotheses=1).follow == 0      # one reading from the start: nothing to follow
+    for bad in ({"scan_points": 10}, {"hypotheses": 3}, {"latency": -1}, {"follow": 3}):
         with pytest.raises(ValueError):
             Retargeter(V, F, w, **bad)
     # the target's reading: runtime.json's target_points and target_samples, checked

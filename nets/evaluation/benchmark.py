@@ -66,8 +66,15 @@ def _dense_product_lbs(V, W, G, J, rest):
     return out
 
 
+def _basis_lbs(rows, G, J, rest):
+    """LBS the way the runtime did it before skinning by joint: the (V, 88) basis w_vj (x, y, z, 1) times the
+    stacked per-joint maps (F, 88, 3) (kept here only to measure it against)."""
+    from ..core.kinematics import skinning_transforms
+    return rows @ skinning_transforms(G, J, rest)
+
+
 def bench_current(frames: int, weights: Path | None, hypotheses: int | None = None,
-                  scan_points: int | None = None) -> dict:
+                  scan_points: int | None = None, follow: int | None = None) -> dict:
     """Per-frame figures of the runtime in this process: SKR (all hypotheses), one SMRM step (features and
     GRUs), FK + LBS, the whole online ``step`` and where its time goes; a whole sequence in one ``run``."""
     import functools
@@ -77,11 +84,15 @@ def bench_current(frames: int, weights: Path | None, hypotheses: int | None = No
     from ..runtime import retargeter as rt
     V, F = load_points_file(DEMO / "target.ply")
     t0 = time.perf_counter()
-    r = Retargeter(V, F, weights, hypotheses=hypotheses, scan_points=scan_points)
+    r = Retargeter(V, F, weights, hypotheses=hypotheses, scan_points=scan_points, follow=follow)
     setup = time.perf_counter() - t0
     scans = scans_2048(max(frames, 600))
     pts = subsample(scans[0], r.scan_points)[None]
-    t_skr = _timeit(lambda: r._choose(r._hypotheses(pts)), frames)
+    if r.follow:            # past the first choice: the following readings
+        r.chosen = r.skr(pts)[0]
+        t_skr = _timeit(lambda: r._follow([pts[0]]), frames)
+    else:
+        t_skr = _timeit(lambda: r._choose(r._hypotheses(pts)), frames)
     src = r.skr(pts)
     r._retarget(src)
     h = np.array([r.rest_joints[0, 2]], np.float32)
@@ -98,6 +109,14 @@ def bench_current(frames: int, weights: Path | None, hypotheses: int | None = No
                        frames)
     t_dense = _timeit(lambda: fk_lbs(lambda G, J: _dense_product_lbs(r.vertices, r.weights, G, J, r.rest_joints)),
                       frames)
+    Vh = np.concatenate([r.vertices, np.ones((len(r.vertices), 1), np.float32)], 1)
+    rows = np.ascontiguousarray((r.weights[:, :, None] * Vh[:, None, :]).reshape(len(Vh), -1), np.float32)
+    t_basis = _timeit(lambda: fk_lbs(lambda G, J: _basis_lbs(rows, G, J, r.rest_joints)), frames)
+    # 16 frames at once (a whole sequence's chunk): skinning by joint against the (V, 88) basis
+    q16, root16 = np.repeat(q, 16, 0), np.repeat(root, 16, 0)
+    J16, G16 = K.forward_kinematics(q16, root16, r.rest_joints)
+    t_chunk = _timeit(lambda: r.basis.blend(G16, J16, r.rest_joints), max(frames // 4, 10)) / 16
+    t_chunk_basis = _timeit(lambda: _basis_lbs(rows, G16, J16, r.rest_joints), max(frames // 4, 10)) / 16
     # the online step, and its parts timed inside it
     parts: dict = {}
 
@@ -115,7 +134,8 @@ def bench_current(frames: int, weights: Path | None, hypotheses: int | None = No
     it = iter(range(10 ** 9))
     t_step = _timeit(lambda: r.step(scans[next(it) % len(scans)]), frames)
     saved = (rt.forward_kinematics, rt.subsample, r.smrm)
-    r._hypotheses, r.smrm = timed(r, "_hypotheses", "SKR"), timed(r, "smrm", "SMRM")
+    r._hypotheses, r._follow, r.smrm = (timed(r, "_hypotheses", "SKR"), timed(r, "_follow", "SKR"),
+                                        timed(r, "smrm", "SMRM"))
     r.pose_vertices = timed(r, "pose_vertices", "LBS")
     rt.forward_kinematics = timed(rt, "forward_kinematics", "FK")
     rt.subsample = timed(rt, "subsample", "subsample")
@@ -125,15 +145,16 @@ def bench_current(frames: int, weights: Path | None, hypotheses: int | None = No
         r.step(scans[i % len(scans)])
     total = time.perf_counter() - t0
     rt.forward_kinematics, rt.subsample, r.smrm = saved
-    del r._hypotheses, r.pose_vertices            # the methods again
+    del r._hypotheses, r._follow, r.pose_vertices            # the methods again
     parts = {k: 1000 * v / frames for k, v in parts.items()}
     parts["the rest (checks, smoothing, choice, root rule, results)"] = 1000 * total / frames - sum(parts.values())
     t0 = time.perf_counter()
     r.run(scans[:600])
     t_run = time.perf_counter() - t0
     return {"skr": t_skr, "smrm": t_smrm, "fk_lbs": t_lbs, "fk_lbs_sparse": t_sparse, "fk_lbs_dense": t_dense,
+            "fk_lbs_basis": t_basis, "lbs_chunk": t_chunk, "lbs_chunk_basis": t_chunk_basis,
             "step": t_step, "run_fps": 600 / t_run, "parts": parts, "setup_s": setup, "scan_points": r.scan_points,
-            "hypotheses": r.hypotheses, "workers": rt.WORKERS}
+            "hypotheses": r.hypotheses, "follow": r.follow, "workers": rt.WORKERS}
 
 
 def bench_before(commit: str, frames: int, work: Path) -> dict | None:
@@ -191,10 +212,17 @@ def child(config: dict, frames: int, weights: Path | None) -> dict:
     for k in ("hypotheses", "scan_points"):
         if config.get(k):
             args += [f"--{k.replace('_', '-')}", str(config[k])]
+    if "follow" in config:
+        args += ["--follow", str(config["follow"])]
     if weights:
         args += ["--weights", str(weights)]
     out = subprocess.run(args, cwd=ROOT, env=env, capture_output=True, text=True, check=True).stdout
     return json.loads(out.strip().splitlines()[-1])
+
+
+def _reading(r: dict) -> str:
+    return f"{r['scan_points']} x {r['hypotheses']}" + (f", then {r['scan_points']} x {r['follow']} following"
+                                                          if r["follow"] else "")
 
 
 def main(argv=None) -> None:
@@ -206,16 +234,20 @@ def main(argv=None) -> None:
     ap.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--hypotheses", type=int, default=None, help=argparse.SUPPRESS)
     ap.add_argument("--scan-points", type=int, default=None, help=argparse.SUPPRESS)
+    ap.add_argument("--follow", type=int, default=None, help=argparse.SUPPRESS)
     a = ap.parse_args(argv)
     if a.child:
         import json
-        print(json.dumps(bench_current(a.frames, a.weights, a.hypotheses, a.scan_points)))
+        print(json.dumps(bench_current(a.frames, a.weights, a.hypotheses, a.scan_points, a.follow)))
         return
     configs = [("now, shipped settings (runtime.json), BLAS 1 thread: the command's", {"blas": 1}),
                ("now, shipped settings, BLAS 2 threads", {"blas": 2}),
-               ("now, one reading a scan (`--hypotheses 1`), BLAS 1 thread", {"blas": 1, "hypotheses": 1}),
-               ("now, 1024 points x 4 hypotheses (the settings before), BLAS 1 thread",
-                {"blas": 1, "hypotheses": 4, "scan_points": 1024})]
+               ("now, every scan read 4 ways (`--follow 0`), BLAS 1 thread",
+                {"blas": 1, "hypotheses": 4, "follow": 0}),
+               ("now, every scan read 4 ways from 1024 points (an earlier setting), BLAS 1 thread",
+                {"blas": 1, "hypotheses": 4, "scan_points": 1024, "follow": 0}),
+               ("now, one reading a scan from the first (`--hypotheses 1`), BLAS 1 thread",
+                {"blas": 1, "hypotheses": 1})]
     results = []
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(tmp)
@@ -224,6 +256,7 @@ def main(argv=None) -> None:
             res = child(cfg, a.frames, a.weights)
             cmd = [sys.executable, "-m", "nets.retarget"] + (["--weights", str(a.weights)] if a.weights else [])
             cmd += [f"--{k.replace('_', '-')}={cfg[k]}" for k in ("hypotheses", "scan_points") if k in cfg]
+            cmd += [f"--follow={cfg['follow']}"] if "follow" in cfg else []
             env = {v: str(cfg["blas"]) for v in THREAD_VARS}
             res["e2e_fps"] = end_to_end(cmd, ROOT, work / f"c{i}", env)
             results.append((label, res))
@@ -235,14 +268,14 @@ def main(argv=None) -> None:
                     f"{before['fk_lbs']:.2f} | {before['step']:.2f} | {1000 / before['step']:.0f} | "
                     f"{before['e2e_fps']:.0f} | nan |")
     for label, r in results:
-        rows.append(f"| {label}: {r['scan_points']} x {r['hypotheses']} | {r['skr']:.2f} | {r['smrm']:.2f} | "
+        rows.append(f"| {label}: {_reading(r)} | {r['skr']:.2f} | {r['smrm']:.2f} | "
                     f"{r['fk_lbs']:.2f} | {r['step']:.2f} | {1000 / r['step']:.0f} | {r['e2e_fps']:.0f} | "
                     f"{r['run_fps']:.0f} |")
     breakdown = []
-    for label, r in (results[0], results[2]):
+    for label, r in (results[0], results[2]):     # the shipped settings, and every scan read 4 ways
         parts = r["parts"]
         total = sum(parts.values())
-        breakdown += [f"Where the online step's time goes ({label}: {r['scan_points']} x {r['hypotheses']}; "
+        breakdown += [f"Where the online step's time goes ({label}: {_reading(r)}; "
                       f"{total:.2f} ms a frame, timed inside `step`):\n", "| part | ms | share |", "|---|---:|---:|",
                       *[f"| {k} | {v:.2f} | {100 * v / total:.0f} % |"
                         for k, v in sorted(parts.items(), key=lambda x: -x[1])], ""]
@@ -254,13 +287,16 @@ def main(argv=None) -> None:
         f"are medians over {a.frames} frames; end to end = `python -m nets.retarget` on 600 frames with the output "
         "written, start-up subtracted (a 2-frame run); whole sequence = one `Retargeter.run` call on 600 frames "
         f"(frames batched through SKR and skinning, {now['workers']} worker threads).\n",
-        "| runtime | SKR ms (all hypotheses) | SMRM step ms | FK + LBS ms | whole online step ms | online frames/s | "
+        "| runtime | SKR ms a scan (all its readings) | SMRM step ms | FK + LBS ms | whole online step ms | online frames/s | "
         "end to end frames/s | whole sequence frames/s |",
         "|---|---:|---:|---:|---:|---:|---:|---:|", *rows, "", *breakdown,
-        f"Skinning forms, FK + LBS of one frame (first row's process): the per-target basis, one (V, 88) x (88, 3) "
-        f"product (the runtime's; (3F, 88) x (88, V) for F frames at once): {now['fk_lbs']:.2f} ms; the 4 kept influences of each vertex gathered and "
-        f"blended: {now['fk_lbs_sparse']:.2f} ms; the dense (V, 22) weights times the joints' maps, then each "
-        f"vertex's map applied: {now['fk_lbs_dense']:.2f} ms.\n",
+        f"Skinning forms, FK + LBS of one frame (first row's process): by joint, vertex-last, one (12, 22) x (22, V) "
+        f"product and four multiply-adds over (V,) rows (the runtime's): {now['fk_lbs']:.2f} ms; the (V, 88) basis "
+        f"w_vj (x, y, z, 1) times the stacked maps, a (V, 88) x (88, 3) product (the runtime's before): "
+        f"{now['fk_lbs_basis']:.2f} ms; the 4 kept influences of each vertex gathered and blended: "
+        f"{now['fk_lbs_sparse']:.2f} ms; the dense (V, 22) weights times the joints' maps, then each vertex's map "
+        f"applied: {now['fk_lbs_dense']:.2f} ms. LBS a frame in chunks of 16 frames (a whole sequence): by joint "
+        f"{now['lbs_chunk']:.2f} ms, the (V, 88) basis {now['lbs_chunk_basis']:.2f} ms.\n",
         f"Start-up (import `nets.runtime`, load the weights, read the target, SKR + SKIN on it): {t_start:.2f} s; "
         f"torch imported: {'yes' if torch_loaded else 'no'}.\n"])
     a.out.parent.mkdir(parents=True, exist_ok=True)

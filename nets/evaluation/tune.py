@@ -51,10 +51,10 @@ GRID_CLOSE = [0.02, 0.05, 0.1, 10.0]
 # the other readings correct), and scored no better on the validation cases than four readings of 512. (1024 x 4,
 # over the budget, is no longer in the grid: it cost a third of the tuner's time, and with the shoulder-band SKR
 # its best row scored 0.0881 in MPJPE + 5 Acc against 0.0870 for 512 x 4, candidates/tune_skr_band.md)
-# (512, 4, True): four readings for the first choice, then one a scan turned to face as the frame before did
-# (``Retargeter._follow``): one reading's cost, without the front/back swaps of (512, 1)
-GRID_READINGS = [(512, 4, False), (512, 4, True), (1024, 1, False), (512, 2, False), (512, 1, False),
-                 (384, 1, False)]
+# (points, hypotheses, following): following 1 or 2 = four readings for the first choice, then one a scan (or the
+# scan and its mirror image) turned to face as the frame before did (``Retargeter._follow``): one (or two)
+# readings' cost, without the front/back swaps of (512, 1)
+GRID_READINGS = [(512, 4, 0), (512, 4, 1), (512, 4, 2), (1024, 1, 0), (512, 2, 0), (512, 1, 0), (384, 1, 0)]
 READING_BUDGET = 2048
 TIE = 0.001         # m of MPJPE (+ 5 Acc): settings this close to the best are told apart by turning round
 
@@ -91,18 +91,18 @@ def valset(n: int = 6, corners: int = 4, frames: int = 150, extra: int = 10) -> 
     return cases
 
 
-def _reading_name(points: int, hyps: int, follow: bool) -> str:
-    return f"{points}x{hyps}{'f' if follow else ''}"
+def _reading_name(points: int, hyps: int, follow: int) -> str:
+    return f"{points}x{hyps}" + (f"f{follow}" if follow else "")
 
 
-def _reading_cost(points: int, hyps: int, follow: bool) -> int:
+def _reading_cost(points: int, hyps: int, follow: int) -> int:
     """Points SKR reads a frame, once the first choice is made."""
-    return points * (1 if follow else hyps)
+    return points * (follow or hyps)
 
 
-def _reading_label(points: int, hyps: int, follow: bool) -> str:
+def _reading_label(points: int, hyps: int, follow: int) -> str:
     over = "" if _reading_cost(points, hyps, follow) <= READING_BUDGET else " (over budget)"
-    return (f"{points} x {hyps}, then {points} x 1 following" if follow else f"{points} x {hyps}") + over
+    return (f"{points} x {hyps}, then {points} x {follow} following" if follow else f"{points} x {hyps}") + over
 
 
 def turned_round(J, gt) -> float:
@@ -138,7 +138,7 @@ def main(argv=None) -> None:
     ap.add_argument("--write", action="store_true", help="write the best setting to <weights>/runtime.json")
     ap.add_argument("--out", type=Path, default=None, help="also write the table to this file")
     ap.add_argument("--readings", nargs="+", default=None, metavar="PxH[f]",
-                    help="only these SKR readings of the grid, e.g. 512x4 512x4f (f: following)")
+                    help="only these SKR readings of the grid, e.g. 512x4 512x4f1 (fN: N readings following)")
     a = ap.parse_args(argv)
     grid = [g for g in GRID_READINGS if a.readings is None or _reading_name(*g) in a.readings]
     if not grid:

@@ -272,13 +272,13 @@ def _weights(a) -> Path:
 
 def _retargeter(V, faces, folder: Path, preset: str, first: np.ndarray, hypotheses: int | None = None,
                 latency: int | None = None, scan_points: int | None = None,
-                rotation_lag: int | None = None) -> Retargeter:
+                rotation_lag: int | None = None, follow: int | None = None) -> Retargeter:
     """The Retargeter, tried on one frame, so that weights that do not fit fail before any output."""
     def why(e):
         return f"{type(e).__name__}: {(str(e).splitlines() or [''])[0][:160]}"
     try:
         r = Retargeter(V, faces, folder, preset, hypotheses=hypotheses, latency=latency, scan_points=scan_points,
-                       rotation_lag=rotation_lag)
+                       rotation_lag=rotation_lag, follow=follow)
     except InputError:
         raise
     except (ValueError, KeyError, IndexError, TypeError) as e:
@@ -325,6 +325,11 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument("--hypotheses", type=int, choices=(1, 2, 4), default=None,
                     help="SKR readings per scan (4: as is, front/back swapped, and both mirrored, the one that "
                          "fits the previous frame kept; 1: fastest; default: the weights' runtime.json)")
+    ap.add_argument("--follow", type=int, choices=(0, 1, 2), default=None, metavar="READINGS",
+                    help="after the first choice among the hypotheses, read each scan this many times (1: as is; 2: "
+                         "and its mirror image), turned to face as the frame before: the cost of --hypotheses 1 "
+                         "(or 2) without its front/back swaps; 0: every hypothesis on every scan (default: the "
+                         "weights' runtime.json)")
     ap.add_argument("--scan-points", type=_scan_points, default=None, metavar="N",
                     help="points SKR reads from each scan, 64 to 8192 (its cost grows with them; default: the "
                          "weights' runtime.json)")
@@ -363,7 +368,7 @@ def run(a, say: Reporter) -> int:
             say.line(f"note: {n}")
         first = fix.apply(next(iter(src.chunks(1)))[0])
         r = _retargeter(body.vertices, body.faces, folder, a.preset, first, a.hypotheses, a.latency, a.scan_points,
-                        a.rotation_lag)
+                        a.rotation_lag, a.follow)
         need = len(stats) * len(body.vertices) * 12 + len(stats) * 1024 + (1 << 20)
         free = shutil.disk_usage(out.parent).free
         if need > free:

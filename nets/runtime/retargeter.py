@@ -2,7 +2,8 @@
 
 :class:`Retargeter` predicts the target's rest joints (SKR) and skinning
 weights (SKIN) once, then :meth:`Retargeter.step` takes one scan per frame:
-SKR on the scan, the source joints smoothed over a fixed lag (``latency``
+SKR on the scan (under several hypotheses until the first choice among them is made, then, with
+``follow``, once a scan, turned to face as the frame before), the source joints smoothed over a fixed lag (``latency``
 frames, :class:`nets.core.filters.LagSmoother`), one SMRM step carrying the GRU
 state, SMRM's rotations smoothed over ``rotation_lag`` more frames, the root by
 SPEC 5's rule, FK, and LBS of the pruned weights. With L = latency + rotation_lag,
@@ -72,7 +73,7 @@ class Retargeter:
 
     def __init__(self, target_points, faces=None, weights_dir: Path | None = None, preset: str = "compact",
                  scan_points: int | None = None, hypotheses: int | None = None, latency: int | None = None,
-                 rotation_lag: int | None = None, follow: bool | None = None):
+                 rotation_lag: int | None = None, follow: int | None = None):
         if hypotheses is not None and hypotheses not in (1, 2, 4):
             raise ValueError(f"hypotheses must be 1, 2 or 4, got {hypotheses}")
         for name, v in (("latency", latency), ("rotation_lag", rotation_lag)):
@@ -96,9 +97,13 @@ class Retargeter:
                              f"32, got {self.n_points} and {self.target_samples}")
         self.scan_points = int(scan_points or settings.get("scan_points", cfg["points"]))
         self.hypotheses = int(hypotheses or settings.get("hypotheses", HYPOTHESES))
-        # after the first choice among the hypotheses, one reading a scan, turned so that it faces as the
-        # previous frame's skeleton did (see _follow)
-        self.follow = bool(settings.get("follow", False) if follow is None else follow) and self.hypotheses > 1
+        # after the first choice among the hypotheses, ``follow`` readings a scan (1: the scan; 2: it and its
+        # mirror image), each turned so that it faces as the previous frame's skeleton did (see _follow); 0: all
+        # hypotheses on every scan
+        follow = int(settings.get("follow", 0) if follow is None else follow)
+        if follow not in (0, 1, 2):
+            raise ValueError(f"follow must be 0, 1 or 2 readings a scan, got {follow}")
+        self.follow = follow if self.hypotheses > 1 else 0
         P, cfg = load(folder, "smrm")
         self.smrm = networks.SMRM(P, cfg)
         self.joint_filter = tuple(settings.get("joint_filter", cfg.get("joint_filter", (1.0, 0.0))))
@@ -174,17 +179,37 @@ class Retargeter:
         return self._choose(H)
 
     def _follow(self, pts: list) -> np.ndarray:
-        """One SKR reading a scan (after the first choice): the canonical frame's heading, which the frame
+        """After the first choice, :attr:`follow` SKR readings a scan: the scan (and with 2, its mirror image,
+        x -> -x about the centroid, the joints mirrored back), the canonical frame's heading, which the frame
         knows only up to half a turn, taken as the one of the two that agrees with the previous frame's
-        skeleton (a body turns little in a frame), rather than by the frame's own front/back rule, which
-        some posed scans fool. Frame by frame, since each turn depends on the reading before."""
+        skeleton (a body turns little in a frame) rather than by the frame's own front/back rule, which some
+        posed scans fool; two readings are then chosen between and averaged as :meth:`_choose` does. Frame by
+        frame, since each turn depends on the reading before."""
         out = np.empty((len(pts), 22, 3), np.float32)
         for i, p in enumerate(pts):
             P = p[None]
-            c, s, cos, sin = self.skr.canonical_frame(P)
-            if np.cos(np.arctan2(sin[0, 0], cos[0, 0]) + self.canonical_heading - heading(self.chosen)) < 0:
-                cos, sin = -cos, -sin
-            out[i] = self.chosen = self.skr(P, frame=(c, s, cos, sin))[0]
+            psi = heading(self.chosen)
+            clouds = [P]
+            if self.follow == 2:
+                c = P.mean(1, keepdims=True)
+                Pm = P.copy()
+                Pm[..., 0] = 2 * c[..., 0] - Pm[..., 0]
+                clouds.append(Pm)
+            frames = []
+            for k, X in enumerate(clouds):
+                cc, ss, cos, sin = self.skr.canonical_frame(X)
+                want = psi if k == 0 else -psi          # the mirror image of a skeleton heading psi heads -psi
+                if np.cos(np.arctan2(sin[0, 0], cos[0, 0]) + self.canonical_heading - want) < 0:
+                    cos, sin = -cos, -sin
+                frames.append((cc, ss, cos, sin))
+            frame = tuple(np.concatenate(parts) for parts in zip(*frames))
+            J = self.skr(np.concatenate(clouds), frame=frame)
+            if self.follow == 1:
+                out[i] = self.chosen = J[0]
+                continue
+            J[1] = J[1, MIRROR]
+            J[1, :, 0] = 2 * c[0, 0, 0] - J[1, :, 0]
+            out[i] = self._choose(J[None])[0]
         return out
 
     def first_frames(self) -> int:
