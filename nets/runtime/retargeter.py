@@ -59,6 +59,22 @@ def _map(fn, items: list) -> list:
     return list(_pool.map(fn, items))
 
 
+def _mirror(P):
+    """Clouds (B, N, 3) mirrored x -> -x about their centroids c (B, 1, 3): (mirror images, c)."""
+    c = P.mean(1, keepdims=True)
+    Pm = P.copy()
+    Pm[..., 0] = 2 * c[..., 0] - Pm[..., 0]
+    return Pm, c
+
+
+def _mirror_back(J, c):
+    """SKR's readings (..., B, 22, 3) of mirror images (:func:`_mirror`) -> the skeletons of the clouds
+    themselves: mirrored back about c, left and right swapped."""
+    J = J[..., MIRROR, :]
+    J[..., 0] = 2 * c[..., 0] - J[..., 0]
+    return J
+
+
 PER_FRAME_SHAPES = {"joints": (22, 3), "rotations": (22, 4), "root": (3,), "source_joints": (22, 3)}
 
 
@@ -191,9 +207,7 @@ class Retargeter:
             psi = heading(self.chosen)
             clouds = [P]
             if self.follow == 2:
-                c = P.mean(1, keepdims=True)
-                Pm = P.copy()
-                Pm[..., 0] = 2 * c[..., 0] - Pm[..., 0]
+                Pm, c = _mirror(P)
                 clouds.append(Pm)
             frames = []
             for k, X in enumerate(clouds):
@@ -207,8 +221,7 @@ class Retargeter:
             if self.follow == 1:
                 out[i] = self.chosen = J[0]
                 continue
-            J[1] = J[1, MIRROR]
-            J[1, :, 0] = 2 * c[0, 0, 0] - J[1, :, 0]
+            J[1:] = _mirror_back(J[1:], c)
             out[i] = self._choose(J[None])[0]
         return out
 
@@ -235,11 +248,9 @@ class Retargeter:
         through SKR in one batch (each cloud's frame computed once, the half turn being its heading's
         negation): one call on (H B, N, 3) is faster than H calls on (B, N, 3), ``docs/benchmark.md``."""
         B = len(P)
-        c = P.mean(1, keepdims=True)
         clouds, frames = [P], [self.skr.canonical_frame(P)]
         if self.hypotheses > 2:
-            Pm = P.copy()
-            Pm[..., 0] = 2 * c[..., 0] - Pm[..., 0]
+            Pm, c = _mirror(P)
             clouds.append(Pm)
             frames.append(self.skr.canonical_frame(Pm))
         if self.hypotheses > 1:       # each cloud as it is, then turned half a turn: (P, P', Pm, Pm')
@@ -248,9 +259,7 @@ class Retargeter:
         frame = tuple(np.concatenate(parts) for parts in zip(*frames))
         J = self.skr(np.concatenate(clouds), frame=frame).reshape(self.hypotheses, B, 22, 3)
         if self.hypotheses > 2:
-            Jm = J[2:][:, :, MIRROR]
-            Jm[..., 0] = 2 * c[None, ..., 0] - Jm[..., 0]
-            J[2:] = Jm
+            J[2:] = _mirror_back(J[2:], c)
         return np.ascontiguousarray(np.swapaxes(J, 0, 1))
 
     def _choose(self, H: np.ndarray) -> np.ndarray:
