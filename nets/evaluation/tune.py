@@ -43,17 +43,16 @@ GRID_ROTATION_LAG = [0, 3, 5]
 GRID_JOINTS_LAG = [(1.0, 0.0, 0.0), (0.5, 0.15, 0.0)]
 GRID_ROOT_LAG = [(1.0, 0.0), (0.5, 0.2)]
 GRID_CLOSE = [0.02, 0.05, 0.1, 10.0]
-# SKR's reading of each scan: (points, hypotheses). Its cost is proportional to points x hypotheses and is most
-# of the online step (docs/benchmark.md): at most READING_BUDGET points a frame, four readings of 512, keeps
-# the online step above 100 frames/s on the 2-core reference machine (one reading of 512: above 300), so only
-# those readings can be chosen (the others are shown). A budget of one reading of 512 was tried first; its
-# choice turned the demo's target round for a stretch of frames where the source walks straight on (a front/back swap
+# SKR's reading of each scan: (points, hypotheses, following). Its cost is proportional to the points read a
+# frame and is most of the online step (docs/benchmark.md): only readings of at most READING_BUDGET points a
+# frame can be chosen (the others are shown). A budget of one reading of 512 was tried first; its choice
+# turned the demo's target round for a stretch of frames where the source walks straight on (a front/back swap
 # the other readings correct), and scored no better on the validation cases than four readings of 512. (1024 x 4,
 # over the budget, is no longer in the grid: it cost a third of the tuner's time, and with the shoulder-band SKR
-# its best row scored 0.0881 in MPJPE + 5 Acc against 0.0870 for 512 x 4, candidates/tune_skr_band.md)
-# (points, hypotheses, following): following 1 or 2 = four readings for the first choice, then one a scan (or the
-# scan and its mirror image) turned to face as the frame before did (``Retargeter._follow``): one (or two)
-# readings' cost, without the front/back swaps of (512, 1)
+# its best row scored 0.0881 in MPJPE + 5 Acc against 0.0870 for 512 x 4, candidates/tune_skr_band.md.)
+# Following 1 or 2: four readings for the first choice, then one a scan (or the scan and its mirror image)
+# turned to face as the frame before did (``Retargeter._follow``): one (or two) readings' cost, without the
+# front/back swaps of (512, 1)
 GRID_READINGS = [(512, 4, 0), (512, 4, 1), (512, 4, 2), (1024, 1, 0), (512, 2, 0), (512, 1, 0), (384, 1, 0)]
 READING_BUDGET = 2048
 TIE = 0.001         # m of MPJPE (+ 5 Acc): settings this close to the best are told apart by turning round
@@ -203,8 +202,9 @@ def main(argv=None) -> None:
                  f"Acc {first[4]:.4f}.")
     print("\n".join(lines))
     if a.out:
+        only = f" --readings {' '.join(a.readings)}" if a.readings else ""
         a.out.write_text("## Online filters chosen on validation cases\n\nCommand: `python -m nets.evaluation.tune"
-                         " --write`; twenty cases of validation clips and bodies, fourteen of them near the extremes of the phenotype space (`cache/valset`), metres.\n\n"
+                         f" --write{only}`; twenty cases of validation clips and bodies, fourteen of them near the extremes of the phenotype space (`cache/valset`), metres.\n\n"
                          + "\n".join(lines) + "\n")
     if a.write:
         from ..runtime import WEIGHTS_DIR
