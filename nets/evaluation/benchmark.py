@@ -98,7 +98,7 @@ def bench_current(frames: int, weights: Path | None, hypotheses: int | None = No
     h = np.array([r.rest_joints[0, 2]], np.float32)
     t_smrm = _timeit(lambda: r.smrm(src[None], src, h, r.rest_joints[None], r.state), frames)
     q = np.tile(np.array([1, 0, 0, 0], np.float32), (1, 22, 1))
-    root = r.rest_joints[:1, 0].copy()
+    root = r.rest_joints[None, 0].copy()          # (1, 3): the pelvis at rest
 
     def fk_lbs(how):
         J, G = K.forward_kinematics(q, root, r.rest_joints)
