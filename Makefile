@@ -69,6 +69,7 @@ eval: $(STAMP)
 
 benchmark: $(STAMP)
 	$(PY) -m nets.evaluation.benchmark
+	OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 $(PY) -m nets.evaluation.benchmark --interleaved --frames 300
 	$(PY) -m nets.evaluation.stability --frames 10000
 	$(PY) -m nets.evaluation.memory
 	test -f out/demo/case_07_01/gt.npz || $(PY) -m nets.evaluation.demo --out out/demo

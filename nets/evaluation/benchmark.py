@@ -200,6 +200,44 @@ def startup() -> tuple[float, bool]:
     return float(out[0]), out[1] == "True"
 
 
+INTERLEAVED = [("shipped settings (runtime.json)", {}), ("every scan read 4 ways (`--follow 0`)", {"follow": 0}),
+               ("one reading a scan from the first (`--hypotheses 1`)", {"hypotheses": 1})]
+
+
+def interleaved(frames: int, weights: Path | None, out: Path) -> str:
+    """The online step of each INTERLEAVED setting in one process, stepped in turn frame by frame (one step of
+    each, then the next frame), so that the machine's drift over the run (this shared 2-core machine's speed
+    wanders by tens of percent between runs) falls on every setting alike; medians and quartiles of the
+    per-step times, written to ``out``."""
+    from ..core.inputs import load_points_file
+    from ..runtime import Retargeter
+    V, F = load_points_file(DEMO / "target.ply")
+    rs = [Retargeter(V, F, weights, **kw) for _, kw in INTERLEAVED]
+    scans = scans_2048(frames + 20)
+    times = [[] for _ in rs]
+    for i, s in enumerate(scans):
+        for r, ts in zip(rs, times):
+            t = time.perf_counter()
+            r.step(s)
+            if i >= 20:                  # past the first choice and the lag smoother's start
+                ts.append(1000 * (time.perf_counter() - t))
+    lines = ["## The online step, settings stepped in turn in one process\n",
+             f"Command: `python -m nets.evaluation.benchmark --interleaved` (BLAS threads: "
+             f"{os.environ.get('OPENBLAS_NUM_THREADS', 'default')}); {platform.machine()}, {os.cpu_count()} cores; "
+             f"the demo target (13,718 vertices), scans of 2048 points; {frames} frames after 20 of warm-up, each "
+             "frame stepped once by each setting in turn.\n",
+             "| setting | SKR reading | median step ms | quartiles ms | online frames/s (median) |",
+             "|---|---|---:|---:|---:|"]
+    for (label, _), r, ts in zip(INTERLEAVED, rs, times):
+        q1, med, q3 = np.percentile(ts, [25, 50, 75])
+        lines.append(f"| {label} | {_reading({'scan_points': r.scan_points, 'hypotheses': r.hypotheses, 'follow': r.follow})}"
+                     f" | {med:.2f} | {q1:.2f} - {q3:.2f} | {1000 / med:.0f} |")
+    text = "\n".join(lines) + "\n"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(text)
+    return text
+
+
 THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 
 
@@ -235,7 +273,15 @@ def main(argv=None) -> None:
     ap.add_argument("--hypotheses", type=int, default=None, help=argparse.SUPPRESS)
     ap.add_argument("--scan-points", type=int, default=None, help=argparse.SUPPRESS)
     ap.add_argument("--follow", type=int, default=None, help=argparse.SUPPRESS)
+    ap.add_argument("--interleaved", action="store_true",
+                    help="only the online step of three settings stepped in turn in this process (to compare them "
+                         "on a machine whose speed drifts), written to docs/benchmark_interleaved.md")
     a = ap.parse_args(argv)
+    if a.interleaved:
+        out = a.out if a.out != Path("docs/benchmark.md") else Path("docs/benchmark_interleaved.md")
+        print(interleaved(max(a.frames, 100), a.weights, out))
+        print(f"wrote {out}")
+        return
     if a.child:
         import json
         print(json.dumps(bench_current(a.frames, a.weights, a.hypotheses, a.scan_points, a.follow)))
