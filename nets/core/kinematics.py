@@ -55,7 +55,7 @@ def skinning_transforms(G, J, rest):
 
 class SkinningBasis:
     """A target's skinning weights ready for LBS, built once per target: the weights by joint (22, V) and
-    the vertices' homogeneous coordinates (4, V), both laid out vertex-last.
+    the vertices' coordinates (3, V), both laid out vertex-last.
 
     LBS, v' = sum_j w_vj (A_j v + b_j), is then per frame one (12, 22) x (22, V) product, the 12 rows being
     the coefficients of x, y, z and 1 in each output coordinate (the joints' maps blended per vertex), and

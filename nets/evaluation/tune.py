@@ -136,7 +136,7 @@ def main(argv=None) -> None:
     ap.add_argument("--weights", type=Path, default=None)
     ap.add_argument("--write", action="store_true", help="write the best setting to <weights>/runtime.json")
     ap.add_argument("--out", type=Path, default=None, help="also write the table to this file")
-    ap.add_argument("--readings", nargs="+", default=None, metavar="PxH[f]",
+    ap.add_argument("--readings", nargs="+", default=None, metavar="PxH[fN]",
                     help="only these SKR readings of the grid, e.g. 512x4 512x4f1 (fN: N readings following)")
     a = ap.parse_args(argv)
     grid = [g for g in GRID_READINGS if a.readings is None or _reading_name(*g) in a.readings]
