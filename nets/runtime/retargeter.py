@@ -134,10 +134,11 @@ class Retargeter:
         self.skin = networks.SKIN(*load(folder, "skin"))
         V = check_target(target_points)
         self.vertices = V
-        self.rest_joints = self.target_skeleton(V, faces)
+        clouds = self._target_clouds(V, faces)
+        self.rest_joints = self._skeleton_of(clouds)
         # the heading (nets.core.ik.heading) a skeleton has in SKR's canonical frame, 0 or pi by how the frame
         # puts the front: read off the target's T-pose, whose front the frame's sign rule gets right
-        self.canonical_heading = self._canonical_heading(V, faces)
+        self.canonical_heading = self._canonical_heading(clouds[0])
         self.weights = networks.prune_weights(self.skin(V[None], self.rest_joints[None])[0])
         self.basis = SkinningBasis(V, self.weights)        # LBS of a frame is then one product
         self.rest_leg = float(leg_length(self.rest_joints))
@@ -145,16 +146,20 @@ class Retargeter:
 
     def target_skeleton(self, V, faces) -> np.ndarray:
         """SKR on the T-pose target: the mean over several point samples and their mirror images."""
-        clouds = [target_sample(V, faces, self.n_points, seed=s) for s in range(self.target_samples)]
+        return self._skeleton_of(self._target_clouds(V, faces))
+
+    def _target_clouds(self, V, faces) -> list:
+        return [target_sample(V, faces, self.n_points, seed=s) for s in range(self.target_samples)]
+
+    def _skeleton_of(self, clouds: list) -> np.ndarray:
         mirrored = [c * np.array([-1, 1, 1], np.float32) for c in clouds]
         J = self.skr(np.stack(clouds + mirrored))
         k = len(clouds)
         Jm = J[k:][:, MIRROR] * np.array([-1, 1, 1], np.float32)    # mirror back, left <-> right
         return np.concatenate([J[:k], Jm]).mean(0).astype(np.float32)
 
-    def _canonical_heading(self, V, faces) -> float:
-        cloud = target_sample(V, faces, self.n_points, seed=0)[None]
-        _, _, cos, sin = self.skr.canonical_frame(cloud)
+    def _canonical_heading(self, cloud) -> float:
+        _, _, cos, sin = self.skr.canonical_frame(cloud[None])
         d = heading(self.rest_joints) - np.arctan2(sin[0, 0], cos[0, 0])
         return 0.0 if np.cos(d) > 0 else float(np.pi)
 
