@@ -112,3 +112,26 @@ def test_dense_vote_loss_hand_checked():
         j, fr, xc, ww, oo = model.votes(x)
         assert torch.allclose(j, model(x)) and torch.allclose(ww.sum(1), torch.ones(2, 22))
         assert all(torch.allclose(a, b) for a, b in zip(fr, canonical_frame(x)))
+
+
+def test_runtime_windows_are_the_runtimes_readings(data):
+    """``skr_windows --runtime``: each window's scans read by the numpy runtime with the shipped weights: its
+    source joints near the posed truth (the runtime's own readings, not the truth copied: not equal to it),
+    the target's rest joints near the target's; shapes as ``train smrm --skr-windows`` reads them."""
+    from pathlib import Path
+
+    from nets.models.kinematics import forward_kinematics
+    from nets.training.skr_windows import build_runtime
+    pool = data["val"]
+    w = build_runtime(Path("nets/weights/compact"), pool, 2, 12, seed=5)
+    assert w["source_skr"].shape == (2, 13, 22, 3) and w["rest_skr"].shape == (2, 22, 3)
+    assert w["rotations"].shape == (2, 13, 22, 4) and w["root"].shape == (2, 13, 3)
+    a, b = torch.from_numpy(w["a"]), torch.from_numpy(w["b"])
+    assert (a != b).all()
+    for i in range(2):
+        J, _ = forward_kinematics(torch.from_numpy(w["rotations"][i]),
+                                  torch.from_numpy(w["root"][i]) * pool.R[a[i], 0, 2], pool.R[a[i]].expand(13, 22, 3))
+        err = np.linalg.norm(J.numpy() - w["source_skr"][i], axis=-1).mean()
+        assert 1e-4 < err < 0.1, err
+        rest_err = np.linalg.norm(pool.R[b[i]].numpy() - w["rest_skr"][i], axis=-1).mean()
+        assert 1e-4 < rest_err < 0.03, rest_err

@@ -7,6 +7,11 @@ every frame as at inference (area-weighted samples, sensor noise, some partial
 views), read by SKR; and a target body of the pool with its rest joints as SKR
 reads them from its T-pose (mean over samples and mirror images, as the runtime
 does). Written to ``cache/skr_windows.npz`` for ``nets.training.train smrm --skr-windows``.
+
+With ``--runtime DIR`` the scans are read instead exactly as the numpy runtime reads them with the weights and
+``runtime.json`` of DIR (``Retargeter``: its point count, the first choice among the hypotheses, then its
+following readings; the target read from its own samples), so that SMRM learns the errors of the readings it
+will really get; the lag smoothing is left to ``train smrm --latency``.
 """
 from __future__ import annotations
 
@@ -65,22 +70,55 @@ def build(skr: SKR, pool, n: int, T: int, seed: int, points: int | None = None) 
             "source_skr": src.numpy(), "rest_skr": rest_by_skr(skr, pool, b, g).numpy()}
 
 
+def build_runtime(folder: Path, pool, n: int, T: int, seed: int, scan_points: int = 2048) -> dict:
+    """As :func:`build`, the scans (``scan_points`` clean surface samples a frame, as SPEC 6's) and the
+    targets' T-poses read by the numpy runtime of ``folder`` (``nets.runtime.Retargeter``)."""
+    from ..runtime import Retargeter
+    g = torch.Generator().manual_seed(seed)
+    q, root, a, b = pool.windows(n, T, g)
+    h = pool.R[a, 0, 2]
+    faces = pool.faces.numpy()
+    src = np.empty((n, T + 1, 22, 3), np.float32)
+    rest = np.empty((n, 22, 3), np.float32)
+    t0 = time.time()
+    for i in range(n):
+        r = Retargeter(pool.V[int(b[i])].numpy(), faces, weights_dir=folder)
+        with torch.no_grad():
+            verts, _ = pool.pose(a[i].repeat(T + 1), q[i], root[i] * h[i])
+            pts = pool.sample_surface(verts, scan_points, g)[0].numpy()
+        src[i] = r._scan_joints(list(pts), flush=True)
+        rest[i] = r.rest_joints
+        if (i + 1) % 25 == 0:
+            print(f"  {i + 1}/{n} windows, {time.time() - t0:.0f} s", flush=True)
+    return {"rotations": q.numpy(), "root": root.numpy(), "a": a.numpy(), "b": b.numpy(),
+            "source_skr": src, "rest_skr": rest}
+
+
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(prog="python -m nets.training.skr_windows", description=__doc__.splitlines()[0])
-    ap.add_argument("--skr", type=Path, required=True)
+    ap.add_argument("--skr", type=Path, default=None, help="the torch SKR (.safetensors) that reads the scans")
+    ap.add_argument("--runtime", type=Path, default=None,
+                    help="a weights folder: read the scans through the numpy runtime with its weights and settings")
     ap.add_argument("--windows", type=int, default=600)
     ap.add_argument("--context", type=int, default=60)
     ap.add_argument("--threads", type=int, default=1)
-    ap.add_argument("--points", type=int, default=None, help="points SKR reads per scan (default: as trained)")
+    ap.add_argument("--points", type=int, default=None, help="points SKR reads per scan (default: as trained); with --runtime, the surface samples of "
+                    "each scan (default 2048), which the runtime subsamples as it does any scan")
     ap.add_argument("--out", type=Path, default=None)
     a = ap.parse_args(argv)
     torch.set_num_threads(a.threads)
     t0 = time.time()
+    if (a.skr is None) == (a.runtime is None):
+        ap.error("give one of --skr and --runtime")
     data = load_data(None)
-    skr = load_skr(a.skr)
     out = a.out or cache_dir() / "skr_windows.npz"
-    tr = build(skr, data["train"], a.windows, a.context, 0, a.points)
-    va = build(skr, data["val"], max(32, a.windows // 10), a.context, 1, a.points)
+    if a.runtime is not None:
+        read = lambda pool, n, seed: build_runtime(a.runtime, pool, n, a.context, seed, a.points or 2048)
+    else:
+        skr = load_skr(a.skr)
+        read = lambda pool, n, seed: build(skr, pool, n, a.context, seed, a.points)
+    tr = read(data["train"], a.windows, 0)
+    va = read(data["val"], max(32, a.windows // 10), 1)
     np.savez(out, **tr, **{f"val_{k}": v for k, v in va.items()})
     print(f"wrote {out}: {a.windows} windows of {a.context + 1} frames in {time.time() - t0:.0f} s")
 
