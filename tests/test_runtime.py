@@ -442,7 +442,7 @@ def check_demo_parity(folder, V, F, scans):
         if r.joint_filter[0] < 1:   # the online filter of the SKR joints, as runtime.json or SMRM's config says
             src = RootFilter(*r.joint_filter).run(src)
         legs = rt.leg_length(src)
-        heights = np.array([r.rest_joints[0, 2] * np.percentile(legs[:min(i + 1, rt.HEIGHT_FRAMES)], rt.HEIGHT_QUANTILE) / r.rest_leg
+        heights = np.array([r.rest_joints[0, 2] * np.percentile(legs[:min(i + 1, rt.HEIGHT_FRAMES)], r.height_quantile) / r.rest_leg
                             for i in range(len(src))], np.float32)
         root = RootFilter(*r.root_filter_args).run(src[:, 0]) * (r.rest_joints[0, 2] / heights)[:, None]
         assert_close(out["root"], root, what="root")
@@ -546,6 +546,15 @@ def test_runtime_settings_file_and_overrides(weights, demo_inputs, tmp_path):
         (w / "runtime.json").write_text(json.dumps(bad))
         with pytest.raises(ValueError, match="target_"):
             Retargeter(V, F, w)
+    # the root rule's percentile of the source's leg length: runtime.json's, else the default; checked
+    (w / "runtime.json").write_text(json.dumps({"height_quantile": 80}))
+    assert Retargeter(V, F, w).height_quantile == 80
+    (w / "runtime.json").write_text(json.dumps({}))
+    assert Retargeter(V, F, w).height_quantile == 90
+    for bad in (-1, 101):
+        (w / "runtime.json").write_text(json.dumps({"height_quantile": bad}))
+        with pytest.raises(ValueError, match="height_quantile"):
+            Retargeter(V, F, w)
 
 
 def test_rotation_lag_smooths_the_output(demo_inputs):
@@ -570,9 +579,11 @@ def test_tuner_keeps_the_target_reading(tmp_path):
     import json
     from nets.evaluation.tune import write_settings
     f = tmp_path / "runtime.json"
-    f.write_text(json.dumps({"scan_points": 256, "latency": 1, "target_points": 2048, "target_samples": 8}))
+    f.write_text(json.dumps({"scan_points": 256, "latency": 1, "target_points": 2048, "target_samples": 8,
+                             "height_quantile": 85}))
     write_settings(f, {"scan_points": 512, "latency": 8})
-    assert json.loads(f.read_text()) == {"scan_points": 512, "latency": 8, "target_points": 2048, "target_samples": 8}
+    assert json.loads(f.read_text()) == {"scan_points": 512, "latency": 8, "target_points": 2048, "target_samples": 8,
+                                         "height_quantile": 85}
     write_settings(tmp_path / "new.json", {"latency": 3})
     assert json.loads((tmp_path / "new.json").read_text()) == {"latency": 3}
 

@@ -126,8 +126,10 @@ def run_pipeline(r: Retargeter, src, joint_filter, root_filter, latency: int = 0
 
 def write_settings(f: Path, settings: dict) -> None:
     """runtime.json with the tuner's settings; the target's reading (``target_points``, ``target_samples``,
-    chosen by ``nets.evaluation.skr_check --targets``) is not the tuner's to choose and is kept as it was."""
-    kept = {k: v for k, v in (json.loads(f.read_text()) if f.exists() else {}).items() if k.startswith("target_")}
+    chosen by ``nets.evaluation.skr_check --targets``) and the root rule's ``height_quantile`` (chosen by
+    ``nets.evaluation.evaluate --valset``) are not the tuner's to choose and are kept as they were."""
+    kept = {k: v for k, v in (json.loads(f.read_text()) if f.exists() else {}).items()
+            if k.startswith("target_") or k == "height_quantile"}
     f.write_text(json.dumps({**settings, **kept}) + "\n")
 
 

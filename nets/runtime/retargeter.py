@@ -13,9 +13,10 @@ SPEC 5's rule, FK, and LBS of the pruned weights. With L = latency + rotation_la
 The root rule needs the source's pelvis height in T-pose, which a posed scan
 sequence does not show. It is estimated as the target's pelvis height times
 the ratio of leg lengths (thigh + shin, both sides), the source's taken as the
-running 90th percentile over the frames seen so far (up to :data:`HEIGHT_FRAMES`),
+running percentile (:data:`HEIGHT_QUANTILE`, or ``runtime.json``'s ``height_quantile``: it depends on how
+short a given SKR reads bent legs) over the frames seen so far (up to :data:`HEIGHT_FRAMES`),
 robust to SKR's per-frame errors and to its shortening of bent legs (chosen on
-the validation cases of ``nets.evaluation.tune``, where the median read low), then frozen.
+the validation cases, where the median read low), then frozen.
 """
 from __future__ import annotations
 
@@ -38,6 +39,7 @@ from .weights import load
 WEIGHTS_DIR = Path(__file__).resolve().parent.parent / "weights"
 HEIGHT_FRAMES = 90
 HEIGHT_QUANTILE = 90    # SKR reads bent legs a little short; chosen on the validation cases over the median
+                        # (runtime.json's height_quantile overrides it)
 TARGET_SAMPLES = 4      # SKR on the target: this many point samples, each also mirrored, averaged (runtime.json's
                         # target_samples and target_points override it and SKR's own point count: chosen on the
                         # validation targets, `python -m nets.evaluation.skr_check --targets`)
@@ -125,6 +127,10 @@ class Retargeter:
         self.joint_filter = tuple(settings.get("joint_filter", cfg.get("joint_filter", (1.0, 0.0))))
         self.root_filter_args = tuple(settings.get("root_filter", (ALPHA, BETA)))
         self.close = float(settings.get("close", CLOSE))
+        self.height_quantile = float(settings.get("height_quantile", HEIGHT_QUANTILE))
+        if not 0 <= self.height_quantile <= 100:
+            raise ValueError(f"{folder / 'runtime.json'}: height_quantile must be a percentile from 0 to 100, "
+                             f"got {self.height_quantile}")
         # frames of latency: SKR's source joints are smoothed over this many frames on either side
         # (nets.core.filters.LagSmoother); 0 is strictly causal
         self.latency = int(settings.get("latency", 0) if latency is None else latency)
@@ -312,7 +318,7 @@ class Retargeter:
         for i, leg in enumerate(leg_length(src)):
             if len(self.legs) < HEIGHT_FRAMES:
                 self.legs.append(float(leg))
-                self.leg = float(np.percentile(self.legs, HEIGHT_QUANTILE))
+                self.leg = float(np.percentile(self.legs, self.height_quantile))
             out[i] = self.rest_joints[0, 2] * self.leg / self.rest_leg
         return out
 
