@@ -49,13 +49,15 @@ def bone_regression(rest_joints: np.ndarray, bones: list | None = None) -> np.nd
     return w
 
 
-def estimates(src: np.ndarray, scans: list, rest: np.ndarray, target_height: float, ws: dict) -> dict:
+def estimates(src: np.ndarray, scans: list, rest: np.ndarray, target_height: float, ws: dict,
+              runtime_q: float = HEIGHT_QUANTILE) -> dict:
     """The source pelvis-height estimates from source joints (T, 22, 3), the scans and the target's rest
-    joints and stature, each over the first HEIGHT_FRAMES frames as the runtime's rule."""
+    joints and stature, each over the first HEIGHT_FRAMES frames as the runtime's rule (whose percentile,
+    ``runtime_q``, is marked)."""
     J = src[:HEIGHT_FRAMES].astype(np.float64)
     legs = leg_length(J)
-    out = {f"leg ratio, {q}th percentile{' (the runtime)' if q == HEIGHT_QUANTILE else ''}":
-           rest[0, 2] * np.percentile(legs, q) / leg_length(rest) for q in (50, 75, 90, 95)}
+    out = {f"leg ratio, {q:g}th percentile{' (the runtime)' if q == runtime_q else ''}":
+           rest[0, 2] * np.percentile(legs, q) / leg_length(rest) for q in sorted({50, 75, 85, 90, 95, runtime_q})}
     stature = np.array([s[:, 2].max() - s[:, 2].min() for s in scans[:HEIGHT_FRAMES]])
     for q in (90, 100):
         out[f"stature ratio, {q}th percentile"] = rest[0, 2] * np.percentile(stature, q) / target_height
@@ -84,7 +86,7 @@ def main(argv=None) -> None:
         src = r.run(scans, vertices=False)["source_joints"]
         height = float(V[:, 2].max() - V[:, 2].min())
         for kind, J, rest in (("SKR", src, r.rest_joints), ("true", g["source_joints"], g["rest_joints"])):
-            for k, v in estimates(J, scans, rest.astype(np.float64), height, ws).items():
+            for k, v in estimates(J, scans, rest.astype(np.float64), height, ws, r.height_quantile).items():
                 errs.setdefault(k, {}).setdefault(kind, []).append(abs(v / truth - 1))
     lines = [f"## The source's pelvis height (the root rule's scale) on the validation cases\n",
              f"Command: `python -m nets.evaluation.root_scale{' --weights ' + str(a.weights) if a.weights else ''}`; "

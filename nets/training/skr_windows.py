@@ -102,8 +102,9 @@ def main(argv=None) -> None:
     ap.add_argument("--windows", type=int, default=600)
     ap.add_argument("--context", type=int, default=60)
     ap.add_argument("--threads", type=int, default=1)
-    ap.add_argument("--points", type=int, default=None, help="points SKR reads per scan (default: as trained); with --runtime, the surface samples of "
-                    "each scan (default 2048), which the runtime subsamples as it does any scan")
+    ap.add_argument("--points", type=int, default=None,
+                    help="points SKR reads per scan (default: as trained); with --runtime, the surface samples of "
+                         "each scan (default 2048), which the runtime subsamples as it does any scan")
     ap.add_argument("--out", type=Path, default=None)
     a = ap.parse_args(argv)
     torch.set_num_threads(a.threads)
