@@ -5,5 +5,6 @@
 - ``models``: the torch networks.  ``engine``: the data engine (BVH, bodies, scans, pool, datasets).
 - ``training``: training and ablations.  ``evaluation``: metrics, evaluation, benchmarks, demo pictures.
 
-Imports flow one way: core <- runtime; core <- models <- engine <- training; everything <- evaluation.
+Imports flow one way: core <- runtime; core <- models <- engine <- training; runtime <- training (SMRM's
+windows read by the runtime itself, ``nets.training.skr_windows --runtime``); everything <- evaluation.
 """

@@ -2,7 +2,7 @@
 
 Every import statement counts, those inside functions too (a lazy import is still a dependency).
 The layers, as ``nets/__init__.py`` states them: core <- runtime; core <- models <- engine <- training;
-everything <- evaluation. ``nets.retarget`` is the command's SPEC 7 name for the runtime.
+runtime <- training; everything <- evaluation. ``nets.retarget`` is the command's SPEC 7 name for the runtime.
 """
 import ast
 import sys
@@ -19,7 +19,7 @@ ALLOWED = {
     "retarget": {"core", "runtime"},
     "models": {"core", "models"},
     "engine": {"core", "models", "engine"},
-    "training": {"core", "models", "engine", "training"},
+    "training": {"core", "runtime", "models", "engine", "training"},
     "evaluation": {"core", "runtime", "retarget", "models", "engine", "training", "evaluation"},
 }
 # what the shipped part (numpy runtime, in a stock Blender's Python) may import besides the standard library

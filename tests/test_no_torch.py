@@ -13,6 +13,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 DEMO = ROOT / "nets" / "data" / "demo"
 BLOCKED = ("torch", "roma", "anny", "scipy")
+FLOAT32_ROUNDING = 2e-5     # the command against the Retargeter in this process (see tests/test_runtime.py)
 
 RUN_BLOCKED = '''
 import importlib.abc, runpy, sys
@@ -65,7 +66,7 @@ def test_command_runs_without_torch_roma_anny_scipy(random_weights, tmp_path):
     with np.load(out) as d:
         assert set(d.files) == set(ref) | {"fps"}
         for k, v in ref.items():
-            assert np.abs(d[k] - v).max() < 1e-6, k
+            assert np.abs(d[k] - v).max() < FLOAT32_ROUNDING, k
 
 
 def test_importing_the_runtime_imports_no_torch():

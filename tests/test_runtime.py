@@ -35,6 +35,10 @@ ROOT = Path(__file__).resolve().parent.parent
 DEMO = ROOT / "nets" / "data" / "demo"
 SHIPPED = ROOT / "nets" / "weights" / "compact"
 TOL = 1e-4
+# the command against Retargeter.run in this process: float32 rounding only. On some CPUs the last bit of SKR's
+# products depends on how frames are grouped through BLAS (a batch of 8 frames against 1: 6e-8 m apart on an
+# AMD EPYC), and SMRM's GRU carries that into the rotations (up to 8e-6 seen there); a real difference is far larger
+FLOAT32_ROUNDING = 2e-5
 SPEC7 = {"vertices", "joints", "rotations", "root", "rest_joints", "weights", "source_joints", "fps"}
 PER_FRAME = ("joints", "rotations", "root", "vertices", "source_joints")
 
@@ -381,8 +385,8 @@ def test_command_writes_what_run_returns(weights, demo_inputs, tmp_path):
     assert np.allclose(np.linalg.norm(res["rotations"], axis=-1), 1, atol=1e-5)
     r = Retargeter(V, F, folder, latency=3, rotation_lag=2, scan_points=700)   # the frames held are written too
     ref = {**r.run(list(pts)), **r.static_outputs()}
-    for k in SPEC7 - {"fps"}:
-        assert_close(res[k], ref[k], 1e-6, k)
+    for k in SPEC7 - {"fps"}:    # equal up to float32 rounding (FLOAT32_ROUNDING)
+        assert_close(res[k], ref[k], FLOAT32_ROUNDING, k)
 
 
 # ---------------------------------------------------------------- the shipped weights on the bundled demo
