@@ -123,7 +123,7 @@ def test_runtime_windows_are_the_runtimes_readings(data):
     from nets.models.kinematics import forward_kinematics
     from nets.training.skr_windows import build_runtime
     pool = data["val"]
-    w = build_runtime(Path("nets/weights/compact"), pool, 2, 12, seed=5)
+    w = build_runtime(Path(__file__).resolve().parent.parent / "nets" / "weights" / "compact", pool, 2, 12, seed=5)
     assert w["source_skr"].shape == (2, 13, 22, 3) and w["rest_skr"].shape == (2, 22, 3)
     assert w["rotations"].shape == (2, 13, 22, 4) and w["root"].shape == (2, 13, 3)
     a, b = torch.from_numpy(w["a"]), torch.from_numpy(w["b"])

@@ -86,7 +86,7 @@ def build_runtime(folder: Path, pool, n: int, T: int, seed: int, scan_points: in
         with torch.no_grad():
             verts, _ = pool.pose(a[i].repeat(T + 1), q[i], root[i] * h[i])
             pts = pool.sample_surface(verts, scan_points, g)[0].numpy()
-        src[i] = r._scan_joints(list(pts), flush=True)
+        src[i] = r._scan_joints(list(pts), flush=True)     # the runtime's own reading, before its lag smoothing
         rest[i] = r.rest_joints
         if (i + 1) % 25 == 0:
             print(f"  {i + 1}/{n} windows, {time.time() - t0:.0f} s", flush=True)
