@@ -30,3 +30,15 @@ def test_test_case_layout_and_perfect_score(shared, mid_body, tmp_path):
     assert json.loads((tmp_path / "case" / "case.json").read_text())["frames"] == 5
     s = score_files(tmp_path / "case" / "gt.npz", tmp_path / "case" / "gt.npz")
     assert s["MPJPE"] == 0 and s["MDEL"] == 0
+
+
+def test_fast_case_plays_the_clip_faster(shared, mid_body, tmp_path):
+    """A case at speed 2 shows in frame i the pose the clip has at frame 2 i of the same case at speed 1
+    (the clip resampled at 15 frames a second and shown at 30), and says so in case.json."""
+    for speed in (1.0, 2.0):
+        dataset.build_test_case(tmp_path / f"s{speed:g}", "07_01", mid_body, mid_body, 8, np.random.default_rng(0),
+                                speed=speed)
+    slow, fast = (np.load(tmp_path / f"s{s}" / "gt.npz") for s in ("1", "2"))
+    assert np.allclose(fast["rotations"][:4], slow["rotations"][::2], atol=1e-5)
+    assert float(fast["fps"]) == 30.0
+    assert json.loads((tmp_path / "s2" / "case.json").read_text())["speed"] == 2.0

@@ -142,3 +142,54 @@ def test_swing_matrix_hand_cases_and_quaternion_twin():
     # the axis u x v is left where it is (the smallest rotation)
     a = np.cross(u, v)
     assert np.allclose((R @ a[..., None])[..., 0], a)
+
+
+def test_quaternion_power_hand_cases():
+    from nets.core import quat
+    q = quat.yaw(np.pi / 2).astype(np.float64)                 # a quarter turn about +Z
+    assert np.allclose(quat.power(q, 0.5), quat.yaw(np.pi / 4))
+    assert np.allclose(quat.power(q, 0), [1, 0, 0, 0]) and np.allclose(quat.power(q, 1), q)
+    assert np.allclose(quat.power(-q, 1), q)                  # -q is the same rotation: the short way round
+    g = np.random.default_rng(5)
+    r = quat.normalize(g.normal(size=(50, 4)))
+    h = quat.power(r, 0.5)
+    assert np.allclose(quat.canonical(quat.multiply(h, h)), quat.canonical(r), atol=1e-12)
+
+
+def test_swing_correction_puts_joints_on_the_observed_and_keeps_twist():
+    """Joints from true rotations; rotations perturbed by (a) a twist about each bone and (b) random
+    turns: with weight 1 the correction leaves (a) as it is (the bones already point the right way) and
+    brings (b)'s joints exactly onto the observed; with weight 0 it changes nothing, and with 0.5 the
+    joint error falls between."""
+    from nets.core import kinematics as K, quat
+    from nets.core.ik import CHILDREN, correct_swing
+    g = np.random.default_rng(6)
+    Rj = g.normal(size=(22, 3))                                # any skeleton: bones of non-zero length
+    q = quat.normalize(quat.identity(4, 22, dtype=np.float64) + g.normal(0, 0.2, (4, 22, 4)))
+    root = g.normal(size=(4, 3))
+    J, G = K.forward_kinematics(q, root, Rj)
+    # (a) a twist T about each one-child joint's bone to its child c, in the joint's own frame, undone in
+    # the child's (L_j -> L_j T, L_c -> T^-1 L_c: the bone to c points where it did, and so do c's own);
+    # leaves: any turn
+    tw = q.copy()
+    for j in range(22):
+        if len(CHILDREN[j]) == 1:
+            c = CHILDREN[j][0]
+            axis = Rj[c] - Rj[j]
+            t = np.broadcast_to(np.concatenate([[np.cos(0.3)], np.sin(0.3) * axis / np.linalg.norm(axis)]), (4, 4))
+            tw[:, j] = quat.multiply(tw[:, j], t)
+            tw[:, c] = quat.multiply(quat.conjugate(t), tw[:, c])
+        elif not CHILDREN[j]:
+            tw[:, j] = quat.normalize(q[:, j] + g.normal(0, 0.3, (4, 4)))
+    Jt, _ = K.forward_kinematics(tw, root, Rj)
+    assert np.allclose(Jt, J, atol=1e-9)                       # the twists moved no joint
+    kept = correct_swing(tw, J, Rj, 1.0)
+    assert np.allclose(quat.canonical(kept), quat.canonical(tw), atol=1e-6)
+    # (b) random turns everywhere: weight 1 puts every joint back, 0 changes nothing, 0.5 goes part way
+    bad = quat.normalize(q + g.normal(0, 0.3, q.shape))
+    err = {}
+    for w in (0.0, 0.5, 1.0):
+        Jc, _ = K.forward_kinematics(correct_swing(bad, J, Rj, w), root, Rj)
+        err[w] = np.linalg.norm(Jc - J, axis=-1).mean()
+    assert err[1.0] < 1e-5 and err[0.0] > 0.05 and err[1.0] < err[0.5] < err[0.0], err
+    assert correct_swing(bad, J, Rj, 0.0) is bad

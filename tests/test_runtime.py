@@ -559,6 +559,15 @@ def test_runtime_settings_file_and_overrides(weights, demo_inputs, tmp_path):
         (w / "runtime.json").write_text(json.dumps({"height_quantile": bad}))
         with pytest.raises(ValueError, match="height_quantile"):
             Retargeter(V, F, w)
+    # the swing correction of SMRM's rotations: runtime.json's fraction, else none; checked
+    (w / "runtime.json").write_text(json.dumps({"swing": 0.5}))
+    assert Retargeter(V, F, w).swing == 0.5
+    (w / "runtime.json").write_text(json.dumps({}))
+    assert Retargeter(V, F, w).swing == 0
+    for bad in (-0.1, 1.5):
+        (w / "runtime.json").write_text(json.dumps({"swing": bad}))
+        with pytest.raises(ValueError, match="swing"):
+            Retargeter(V, F, w)
 
 
 def test_rotation_lag_smooths_the_output(demo_inputs):
@@ -584,10 +593,10 @@ def test_tuner_keeps_the_target_reading(tmp_path):
     from nets.evaluation.tune import write_settings
     f = tmp_path / "runtime.json"
     f.write_text(json.dumps({"scan_points": 256, "latency": 1, "target_points": 2048, "target_samples": 8,
-                             "height_quantile": 85}))
+                             "height_quantile": 85, "swing": 0.5}))
     write_settings(f, {"scan_points": 512, "latency": 8})
     assert json.loads(f.read_text()) == {"scan_points": 512, "latency": 8, "target_points": 2048, "target_samples": 8,
-                                         "height_quantile": 85}
+                                         "height_quantile": 85, "swing": 0.5}
     write_settings(tmp_path / "new.json", {"latency": 3})
     assert json.loads((tmp_path / "new.json").read_text()) == {"latency": 3}
 

@@ -103,6 +103,61 @@ def analytic_rotations(joints, rest_joints):
     return quat.from_matrix(L)
 
 
+def _depths():
+    """Per depth of the tree (root first): all its joints, its one-child joints and their children, and its
+    joints of several children."""
+    depth = [0] * len(PARENTS)
+    for j, p in enumerate(PARENTS):
+        depth[j] = depth[p] + 1 if p >= 0 else 0
+    out = []
+    for d in range(max(depth) + 1):
+        js = [j for j in range(len(PARENTS)) if depth[j] == d]
+        one = [j for j in js if len(CHILDREN[j]) == 1]
+        out.append((js, one, [CHILDREN[j][0] for j in one], [j for j in js if len(CHILDREN[j]) > 1]))
+    return out
+
+
+DEPTHS = _depths()
+
+
+def correct_swing(q, joints, rest_joints, weight: float):
+    """Local rotations q (..., 22, 4) (SMRM's), turned part of the way to the observed bone directions.
+
+    Parents first, each joint's bone directions as q puts them on the template (rest_joints) are compared
+    with the observed ones (joints): one child, the smallest swing between the two directions; several
+    (pelvis, spine3), the Kabsch fit. The joint's global rotation is then turned by the fraction ``weight``
+    of that correction (:func:`quat.power`), and its children follow. With weight 1 the joints' positions
+    are the analytic rule's (:func:`analytic_rotations`) while q's twist about each bone and its leaves
+    (head, feet, wrists) are kept; with 0, q itself.
+    """
+    if weight == 0:
+        return q
+    L = quat.to_matrix(np.asarray(q, np.float64))
+    joints = np.asarray(joints, np.float64)
+    rest = np.broadcast_to(np.asarray(rest_joints, np.float64), joints.shape)
+    obs = _unit(joints - joints[..., PARENT_INDEX, :])
+    tpl = _unit(rest - rest[..., PARENT_INDEX, :])
+    G = L.copy()
+    for d, (js, one, child, multi) in enumerate(DEPTHS):
+        if d:
+            G[..., js, :, :] = G[..., PARENT_INDEX[js], :, :] @ L[..., js, :, :]
+        fits = []
+        if one:
+            u = (G[..., one, :, :] @ tpl[..., child, :, None])[..., 0]
+            fits.append((one, _swing_unit(_unit(u), obs[..., child, :])))
+        for j in multi:
+            kids = CHILDREN[j]
+            pred = (G[..., j, None, :, :] @ tpl[..., kids, :, None])[..., 0]
+            fits.append(([j], kabsch(pred, obs[..., kids, :])[..., None, :, :]))
+        for sel, M in fits:
+            if weight != 1:
+                M = quat.to_matrix(quat.power(quat.from_matrix(M), weight))
+            G[..., sel, :, :] = M @ G[..., sel, :, :]
+    out = np.swapaxes(G[..., PARENT_INDEX, :, :], -1, -2) @ G
+    out[..., 0, :, :] = G[..., 0, :, :]
+    return quat.from_matrix(out)
+
+
 def heading(joints):
     """Yaw (...) of skeletons (..., 22, 3): the angle of the left-right axis (hips and shoulders) from +X."""
     across = joints[..., 1, :] - joints[..., 2, :] + joints[..., 16, :] - joints[..., 17, :]

@@ -148,9 +148,10 @@ def write_ply(path: Path, points: np.ndarray, faces: np.ndarray | None = None) -
 
 
 def build_test_case(out: Path, clip: str, source: Body, target: Body, frames: int, rng: np.random.Generator,
-                    scan_config: ScanConfig = ScanConfig()) -> None:
-    """One case: ``source/NNNN.ply`` scans, ``target.ply`` T-pose mesh, ``gt.npz``."""
-    m = motion(clip)
+                    scan_config: ScanConfig = ScanConfig(), speed: float = 1.0) -> None:
+    """One case: ``source/NNNN.ply`` scans, ``target.ply`` T-pose mesh, ``gt.npz``; with ``speed`` s, the clip
+    played s times as fast (resampled at 30 / s frames a second, the frames then shown at 30)."""
+    m = motion(clip, fps=30.0 / speed)
     # a few CMU files hold more calibration frames (root exactly at the origin, rest pose): not motion
     start = int(np.argmax(np.abs(m["root"]).sum(1) > 0))
     rots, root = m["rotations"][start:start + frames], m["root"][start:start + frames]
@@ -162,9 +163,9 @@ def build_test_case(out: Path, clip: str, source: Body, target: Body, frames: in
     write_ply(out / "target.ply", target.vertices, target.faces)
     np.savez_compressed(out / "gt.npz", vertices=gt.vertices, joints=gt.joints, rotations=gt.rotations,
                         root=gt.root, rest_joints=target.rest_joints, weights=target.weights,
-                        source_joints=src.joints, fps=np.float32(m["fps"]))
+                        source_joints=src.joints, fps=np.float32(30.0))
     (out / "case.json").write_text(json.dumps({"clip": clip, "source": source.name, "target": target.name,
-                                               "frames": int(len(rots))}, indent=1))
+                                               "frames": int(len(rots)), "speed": speed}, indent=1))
 
 
 def build_test_set(out: Path, frames: int = TEST_FRAMES, seed: int = 7) -> list[dict]:

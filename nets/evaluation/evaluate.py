@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from ..core import quat
-from ..core.ik import analytic_rotations
+from ..core.ik import analytic_rotations, correct_swing
 from ..core.inputs import load_points_file
 from ..core.kinematics import forward_kinematics, linear_blend_skinning
 from ..engine.bodies import cache_dir
@@ -68,8 +68,9 @@ def floor_error(pred_v, gt_v) -> float:
 
 
 def smrm_rotations(r: Retargeter, src, rest, height):
+    """SMRM's rotations for source joints src on the skeleton rest, with the runtime's swing correction."""
     q, _, _ = r.smrm(src[None], src[:1], np.array([height], np.float32), rest[None])
-    return q[0]
+    return correct_swing(q[0], src, rest, r.swing).astype(np.float32) if r.swing else q[0]
 
 
 def evaluate_case(case: Path, preset: str, weights, out_dir: Path) -> dict:

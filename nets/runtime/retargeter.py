@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from ..core.filters import ALPHA, BETA, LagSmoother, RootFilter
-from ..core.ik import heading
+from ..core.ik import correct_swing, heading
 from ..core.inputs import InputError, check_points, check_target, subsample, target_sample
 from ..core import quat
 from ..core.kinematics import SkinningBasis, forward_kinematics
@@ -131,6 +131,11 @@ class Retargeter:
         if not 0 <= self.height_quantile <= 100:
             raise ValueError(f"{folder / 'runtime.json'}: height_quantile must be a percentile from 0 to 100, "
                              f"got {self.height_quantile}")
+        # the fraction of the way SMRM's rotations are turned to the source's bone directions (nets.core.ik.
+        # correct_swing: 1 puts the joints where the analytic rule does, keeping SMRM's twist and leaves)
+        self.swing = float(settings.get("swing", 0.0))
+        if not 0 <= self.swing <= 1:
+            raise ValueError(f"{folder / 'runtime.json'}: swing must be a fraction from 0 to 1, got {self.swing}")
         # frames of latency: SKR's source joints are smoothed over this many frames on either side
         # (nets.core.filters.LagSmoother); 0 is strictly causal
         self.latency = int(settings.get("latency", 0) if latency is None else latency)
@@ -334,11 +339,16 @@ class Retargeter:
         # one SMRM call over the T frames (the GRU runs frame by frame inside), each frame with the source
         # height a stepping caller has at that frame
         q, _, self.state = self.smrm(src[None], prev, heights[None], self.rest_joints[None], self.state)
-        q = q[0]
+        q = self.corrected(q[0], src)
         self.prev = src[-1:]
         root = src[:, 0] if self.root_filter is None else self.root_filter.run(src[:, 0])
         root = root * (self.rest_joints[0, 2] / heights)[:, None]
         return self._smooth_rotations(q, root.astype(np.float32), raw)
+
+    def corrected(self, q, src):
+        """SMRM's rotations (T, 22, 4) turned :attr:`swing` of the way to the bone directions of the source
+        joints src (T, 22, 3) it read (:func:`nets.core.ik.correct_swing`)."""
+        return correct_swing(q, src, self.rest_joints, self.swing).astype(np.float32) if self.swing else q
 
     def _smooth_rotations(self, q, root, raw, flush: bool = False) -> dict:
         """SMRM's rotations (T, 22, 4) through the rotation smoother (their roots and source joints held
