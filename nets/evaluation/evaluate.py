@@ -16,8 +16,11 @@ scores it against ``gt.npz`` (SPEC 8). On the same cases:
   + ground-truth weights* (isolates the skeleton path);
 - the error budget: SKR rest joints, SKR source joints, SMRM and the analytic
   rule on the true source joints (true target skeleton), SKIN on the predicted
-  skeleton (true rotations and root), the bones that got weights, and the
-  floor error (mean |lowest vertex z - truth| per frame).
+  skeleton (true rotations and root), the bones that got weights, the
+  floor error (mean |lowest vertex z - truth| per frame), and where Acc comes
+  from: ours with the true root put back, SMRM on the true source joints, the
+  SKR source joints SMRM reads (root-relative), and for scale the Acc of the
+  source's own pose held still.
 """
 from __future__ import annotations
 
@@ -35,7 +38,7 @@ from ..core.kinematics import forward_kinematics, linear_blend_skinning
 from ..engine.bodies import cache_dir
 from ..retarget import main as retarget_main
 from ..runtime import Retargeter
-from .metrics import COLUMNS, mpjpe, pa_mpjpe, score
+from .metrics import COLUMNS, acc_error, mpjpe, pa_mpjpe, score
 
 PAPER_TABLE4 = {"MPJPE": 0.178, "PA-MPJPE": 0.056, "Acc": 0.016, "PA-Acc": 0.008, "MPVD": 0.145,
                 "PA-MPVD": 0.058, "MDEL": 0.001}
@@ -49,7 +52,10 @@ BUDGET = ("SKR rest joints: mean (m)", "SKR rest joints: worst joint (m)", "SKR 
           "analytic on true source joints: rotation error (rad)", "SKIN on the predicted skeleton: vertex error (m)",
           "bones with weights (of 22, fewest over cases)", "floor error, ours (m)", "floor error, still T-pose (m)",
           "root position error, ours (m)", "root heading error, ours (deg)",
-          "root scale (source pelvis height from SKR's legs): relative error")
+          "root scale (source pelvis height from SKR's legs): relative error",
+          "Acc, ours with the true root (m/frame^2)", "Acc, SMRM on true source joints with the true root (m/frame^2)",
+          "SKR source joints: Acc, root-relative (m/frame^2)",
+          "source joints held still: Acc, root-relative (m/frame^2)")
 
 
 def lbs(V, W, rest, q, root):
@@ -124,6 +130,13 @@ def evaluate_case(case: Path, preset: str, weights, out_dir: Path) -> dict:
         # the scale of SPEC 5's root rule the runtime used at the last frame, against the true one
         BUDGET[14]: abs(float(p["root"][-1, 2] / p["source_joints"][-1, 0, 2]) /
                         float(g["root"][-1, 2] / g["source_joints"][-1, 0, 2]) - 1),
+        # where Acc comes from: the root (ours with the true root put back), SMRM itself (on true joints), and
+        # the SKR joints SMRM reads, against a source pose held still (the acceleration of the source's own pose)
+        BUDGET[15]: acc_error(p["joints"] - p["root"][:, None] + g["root"][:, None], g["joints"]),
+        BUDGET[16]: acc_error(j_smrm, g["joints"]),
+        BUDGET[17]: acc_error(p["source_joints"] - p["source_joints"][:, :1], src_true - src_true[:, :1]),
+        BUDGET[18]: acc_error(np.broadcast_to(src_true[:1] - src_true[:1, :1], src_true.shape),
+                              src_true - src_true[:, :1]),
     }
     return {"rows": rows, "budget": budget, "_frames": len(p["joints"]), "_wall_s": wall}
 
@@ -160,7 +173,7 @@ def main(argv=None) -> None:
     ap.add_argument("--weights", type=Path, default=None)
     ap.add_argument("--out", type=Path, default=None)
     ap.add_argument("--valset", action="store_true",
-                    help="the twenty validation cases instead of the test set (to compare candidate weights)")
+                    help="the validation cases of nets.evaluation.tune.valset instead of the test set (to compare candidate weights)")
     a = ap.parse_args(argv)
     if a.valset:
         from .tune import valset

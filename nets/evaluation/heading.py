@@ -50,8 +50,8 @@ def main(argv=None) -> None:
                 res[k, w][1].append(f)
     lines = ["## SKR's canonical heading on the validation cases: `python -m nets.evaluation.heading`\n",
              "Angle between the frame's X axis and the true left-right axis (degrees, modulo half a turn), and the "
-             "fraction of clouds whose front lies on the side a T-pose's does; posed: every third scan of the twenty "
-             "validation cases, 512 points; T-pose: four samples of each case's target.\n",
+             "fraction of clouds whose front lies on the side a T-pose's does; posed: every third scan of the "
+             f"{len(valset())} validation cases, 512 points; T-pose: four samples of each case's target.\n",
              "| frame | clouds | mean | median | over 30 degrees | over 60 degrees | front on the T-pose side |",
              "|---|---|---:|---:|---:|---:|---:|"]
     for (k, w), (e, f) in res.items():

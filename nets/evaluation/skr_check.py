@@ -38,7 +38,7 @@ def target_grid(weights) -> str:
     lines = [f"## SKR on the validation targets: `python -m nets.evaluation.skr_check --targets"
              f"{' --weights ' + str(weights) if weights else ''}`\n",
              "Each reading: that many surface samples of the T-pose target, each also mirrored, the joints averaged; "
-             "means over the twenty validation targets (m).\n",
+             f"means over the {len(valset())} validation targets (m).\n",
              "| points x samples | rest joints: mean | rest joints: worst joint | worst joint, worst target |",
              "|---|---:|---:|---:|"]
     for (n, k), v in errs.items():

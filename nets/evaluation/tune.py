@@ -2,9 +2,9 @@
 
     python -m nets.evaluation.tune [--weights DIR]
 
-Builds (once, cached in ``cache/valset``) twenty cases like the test set's (fourteen with bodies near the extremes), from
-validation clips (CMU subjects 03, 08) and validation bodies drawn over the
-whole phenotype space, runs SKR once per case, then scores the rest of the
+Builds (once, cached in ``cache/valset``) twenty-six cases like the test set's (twenty with bodies near the
+extremes, six of those with the clip played twice as fast), from validation clips (CMU subjects 03, 08) and
+validation bodies drawn over the whole phenotype space, runs SKR once per case, then scores the rest of the
 pipeline (SMRM, root rule, FK) for a grid of SKR readings (points and hypotheses a
 scan), latencies, rotation lags and causal alpha-beta filters on the SKR source joints and on the
 source pelvis. Prints the table and the best setting among the readings the speed
@@ -61,6 +61,9 @@ TIE = 0.001         # m of MPJPE (+ 5 Acc): settings this close to the best are 
 # the validation clips the first ten cases leave out (03_01 comes twice there): the ten extra cases use them
 EXTRA_CLIPS = ["03_02", "03_03", "08_02", "08_05", "08_08", "08_11"]
 FAST = 2.0          # the fast cases' speed-up: a walk twice as fast moves about as far a frame as a run does
+# what the tables say of the cases valset() builds with its defaults
+VALSET_NOTE = ("twenty of them with bodies near the extremes of the phenotype space, six of those with the clip played "
+               "twice as fast")
 
 
 def valset(n: int = 6, corners: int = 4, frames: int = 150, extra: int = 10, fast: int = 6) -> list[Path]:
@@ -221,7 +224,7 @@ def main(argv=None) -> None:
     if a.out:
         only = f" --readings {' '.join(a.readings)}" if a.readings else ""
         a.out.write_text("## Online filters chosen on validation cases\n\nCommand: `python -m nets.evaluation.tune"
-                         f" --write{only}`; twenty cases of validation clips and bodies, fourteen of them near the extremes of the phenotype space (`cache/valset`), metres.\n\n"
+                         f" --write{only}`; {len(valset())} cases of validation clips and bodies, {VALSET_NOTE} (`cache/valset`), metres.\n\n"
                          + "\n".join(lines) + "\n")
     if a.write:
         from ..runtime import WEIGHTS_DIR
