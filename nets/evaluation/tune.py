@@ -222,9 +222,12 @@ def main(argv=None) -> None:
                  f"Acc {first[4]:.4f}.")
     print("\n".join(lines))
     if a.out:
-        only = f" --readings {' '.join(a.readings)}" if a.readings else ""
+        # the command as run (earlier files said --write whether or not it was given)
+        given = ((f" --weights {a.weights}" if a.weights else "") + (" --write" if a.write else "")
+                + (f" --readings {' '.join(a.readings)}" if a.readings else ""))
         a.out.write_text("## Online filters chosen on validation cases\n\nCommand: `python -m nets.evaluation.tune"
-                         f" --write{only}`; {len(valset())} cases of validation clips and bodies, {VALSET_NOTE} (`cache/valset`), metres.\n\n"
+                         f"{given}`; {len(valset())} cases of validation clips and bodies, {VALSET_NOTE} "
+                         "(`cache/valset`), metres.\n\n"
                          + "\n".join(lines) + "\n")
     if a.write:
         from ..runtime import WEIGHTS_DIR
