@@ -173,7 +173,8 @@ def main(argv=None) -> None:
     ap.add_argument("--weights", type=Path, default=None)
     ap.add_argument("--out", type=Path, default=None)
     ap.add_argument("--valset", action="store_true",
-                    help="the validation cases of nets.evaluation.tune.valset instead of the test set (to compare candidate weights)")
+                    help="the validation cases of nets.evaluation.tune.valset instead of the test set "
+                         "(to compare candidate weights)")
     a = ap.parse_args(argv)
     if a.valset:
         from .tune import valset
