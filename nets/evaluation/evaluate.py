@@ -53,8 +53,9 @@ BUDGET = ("SKR rest joints: mean (m)", "SKR rest joints: worst joint (m)", "SKR 
           "bones with weights (of 22, fewest over cases)", "floor error, ours (m)", "floor error, still T-pose (m)",
           "root position error, ours (m)", "root heading error, ours (deg)",
           "root scale (source pelvis height from SKR's legs): relative error",
-          "Acc, ours with the true root (m/frame^2)", "Acc, SMRM on true source joints with the true root (m/frame^2)",
-          "SKR source joints: Acc, root-relative (m/frame^2)",
+          "Acc, ours with the true root (m/frame^2)",
+          "Acc, SMRM on true source joints, true root, rotations not smoothed (m/frame^2)",
+          "SKR source joints as smoothed (the runtime's output): Acc, root-relative (m/frame^2)",
           "source joints held still: Acc, root-relative (m/frame^2)")
 
 
@@ -131,14 +132,15 @@ def evaluate_case(case: Path, preset: str, weights, out_dir: Path) -> dict:
         BUDGET[14]: abs(float(p["root"][-1, 2] / p["source_joints"][-1, 0, 2]) /
                         float(g["root"][-1, 2] / g["source_joints"][-1, 0, 2]) - 1),
         # where Acc comes from: the root (ours with the true root put back), SMRM itself (on true joints), and
-        # the SKR joints SMRM reads, against a source pose held still (the acceleration of the source's own pose)
+        # the SKR joints after the lag smoother (what SMRM reads unless runtime.json sets a joint filter),
+        # against a source pose held still (the acceleration of the source's own pose; source scale, not target)
         BUDGET[15]: acc_error(p["joints"] - p["root"][:, None] + g["root"][:, None], g["joints"]),
         BUDGET[16]: acc_error(j_smrm, g["joints"]),
         BUDGET[17]: acc_error(p["source_joints"] - p["source_joints"][:, :1], src_true - src_true[:, :1]),
         BUDGET[18]: acc_error(np.broadcast_to(src_true[:1] - src_true[:1, :1], src_true.shape),
                               src_true - src_true[:, :1]),
     }
-    return {"rows": rows, "budget": budget, "_frames": len(p["joints"]), "_wall_s": wall}
+    return {"rows": rows, "budget": budget, "_frames": len(p["joints"]), "_wall_s": wall, "_swing": r.swing}
 
 
 def table(results: dict, cases: list[dict]) -> str:
@@ -193,12 +195,15 @@ def main(argv=None) -> None:
     results = {c["name"]: evaluate_case(testset / c["name"], a.preset, a.weights, work) for c in cases}
     frames = sum(r["_frames"] for r in results.values())
     wall = sum(r["_wall_s"] for r in results.values())
+    swing = max(r["_swing"] for r in results.values())
     cmd = (f"python -m nets.evaluation.evaluate --preset {a.preset}" + (" --valset" if a.valset else "") +
            (f" --weights {a.weights}" if a.weights else "") + (f" --out {a.out}" if a.valset else ""))
     text = (f"## Evaluation, preset `{a.preset}`\n\nMetres, SPEC section 8, means over cases; "
             f"{len(cases)} cases, {frames} frames; retarget command wall time {wall:.1f} s in all "
             f"(file reading included). Command: `{cmd}`. The paper's row is its "
-            "own Table 4 (SMPL bodies, Mixamo motions): different data, for reference only.\n" + table(results, cases))
+            "own Table 4 (SMPL bodies, Mixamo motions): different data, for reference only."
+            + (f" The SMRM rows of the error budget include `runtime.json`'s swing correction (weight {swing})."
+               if swing else "") + "\n" + table(results, cases))
     out = a.out or Path("docs") / f"eval_{a.preset}.md"
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(text)

@@ -224,7 +224,7 @@ def main(argv=None) -> None:
     if a.out:
         # the command as run (earlier files said --write whether or not it was given)
         given = ((f" --weights {a.weights}" if a.weights else "") + (" --write" if a.write else "")
-                 + (f" --readings {' '.join(a.readings)}" if a.readings else ""))
+                 + (f" --readings {' '.join(a.readings)}" if a.readings else "") + f" --out {a.out}")
         a.out.write_text("## Online filters chosen on validation cases\n\nCommand: `python -m nets.evaluation.tune"
                          f"{given}`; {len(valset())} cases of validation clips and bodies, {VALSET_NOTE} "
                          "(`cache/valset`), metres.\n\n"
