@@ -34,3 +34,30 @@ def test_bone_lengths_and_regression_recover_a_linear_rule():
     w = bone_regression(R, [names[(4, 1)], names[(7, 4)], names[(1, 0)]])
     assert np.allclose(w, truth, atol=1e-8)
     assert len(LEGS) == 4 and {BONES[i] for i in LEGS} == {(4, 1), (5, 2), (7, 4), (8, 5)}
+
+
+def test_pelvis_height_estimates_and_the_runtime_mark():
+    """A source whose legs are 1.5 times the target's (pelvis height h = 0.8 m), its pelvis 1.1 m above the
+    scans' lowest points (0.2 m): the leg ratio gives 1.5 h = 1.2 m, the pelvis height 1.1 m, their mean
+    1.15 m; the runtime's rule (here the mean with the 90th percentile) is the one row marked."""
+    from nets.evaluation.root_scale import estimates
+    rest = _skeleton(np.full(21, 0.1), 0.8)
+    from nets.runtime.retargeter import leg_length
+    src = np.repeat(_skeleton(np.full(21, 0.1), 1.3)[None], 5, 0)
+    scale = 1.5
+    # legs (thigh + shin) 1.5 times as long: move the knees and ankles down
+    for side in ((1, 4, 7), (2, 5, 8)):
+        hip, knee, ankle = side
+        src[:, knee] = src[:, hip] - [0, 0, 0.1 * scale]
+        src[:, ankle] = src[:, knee] - [0, 0, 0.1 * scale]
+    assert np.isclose(leg_length(src[0]) / leg_length(rest), scale)
+    scans = [np.array([[0, 0, 0.2], [0, 0, 1.5]])] * 5
+    out = estimates(src, scans, rest, 1.0, {}, runtime_q=85, runtime_pelvis=90)
+    assert np.isclose(out["leg ratio, 85th percentile"], 1.5 * 0.8)
+    assert np.isclose(out["pelvis above the scan's lowest point, 90th percentile"], 1.1)
+    assert np.isclose(out["mean of the leg ratio (85th) and the pelvis height (90th) (the runtime)"], 1.15)
+    assert [k for k in out if k.endswith("(the runtime)")] == \
+        ["mean of the leg ratio (85th) and the pelvis height (90th) (the runtime)"]
+    # without the pelvis estimate, the leg ratio is the runtime's
+    out = estimates(src, scans, rest, 1.0, {}, runtime_q=85)
+    assert [k for k in out if k.endswith("(the runtime)")] == ["leg ratio, 85th percentile (the runtime)"]

@@ -448,6 +448,10 @@ def check_demo_parity(folder, V, F, scans):
         legs = rt.leg_length(src)
         heights = np.array([r.rest_joints[0, 2] * np.percentile(legs[:min(i + 1, rt.HEIGHT_FRAMES)], r.height_quantile) / r.rest_leg
                             for i in range(len(src))], np.float32)
+        if r.pelvis_height is not None:     # averaged with the pelvis's height above each scan's lowest point
+            above = src[:, 0, 2] - np.array([s[:, 2].min() for s in scans])
+            heights = 0.5 * (heights + np.array([np.percentile(above[:min(i + 1, rt.HEIGHT_FRAMES)], r.pelvis_height)
+                                                 for i in range(len(src))], np.float32))
         root = RootFilter(*r.root_filter_args).run(src[:, 0]) * (r.rest_joints[0, 2] / heights)[:, None]
         assert_close(out["root"], root, what="root")
         # SMRM online, one frame per call, the state carried; then FK and LBS in torch
@@ -568,6 +572,45 @@ def test_runtime_settings_file_and_overrides(weights, demo_inputs, tmp_path):
         (w / "runtime.json").write_text(json.dumps({"swing": bad}))
         with pytest.raises(ValueError, match="swing"):
             Retargeter(V, F, w)
+    # the pelvis-height estimate of the source's height: runtime.json's percentile, else none; checked
+    (w / "runtime.json").write_text(json.dumps({"pelvis_height": 90}))
+    assert Retargeter(V, F, w).pelvis_height == 90
+    (w / "runtime.json").write_text(json.dumps({}))
+    assert Retargeter(V, F, w).pelvis_height is None
+    for bad in (-1, 101):
+        (w / "runtime.json").write_text(json.dumps({"pelvis_height": bad}))
+        with pytest.raises(ValueError, match="pelvis_height"):
+            Retargeter(V, F, w)
+
+
+def test_source_height_with_the_pelvis_estimate(weights, demo_inputs, tmp_path):
+    """Hand-made source joints: the target's rest skeleton (pelvis height h) lifted by 0.2 m, so the leg
+    ratio gives h; the scans' lowest points at 0.3 m in the first frame, then 0.1 m, so the pelvis is h - 0.1
+    and then h + 0.1 above them. With pelvis_height 100 (the running largest) the estimate is the mean of the
+    two, h - 0.05 then h + 0.05; without it, the leg rule alone; after HEIGHT_FRAMES frames it is frozen."""
+    import json
+    import shutil
+    from nets.runtime import retargeter as rt
+    folder, _ = weights
+    V, F, _ = demo_inputs
+    w = tmp_path / "w"
+    shutil.copytree(folder, w)
+    (w / "runtime.json").write_text(json.dumps({"pelvis_height": 100}))
+    r = rt.Retargeter(V, F, w)
+    h = float(r.rest_joints[0, 2])
+    src = np.repeat(r.rest_joints[None], 3, 0) + np.float32([0, 0, 0.2])
+    r.floors = [0.3, 0.1, 0.1]
+    np.testing.assert_allclose(r._source_heights(src), [h - 0.05, h + 0.05, h + 0.05], atol=1e-5)
+    (w / "runtime.json").write_text(json.dumps({}))
+    r = rt.Retargeter(V, F, w)
+    np.testing.assert_allclose(r._source_heights(src), [h, h, h], atol=1e-5)
+    # the estimate reads only the first HEIGHT_FRAMES frames, then stays
+    (w / "runtime.json").write_text(json.dumps({"pelvis_height": 100}))
+    r = rt.Retargeter(V, F, w)
+    r.floors = [0.1] * rt.HEIGHT_FRAMES
+    first = r._source_heights(np.repeat(src[:1], rt.HEIGHT_FRAMES, 0))
+    later = r._source_heights(src[1:] + np.float32([0, 0, 1.0]))
+    np.testing.assert_allclose(later, first[-1], atol=1e-6)
 
 
 def test_rotation_lag_smooths_the_output(demo_inputs):
@@ -593,10 +636,10 @@ def test_tuner_keeps_the_target_reading(tmp_path):
     from nets.evaluation.tune import write_settings
     f = tmp_path / "runtime.json"
     f.write_text(json.dumps({"scan_points": 256, "latency": 1, "target_points": 2048, "target_samples": 8,
-                             "height_quantile": 85, "swing": 0.5}))
+                             "height_quantile": 85, "swing": 0.5, "pelvis_height": 90}))
     write_settings(f, {"scan_points": 512, "latency": 8})
     assert json.loads(f.read_text()) == {"scan_points": 512, "latency": 8, "target_points": 2048, "target_samples": 8,
-                                         "height_quantile": 85, "swing": 0.5}
+                                         "height_quantile": 85, "swing": 0.5, "pelvis_height": 90}
     write_settings(tmp_path / "new.json", {"latency": 3})
     assert json.loads((tmp_path / "new.json").read_text()) == {"latency": 3}
 

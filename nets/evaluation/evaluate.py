@@ -52,7 +52,7 @@ BUDGET = ("SKR rest joints: mean (m)", "SKR rest joints: worst joint (m)", "SKR 
           "analytic on true source joints: rotation error (rad)", "SKIN on the predicted skeleton: vertex error (m)",
           "bones with weights (of 22, fewest over cases)", "floor error, ours (m)", "floor error, still T-pose (m)",
           "root position error, ours (m)", "root heading error, ours (deg)",
-          "root scale (source pelvis height from SKR's legs): relative error",
+          "root scale (source pelvis height as the runtime estimates it): relative error",
           "Acc, ours with the true root (m/frame^2)",
           "Acc, SMRM on true source joints, true root, rotations not smoothed (m/frame^2)",
           "SKR source joints as smoothed (the runtime's output): Acc, root-relative (m/frame^2)",

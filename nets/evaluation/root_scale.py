@@ -3,14 +3,17 @@
     python -m nets.evaluation.root_scale [--weights DIR] [--out docs/root_scale.md]
 
 A posed scan sequence never shows the source in T-pose, so the runtime estimates its pelvis height as the
-target's times the ratio of leg lengths (``nets.runtime.retargeter``, the running 90th percentile of the
-source's thigh + shin over its first frames). This compares that rule with the alternatives a sceptic would
+target's times the ratio of leg lengths (``nets.runtime.retargeter``, a running percentile of the
+source's thigh + shin over its first frames), with ``runtime.json``'s ``pelvis_height`` averaged with the
+pelvis's own height above the scans' lowest points. This compares that rule with the alternatives a sceptic would
 try, each from the runtime's own SKR source joints (``Retargeter.run`` on each case of
 ``nets.evaluation.tune.valset``) and, to separate the rule from SKR's errors, from the true source joints:
 
 - the leg ratio at other percentiles;
 - the stature ratio: the scan's height (highest minus lowest point, a percentile over the frames) over the
   target's, times the target's pelvis height (no joints needed);
+- the pelvis's height above the scan's lowest point (a percentile over the frames), and its mean with the
+  leg ratio;
 - a regression of the pelvis height on bone lengths (all 21, or the four of the legs), least squares over
   the training pool's bodies (whole phenotype space), the bones a percentile over the frames.
 
@@ -50,17 +53,28 @@ def bone_regression(rest_joints: np.ndarray, bones: list | None = None) -> np.nd
 
 
 def estimates(src: np.ndarray, scans: list, rest: np.ndarray, target_height: float, ws: dict,
-              runtime_q: float = HEIGHT_QUANTILE) -> dict:
+              runtime_q: float = HEIGHT_QUANTILE, runtime_pelvis: float | None = None) -> dict:
     """The source pelvis-height estimates from source joints (T, 22, 3), the scans and the target's rest
-    joints and stature, each over the first HEIGHT_FRAMES frames as the runtime's rule (whose percentile,
-    ``runtime_q``, is marked)."""
+    joints and stature, each over the first HEIGHT_FRAMES frames as the runtime's rule (the one the runtime
+    uses, with the leg percentile ``runtime_q`` and the pelvis-height percentile ``runtime_pelvis``, is
+    marked)."""
     J = src[:HEIGHT_FRAMES].astype(np.float64)
     legs = leg_length(J)
-    out = {f"leg ratio, {q:g}th percentile{' (the runtime)' if q == runtime_q else ''}":
-           rest[0, 2] * np.percentile(legs, q) / leg_length(rest) for q in sorted({50, 75, 85, 90, 95, runtime_q})}
+    mark = lambda on: " (the runtime)" if on else ""
+    ratio = {q: rest[0, 2] * np.percentile(legs, q) / leg_length(rest) for q in sorted({50, 75, 85, 90, 95, runtime_q})}
+    out = {f"leg ratio, {q:g}th percentile{mark(q == runtime_q and runtime_pelvis is None)}": v
+           for q, v in ratio.items()}
     stature = np.array([s[:, 2].max() - s[:, 2].min() for s in scans[:HEIGHT_FRAMES]])
     for q in (90, 100):
         out[f"stature ratio, {q}th percentile"] = rest[0, 2] * np.percentile(stature, q) / target_height
+    # the pelvis's own height over the floor (the scan's lowest point, the standing foot): a walk's highest
+    # pelvis is near its standing height, whatever the body's proportions
+    above = J[:, 0, 2] - np.array([s[:, 2].min() for s in scans[:HEIGHT_FRAMES]])
+    for q in (75, 90, 95, 100):
+        out[f"pelvis above the scan's lowest point, {q}th percentile"] = float(np.percentile(above, q))
+    for q in sorted({90, 95} | ({runtime_pelvis} if runtime_pelvis is not None else set())):
+        out[f"mean of the leg ratio ({runtime_q:g}th) and the pelvis height ({q:g}th){mark(q == runtime_pelvis)}"] = \
+            0.5 * (ratio[runtime_q] + np.percentile(above, q))
     for name, w in ws.items():
         for q in (50, 75, 90):
             out[f"regression on {name}, {q}th percentile"] = float(np.percentile(bone_lengths(J), q, axis=0) @ w)
@@ -86,7 +100,8 @@ def main(argv=None) -> None:
         src = r.run(scans, vertices=False)["source_joints"]
         height = float(V[:, 2].max() - V[:, 2].min())
         for kind, J, rest in (("SKR", src, r.rest_joints), ("true", g["source_joints"], g["rest_joints"])):
-            for k, v in estimates(J, scans, rest.astype(np.float64), height, ws, r.height_quantile).items():
+            for k, v in estimates(J, scans, rest.astype(np.float64), height, ws, r.height_quantile,
+                                  r.pelvis_height).items():
                 errs.setdefault(k, {}).setdefault(kind, []).append(abs(v / truth - 1))
     lines = [f"## The source's pelvis height (the root rule's scale) on the validation cases\n",
              f"Command: `python -m nets.evaluation.root_scale{' --weights ' + str(a.weights) if a.weights else ''}`; "

@@ -29,6 +29,7 @@ from ..engine.bodies import cache_dir, get_bodies
 from ..engine.dataset import build_test_case, splits
 from ..engine.pool import sample_phenotypes
 from ..runtime import Retargeter
+from ..runtime.retargeter import HEIGHT_FRAMES
 from .metrics import acc_error, mpjpe
 
 GRID_JOINTS = [(1.0, 0.0, 0.0), (0.5, 0.15, 0.0), (0.4, 0.1, 0.0), (0.3, 0.05, 0.0), (0.2, 0.02, 0.0),
@@ -133,7 +134,9 @@ def run_pipeline(r: Retargeter, src, joint_filter, root_filter, latency: int = 0
     src = LagSmoother(latency).run(src)
     f = RootFilter(*joint_filter).run(src) if joint_filter[0] < 1 else src
     r.rotation_lag = rotation_lag
+    floors = r.floors           # the scans' lowest points, which the pelvis-height estimate reads
     r.reset()
+    r.floors = floors
     heights = r._source_heights(f)
     q, _, _ = r.smrm(f[None], f[:1], heights[None], r.rest_joints[None])
     q = r.corrected(q, f[None])
@@ -147,7 +150,7 @@ def write_settings(f: Path, settings: dict) -> None:
     ``swing`` correction (both chosen by ``nets.evaluation.evaluate --valset``) are not the tuner's to choose
     and are kept as they were."""
     kept = {k: v for k, v in (json.loads(f.read_text()) if f.exists() else {}).items()
-            if k.startswith("target_") or k in ("height_quantile", "swing")}
+            if k.startswith("target_") or k in ("height_quantile", "swing", "pelvis_height")}
     f.write_text(json.dumps({**settings, **kept}) + "\n")
 
 
@@ -174,6 +177,7 @@ def main(argv=None) -> None:
         data = []
         for V, F, scans, gj in cases:
             r = Retargeter(V, F, a.weights, scan_points=points, hypotheses=hyps, follow=follow)
+            r.floors = [float(s[:, 2].min()) for s in scans[:HEIGHT_FRAMES]]
             H = None if follow else r._hypotheses(np.stack([subsample(s, r.scan_points, i) for i, s in enumerate(scans)]))
             data.append((r, H, gj, scans))
         for close in (GRID_CLOSE if hyps > 1 else GRID_CLOSE[:1]):

@@ -16,7 +16,10 @@ the ratio of leg lengths (thigh + shin, both sides), the source's taken as the
 running percentile (:data:`HEIGHT_QUANTILE`, or ``runtime.json``'s ``height_quantile``: it depends on how
 short a given SKR reads bent legs) over the frames seen so far (up to :data:`HEIGHT_FRAMES`),
 robust to SKR's per-frame errors and to its shortening of bent legs (chosen on
-the validation cases, where the median read low), then frozen.
+the validation cases, where the median read low), then frozen. With ``runtime.json``'s ``pelvis_height``
+set (a percentile, :data:`PELVIS_QUANTILE`), that estimate is averaged with a second one that does not
+depend on the body's proportions: the running percentile of the pelvis's own height above the scan's lowest
+point (the standing foot; a walk's highest pelvis is near its standing height).
 """
 from __future__ import annotations
 
@@ -38,6 +41,8 @@ from .weights import load
 
 WEIGHTS_DIR = Path(__file__).resolve().parent.parent / "weights"
 HEIGHT_FRAMES = 90
+PELVIS_QUANTILE = 90    # the pelvis-height estimate's percentile (runtime.json's pelvis_height: chosen on the
+                        # validation cases, `python -m nets.evaluation.root_scale`)
 HEIGHT_QUANTILE = 90    # SKR reads bent legs a little short; chosen on the validation cases over the median
                         # (runtime.json's height_quantile overrides it)
 TARGET_SAMPLES = 4      # SKR on the target: this many point samples, each also mirrored, averaged (runtime.json's
@@ -131,6 +136,11 @@ class Retargeter:
         if not 0 <= self.height_quantile <= 100:
             raise ValueError(f"{folder / 'runtime.json'}: height_quantile must be a percentile from 0 to 100, "
                              f"got {self.height_quantile}")
+        # the second estimate of the source's pelvis height (None: the leg ratio alone)
+        self.pelvis_height = settings.get("pelvis_height")
+        if self.pelvis_height is not None and not 0 <= float(self.pelvis_height) <= 100:
+            raise ValueError(f"{folder / 'runtime.json'}: pelvis_height must be a percentile from 0 to 100 or "
+                             f"null, got {self.pelvis_height}")
         # the fraction of the way SMRM's rotations are turned to the source's bone directions (nets.core.ik.
         # correct_swing: 1 puts the joints where the analytic rule does, keeping SMRM's twist and leaves)
         self.swing = float(settings.get("swing", 0.0))
@@ -177,6 +187,8 @@ class Retargeter:
     def reset(self) -> None:
         """Start a new sequence."""
         self.state, self.prev, self.frame, self.legs, self.chosen = None, None, 0, [], None
+        self.floors: list = []          # the lowest point of each of the first HEIGHT_FRAMES scans
+        self.pelvis: list = []          # the smoothed pelvis's height above it, frame by frame
         self.pending = np.empty((0, self.hypotheses, 22, 3), np.float32)    # readings before the first choice
         self.smoother = LagSmoother(self.latency)
         self.rotation_smoother = LagSmoother(self.rotation_lag, degree=1)
@@ -191,7 +203,9 @@ class Retargeter:
         """The chosen SKR joints (T, 22, 3) of the frames whose choice is made: the first choice waits for
         :meth:`first_frames` readings (or the end of the sequence), which the lag smoother holds anyway."""
         f0 = self.frame
-        pts = [subsample(check_points(s, f"scan {f0 + i}"), self.scan_points, f0 + i) for i, s in enumerate(scans)]
+        full = [check_points(s, f"scan {f0 + i}") for i, s in enumerate(scans)]
+        self.floors += [float(s[:, 2].min()) for s in full[:max(HEIGHT_FRAMES - len(self.floors), 0)]]
+        pts = [subsample(s, self.scan_points, f0 + i) for i, s in enumerate(full)]
         self.frame += len(pts)
         if self.follow and self.chosen is not None:
             return self._follow(pts)
@@ -322,9 +336,14 @@ class Retargeter:
         out = np.empty(len(src), np.float32)
         for i, leg in enumerate(leg_length(src)):
             if len(self.legs) < HEIGHT_FRAMES:
+                if self.pelvis_height is not None:      # the frame's floor: its scan's lowest point
+                    self.pelvis.append(float(src[i, 0, 2]) - self.floors[len(self.legs)])
+                    self.above = float(np.percentile(self.pelvis, float(self.pelvis_height)))
                 self.legs.append(float(leg))
                 self.leg = float(np.percentile(self.legs, self.height_quantile))
             out[i] = self.rest_joints[0, 2] * self.leg / self.rest_leg
+            if self.pelvis_height is not None:
+                out[i] = 0.5 * (out[i] + self.above)
         return out
 
     def _retarget(self, src: np.ndarray) -> dict:
