@@ -12,8 +12,8 @@ try, each from the runtime's own SKR source joints (``Retargeter.run`` on each c
 - the leg ratio at other percentiles;
 - the stature ratio: the scan's height (highest minus lowest point, a percentile over the frames) over the
   target's, times the target's pelvis height (no joints needed);
-- the pelvis's height above the scan's lowest point (a percentile over the frames), and its mean with the
-  leg ratio;
+- the pelvis's height above the scan's lowest point (a percentile over the frames), its mean with the
+  leg ratio, and the larger of the two (the pelvis's height bounds its standing height from below);
 - a regression of the pelvis height on bone lengths (all 21, or the four of the legs), least squares over
   the training pool's bodies (whole phenotype space), the bones a percentile over the frames.
 
@@ -72,6 +72,10 @@ def estimates(src: np.ndarray, scans: list, rest: np.ndarray, target_height: flo
     above = J[:, 0, 2] - np.array([s[:, 2].min() for s in scans[:HEIGHT_FRAMES]])
     for q in (75, 90, 95, 100):
         out[f"pelvis above the scan's lowest point, {q}th percentile"] = float(np.percentile(above, q))
+    # the pelvis's height is a lower bound of its standing height in any pose but a jump: the larger of the two
+    for q in (90, 95, 100):
+        out[f"larger of the leg ratio ({runtime_q:g}th) and the pelvis height ({q:g}th)"] = \
+            max(ratio[runtime_q], float(np.percentile(above, q)))
     for q in sorted({90, 95} | ({runtime_pelvis} if runtime_pelvis is not None else set())):
         out[f"mean of the leg ratio ({runtime_q:g}th) and the pelvis height ({q:g}th){mark(q == runtime_pelvis)}"] = \
             0.5 * (ratio[runtime_q] + np.percentile(above, q))
