@@ -5,8 +5,8 @@
 A posed scan sequence never shows the source in T-pose, so the runtime estimates its pelvis height as the
 target's times the ratio of leg lengths (``nets.runtime.retargeter``, a running percentile of the
 source's thigh + shin over its first frames), with ``runtime.json``'s ``pelvis_height`` averaged with the
-pelvis's own height above the scans' lowest points. This compares that rule with the alternatives a sceptic would
-try, each from the runtime's own SKR source joints (``Retargeter.run`` on each case of
+pelvis's own height above the scans' lowest points. This compares that rule with the alternatives a sceptic
+would try, each from the runtime's own SKR source joints (``Retargeter.run`` on each case of
 ``nets.evaluation.tune.valset``) and, to separate the rule from SKR's errors, from the true source joints:
 
 - the leg ratio at other percentiles;
@@ -61,7 +61,8 @@ def estimates(src: np.ndarray, scans: list, rest: np.ndarray, target_height: flo
     J = src[:HEIGHT_FRAMES].astype(np.float64)
     legs = leg_length(J)
     mark = lambda on: " (the runtime)" if on else ""
-    ratio = {q: rest[0, 2] * np.percentile(legs, q) / leg_length(rest) for q in sorted({50, 75, 85, 90, 95, runtime_q})}
+    ratio = {q: rest[0, 2] * np.percentile(legs, q) / leg_length(rest)
+             for q in sorted({50, 75, 85, 90, 95, runtime_q})}
     out = {f"leg ratio, {q:g}th percentile{mark(q == runtime_q and runtime_pelvis is None)}": v
            for q, v in ratio.items()}
     stature = np.array([s[:, 2].max() - s[:, 2].min() for s in scans[:HEIGHT_FRAMES]])
@@ -77,8 +78,8 @@ def estimates(src: np.ndarray, scans: list, rest: np.ndarray, target_height: flo
         out[f"larger of the leg ratio ({runtime_q:g}th) and the pelvis height ({q:g}th)"] = \
             max(ratio[runtime_q], float(np.percentile(above, q)))
     for q in sorted({90, 95} | ({runtime_pelvis} if runtime_pelvis is not None else set())):
-        out[f"mean of the leg ratio ({runtime_q:g}th) and the pelvis height ({q:g}th){mark(q == runtime_pelvis)}"] = \
-            0.5 * (ratio[runtime_q] + np.percentile(above, q))
+        name = f"mean of the leg ratio ({runtime_q:g}th) and the pelvis height ({q:g}th){mark(q == runtime_pelvis)}"
+        out[name] = 0.5 * (ratio[runtime_q] + np.percentile(above, q))
     for name, w in ws.items():
         for q in (50, 75, 90):
             out[f"regression on {name}, {q}th percentile"] = float(np.percentile(bone_lengths(J), q, axis=0) @ w)

@@ -17,9 +17,11 @@ running percentile (:data:`HEIGHT_QUANTILE`, or ``runtime.json``'s ``height_quan
 short a given SKR reads bent legs) over the frames seen so far (up to :data:`HEIGHT_FRAMES`),
 robust to SKR's per-frame errors and to its shortening of bent legs (chosen on
 the validation cases, where the median read low), then frozen. With ``runtime.json``'s ``pelvis_height``
-set (a percentile, :data:`PELVIS_QUANTILE`), that estimate is averaged with a second one that does not
-depend on the body's proportions: the running percentile of the pelvis's own height above the scan's lowest
-point (the standing foot; a walk's highest pelvis is near its standing height).
+set (a percentile), that estimate is averaged with a second one that does not depend on the body's
+proportions: the running percentile of the pelvis's own height above the scan's lowest point (the standing
+foot; an upright walk's highest pelvis is near its standing height). 90 read the validation walks best
+(``python -m nets.evaluation.root_scale``), but a crouched walk never shows the standing pelvis, so it is off
+in the shipped settings (README, *Results*).
 """
 from __future__ import annotations
 
@@ -41,8 +43,6 @@ from .weights import load
 
 WEIGHTS_DIR = Path(__file__).resolve().parent.parent / "weights"
 HEIGHT_FRAMES = 90
-PELVIS_QUANTILE = 90    # the pelvis-height estimate's percentile (runtime.json's pelvis_height: chosen on the
-                        # validation cases, `python -m nets.evaluation.root_scale`)
 HEIGHT_QUANTILE = 90    # SKR reads bent legs a little short; chosen on the validation cases over the median
                         # (runtime.json's height_quantile overrides it)
 TARGET_SAMPLES = 4      # SKR on the target: this many point samples, each also mirrored, averaged (runtime.json's
@@ -138,7 +138,9 @@ class Retargeter:
                              f"got {self.height_quantile}")
         # the second estimate of the source's pelvis height (None: the leg ratio alone)
         self.pelvis_height = settings.get("pelvis_height")
-        if self.pelvis_height is not None and not 0 <= float(self.pelvis_height) <= 100:
+        if self.pelvis_height is not None:
+            self.pelvis_height = float(self.pelvis_height)
+        if self.pelvis_height is not None and not 0 <= self.pelvis_height <= 100:
             raise ValueError(f"{folder / 'runtime.json'}: pelvis_height must be a percentile from 0 to 100 or "
                              f"null, got {self.pelvis_height}")
         # the fraction of the way SMRM's rotations are turned to the source's bone directions (nets.core.ik.
@@ -338,7 +340,7 @@ class Retargeter:
             if len(self.legs) < HEIGHT_FRAMES:
                 if self.pelvis_height is not None:      # the frame's floor: its scan's lowest point
                     self.pelvis.append(float(src[i, 0, 2]) - self.floors[len(self.legs)])
-                    self.above = float(np.percentile(self.pelvis, float(self.pelvis_height)))
+                    self.above = float(np.percentile(self.pelvis, self.pelvis_height))
                 self.legs.append(float(leg))
                 self.leg = float(np.percentile(self.legs, self.height_quantile))
             out[i] = self.rest_joints[0, 2] * self.leg / self.rest_leg
