@@ -554,34 +554,18 @@ def test_runtime_settings_file_and_overrides(weights, demo_inputs, tmp_path):
         (w / "runtime.json").write_text(json.dumps(bad))
         with pytest.raises(ValueError, match="target_"):
             Retargeter(V, F, w)
-    # the root rule's percentile of the source's leg length: runtime.json's, else the default; checked
-    (w / "runtime.json").write_text(json.dumps({"height_quantile": 80}))
-    assert Retargeter(V, F, w).height_quantile == 80
-    (w / "runtime.json").write_text(json.dumps({}))
-    assert Retargeter(V, F, w).height_quantile == 90
-    for bad in (-1, 101):
-        (w / "runtime.json").write_text(json.dumps({"height_quantile": bad}))
-        with pytest.raises(ValueError, match="height_quantile"):
-            Retargeter(V, F, w)
-    # the swing correction of SMRM's rotations: runtime.json's fraction, else none; checked
-    (w / "runtime.json").write_text(json.dumps({"swing": 0.5}))
-    assert Retargeter(V, F, w).swing == 0.5
-    (w / "runtime.json").write_text(json.dumps({}))
-    assert Retargeter(V, F, w).swing == 0
-    for bad in (-0.1, 1.5):
-        (w / "runtime.json").write_text(json.dumps({"swing": bad}))
-        with pytest.raises(ValueError, match="swing"):
-            Retargeter(V, F, w)
-    # the pelvis-height estimate of the source's height: runtime.json's percentile, else none; checked
-    (w / "runtime.json").write_text(json.dumps({"pelvis_height": 90}))
-    assert Retargeter(V, F, w).pelvis_height == 90
-    (w / "runtime.json").write_text(json.dumps({}))
-    assert Retargeter(V, F, w).pelvis_height is None
-    for bad in (-1, 101):
-        (w / "runtime.json").write_text(json.dumps({"pelvis_height": bad}))
-        with pytest.raises(ValueError, match="pelvis_height"):
-            Retargeter(V, F, w)
-
+    # runtime.json's numbers in a range, else their defaults; checked: the root rule's percentile of the
+    # source's leg length, the swing correction of SMRM's rotations, the pelvis-height estimate's percentile
+    for key, good, default, bads in (("height_quantile", 80, 90, (-1, 101)), ("swing", 0.5, 0, (-0.1, 1.5)),
+                                     ("pelvis_height", 90, None, (-1, 101))):
+        (w / "runtime.json").write_text(json.dumps({key: good}))
+        assert getattr(Retargeter(V, F, w), key) == good
+        (w / "runtime.json").write_text(json.dumps({}))
+        assert getattr(Retargeter(V, F, w), key) == default
+        for bad in bads:
+            (w / "runtime.json").write_text(json.dumps({key: bad}))
+            with pytest.raises(ValueError, match=key):
+                Retargeter(V, F, w)
 
 def test_source_height_with_the_pelvis_estimate(weights, demo_inputs, tmp_path):
     """Hand-made source joints: the target's rest skeleton (pelvis height h) lifted by 0.2 m, so the leg

@@ -132,22 +132,18 @@ class Retargeter:
         self.joint_filter = tuple(settings.get("joint_filter", cfg.get("joint_filter", (1.0, 0.0))))
         self.root_filter_args = tuple(settings.get("root_filter", (ALPHA, BETA)))
         self.close = float(settings.get("close", CLOSE))
-        self.height_quantile = float(settings.get("height_quantile", HEIGHT_QUANTILE))
-        if not 0 <= self.height_quantile <= 100:
-            raise ValueError(f"{folder / 'runtime.json'}: height_quantile must be a percentile from 0 to 100, "
-                             f"got {self.height_quantile}")
+        def ranged(key, default, top, what):
+            """runtime.json's number ``key`` (else ``default``; None stays None), checked to lie in 0 .. top."""
+            v = settings.get(key, default)
+            if v is not None and not 0 <= float(v) <= top:
+                raise ValueError(f"{folder / 'runtime.json'}: {key} must be {what}, got {v}")
+            return None if v is None else float(v)
+        self.height_quantile = ranged("height_quantile", HEIGHT_QUANTILE, 100, "a percentile from 0 to 100")
         # the second estimate of the source's pelvis height (None: the leg ratio alone)
-        self.pelvis_height = settings.get("pelvis_height")
-        if self.pelvis_height is not None:
-            self.pelvis_height = float(self.pelvis_height)
-        if self.pelvis_height is not None and not 0 <= self.pelvis_height <= 100:
-            raise ValueError(f"{folder / 'runtime.json'}: pelvis_height must be a percentile from 0 to 100 or "
-                             f"null, got {self.pelvis_height}")
+        self.pelvis_height = ranged("pelvis_height", None, 100, "a percentile from 0 to 100 or null")
         # the fraction of the way SMRM's rotations are turned to the source's bone directions (nets.core.ik.
         # correct_swing: 1 puts the joints where the analytic rule does, keeping SMRM's twist and leaves)
-        self.swing = float(settings.get("swing", 0.0))
-        if not 0 <= self.swing <= 1:
-            raise ValueError(f"{folder / 'runtime.json'}: swing must be a fraction from 0 to 1, got {self.swing}")
+        self.swing = ranged("swing", 0.0, 1, "a fraction from 0 to 1")
         # frames of latency: SKR's source joints are smoothed over this many frames on either side
         # (nets.core.filters.LagSmoother); 0 is strictly causal
         self.latency = int(settings.get("latency", 0) if latency is None else latency)
