@@ -61,3 +61,10 @@ def test_pelvis_height_estimates_and_the_runtime_mark():
     # without the pelvis estimate, the leg ratio is the runtime's
     out = estimates(src, scans, rest, 1.0, {}, runtime_q=85)
     assert [k for k in out if k.endswith("(the runtime)")] == ["leg ratio, 85th percentile (the runtime)"]
+    # with a bone-length model (here: twice the thigh group's median length, 0.3 m), the model is the runtime's
+    from nets.core.skeleton import BONE_GROUPS, BONES
+    w = np.zeros(len(BONE_GROUPS))
+    w[BONE_GROUPS.index((BONES.index((4, 1)), BONES.index((5, 2))))] = 1.0
+    out = estimates(src, scans, rest, 1.0, {}, runtime_q=85, height_model=([50], w, float(np.log(2))))
+    assert np.isclose(out["bone-length model (runtime.json's height_model) (the runtime)"], 2 * 0.1 * scale)
+    assert [k for k in out if k.endswith("(the runtime)")] == ["bone-length model (runtime.json's height_model) (the runtime)"]

@@ -21,7 +21,7 @@ from nets.core import kinematics as K
 from nets.core import quat
 from nets.core.config import SKINConfig, SKRConfig, SMRMConfig, from_dict
 from nets.core.ik import analytic_rotations
-from nets.core.skeleton import PARENTS
+from nets.core.skeleton import BONE_GROUPS, BONES, PARENTS
 from nets.models import ik as tik
 from nets.models import kinematics as tK
 from nets.models import rotations as rot
@@ -448,6 +448,12 @@ def check_demo_parity(folder, V, F, scans):
         legs = rt.leg_length(src)
         heights = np.array([r.rest_joints[0, 2] * np.percentile(legs[:min(i + 1, rt.HEIGHT_FRAMES)], r.height_quantile) / r.rest_leg
                             for i in range(len(src))], np.float32)
+        if r.height_model is not None:      # the bone-length model in place of the leg ratio
+            qs, w, b = r.height_model
+            bones = np.stack([[np.linalg.norm(j[c] - j[p]) for c, p in BONES] for j in src.astype(np.float64)])
+            groups = np.stack([bones[:, list(g)].mean(1) for g in BONE_GROUPS], 1)
+            heights = np.array([np.exp(np.log(np.concatenate([np.percentile(groups[:min(i + 1, rt.HEIGHT_FRAMES)], q, 0)
+                                                              for q in qs])) @ w + b) for i in range(len(src))], np.float32)
         if r.pelvis_height is not None:     # averaged with the pelvis's height above each scan's lowest point
             above = src[:, 0, 2] - np.array([s[:, 2].min() for s in scans])
             heights = 0.5 * (heights + np.array([np.percentile(above[:min(i + 1, rt.HEIGHT_FRAMES)], r.pelvis_height)
@@ -597,6 +603,40 @@ def test_source_height_with_the_pelvis_estimate(weights, demo_inputs, tmp_path):
     np.testing.assert_allclose(later, first[-1], atol=1e-6)
 
 
+def test_source_height_from_the_bone_length_model(weights, demo_inputs, tmp_path):
+    """runtime.json's height_model in place of the leg ratio, on hand-made source joints: a model that reads
+    only the median of the thigh group (weight 1 on its log, bias log 2) gives twice the running median of
+    the frames' mean thigh length; frozen after HEIGHT_FRAMES frames; malformed models are refused."""
+    import json
+    import shutil
+    from nets.core.skeleton import BONE_GROUPS
+    from nets.runtime import retargeter as rt
+    folder, _ = weights
+    V, F, _ = demo_inputs
+    w = tmp_path / "w"
+    shutil.copytree(folder, w)
+    thigh = BONE_GROUPS.index((BONES.index((4, 1)), BONES.index((5, 2))))
+    weights_ = np.zeros(2 * len(BONE_GROUPS))
+    weights_[len(BONE_GROUPS) + thigh] = 1.0              # the second quantile (50) of the thigh group
+    (w / "runtime.json").write_text(json.dumps({"height_model": {"quantiles": [85, 50], "weights": weights_.tolist(),
+                                                                 "bias": float(np.log(2))}}))
+    r = rt.Retargeter(V, F, w)
+    src = np.repeat(r.rest_joints[None], 3, 0).astype(np.float32)
+    lengths = (0.4, 0.5, 0.3)                             # both knees put this far below their hips
+    for i, L in enumerate(lengths):
+        for knee, hip in ((4, 1), (5, 2)):
+            src[i, knee] = src[i, hip] - np.float32([0, 0, L])
+    np.testing.assert_allclose(r._source_heights(src), [0.8, 0.9, 0.8], atol=1e-5)
+    r.reset()
+    first = r._source_heights(np.repeat(src[:1], rt.HEIGHT_FRAMES, 0))
+    np.testing.assert_allclose(r._source_heights(src[1:]), first[-1], atol=1e-6)   # frozen: 0.8
+    for bad in ({"quantiles": [85], "weights": [1.0], "bias": 0}, {"quantiles": [101], "weights": [0] * 13, "bias": 0},
+                {"weights": [0] * 13, "bias": 0}, {"quantiles": [50], "weights": [float("nan")] * 13, "bias": 0}, 3):
+        (w / "runtime.json").write_text(json.dumps({"height_model": bad}))
+        with pytest.raises(ValueError, match="height_model"):
+            rt.Retargeter(V, F, w)
+
+
 def test_rotation_lag_smooths_the_output(demo_inputs):
     """The shipped networks on the bundled demo: smoothing SMRM's rotations over a few frames lowers the
     joints' mean acceleration (the jitter) and keeps them within a few centimetres (the size of the
@@ -620,10 +660,11 @@ def test_tuner_keeps_the_target_reading(tmp_path):
     from nets.evaluation.tune import write_settings
     f = tmp_path / "runtime.json"
     f.write_text(json.dumps({"scan_points": 256, "latency": 1, "target_points": 2048, "target_samples": 8,
-                             "height_quantile": 85, "swing": 0.5, "pelvis_height": 90}))
+                             "height_quantile": 85, "swing": 0.5, "pelvis_height": 90, "height_model": {"bias": 0}}))
     write_settings(f, {"scan_points": 512, "latency": 8})
     assert json.loads(f.read_text()) == {"scan_points": 512, "latency": 8, "target_points": 2048, "target_samples": 8,
-                                         "height_quantile": 85, "swing": 0.5, "pelvis_height": 90}
+                                         "height_quantile": 85, "swing": 0.5, "pelvis_height": 90,
+                                         "height_model": {"bias": 0}}
     write_settings(tmp_path / "new.json", {"latency": 3})
     assert json.loads((tmp_path / "new.json").read_text()) == {"latency": 3}
 

@@ -29,6 +29,18 @@ NUM_JOINTS = 22
 MIRROR: tuple[int, ...] = tuple(
     JOINT_NAMES.index(n.replace("left_", "#").replace("right_", "left_").replace("#", "right_")) for n in JOINT_NAMES)
 
+# the 21 bones (child, parent), and the same bones with each left/right pair as one group (13 groups)
+BONES: tuple[tuple[int, int], ...] = tuple((c, p) for c, p in enumerate(PARENTS) if p >= 0)
+BONE_GROUPS: tuple[tuple[int, ...], ...] = tuple(dict.fromkeys(
+    tuple(sorted({i, BONES.index((MIRROR[c], MIRROR[p]))})) for i, (c, p) in enumerate(BONES)))
+
+
+def bone_group_lengths(joints: np.ndarray) -> np.ndarray:
+    """(..., 22, 3) -> (..., 13) the bone lengths, each left/right pair averaged (:data:`BONE_GROUPS`)."""
+    L = np.stack([np.linalg.norm(joints[..., c, :] - joints[..., p, :], axis=-1) for c, p in BONES], -1)
+    return np.stack([L[..., list(g)].mean(-1) for g in BONE_GROUPS], -1)
+
+
 _EXTRA = {
     "LHipJoint": "pelvis", "RHipJoint": "pelvis", "Neck1": "neck",
     # finger and thumb bones (Anny names them LeftHandFinger1, the BVH LeftHandIndex1)

@@ -14,6 +14,9 @@ would try, each from the runtime's own SKR source joints (``Retargeter.run`` on 
   target's, times the target's pelvis height (no joints needed);
 - the pelvis's height above the scan's lowest point (a percentile over the frames), its mean with the
   leg ratio, and the larger of the two (the pelvis's height bounds its standing height from below);
+- with ``runtime.json``'s ``height_model`` set (``--weights`` of a folder that has one), that model: a ridge
+  regression of the log pelvis height on the source's bone lengths as the runtime reads them, fitted on the
+  training pool's readings (``nets.training.height``);
 - a regression of the pelvis height on bone lengths (all 21, or the four of the legs), least squares over
   the training pool's bodies (whole phenotype space), the bones a percentile over the frames.
 
@@ -27,12 +30,11 @@ from pathlib import Path
 import numpy as np
 
 from ..core.inputs import load_points_file, load_source
-from ..core.skeleton import PARENTS
+from ..core.skeleton import BONES, bone_group_lengths
 from ..runtime import Retargeter
-from ..runtime.retargeter import HEIGHT_FRAMES, HEIGHT_QUANTILE, leg_length
+from ..runtime.retargeter import HEIGHT_FRAMES, HEIGHT_QUANTILE, height_features, leg_length
 from .tune import valset
 
-BONES = [(c, p) for c, p in enumerate(PARENTS) if p >= 0]
 LEGS = [BONES.index(b) for b in ((4, 1), (5, 2), (7, 4), (8, 5))]     # thighs and shins
 
 
@@ -53,17 +55,17 @@ def bone_regression(rest_joints: np.ndarray, bones: list | None = None) -> np.nd
 
 
 def estimates(src: np.ndarray, scans: list, rest: np.ndarray, target_height: float, ws: dict,
-              runtime_q: float = HEIGHT_QUANTILE, runtime_pelvis: float | None = None) -> dict:
+              runtime_q: float = HEIGHT_QUANTILE, runtime_pelvis: float | None = None, height_model=None) -> dict:
     """The source pelvis-height estimates from source joints (T, 22, 3), the scans and the target's rest
     joints and stature, each over the first HEIGHT_FRAMES frames as the runtime's rule (the one the runtime
     uses, with the leg percentile ``runtime_q`` and the pelvis-height percentile ``runtime_pelvis``, is
-    marked)."""
+    marked; with ``height_model`` (the runtime's, :meth:`Retargeter._height_model`) that model too)."""
     J = src[:HEIGHT_FRAMES].astype(np.float64)
     legs = leg_length(J)
     mark = lambda on: " (the runtime)" if on else ""
     ratio = {q: rest[0, 2] * np.percentile(legs, q) / leg_length(rest)
              for q in sorted({50, 75, 85, 90, 95, runtime_q})}
-    out = {f"leg ratio, {q:g}th percentile{mark(q == runtime_q and runtime_pelvis is None)}": v
+    out = {f"leg ratio, {q:g}th percentile{mark(q == runtime_q and runtime_pelvis is None and height_model is None)}": v
            for q, v in ratio.items()}
     stature = np.array([s[:, 2].max() - s[:, 2].min() for s in scans[:HEIGHT_FRAMES]])
     for q in (90, 100):
@@ -80,6 +82,10 @@ def estimates(src: np.ndarray, scans: list, rest: np.ndarray, target_height: flo
     for q in sorted({90, 95} | ({runtime_pelvis} if runtime_pelvis is not None else set())):
         name = f"mean of the leg ratio ({runtime_q:g}th) and the pelvis height ({q:g}th){mark(q == runtime_pelvis)}"
         out[name] = 0.5 * (ratio[runtime_q] + np.percentile(above, q))
+    if height_model is not None:       # runtime.json's bone-length model (nets.training.height)
+        qs, w, b = height_model
+        out[f"bone-length model (runtime.json's height_model){mark(runtime_pelvis is None)}"] = \
+            float(np.exp(height_features(bone_group_lengths(J), qs) @ w + b))
     for name, w in ws.items():
         for q in (50, 75, 90):
             out[f"regression on {name}, {q}th percentile"] = float(np.percentile(bone_lengths(J), q, axis=0) @ w)
@@ -106,7 +112,7 @@ def main(argv=None) -> None:
         height = float(V[:, 2].max() - V[:, 2].min())
         for kind, J, rest in (("SKR", src, r.rest_joints), ("true", g["source_joints"], g["rest_joints"])):
             for k, v in estimates(J, scans, rest.astype(np.float64), height, ws, r.height_quantile,
-                                  r.pelvis_height).items():
+                                  r.pelvis_height, r.height_model).items():
                 errs.setdefault(k, {}).setdefault(kind, []).append(abs(v / truth - 1))
     lines = [f"## The source's pelvis height (the root rule's scale) on the validation cases\n",
              f"Command: `python -m nets.evaluation.root_scale{' --weights ' + str(a.weights) if a.weights else ''}`; "

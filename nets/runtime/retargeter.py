@@ -21,7 +21,10 @@ set (a percentile), that estimate is averaged with a second one that does not de
 proportions: the running percentile of the pelvis's own height above the scan's lowest point (the standing
 foot; an upright walk's highest pelvis is near its standing height). 90 read the validation walks best
 (``python -m nets.evaluation.root_scale``), but a crouched walk never shows the standing pelvis, so it is off
-in the shipped settings (README, *Results*).
+in the shipped settings (README, *Results*). ``runtime.json``'s ``height_model`` replaces the leg ratio by a
+ridge regression of the log pelvis height on the logs of the source's bone lengths (running percentiles over
+the same frames), fitted on the training pool's readings (``python -m nets.training.height``); also off in
+the shipped settings (README, *Results*).
 """
 from __future__ import annotations
 
@@ -37,7 +40,7 @@ from ..core.ik import correct_swing, heading
 from ..core.inputs import InputError, check_points, check_target, subsample, target_sample
 from ..core import quat
 from ..core.kinematics import SkinningBasis, forward_kinematics
-from ..core.skeleton import MIRROR
+from ..core.skeleton import BONE_GROUPS, MIRROR, bone_group_lengths
 from . import networks
 from .weights import load
 
@@ -83,6 +86,14 @@ def _mirror_back(J, c):
 
 
 PER_FRAME_SHAPES = {"joints": (22, 3), "rotations": (22, 4), "root": (3,), "source_joints": (22, 3)}
+
+
+def height_features(bones: np.ndarray, quantiles) -> np.ndarray:
+    """Bone-group lengths (..., T, 13) of T frames (:func:`nets.core.skeleton.bone_group_lengths`) -> the
+    features of ``runtime.json``'s ``height_model`` (..., 13 * len(quantiles)): the logs of their
+    percentiles over the frames."""
+    b = np.asarray(bones, np.float64)
+    return np.log(np.maximum(np.concatenate([np.percentile(b, q, axis=-2) for q in quantiles], -1), 1e-6))
 
 
 def leg_length(j):
@@ -141,6 +152,9 @@ class Retargeter:
         self.height_quantile = ranged("height_quantile", HEIGHT_QUANTILE, 100, "a percentile from 0 to 100")
         # the second estimate of the source's pelvis height (None: the leg ratio alone)
         self.pelvis_height = ranged("pelvis_height", None, 100, "a percentile from 0 to 100 or null")
+        # a model of the source's pelvis height from its bone lengths, in place of the leg ratio (None: the leg
+        # ratio; nets.training.height fits it)
+        self.height_model = self._height_model(settings.get("height_model"), folder)
         # the fraction of the way SMRM's rotations are turned to the source's bone directions (nets.core.ik.
         # correct_swing: 1 puts the joints where the analytic rule does, keeping SMRM's twist and leaves)
         self.swing = ranged("swing", 0.0, 1, "a fraction from 0 to 1")
@@ -162,6 +176,23 @@ class Retargeter:
         self.basis = SkinningBasis(V, self.weights)        # LBS of a frame is then one product
         self.rest_leg = float(leg_length(self.rest_joints))
         self.reset()
+
+    @staticmethod
+    def _height_model(m, folder):
+        """runtime.json's ``height_model`` ({quantiles, weights, bias}: log height = features . weights + bias,
+        :func:`height_features`), checked; None if absent."""
+        if m is None:
+            return None
+        bad = ValueError(f"{folder / 'runtime.json'}: height_model must hold quantiles (percentiles from 0 to 100), "
+                         f"{len(BONE_GROUPS)} weights per quantile and a bias")
+        try:
+            q, w, b = (np.asarray(m[k], np.float64) for k in ("quantiles", "weights", "bias"))
+        except (KeyError, TypeError, ValueError):
+            raise bad from None
+        if q.ndim != 1 or not len(q) or ((q < 0) | (q > 100)).any() or w.shape != (len(BONE_GROUPS) * len(q),) \
+                or b.shape != () or not (np.isfinite(w).all() and np.isfinite(b)):
+            raise bad
+        return [float(v) for v in q], w, float(b)
 
     def target_skeleton(self, V, faces) -> np.ndarray:
         """SKR on the T-pose target: the mean over several point samples and their mirror images."""
@@ -185,6 +216,7 @@ class Retargeter:
     def reset(self) -> None:
         """Start a new sequence."""
         self.state, self.prev, self.frame, self.legs, self.chosen = None, None, 0, [], None
+        self.bones: list = []           # the source's bone-group lengths, frame by frame (with height_model)
         self.floors: list = []          # the lowest point of each of the first HEIGHT_FRAMES scans
         self.pelvis: list = []          # the smoothed pelvis's height above it, frame by frame
         self.pending = np.empty((0, self.hypotheses, 22, 3), np.float32)    # readings before the first choice
@@ -339,7 +371,11 @@ class Retargeter:
                     self.above = float(np.percentile(self.pelvis, self.pelvis_height))
                 self.legs.append(float(leg))
                 self.leg = float(np.percentile(self.legs, self.height_quantile))
-            out[i] = self.rest_joints[0, 2] * self.leg / self.rest_leg
+                if self.height_model is not None:
+                    q, w, b = self.height_model
+                    self.bones.append(bone_group_lengths(src[i].astype(np.float64)))
+                    self.modelled = float(np.exp(height_features(self.bones, q) @ w + b))
+            out[i] = self.rest_joints[0, 2] * self.leg / self.rest_leg if self.height_model is None else self.modelled
             if self.pelvis_height is not None:
                 out[i] = 0.5 * (out[i] + self.above)
         return out

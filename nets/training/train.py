@@ -30,6 +30,7 @@ from ..models import rotations as rot
 from ..engine.bodies import cache_dir
 from ..core.config import PRESETS, to_dict
 from ..core.filters import LagSmoother
+from ..core.skeleton import BONES
 from ..models.kinematics import forward_kinematics, linear_blend_skinning
 from ..models.skin import SKIN
 from ..models.skr import SKR
@@ -183,9 +184,9 @@ class SKRStage(Stage):
     name = "skr"
 
     def __init__(self, preset, data, out, seed, batch=32, head=None, partial=0.3, scan_noise=0.008,
-                 w_dense=0.0, points_range=None, init=None, frame=None, **_):
+                 w_dense=0.0, points_range=None, init=None, frame=None, size_weight=0.0, **_):
         super().__init__(preset, data, out, seed)
-        self.partial, self.scan_noise, self.w_dense = partial, scan_noise, w_dense
+        self.partial, self.scan_noise, self.w_dense, self.size_weight = partial, scan_noise, w_dense, size_weight
         import dataclasses
         cfg = PRESETS[preset][0]
         cfg = dataclasses.replace(cfg, **{k: v for k, v in (("head", head), ("frame", frame)) if v})
@@ -209,11 +210,16 @@ class SKRStage(Stage):
         n = int(round(lo * (hi / lo) ** torch.rand(1, generator=self.g).item()))
         pts, j = self.data["train"].skr_batch(self.batch, n, self.g, partial=self.partial, noise=self.scan_noise)
         pts, j = pts.to(self.device), j.to(self.device)
+        # each scan's joint error weighted by its body's size to the power -size_weight (0: metres, every body
+        # alike; 1: in units of the body's size, so a toddler's 3 cm counts as an adult's 12), mean weight 1
+        size = torch.stack([(j[:, c] - j[:, p]).norm(dim=-1) for c, p in BONES], -1).sum(-1)   # pose-invariant
+        wb = (size / size.mean()) ** -self.size_weight
+        wb = (wb / wb.mean())[:, None]
         if self.w_dense > 0:
             pred, frame, x, w, off = self.model.votes(pts)
-            loss = (pred - j).norm(dim=-1).mean() + self.w_dense * dense_vote_loss(pts, j, frame, x, w, off)
+            loss = ((pred - j).norm(dim=-1) * wb).mean() + self.w_dense * dense_vote_loss(pts, j, frame, x, w, off)
         else:
-            loss = (self.model(pts) - j).norm(dim=-1).mean()
+            loss = ((self.model(pts) - j).norm(dim=-1) * wb).mean()
         update(self.opt, loss)
         return loss.item()
 
@@ -619,6 +625,9 @@ def main(argv=None) -> None:
     ap.add_argument("--init", type=Path, default=None, help="SMRM, SKR: start from these weights (.safetensors)")
     ap.add_argument("--frame", choices=["whole", "band"], default=None,
                     help="SKR: the canonical heading (default: the preset's; nets.core.canonical)")
+    ap.add_argument("--size-weight", type=float, default=0.0,
+                    help="SKR: weight each scan's joint error by its body's size (sum of bone lengths) to this "
+                         "negative power (0: metres; 1: in units of the body's size)")
     ap.add_argument("--w-dense", type=float, default=0.0, help="SKR: weight of the dense vote supervision "
                     "(0: the joint loss alone)")
     ap.add_argument("--points-range", type=int, nargs=2, default=None, metavar=("LO", "HI"),
@@ -644,7 +653,7 @@ def main(argv=None) -> None:
                  "head": a.head, "skr_windows": a.skr_windows, "init": a.init,
                  "joint_filter": a.joint_filter, "partial": a.partial, "scan_noise": a.scan_noise,
                  "latency": a.latency, "w_acc": a.w_acc, "w_dense": a.w_dense, "points_range": a.points_range,
-                 "frame": a.frame}
+                 "frame": a.frame, "size_weight": a.size_weight}
         stage = STAGES[name](a.preset, data, out, a.seed, **extra).to(device)
         for opt in (stage.opt, getattr(stage, "opt_d", None)):
             for group in (opt.param_groups if opt else []):

@@ -1,0 +1,45 @@
+"""The pelvis-height model's fit (nets.training.height) on hand-checkable cases."""
+import numpy as np
+
+from nets.core.skeleton import BONE_GROUPS, BONES, bone_group_lengths
+from nets.training.height import cross_validated, features, fit
+
+
+def test_bone_groups_pair_left_and_right():
+    """13 groups: the 21 bones with each left/right pair together; a skeleton whose bone i is i cm long gives
+    each pair's mean length."""
+    assert len(BONES) == 21 and len(BONE_GROUPS) == 13
+    assert sorted(i for g in BONE_GROUPS for i in g) == list(range(21))
+    J = np.zeros((22, 3))
+    for i, (c, p) in enumerate(BONES):         # parents come first: each bone i points up, i + 1 cm long
+        J[c] = J[p] + [0, 0, 0.01 * (i + 1)]
+    L = bone_group_lengths(J)
+    assert np.allclose(L, [0.01 * (np.mean(g) + 1) for g in BONE_GROUPS])
+    thigh = BONE_GROUPS.index((BONES.index((4, 1)), BONES.index((5, 2))))
+    assert BONE_GROUPS[thigh] == (3, 4)
+
+
+def test_fit_recovers_a_linear_law_and_cross_validates_it():
+    """y = 2 x0 - x1 + 0.5 exactly: a small ridge recovers the law on the raw columns, and each held-out
+    fold is predicted as well; a large ridge shrinks the slopes toward 0 (the bias then takes the mean)."""
+    rng = np.random.default_rng(0)
+    X = rng.normal(size=(200, 2)) * [1.0, 3.0] + [4.0, -1.0]
+    y = 2 * X[:, 0] - X[:, 1] + 0.5
+    w, b = fit(X, y, 1e-9)
+    assert np.allclose(w, [2, -1], atol=1e-6) and np.isclose(b, 0.5, atol=1e-5)
+    assert np.allclose(cross_validated(X, y, 1e-9), y, atol=1e-5)
+    w, b = fit(X, y, 1e9)
+    assert np.abs(w).max() < 1e-4 and np.isclose(b, y.mean(), atol=1e-3)
+
+
+def test_features_are_log_percentiles_over_the_frames():
+    """Three frames whose bones all scale by 1, 2 and 3: the 50th percentile of every group is the middle
+    frame's length, the 100th the largest; and a body twice as large adds log 2 to every feature."""
+    J = np.zeros((22, 3))
+    for c, p in BONES:
+        J[c] = J[p] + [0.1, 0, 0.05]
+    src = np.stack([J, 2 * J, 3 * J])
+    f = features(src, quantiles=(50, 100))
+    L = bone_group_lengths(J)
+    assert np.allclose(f, np.log(np.r_[2 * L, 3 * L]))
+    assert np.allclose(features(2 * src, (50, 100)), f + np.log(2))
