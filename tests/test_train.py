@@ -48,9 +48,9 @@ def make(name, data, out, **kw):
 
 
 @pytest.mark.parametrize("name,kw", [("skr", {"batch": 8}), ("skr", {"batch": 8, "head": "global"}),
-                                     ("skr", {"batch": 8, "w_dense": 1.0, "points_range": (128, 256)}),
+                                     ("skr", {"batch": 8, "w_dense": 1.0, "points_range": (128, 256), "size_weight": 0.5}),
                                      ("smrm", {"batch": 8}), ("skin", {"bodies": 4})],
-                         ids=["skr-votes", "skr-global", "skr-dense", "smrm-paired", "skin"])
+                         ids=["skr-votes", "skr-global", "skr-dense-size", "smrm-paired", "skin"])
 def test_stage_trains_writes_and_resumes(data, tmp_path, monkeypatch, name, kw):
     stage = make(name, data, tmp_path, **kw)
     before = fixed_loss(stage, monkeypatch)
@@ -135,3 +135,21 @@ def test_runtime_windows_are_the_runtimes_readings(data):
         assert 1e-4 < err < 0.1, err
         rest_err = np.linalg.norm(pool.R[b[i]].numpy() - w["rest_skr"][i], axis=-1).mean()
         assert 1e-4 < rest_err < 0.03, rest_err
+
+
+def test_size_weights_hand_checked():
+    """Two skeletons, the second twice the first (every bone twice as long, any pose): with power 1 their
+    weights are in the ratio 2 : 1 and average 1 (4/3 and 2/3); power 0 weighs them alike; a posed copy of the
+    first (its bones turned, not stretched) weighs as the first."""
+    from nets.core.skeleton import BONES
+    J = torch.zeros(22, 3)
+    for i, (c, p) in enumerate(BONES):
+        J[c] = J[p] + torch.tensor([0.0, 0.0, 0.05 + 0.01 * (i % 3)])
+    posed = J.clone()
+    for i, (c, p) in enumerate(BONES):          # each bone laid along x instead, same length
+        posed[c] = posed[p] + torch.tensor([float((J[c] - J[p]).norm()), 0.0, 0.0])
+    w = train.size_weights(torch.stack([J, 2 * J, posed]), 1.0)
+    assert torch.allclose(w[0] / w[1], torch.tensor(2.0)) and torch.allclose(w[0], w[2])
+    assert torch.allclose(w.mean(), torch.tensor(1.0))
+    assert torch.allclose(train.size_weights(torch.stack([J, 2 * J]), 1.0), torch.tensor([4 / 3, 2 / 3]))
+    assert torch.allclose(train.size_weights(torch.stack([J, 2 * J]), 0.0), torch.ones(2))

@@ -210,11 +210,7 @@ class SKRStage(Stage):
         n = int(round(lo * (hi / lo) ** torch.rand(1, generator=self.g).item()))
         pts, j = self.data["train"].skr_batch(self.batch, n, self.g, partial=self.partial, noise=self.scan_noise)
         pts, j = pts.to(self.device), j.to(self.device)
-        # each scan's joint error weighted by its body's size to the power -size_weight (0: metres, every body
-        # alike; 1: in units of the body's size, so a toddler's 3 cm counts as an adult's 12), mean weight 1
-        size = torch.stack([(j[:, c] - j[:, p]).norm(dim=-1) for c, p in BONES], -1).sum(-1)   # pose-invariant
-        wb = (size / size.mean()) ** -self.size_weight
-        wb = (wb / wb.mean())[:, None]
+        wb = size_weights(j, self.size_weight)[:, None]
         if self.w_dense > 0:
             pred, frame, x, w, off = self.model.votes(pts)
             loss = ((pred - j).norm(dim=-1) * wb).mean() + self.w_dense * dense_vote_loss(pts, j, frame, x, w, off)
@@ -233,6 +229,16 @@ class SKRStage(Stage):
                                                            for p, j in self.val_512]))}
         # the weights kept are the best at both readings: the preset's point count and the runtime's 512
         return 0.5 * (self.last_val["val_mpjpe_m"] + self.last_val["val_512_mpjpe_m"])
+
+
+def size_weights(joints: torch.Tensor, power: float) -> torch.Tensor:
+    """Per-scan loss weights (n,) from the true joints (n, 22, 3): the body's size (the sum of its 21 bone
+    lengths, which no pose changes) to the power -power, scaled to mean 1. 0: every scan alike (errors in
+    metres); 1: errors in units of the body's size (a toddler's 3 cm counts as much as a 4-times-larger
+    adult's 12)."""
+    size = torch.stack([(joints[:, c] - joints[:, p]).norm(dim=-1) for c, p in BONES], -1).sum(-1)
+    w = (size / size.mean()) ** -power
+    return w / w.mean()
 
 
 def dense_vote_loss(pts, joints, frame, x, w, off, sigma=0.08, w_vote=1.0):
