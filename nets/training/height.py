@@ -67,7 +67,7 @@ def readings(folder: Path, n: int, seed: int, bodies: int = 1536) -> dict:
     lag = int(json.loads((folder / "runtime.json").read_text()).get("latency", 0))
     src = np.stack([LagSmoother(lag).run(s) for s in w["source_skr"]])
     return {"source": src.astype(np.float32), "rest": w["rest_skr"], "height": pool.R[w["a"], 0, 2].numpy(),
-            "target_height": pool.R[w["b"], 0, 2].numpy()}
+            "target_height": pool.R[w["b"], 0, 2].numpy(), "body": np.asarray(w["a"]), "runtime": np.array(str(folder))}
 
 
 def main(argv=None) -> None:
@@ -77,14 +77,16 @@ def main(argv=None) -> None:
     ap.add_argument("--seed", type=int, default=7)
     ap.add_argument("--lam", type=float, nargs="+", default=[0.1, 1.0, 10.0])
     ap.add_argument("--data", type=Path, default=Path("cache/height_readings.npz"),
-                    help="the readings (built once, reused)")
+                    help="the readings (built once for the --runtime folder, reused while it is the same)")
     ap.add_argument("--out", type=Path, default=Path("docs/height_model.md"))
     ap.add_argument("--write", action="store_true", help="write the chosen model to the folder's runtime.json")
     a = ap.parse_args(argv)
     t0 = time.time()
-    if a.data.exists():
-        d = dict(np.load(a.data))
-    else:
+    d = dict(np.load(a.data)) if a.data.exists() else None
+    if d is not None and str(d.get("runtime", a.runtime)) != str(a.runtime):
+        print(f"{a.data} was read by the runtime of {d['runtime']}: reading again with {a.runtime}")
+        d = None
+    if d is None:
         d = readings(a.runtime, a.windows, a.seed)
         d["build_s"] = np.float64(time.time() - t0)
         a.data.parent.mkdir(parents=True, exist_ok=True)
@@ -102,7 +104,7 @@ def main(argv=None) -> None:
     best = min(rows[1:], key=lambda r: r[1].mean())
     lines = ["## The source pelvis-height model (root rule scale) on the training pool's readings\n",
              f"Command: `python -m nets.training.height --runtime {a.runtime} --windows {len(h)}`; {len(h)} windows "
-             f"of {src.shape[1]} frames (the training clips on {len(np.unique(h))} bodies of the SKR training pool), "
+             f"of {src.shape[1]} frames (the training clips on {len(np.unique(d.get('body', h)))} bodies of the SKR training pool), "
              "read by the runtime; relative error |estimate / truth - 1|. Features: the logs of the 85th and 50th "
              f"percentiles of {len(BONE_GROUPS)} bone lengths (left/right averaged) over the frames.\n",
              "| estimate | mean | 95th percentile | worst |", "|---|---:|---:|---:|"]
