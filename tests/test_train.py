@@ -153,3 +153,28 @@ def test_size_weights_hand_checked():
     assert torch.allclose(w.mean(), torch.tensor(1.0))
     assert torch.allclose(train.size_weights(torch.stack([J, 2 * J]), 1.0), torch.tensor([4 / 3, 2 / 3]))
     assert torch.allclose(train.size_weights(torch.stack([J, 2 * J]), 0.0), torch.ones(2))
+
+
+def test_average_of_weight_files(tmp_path):
+    """Two SKRs of one config: the average holds each tensor's mean and the first file's config; a network of
+    another config is refused, and so is a single file."""
+    from safetensors.torch import load_file
+    from nets.training.average import average
+    cfg = SKRConfig(conv1=8, conv2=8, conv3=16, fc1=16, fc2=8, stn_widths=(8, 8, 8, 8, 8), points=64, vote_hidden=8)
+    paths = []
+    for seed in (0, 1):
+        torch.manual_seed(seed)
+        m = SKR(cfg)
+        paths.append(tmp_path / f"skr{seed}.safetensors")
+        train.save_weights(m, paths[-1], "tiny")
+    average(paths, tmp_path / "mean.safetensors")
+    a, b, mean = (load_file(str(p)) for p in (*paths, tmp_path / "mean.safetensors"))
+    assert mean.keys() == a.keys() and all(torch.allclose(mean[k], (a[k] + b[k]) / 2) for k in a)
+    assert train._meta(tmp_path / "mean.safetensors")["config"] == train._meta(paths[0])["config"]
+    other = tmp_path / "other.safetensors"
+    train.save_weights(SKR(SKRConfig(conv1=8, conv2=8, conv3=32, fc1=16, fc2=8, stn_widths=(8, 8, 8, 8, 8),
+                                     points=64, vote_hidden=8)), other, "tiny")
+    with pytest.raises(ValueError, match="not the same network"):
+        average([paths[0], other], tmp_path / "bad.safetensors")
+    with pytest.raises(ValueError, match="at least two"):
+        average([paths[0]], tmp_path / "bad.safetensors")
