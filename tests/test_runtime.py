@@ -416,6 +416,20 @@ def test_shipped_weights_numpy_equals_torch_on_the_demo(tmp_path, demo_inputs):
     check_demo_parity(folder, *demo_inputs)
 
 
+def test_numpy_equals_torch_with_the_height_model(tmp_path, demo_inputs):
+    """The same parity with runtime.json's height_model on (a model of the median thigh and shin lengths)."""
+    from nets.core.skeleton import BONE_GROUPS
+    folder = tmp_path / "compact"
+    shutil.copytree(SHIPPED, folder)
+    w = np.zeros(2 * len(BONE_GROUPS))
+    for c, p in ((4, 1), (7, 4)):                # the thigh and shin groups, at the 50th percentile
+        w[len(BONE_GROUPS) + BONE_GROUPS.index((BONES.index((c, p)), BONES.index((c + 1, p + 1))))] = 1.0
+    settings = json.loads((folder / "runtime.json").read_text())
+    settings["height_model"] = {"quantiles": [85, 50], "weights": w.tolist(), "bias": 0.1}
+    (folder / "runtime.json").write_text(json.dumps(settings))
+    check_demo_parity(folder, *demo_inputs)
+
+
 def check_demo_parity(folder, V, F, scans):
     folder = Path(folder)
     from nets.core.filters import LagSmoother, RootFilter
@@ -627,10 +641,19 @@ def test_source_height_from_the_bone_length_model(weights, demo_inputs, tmp_path
         for knee, hip in ((4, 1), (5, 2)):
             src[i, knee] = src[i, hip] - np.float32([0, 0, L])
     np.testing.assert_allclose(r._source_heights(src), [0.8, 0.9, 0.8], atol=1e-5)
+    # with the running largest (100th) instead: frozen after HEIGHT_FRAMES frames, and reset() starts afresh
+    weights_ = np.zeros(len(BONE_GROUPS))
+    weights_[thigh] = 1.0
+    (w / "runtime.json").write_text(json.dumps({"height_model": {"quantiles": [100], "weights": weights_.tolist(),
+                                                                 "bias": float(np.log(2))}}))
+    r = rt.Retargeter(V, F, w)
+    first = r._source_heights(np.repeat(src[:1], rt.HEIGHT_FRAMES, 0))             # thighs 0.4: 0.8
+    np.testing.assert_allclose(first, 0.8, atol=1e-5)
+    np.testing.assert_allclose(r._source_heights(src[1:2]), 0.8, atol=1e-5)       # 0.5 comes too late
     r.reset()
-    first = r._source_heights(np.repeat(src[:1], rt.HEIGHT_FRAMES, 0))
-    np.testing.assert_allclose(r._source_heights(src[1:]), first[-1], atol=1e-6)   # frozen: 0.8
+    np.testing.assert_allclose(r._source_heights(src[2:3]), 0.6, atol=1e-5)       # only the new 0.3
     for bad in ({"quantiles": [85], "weights": [1.0], "bias": 0}, {"quantiles": [101], "weights": [0] * 13, "bias": 0},
+                {"quantiles": [float("nan")], "weights": [0] * 13, "bias": 0},
                 {"weights": [0] * 13, "bias": 0}, {"quantiles": [50], "weights": [float("nan")] * 13, "bias": 0}, 3):
         (w / "runtime.json").write_text(json.dumps({"height_model": bad}))
         with pytest.raises(ValueError, match="height_model"):

@@ -47,7 +47,7 @@ def make(name, data, out, **kw):
     return stage
 
 
-@pytest.mark.parametrize("name,kw", [("skr", {"batch": 8}), ("skr", {"batch": 8, "head": "global"}),
+@pytest.mark.parametrize("name,kw", [("skr", {"batch": 8, "size_weight": 0.5}), ("skr", {"batch": 8, "head": "global"}),
                                      ("skr", {"batch": 8, "w_dense": 1.0, "points_range": (128, 256), "size_weight": 0.5}),
                                      ("smrm", {"batch": 8}), ("skin", {"bodies": 4})],
                          ids=["skr-votes", "skr-global", "skr-dense-size", "smrm-paired", "skin"])
@@ -166,11 +166,12 @@ def test_average_of_weight_files(tmp_path):
         torch.manual_seed(seed)
         m = SKR(cfg)
         paths.append(tmp_path / f"skr{seed}.safetensors")
-        train.save_weights(m, paths[-1], "tiny")
+        train.save_weights(m, paths[-1], "tiny", {"step": 100 + seed, "val_loss": 0.1})
     average(paths, tmp_path / "mean.safetensors")
     a, b, mean = (load_file(str(p)) for p in (*paths, tmp_path / "mean.safetensors"))
     assert mean.keys() == a.keys() and all(torch.allclose(mean[k], (a[k] + b[k]) / 2) for k in a)
-    assert train._meta(tmp_path / "mean.safetensors")["config"] == train._meta(paths[0])["config"]
+    meta = train._meta(tmp_path / "mean.safetensors")
+    assert meta["config"] == train._meta(paths[0])["config"] and "step" not in meta and "val_loss" not in meta
     other = tmp_path / "other.safetensors"
     train.save_weights(SKR(SKRConfig(conv1=8, conv2=8, conv3=32, fc1=16, fc2=8, stn_widths=(8, 8, 8, 8, 8),
                                      points=64, vote_hidden=8)), other, "tiny")

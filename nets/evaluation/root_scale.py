@@ -80,12 +80,16 @@ def estimates(src: np.ndarray, scans: list, rest: np.ndarray, target_height: flo
         out[f"larger of the leg ratio ({runtime_q:g}th) and the pelvis height ({q:g}th)"] = \
             max(ratio[runtime_q], float(np.percentile(above, q)))
     for q in sorted({90, 95} | ({runtime_pelvis} if runtime_pelvis is not None else set())):
-        name = f"mean of the leg ratio ({runtime_q:g}th) and the pelvis height ({q:g}th){mark(q == runtime_pelvis)}"
+        name = (f"mean of the leg ratio ({runtime_q:g}th) and the pelvis height ({q:g}th)"
+                f"{mark(q == runtime_pelvis and height_model is None)}")
         out[name] = 0.5 * (ratio[runtime_q] + np.percentile(above, q))
     if height_model is not None:       # runtime.json's bone-length model (nets.training.height)
         qs, w, b = height_model
-        out[f"bone-length model (runtime.json's height_model){mark(runtime_pelvis is None)}"] = \
-            float(np.exp(height_features(bone_group_lengths(J), qs) @ w + b))
+        model = float(np.exp(height_features(bone_group_lengths(J), qs) @ w + b))
+        out[f"bone-length model (runtime.json's height_model){mark(runtime_pelvis is None)}"] = model
+        if runtime_pelvis is not None:  # the runtime averages it with the pelvis's height
+            out[f"mean of the bone-length model and the pelvis height ({runtime_pelvis:g}th) (the runtime)"] = \
+                0.5 * (model + np.percentile(above, runtime_pelvis))
     for name, w in ws.items():
         for q in (50, 75, 90):
             out[f"regression on {name}, {q}th percentile"] = float(np.percentile(bone_lengths(J), q, axis=0) @ w)

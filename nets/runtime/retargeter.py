@@ -189,8 +189,8 @@ class Retargeter:
             q, w, b = (np.asarray(m[k], np.float64) for k in ("quantiles", "weights", "bias"))
         except (KeyError, TypeError, ValueError):
             raise bad from None
-        if q.ndim != 1 or not len(q) or ((q < 0) | (q > 100)).any() or w.shape != (len(BONE_GROUPS) * len(q),) \
-                or b.shape != () or not (np.isfinite(w).all() and np.isfinite(b)):
+        if q.ndim != 1 or not len(q) or not np.isfinite(q).all() or ((q < 0) | (q > 100)).any() \
+                or w.shape != (len(BONE_GROUPS) * len(q),) or b.shape != () or not (np.isfinite(w).all() and np.isfinite(b)):
             raise bad
         return [float(v) for v in q], w, float(b)
 

@@ -4,7 +4,8 @@
 
 Fine-tunes that start from the same weights stay in one basin of the loss, so their mean is a network of its
 own, often better than each (Wortsman et al., "Model soups", ICML 2022). Every file must hold the same
-tensors under the same config (checked); the output keeps the first file's metadata and lists its sources.
+tensors under the same config (checked); the output keeps the config and preset of the metadata (not the
+runs' steps and validation figures) and lists its sources.
 """
 from __future__ import annotations
 
@@ -27,9 +28,17 @@ def average(paths: list[Path], out: Path) -> None:
         if m.get("config") != metas[0].get("config") or s.keys() != states[0].keys() or \
                 any(s[k].shape != states[0][k].shape for k in s):
             raise ValueError(f"{p} is not the same network as {paths[0]} (config or tensors differ)")
-    mean = {k: (sum(s[k].double() for s in states) / len(states)).to(states[0][k].dtype).contiguous()
-            for k in states[0]}
-    meta = {**metas[0], "averaged_from": json.dumps([str(p) for p in paths])}
+    mean = {}
+    for k, t in states[0].items():
+        if t.is_floating_point():
+            mean[k] = (sum(s[k].double() for s in states) / len(states)).to(t.dtype).contiguous()
+        elif all((s[k] == t).all() for s in states[1:]):      # counters and the like: equal, or no mean exists
+            mean[k] = t.contiguous()
+        else:
+            raise ValueError(f"{k} is an integer tensor that differs between the files: it has no mean")
+    # the network's own metadata only: the first run's step and validation figures are not the average's
+    meta = {k: v for k, v in metas[0].items() if k in ("config", "preset")}
+    meta["averaged_from"] = json.dumps([str(p) for p in paths])
     out.parent.mkdir(parents=True, exist_ok=True)
     save_file(mean, str(out), metadata=meta)
 

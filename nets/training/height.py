@@ -24,9 +24,11 @@ from pathlib import Path
 
 import numpy as np
 
-from ..core.filters import LagSmoother
+import hashlib
+
+from ..core.filters import LagSmoother, RootFilter
 from ..core.skeleton import BONE_GROUPS, bone_group_lengths
-from ..runtime.retargeter import HEIGHT_FRAMES, height_features, leg_length
+from ..runtime.retargeter import HEIGHT_FRAMES, HEIGHT_QUANTILE, height_features, leg_length
 
 QUANTILES = (85, 50)
 
@@ -47,10 +49,12 @@ def fit(X: np.ndarray, y: np.ndarray, lam: float) -> tuple[np.ndarray, float]:
     return w[:-1] / sd, float(w[-1] - (w[:-1] / sd) @ mu)
 
 
-def cross_validated(X: np.ndarray, y: np.ndarray, lam: float, folds: int = 5) -> np.ndarray:
-    """Each sample's prediction by the model fitted on the other folds."""
+def cross_validated(X: np.ndarray, y: np.ndarray, lam: float, folds: int = 5, groups=None) -> np.ndarray:
+    """Each sample's prediction by the model fitted on the other folds; with ``groups`` (n,) (the source
+    bodies), every sample of a group in one fold, so that no body is both fitted and predicted."""
     out = np.empty(len(y))
-    fold = np.arange(len(y)) % folds
+    ids = np.arange(len(y)) if groups is None else np.unique(np.asarray(groups), return_inverse=True)[1]
+    fold = ids % folds
     for f in range(folds):
         w, b = fit(X[fold != f], y[fold != f], lam)
         out[fold == f] = X[fold == f] @ w + b
@@ -64,10 +68,26 @@ def readings(folder: Path, n: int, seed: int, bodies: int = 1536) -> dict:
     from .train import load_data
     pool = load_data(None, bodies=bodies, corners=True)["train"]
     w = build_runtime(folder, pool, n, HEIGHT_FRAMES - 1, seed)
-    lag = int(json.loads((folder / "runtime.json").read_text()).get("latency", 0))
+    settings = json.loads((folder / "runtime.json").read_text())
+    lag = int(settings.get("latency", 0))
+    # as the runtime's _retarget: the lag smoother, then the joint filter if one is set (each window's last
+    # frames are smoothed one-sided, as a stream's are only at its end)
     src = np.stack([LagSmoother(lag).run(s) for s in w["source_skr"]])
+    jf = tuple(settings.get("joint_filter", (1.0, 0.0)))
+    if jf[0] < 1:
+        src = np.stack([RootFilter(*jf).run(s) for s in src])
     return {"source": src.astype(np.float32), "rest": w["rest_skr"], "height": pool.R[w["a"], 0, 2].numpy(),
-            "target_height": pool.R[w["b"], 0, 2].numpy(), "body": np.asarray(w["a"]), "runtime": np.array(str(folder))}
+            "target_height": pool.R[w["b"], 0, 2].numpy(), "body": np.asarray(w["a"]),
+            "runtime": np.array(weights_id(folder))}
+
+
+def weights_id(folder: Path) -> str:
+    """What the readings depend on: the SKR weights and the runtime's settings (a height_model aside)."""
+    settings = json.loads((folder / "runtime.json").read_text())
+    settings.pop("height_model", None)
+    h = hashlib.sha256((folder / "skr.safetensors").read_bytes())
+    h.update(json.dumps(settings, sort_keys=True).encode())
+    return h.hexdigest()[:16]
 
 
 def main(argv=None) -> None:
@@ -75,16 +95,21 @@ def main(argv=None) -> None:
     ap.add_argument("--runtime", type=Path, default=Path("nets/weights/compact"))
     ap.add_argument("--windows", type=int, default=400)
     ap.add_argument("--seed", type=int, default=7)
-    ap.add_argument("--lam", type=float, nargs="+", default=[0.1, 1.0, 10.0])
+    ap.add_argument("--lam", type=float, nargs="+", default=[0.1, 1.0, 10.0, 100.0])
     ap.add_argument("--data", type=Path, default=Path("cache/height_readings.npz"),
-                    help="the readings (built once for the --runtime folder, reused while it is the same)")
+                    help="the readings (.npz; built once, reused while the folder's SKR, settings and --windows "
+                         "are the same)")
     ap.add_argument("--out", type=Path, default=Path("docs/height_model.md"))
     ap.add_argument("--write", action="store_true", help="write the chosen model to the folder's runtime.json")
     a = ap.parse_args(argv)
     t0 = time.time()
+    if a.data.suffix != ".npz":
+        ap.error("--data must name an .npz file")
     d = dict(np.load(a.data)) if a.data.exists() else None
-    if d is not None and str(d.get("runtime", a.runtime)) != str(a.runtime):
-        print(f"{a.data} was read by the runtime of {d['runtime']}: reading again with {a.runtime}")
+    key = weights_id(a.runtime)
+    if d is not None and (str(d.get("runtime")) != key or len(d["height"]) != a.windows):
+        print(f"{a.data} holds other readings (weights {d.get('runtime')}, {len(d['height'])} windows): "
+              f"reading again with {a.runtime} ({key})")
         d = None
     if d is None:
         d = readings(a.runtime, a.windows, a.seed)
@@ -93,18 +118,18 @@ def main(argv=None) -> None:
         np.savez(a.data, **d)
     src, rest, h = d["source"].astype(np.float64), d["rest"].astype(np.float64), d["height"].astype(np.float64)
     settings = json.loads((a.runtime / "runtime.json").read_text())
-    q = settings.get("height_quantile", 85)
+    q = settings.get("height_quantile", HEIGHT_QUANTILE)
     rel = lambda e: np.abs(e / h - 1)
     rule = rest[:, 0, 2] * np.percentile(leg_length(src), q, axis=1) / leg_length(rest)
     X, y = features(src), np.log(h)
-    rows = [(f"leg ratio, {q:g}th percentile (the runtime's default)", rel(rule), None)]
+    rows = [(f"leg ratio, {q:g}th percentile (the runtime without a model)", rel(rule), None)]
     for lam in a.lam:
-        rows.append((f"bone-length model, ridge {lam:g} (5-fold cross-validated)", rel(np.exp(cross_validated(X, y, lam))),
-                     lam))
+        cv = cross_validated(X, y, lam, groups=d.get("body", h))
+        rows.append((f"bone-length model, ridge {lam:g} (5-fold cross-validated, folds by body)", rel(np.exp(cv)), lam))
     best = min(rows[1:], key=lambda r: r[1].mean())
     lines = ["## The source pelvis-height model (root rule scale) on the training pool's readings\n",
              f"Command: `python -m nets.training.height --runtime {a.runtime} --windows {len(h)}`; {len(h)} windows "
-             f"of {src.shape[1]} frames (the training clips on {len(np.unique(d.get('body', h)))} bodies of the SKR training pool), "
+             f"of {src.shape[1]} frames (weights `{d['runtime']}`; the training clips on {len(np.unique(d.get('body', h)))} bodies of the SKR training pool), "
              "read by the runtime; relative error |estimate / truth - 1|. Features: the logs of the 85th and 50th "
              f"percentiles of {len(BONE_GROUPS)} bone lengths (left/right averaged) over the frames.\n",
              "| estimate | mean | 95th percentile | worst |", "|---|---:|---:|---:|"]

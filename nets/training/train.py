@@ -633,7 +633,8 @@ def main(argv=None) -> None:
                     help="SKR: the canonical heading (default: the preset's; nets.core.canonical)")
     ap.add_argument("--size-weight", type=float, default=0.0,
                     help="SKR: weight each scan's joint error by its body's size (sum of bone lengths) to this "
-                         "negative power (0: metres; 1: in units of the body's size)")
+                         "negative power (0: metres; 1: in units of the body's size; the dense vote loss is not "
+                         "weighted)")
     ap.add_argument("--w-dense", type=float, default=0.0, help="SKR: weight of the dense vote supervision "
                     "(0: the joint loss alone)")
     ap.add_argument("--points-range", type=int, nargs=2, default=None, metavar=("LO", "HI"),
