@@ -35,9 +35,14 @@ BONE_GROUPS: tuple[tuple[int, ...], ...] = tuple(dict.fromkeys(
     tuple(sorted({i, BONES.index((MIRROR[c], MIRROR[p]))})) for i, (c, p) in enumerate(BONES)))
 
 
+def bone_lengths(joints: np.ndarray) -> np.ndarray:
+    """(..., 22, 3) -> (..., 21) the lengths of the bones (:data:`BONES`)."""
+    return np.stack([np.linalg.norm(joints[..., c, :] - joints[..., p, :], axis=-1) for c, p in BONES], -1)
+
+
 def bone_group_lengths(joints: np.ndarray) -> np.ndarray:
     """(..., 22, 3) -> (..., 13) the bone lengths, each left/right pair averaged (:data:`BONE_GROUPS`)."""
-    L = np.stack([np.linalg.norm(joints[..., c, :] - joints[..., p, :], axis=-1) for c, p in BONES], -1)
+    L = bone_lengths(joints)
     return np.stack([L[..., list(g)].mean(-1) for g in BONE_GROUPS], -1)
 
 

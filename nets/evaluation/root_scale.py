@@ -30,17 +30,12 @@ from pathlib import Path
 import numpy as np
 
 from ..core.inputs import load_points_file, load_source
-from ..core.skeleton import BONES, bone_group_lengths
+from ..core.skeleton import BONES, bone_group_lengths, bone_lengths
 from ..runtime import Retargeter
 from ..runtime.retargeter import HEIGHT_FRAMES, HEIGHT_QUANTILE, height_features, leg_length
 from .tune import valset
 
 LEGS = [BONES.index(b) for b in ((4, 1), (5, 2), (7, 4), (8, 5))]     # thighs and shins
-
-
-def bone_lengths(J: np.ndarray) -> np.ndarray:
-    """(..., 22, 3) -> (..., 21) lengths of the bones."""
-    return np.stack([np.linalg.norm(J[..., c, :] - J[..., p, :], axis=-1) for c, p in BONES], -1)
 
 
 def bone_regression(rest_joints: np.ndarray, bones: list | None = None) -> np.ndarray:
