@@ -539,10 +539,47 @@ def test_following_reading_faces_as_the_frame_before(demo_inputs):
     J = r._follow([P[0]])[0]
     assert np.allclose(J, r.skr(P, flip=True)[0], atol=1e-5)
     assert not np.allclose(J, plain, atol=1e-3)
-    # two readings: the scan and its mirror image, both faced as the frame before, and averaged when close
-    r.follow, r.chosen = 2, plain
-    J2 = r._follow([P[0]])[0]
-    assert 0 < np.linalg.norm(J2 - plain, axis=-1).mean() < r.close
+    # two readings: the scan and its mirror image (x -> -x about the centroid, read in its own frame faced as
+    # the frame before, mirrored back), averaged when their root-relative poses are within `close`
+    from nets.runtime.retargeter import _mirror, _mirror_back
+    Pm, c = _mirror(P)
+    cm, sm, cosm, sinm = r.skr.canonical_frame(Pm)
+    if np.cos(np.arctan2(sinm[0, 0], cosm[0, 0]) + r.canonical_heading + heading(plain)) < 0:
+        cosm, sinm = -cosm, -sinm                # the mirror image of a skeleton heading psi heads -psi
+    mirror = _mirror_back(r.skr(Pm, frame=(cm, sm, cosm, sinm)), c)[0]
+    d = np.linalg.norm((mirror - mirror[:1]) - (plain - plain[:1]), axis=-1).mean()
+    assert 0.005 < d < 0.1                       # a different reading, of the same pose
+    r.follow = 2
+    for close, want in ((d + 0.01, (plain + mirror) / 2), (d - 0.001, plain)):
+        r.close, r.chosen = close, plain
+        assert np.allclose(r._follow([P[0]])[0], want, atol=1e-5), close
+
+
+def test_following_block_equals_frame_by_frame(demo_inputs, monkeypatch):
+    """After the first choice, run() reads a block of frames through SKR at once, each frame's turn guessed
+    from the frame before's canonical heading; a wrong guess ends the block there. With the skeleton's
+    heading made to disagree with its frame's (the runtime's `heading` turned by more than a quarter turn
+    for some skeletons), guesses go wrong, and the block's readings still equal those made one frame at a time."""
+    from nets.core.inputs import subsample
+    from nets.runtime import retargeter as rt
+    V, F, scans = demo_inputs
+    true_heading = rt.heading          # turned by 2.2 rad for skeletons whose pelvis is in odd 1 cm slabs of x
+    monkeypatch.setattr(rt, "heading", lambda j: true_heading(j) + 2.2 * (np.floor(j[0, 0] * 100) % 2))
+    for follow in (1, 2):
+        r = rt.Retargeter(V, F, hypotheses=4, follow=follow, latency=0)
+        pts = [subsample(s, r.scan_points, i) for i, s in enumerate(scans[:12])]
+        start = r.skr(pts[0][None])[0]
+        settled = []
+        block = r._follow_block
+        monkeypatch.setattr(r, "_follow_block", lambda P, out: settled.append((len(P), block(P, out))) or settled[-1][1])
+        r.chosen = start
+        together = r._follow(pts)
+        one = []
+        r.chosen = start
+        for p in pts:
+            one.append(r._follow([p])[0])
+        assert any(n < T for T, n in settled[:-len(pts)]), settled      # some guesses were wrong
+        assert np.abs(together - np.stack(one)).max() < 1e-4
 
 
 def test_runtime_settings_file_and_overrides(weights, demo_inputs, tmp_path):

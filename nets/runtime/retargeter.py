@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import json
 import os
+import threading
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
@@ -54,19 +55,30 @@ TARGET_SAMPLES = 4      # SKR on the target: this many point samples, each also 
 HYPOTHESES = 4          # SKR on a scan: the cloud, its mirror image, each read both ways round (see below)
 CLOSE = 0.02            # hypotheses within this of the best one (mean joint distance, m) are averaged
 CHUNK = 16              # frames per SKR batch and per skinning batch when a call has many frames
+FOLLOW_BLOCK = 32       # frames read together after the first choice (their turns guessed, then checked)
 WORKERS = min(4, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1)
 _pool: ThreadPoolExecutor | None = None
 
 
+POOL_NAME = "scan-retarget"
+
+
 def _map(fn, items: list) -> list:
     """fn over items, in WORKERS threads when there are several: numpy releases the GIL in its array loops and
-    BLAS calls, so batches of frames go through SKR (or skinning) on all cores at once (docs/benchmark.md)."""
+    BLAS calls, so batches of frames go through SKR (or skinning) on all cores at once (docs/benchmark.md).
+    Called from one of those threads, it runs serially (a pool waiting on itself would deadlock)."""
     global _pool
-    if len(items) < 2 or WORKERS < 2:
+    if len(items) < 2 or WORKERS < 2 or threading.current_thread().name.startswith(POOL_NAME):
         return [fn(i) for i in items]
     if _pool is None:
-        _pool = ThreadPoolExecutor(WORKERS, thread_name_prefix="scan-retarget")
+        _pool = ThreadPoolExecutor(WORKERS, thread_name_prefix=POOL_NAME)
     return list(_pool.map(fn, items))
+
+
+def _split(n: int, parts: int) -> list:
+    """0..n in up to ``parts`` contiguous slices of near-equal length (none empty)."""
+    edges = np.linspace(0, n, min(parts, n) + 1).round().astype(int)
+    return [slice(a, b) for a, b in zip(edges[:-1], edges[1:])]
 
 
 def _mirror(P):
@@ -259,31 +271,74 @@ class Retargeter:
         x -> -x about the centroid, the joints mirrored back), the canonical frame's heading, which the frame
         knows only up to half a turn, taken as the one of the two that agrees with the previous frame's
         skeleton (a body turns little in a frame) rather than by the frame's own front/back rule, which some
-        posed scans fool; two readings are then chosen between and averaged as :meth:`_choose` does. Frame by
-        frame, since each turn depends on the reading before."""
+        posed scans fool; two readings are then chosen between and averaged as :meth:`_choose` does.
+
+        Each turn depends on the skeleton chosen the frame before, so frames are settled in order; but a
+        block of consecutive frames goes through SKR at once (:meth:`_follow_block`), each frame's turn
+        guessed from the frame before's heading and checked once that frame is chosen: the result is
+        the frame-by-frame one."""
         out = np.empty((len(pts), 22, 3), np.float32)
-        for i, p in enumerate(pts):
-            P = p[None]
-            psi = heading(self.chosen)
-            clouds = [P]
-            if self.follow == 2:
-                Pm, c = _mirror(P)
-                clouds.append(Pm)
-            frames = []
-            for k, X in enumerate(clouds):
-                cc, ss, cos, sin = self.skr.canonical_frame(X)
-                want = psi if k == 0 else -psi          # the mirror image of a skeleton heading psi heads -psi
-                if np.cos(np.arctan2(sin[0, 0], cos[0, 0]) + self.canonical_heading - want) < 0:
-                    cos, sin = -cos, -sin
-                frames.append((cc, ss, cos, sin))
-            frame = tuple(np.concatenate(parts) for parts in zip(*frames))
-            J = self.skr(np.concatenate(clouds), frame=frame)
-            if self.follow == 1:
-                out[i] = self.chosen = J[0]
-                continue
-            J[1:] = _mirror_back(J[1:], c)
-            out[i] = self._choose(J[None])[0]
+        i = 0
+        while i < len(pts):
+            j = i + 1
+            while j < len(pts) and j - i < FOLLOW_BLOCK and len(pts[j]) == len(pts[i]):
+                j += 1
+            i += self._follow_block(np.stack(pts[i:j]), out[i:j])
         return out
+
+    def _follow_block(self, P: np.ndarray, out: np.ndarray) -> int:
+        """Scans (T, N, 3) of consecutive frames -> their chosen skeletons written to ``out`` (T, 22, 3), in
+        order, up to the first frame whose guessed turn proves wrong; returns how many frames were settled
+        (at least one: the first frame's turn is known, from :attr:`chosen`).
+
+        The turn of a frame is its canonical heading or that plus half a turn, whichever lies within a
+        quarter turn of the previous skeleton's heading; for the block's later frames that skeleton is not
+        known yet, and the previous frame's turned canonical heading stands in for its heading (the two
+        agree whenever that frame's turn was right; checked below, frame by frame)."""
+        T = len(P)
+        clouds, centre = [P], None
+        if self.follow == 2:
+            Pm, centre = _mirror(P)
+            clouds.append(Pm)
+        frames = [self.skr.canonical_frame(X) for X in clouds]
+        angles = [np.arctan2(sin[:, 0], cos[:, 0]) for (_, _, cos, sin) in frames]
+
+        def turned(a, psi, k):              # the frame's own rule: is a turned to face as heading psi?
+            want = psi if k == 0 else -psi     # the mirror image of a skeleton heading psi heads -psi
+            return bool(np.cos(a + self.canonical_heading - want) < 0)
+        guesses = []
+        psi0 = heading(self.chosen)
+        for k, a in enumerate(angles):
+            g = np.empty(T, bool)
+            g[0] = turned(a[0], psi0, k)
+            for t in range(1, T):       # the previous frame's turned heading, in the place of its skeleton's
+                g[t] = np.cos(a[t] - a[t - 1] - np.pi * g[t - 1]) < 0
+            guesses.append(g)
+        batch = []
+        for (cc, ss, cos, sin), g in zip(frames, guesses):
+            sign = np.where(g, -1, 1).astype(cos.dtype)[:, None]
+            batch.append((cc, ss, cos * sign, sin * sign))
+        frame = tuple(np.concatenate(parts) for parts in zip(*batch))
+        J = self._skr(np.concatenate(clouds), frame).reshape(len(clouds), T, 22, 3)
+        for t in range(T):
+            if t and any(turned(angles[k][t], heading(self.chosen), k) != guesses[k][t] for k in range(len(clouds))):
+                return t                     # a wrong guess: this frame starts the next block
+            if self.follow == 1:
+                out[t] = self.chosen = J[0, t]
+                continue
+            Jt = J[:, t].copy()
+            Jt[1:] = _mirror_back(Jt[1:], centre[t])
+            out[t] = self._choose(Jt[None])[0]
+        return T
+
+    def _skr(self, P: np.ndarray, frame: tuple) -> np.ndarray:
+        """SKR on clouds (B, N, 3) in their canonical frames, the batch split over the worker threads (numpy
+        releases the GIL: two readings of one scan take about 70 % of the time of one call on both,
+        ``docs/benchmark.md``)."""
+        parts = _split(len(P), WORKERS)
+        if len(parts) < 2 or threading.current_thread().name.startswith(POOL_NAME):
+            return self.skr(P, frame=frame)
+        return np.concatenate(_map(lambda sl: self.skr(P[sl], frame=tuple(f[sl] for f in frame)), parts))
 
     def first_frames(self) -> int:
         """How many frames the first choice among the hypotheses looks at: latency + 1 (the lag smoother
@@ -317,7 +372,7 @@ class Retargeter:
             clouds = [x for x in clouds for _ in (0, 1)]
             frames = [f for (cc, ss, co, si) in frames for f in ((cc, ss, co, si), (cc, ss, -co, -si))]
         frame = tuple(np.concatenate(parts) for parts in zip(*frames))
-        J = self.skr(np.concatenate(clouds), frame=frame).reshape(self.hypotheses, B, 22, 3)
+        J = self._skr(np.concatenate(clouds), frame).reshape(self.hypotheses, B, 22, 3)
         if self.hypotheses > 2:
             J[2:] = _mirror_back(J[2:], c)
         return np.ascontiguousarray(np.swapaxes(J, 0, 1))
