@@ -61,18 +61,42 @@ _pool: ThreadPoolExecutor | None = None
 
 
 POOL_NAME = "scan-retarget"
+_local = threading.local()
+
+
+def _inside_map() -> bool:
+    return getattr(_local, "inside", False)
 
 
 def _map(fn, items: list) -> list:
     """fn over items, in WORKERS threads when there are several: numpy releases the GIL in its array loops and
     BLAS calls, so batches of frames go through SKR (or skinning) on all cores at once (docs/benchmark.md).
-    Called from one of those threads, it runs serially (a pool waiting on itself would deadlock)."""
+    Called from inside such a call (a pool waiting on itself would deadlock), it runs serially, and so does
+    :meth:`Retargeter._skr`: an item's result does not depend on which thread took it."""
     global _pool
-    if len(items) < 2 or WORKERS < 2 or threading.current_thread().name.startswith(POOL_NAME):
+    if len(items) < 2 or WORKERS < 2 or _inside_map():
         return [fn(i) for i in items]
     if _pool is None:
-        _pool = ThreadPoolExecutor(WORKERS, thread_name_prefix=POOL_NAME)
-    return list(_pool.map(fn, items))
+        _pool = ThreadPoolExecutor(WORKERS - 1, thread_name_prefix=POOL_NAME)
+    # the caller's thread works too: every thread takes the next item until none is left
+    out, todo, lock = [None] * len(items), iter(range(len(items))), threading.Lock()
+
+    def work():
+        _local.inside = True
+        try:
+            while True:
+                with lock:
+                    i = next(todo, None)
+                if i is None:
+                    return
+                out[i] = fn(items[i])
+        finally:
+            _local.inside = False
+    helpers = [_pool.submit(work) for _ in range(min(WORKERS, len(items)) - 1)]
+    work()
+    for h in helpers:
+        h.result()
+    return out
 
 
 def _split(n: int, parts: int) -> list:
@@ -186,6 +210,9 @@ class Retargeter:
         self.canonical_heading = self._canonical_heading(clouds[0])
         self.weights = networks.prune_weights(self.skin(V[None], self.rest_joints[None])[0])
         self.basis = SkinningBasis(V, self.weights)        # LBS of a frame is then one product
+        # and, for stepping, one per worker thread over its share of the vertices
+        self.vertex_parts = _split(len(V), WORKERS) if len(V) >= 4096 else [slice(0, len(V))]
+        self.basis_parts = [SkinningBasis(V[sl], self.weights[sl]) for sl in self.vertex_parts]
         self.rest_leg = float(leg_length(self.rest_joints))
         self.reset()
 
@@ -336,7 +363,7 @@ class Retargeter:
         releases the GIL: two readings of one scan take about 70 % of the time of one call on both,
         ``docs/benchmark.md``)."""
         parts = _split(len(P), WORKERS)
-        if len(parts) < 2 or threading.current_thread().name.startswith(POOL_NAME):
+        if len(parts) < 2 or _inside_map():
             return self.skr(P, frame=frame)
         return np.concatenate(_map(lambda sl: self.skr(P[sl], frame=tuple(f[sl] for f in frame)), parts))
 
@@ -489,6 +516,12 @@ class Retargeter:
         # one product with the target's skinning basis (nets.core.kinematics.SkinningBasis; the fastest of the
         # three forms measured in docs/benchmark.md), CHUNK frames at a time in threads
         res = np.empty((len(G), len(self.vertices), 3), np.float32)
+        if 0 < len(G) < CHUNK and len(self.basis_parts) > 1:     # a frame or a few (stepping): split the vertices
+
+            def part(i):
+                res[:, self.vertex_parts[i]] = self.basis_parts[i].blend(G, J, self.rest_joints)
+            _map(part, list(range(len(self.basis_parts))))
+            return res
 
         def chunk(a):
             res[a:a + CHUNK] = self.basis.blend(G[a:a + CHUNK], J[a:a + CHUNK], self.rest_joints)
