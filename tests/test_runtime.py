@@ -224,6 +224,24 @@ def test_canonical_frame_equals_torch_and_inverts(kind):
         assert np.allclose((x[..., 0] * x[..., 1]).mean(1), 0, atol=1e-5)      # principal axes on X and Y
 
 
+@pytest.mark.parametrize("kind", ["whole", "band"])
+def test_mirrored_frame_equals_the_mirror_images_frame(kind):
+    """The frame of a cloud's mirror image (x -> 2 c_x - x about its centroid) derived from the cloud's own
+    (nets.core.canonical.mirrored_frame) equals the one computed from the mirrored points, on random
+    clouds of both signs of the heading; and it is not the cloud's own frame."""
+    from nets.core.canonical import canonical_frame, mirrored_frame
+    from nets.runtime.retargeter import _mirror
+    g = np.random.default_rng(11)
+    pts = (g.normal(size=(64, 300, 3)) * [0.4, 0.2, 0.5] + [1, 2, 0.9]).astype(np.float32)
+    pts[..., :2] += g.normal(size=(64, 300, 2)).astype(np.float32) * pts[..., 2:] ** 3 * 0.2  # uneven shapes
+    own = canonical_frame(pts, kind)
+    want = canonical_frame(_mirror(pts)[0], kind)
+    got = mirrored_frame(*own)
+    for a, b in zip(got, want):
+        assert_close(a, b, 1e-4, "mirrored frame")
+    assert (own[3] * want[3] < 0).mean() > 0.9          # the headings differ (sin changes sign)
+
+
 def test_band_frame_hand_checked():
     """A cloud whose shoulder band is a bar along Y and whose legs stride along X (longer than the bar):
     the band's axis, not the stride, goes on X; the feet ahead on one side decide the sign."""

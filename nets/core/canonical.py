@@ -66,6 +66,16 @@ def canonical_frame(points, kind: str = "whole"):
     return c, s, np.cos(a)[:, None], np.sin(a)[:, None]
 
 
+def mirrored_frame(c, s, cos, sin):
+    """The canonical frame of the clouds' mirror images x -> 2 c_x - x (about their centroids c), from their
+    own frame, without the pass over the points: the centroid, the RMS radius and the heights are unchanged,
+    the horizontal moments' cross term changes sign, so the axis angle a becomes -a; a point's coordinate
+    across the axis, -x sin a + y cos a, is the same for the mirrored point under -a, so the sign rule
+    (feet or third moment) decides the same, and the heading a (+ pi) becomes -a (- pi): cos kept, sin negated.
+    Equal to :func:`canonical_frame` of the mirror images up to float rounding (``tests/test_runtime.py``)."""
+    return c, s, cos, -sin
+
+
 def canonical_maps(c, s, cos, sin):
     """The frame as two affine maps of row vectors: x = (p - c) @ to and p = x @ back + c."""
     z, o = np.zeros_like(cos), np.ones_like(cos)

@@ -28,6 +28,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent.parent
 DEMO = ROOT / "nets" / "data" / "demo"
 BEFORE = "18438de"
+SINCE = "e5c73f9"      # the runtime before its readings and skinning were split over threads, and blocks of frames
 
 
 def _timeit(fn, n):
@@ -241,9 +242,9 @@ def interleaved(frames: int, weights: Path | None, out: Path) -> str:
 THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 
 
-def child(config: dict, frames: int, weights: Path | None) -> dict:
+def child(config: dict, frames: int, weights: Path | None, root: Path = ROOT) -> dict:
     """bench_current in a fresh process with the BLAS threads of ``config`` (they must be set before numpy
-    loads)."""
+    loads); ``root``: the checkout whose code runs (a worktree of another commit)."""
     import json
     env = {**os.environ, **{v: str(config["blas"]) for v in THREAD_VARS}}
     args = [sys.executable, "-m", "nets.evaluation.benchmark", "--child", "--frames", str(frames)]
@@ -254,8 +255,24 @@ def child(config: dict, frames: int, weights: Path | None) -> dict:
         args += ["--follow", str(config["follow"])]
     if weights:
         args += ["--weights", str(weights)]
-    out = subprocess.run(args, cwd=ROOT, env=env, capture_output=True, text=True, check=True).stdout
+    out = subprocess.run(args, cwd=root, env=env, capture_output=True, text=True, check=True).stdout
     return json.loads(out.strip().splitlines()[-1])
+
+
+def bench_since(commit: str, frames: int, work: Path) -> dict | None:
+    """This benchmark's first row (shipped settings, BLAS 1 thread) run by the code of ``commit`` (a git
+    worktree; its own shipped weights), and its end-to-end figure."""
+    wt = work / "since"
+    if subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", str(wt), commit],
+                      capture_output=True).returncode != 0:
+        return None
+    try:
+        res = child({"blas": 1}, frames, None, root=wt)
+        res["e2e_fps"] = end_to_end([sys.executable, "-m", "nets.retarget"], wt, work / "s",
+                                    {v: "1" for v in THREAD_VARS})
+        return res
+    finally:
+        subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(wt)], capture_output=True)
 
 
 def _reading(r: dict) -> str:
@@ -268,6 +285,7 @@ def main(argv=None) -> None:
     ap.add_argument("--frames", type=int, default=200)
     ap.add_argument("--weights", type=Path, default=None)
     ap.add_argument("--before", default=BEFORE, help="the commit whose runtime is the 'before' row ('' to skip)")
+    ap.add_argument("--since", default=SINCE, help="a commit of this runtime whose first row is shown too ('' to skip)")
     ap.add_argument("--out", type=Path, default=Path("docs/benchmark.md"))
     ap.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--hypotheses", type=int, default=None, help=argparse.SUPPRESS)
@@ -298,6 +316,7 @@ def main(argv=None) -> None:
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(tmp)
         before = bench_before(a.before, a.frames, work) if a.before else None
+        since = bench_since(a.since, a.frames, work) if a.since else None
         for i, (label, cfg) in enumerate(configs):
             res = child(cfg, a.frames, a.weights)
             cmd = [sys.executable, "-m", "nets.retarget"] + (["--weights", str(a.weights)] if a.weights else [])
@@ -313,6 +332,11 @@ def main(argv=None) -> None:
         rows.append(f"| before (numpy runtime at {a.before}, its own weights and settings) | {before['skr']:.2f} | {before['smrm']:.2f} | "
                     f"{before['fk_lbs']:.2f} | {before['step']:.2f} | {1000 / before['step']:.0f} | "
                     f"{before['e2e_fps']:.0f} | nan |")
+    if since:
+        rows.append(f"| this runtime at {a.since} (before the threads and the blocks of following frames), shipped "
+                    f"settings, BLAS 1 thread: {_reading(since)} | {since['skr']:.2f} | {since['smrm']:.2f} | "
+                    f"{since['fk_lbs']:.2f} | {since['step']:.2f} | {1000 / since['step']:.0f} | "
+                    f"{since['e2e_fps']:.0f} | {since['run_fps']:.0f} |")
     for label, r in results:
         rows.append(f"| {label}: {_reading(r)} | {r['skr']:.2f} | {r['smrm']:.2f} | "
                     f"{r['fk_lbs']:.2f} | {r['step']:.2f} | {1000 / r['step']:.0f} | {r['e2e_fps']:.0f} | "

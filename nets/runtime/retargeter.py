@@ -36,6 +36,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..core.canonical import mirrored_frame
 from ..core.filters import ALPHA, BETA, LagSmoother, RootFilter
 from ..core.ik import correct_swing, heading
 from ..core.inputs import InputError, check_points, check_target, subsample, target_sample
@@ -327,7 +328,9 @@ class Retargeter:
         if self.follow == 2:
             Pm, centre = _mirror(P)
             clouds.append(Pm)
-        frames = [self.skr.canonical_frame(X) for X in clouds]
+        frames = [self.skr.canonical_frame(P)]
+        if self.follow == 2:
+            frames.append(mirrored_frame(*frames[0]))
         angles = [np.arctan2(sin[:, 0], cos[:, 0]) for (_, _, cos, sin) in frames]
 
         def turned(a, psi, k):              # the frame's own rule: is a turned to face as heading psi?
@@ -394,7 +397,7 @@ class Retargeter:
         if self.hypotheses > 2:
             Pm, c = _mirror(P)
             clouds.append(Pm)
-            frames.append(self.skr.canonical_frame(Pm))
+            frames.append(mirrored_frame(*frames[0]))
         if self.hypotheses > 1:       # each cloud as it is, then turned half a turn: (P, P', Pm, Pm')
             clouds = [x for x in clouds for _ in (0, 1)]
             frames = [f for (cc, ss, co, si) in frames for f in ((cc, ss, co, si), (cc, ss, -co, -si))]
