@@ -760,3 +760,41 @@ def test_first_choice_follows_the_path_not_the_first_medoid():
     # a constant offset of the whole skeleton does not matter (root-relative poses)
     H[1, 1] += 5
     assert Retargeter._first_choice(H) == 2
+
+
+def test_runtime_works_with_one_blas_thread(demo_inputs):
+    """numpy's OpenBLAS runs one thread per core unless told otherwise (inside Blender it has been told
+    nothing): nets.core.blas sets one thread for the duration of a runtime call, nested calls sharing it,
+    and restores the count after; SKR inside a step sees one thread."""
+    from nets.core import blas
+    from nets.runtime.retargeter import Retargeter
+    if blas.blas_threads() is None:
+        pytest.skip("numpy's BLAS is not OpenBLAS here")
+    before = blas.blas_threads()
+    set_threads = blas._find()[1]
+    set_threads(2)
+    try:
+        if blas.blas_threads() != 2:
+            pytest.skip("OpenBLAS runs at most one thread on this machine")
+        assert not blas.single_threaded()
+        with blas.one_blas_thread():
+            assert blas.blas_threads() == 1 and blas.single_threaded()
+            with blas.one_blas_thread():
+                assert blas.blas_threads() == 1
+            assert blas.blas_threads() == 1
+        assert blas.blas_threads() == 2
+        V, F, scans = demo_inputs
+        r = Retargeter(V, F, latency=0, rotation_lag=0)
+        assert blas.blas_threads() == 2
+        seen, call = [], type(r.skr).__call__
+
+        class Watched(type(r.skr)):
+            def __call__(self, *a, **k):
+                seen.append(blas.blas_threads())
+                return call(self, *a, **k)
+        r.skr.__class__ = Watched
+        out = r.step(scans[0])
+        assert seen and set(seen) == {1} and len(out["vertices"]) == 1
+        assert blas.blas_threads() == 2
+    finally:
+        set_threads(before)

@@ -305,7 +305,8 @@ def main(argv=None) -> None:
         print(json.dumps(bench_current(a.frames, a.weights, a.hypotheses, a.scan_points, a.follow)))
         return
     configs = [("now, shipped settings (runtime.json), BLAS 1 thread: the command's", {"blas": 1}),
-               ("now, shipped settings, BLAS 2 threads", {"blas": 2}),
+               ("now, shipped settings, BLAS 2 threads when numpy loads (as inside Blender; the runtime sets one while "
+                "it works, nets.core.blas)", {"blas": 2}),
                ("now, every scan read 4 ways (`--follow 0`), BLAS 1 thread",
                 {"blas": 1, "hypotheses": 4, "follow": 0}),
                ("now, every scan read 4 ways from 1024 points (an earlier setting), BLAS 1 thread",

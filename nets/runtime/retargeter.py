@@ -28,6 +28,7 @@ the shipped settings (README, *Results*).
 """
 from __future__ import annotations
 
+import functools
 import json
 import os
 import threading
@@ -36,6 +37,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..core.blas import one_blas_thread, single_threaded
 from ..core.canonical import mirrored_frame
 from ..core.filters import ALPHA, BETA, LagSmoother, RootFilter
 from ..core.ik import correct_swing, heading
@@ -75,7 +77,7 @@ def _map(fn, items: list) -> list:
     Called from inside such a call (a pool waiting on itself would deadlock), it runs serially, and so does
     :meth:`Retargeter._skr`: an item's result does not depend on which thread took it."""
     global _pool
-    if len(items) < 2 or WORKERS < 2 or _inside_map():
+    if len(items) < 2 or not _threads_ok():
         return [fn(i) for i in items]
     if _pool is None:
         _pool = ThreadPoolExecutor(WORKERS - 1, thread_name_prefix=POOL_NAME)
@@ -98,6 +100,21 @@ def _map(fn, items: list) -> list:
     for h in helpers:
         h.result()
     return out
+
+
+def _one_blas(method):
+    """The method with BLAS at one thread (:func:`nets.core.blas.one_blas_thread`: inside Blender numpy's
+    OpenBLAS runs one thread per core, which the runtime's own threads would oversubscribe)."""
+    @functools.wraps(method)
+    def wrapped(*a, **k):
+        with one_blas_thread():
+            return method(*a, **k)
+    return wrapped
+
+
+def _threads_ok() -> bool:
+    """The runtime's own threads are used only while BLAS runs one thread (or BLAS cannot be told)."""
+    return WORKERS > 1 and not _inside_map() and single_threaded()
 
 
 def _split(n: int, parts: int) -> list:
@@ -142,6 +159,7 @@ def leg_length(j):
 class Retargeter:
     """step(scan) -> per-frame outputs; run(scans); reset(); static_outputs() (SPEC 7 keys)."""
 
+    @_one_blas
     def __init__(self, target_points, faces=None, weights_dir: Path | None = None, preset: str = "compact",
                  scan_points: int | None = None, hypotheses: int | None = None, latency: int | None = None,
                  rotation_lag: int | None = None, follow: int | None = None):
@@ -366,7 +384,7 @@ class Retargeter:
         releases the GIL: two readings of one scan take about 70 % of the time of one call on both,
         ``docs/benchmark.md``)."""
         parts = _split(len(P), WORKERS)
-        if len(parts) < 2 or _inside_map():
+        if len(parts) < 2 or not _threads_ok():
             return self.skr(P, frame=frame)
         return np.concatenate(_map(lambda sl: self.skr(P[sl], frame=tuple(f[sl] for f in frame)), parts))
 
@@ -513,6 +531,7 @@ class Retargeter:
         joints, G = forward_kinematics(q, root, self.rest_joints)
         return {"joints": joints.astype(np.float32), "rotations": q, "root": root, "source_joints": raw, "_G": G}
 
+    @_one_blas
     def pose_vertices(self, out: dict, start: int = 0, stop: int | None = None) -> np.ndarray:
         """The retargeted target's vertices (F, V, 3) for frames start:stop of a :meth:`_retarget` result."""
         G, J = out["_G"][start:stop], out["joints"][start:stop]
@@ -531,12 +550,14 @@ class Retargeter:
         _map(chunk, list(range(0, len(G), CHUNK)))
         return res
 
+    @_one_blas
     def push(self, scans) -> dict:
         """The next scans (list of (N_t, 3)) -> the outputs of the frames that became final (without
         vertices, see :meth:`pose_vertices`): with L = latency + rotation_lag, frame t comes out once scan
         t + L is in, and the last L frames at :meth:`finish`."""
         return self._retarget(self.smoother.push(self._scan_joints(scans)))
 
+    @_one_blas
     def finish(self, vertices: bool = True) -> dict:
         """The end of the sequence: the outputs of the frames still held (latency + rotation_lag of them)."""
         a = self._retarget(np.concatenate([self.smoother.push(self._scan_joints([], flush=True)).reshape(-1, 22, 3),
@@ -551,12 +572,14 @@ class Retargeter:
         del out["_G"]
         return out
 
+    @_one_blas
     def step(self, scan_points) -> dict:
         """One scan (N, 3) -> dict of (n, ...) arrays (the keys of SPEC 7 that vary per frame) for the n frames
         that became final: n = 1, except 0 for the first latency + rotation_lag scans; :meth:`finish` gives
         the rest."""
         return self._with_vertices(self.push([scan_points]))
 
+    @_one_blas
     def run(self, scans, vertices: bool = True) -> dict:
         """A whole sequence (list of (N_t, 3) scans) in one call; equal to :meth:`step` per frame, then
         :meth:`finish`. With ``vertices=False`` the vertices are left to :meth:`pose_vertices` (e.g. in chunks)."""
