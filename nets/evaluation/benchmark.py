@@ -1,9 +1,11 @@
 """Inference speed on this machine, the runtime before and after the one-path rewrite, written to a file.
 
-    python -m nets.evaluation.benchmark [--frames 200] [--out docs/benchmark.md] [--before COMMIT]
+    python -m nets.evaluation.benchmark [--frames 200] [--out docs/benchmark.md] [--before COMMIT] [--since COMMIT]
 
 Rows: the numpy runtime as it was at ``--before`` (run from a git worktree of that commit, its own
-benchmark command and weights), then the current one (``nets.runtime``, shipped weights) with the shipped
+benchmark command and weights), this runtime at ``--since`` (a worktree of that commit running this
+benchmark's first row: the shipped settings before the readings and skinning were split over threads and
+following frames read in blocks), then the current one (``nets.runtime``, shipped weights) with the shipped
 settings under one and two BLAS threads, with one SKR reading a scan, and with the settings before (1024
 points x 4 readings); each row in a fresh process (BLAS threads are fixed when numpy loads). Per frame on
 a 13,718-vertex target and 2048-point scans: SKR, one SMRM step, FK + LBS, the whole online step and where
