@@ -304,7 +304,9 @@ def main(argv=None) -> None:
         return
     if a.child:
         import json
-        print(json.dumps(bench_current(a.frames, a.weights, a.hypotheses, a.scan_points, a.follow)))
+        from ..core.blas import one_blas_thread
+        with one_blas_thread():      # the parts timed as the runtime's calls run them: BLAS at one thread
+            print(json.dumps(bench_current(a.frames, a.weights, a.hypotheses, a.scan_points, a.follow)))
         return
     configs = [("now, shipped settings (runtime.json), BLAS 1 thread: the command's", {"blas": 1}),
                ("now, shipped settings, BLAS 2 threads when numpy loads (as inside Blender; the runtime sets one while "
