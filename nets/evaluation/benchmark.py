@@ -27,6 +27,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ..runtime.retargeter import FOLLOW_BLOCK
+
 ROOT = Path(__file__).resolve().parent.parent.parent
 DEMO = ROOT / "nets" / "data" / "demo"
 BEFORE = "18438de"
@@ -151,13 +153,18 @@ def bench_current(frames: int, weights: Path | None, hypotheses: int | None = No
     del r._hypotheses, r._follow, r.pose_vertices            # the methods again
     parts = {k: 1000 * v / frames for k, v in parts.items()}
     parts["the rest (checks, smoothing, choice, root rule, results)"] = 1000 * total / frames - sum(parts.values())
+    blocks = []                       # (frames asked, frames settled) of each block of following frames
+    if hasattr(r, "_follow_block"):   # (a worktree of an earlier commit may not read in blocks)
+        block = r._follow_block
+        r._follow_block = lambda P, out: blocks.append((len(P), block(P, out))) or blocks[-1][1]
     t0 = time.perf_counter()
     r.run(scans[:600])
     t_run = time.perf_counter() - t0
     return {"skr": t_skr, "smrm": t_smrm, "fk_lbs": t_lbs, "fk_lbs_sparse": t_sparse, "fk_lbs_dense": t_dense,
             "fk_lbs_basis": t_basis, "lbs_chunk": t_chunk, "lbs_chunk_basis": t_chunk_basis,
             "step": t_step, "run_fps": 600 / t_run, "parts": parts, "setup_s": setup, "scan_points": r.scan_points,
-            "hypotheses": r.hypotheses, "follow": r.follow, "workers": rt.WORKERS}
+            "hypotheses": r.hypotheses, "follow": r.follow, "workers": rt.WORKERS,
+            "blocks": len(blocks), "blocks_cut": sum(n < T for T, n in blocks)}
 
 
 def bench_before(commit: str, frames: int, work: Path) -> dict | None:
@@ -372,6 +379,9 @@ def main(argv=None) -> None:
         f"{now['fk_lbs_sparse']:.2f} ms; the dense (V, 22) weights times the joints' maps, then each vertex's map "
         f"applied: {now['fk_lbs_dense']:.2f} ms. LBS a frame in chunks of 16 frames (a whole sequence): by joint "
         f"{now['lbs_chunk']:.2f} ms, the (V, 88) basis {now['lbs_chunk_basis']:.2f} ms.\n",
+        f"Whole sequence, shipped settings (first row's process): the following frames read in {now['blocks']} "
+        f"blocks of up to {FOLLOW_BLOCK} frames, {now['blocks_cut']} of them ended early by a wrong guess of a "
+        "frame's turn (that frame then starts the next block).\n",
         f"Start-up (import `nets.runtime`, load the weights, read the target, SKR + SKIN on it): {t_start:.2f} s; "
         f"torch imported: {'yes' if torch_loaded else 'no'}.\n"])
     a.out.parent.mkdir(parents=True, exist_ok=True)
