@@ -234,6 +234,8 @@ def test_mirrored_frame_equals_the_mirror_images_frame(kind):
     g = np.random.default_rng(11)
     pts = (g.normal(size=(64, 300, 3)) * [0.4, 0.2, 0.5] + [1, 2, 0.9]).astype(np.float32)
     pts[..., :2] += g.normal(size=(64, 300, 2)).astype(np.float32) * pts[..., 2:] ** 3 * 0.2  # uneven shapes
+    low = pts[32:, :, 2] < np.quantile(pts[32:, :, 2], 0.2, axis=1, keepdims=True)          # half of them: feet
+    pts[32:, :, :2] += (low[..., None] * g.normal(size=(32, 1, 2)) * 0.3).astype(np.float32)  # that lean aside
     own = canonical_frame(pts, kind)
     want = canonical_frame(_mirror(pts)[0], kind)
     got = mirrored_frame(*own)
@@ -586,6 +588,7 @@ def test_following_block_equals_frame_by_frame(demo_inputs, monkeypatch):
     for follow in (1, 2):
         r = rt.Retargeter(V, F, hypotheses=4, follow=follow, latency=0)
         pts = [subsample(s, r.scan_points, i) for i, s in enumerate(scans[:12])]
+        pts[7] = pts[7][:300]                  # a scan of fewer points: its own block
         start = r.skr(pts[0][None])[0]
         settled = []
         block = r._follow_block
@@ -796,5 +799,35 @@ def test_runtime_works_with_one_blas_thread(demo_inputs):
         out = r.step(scans[0])
         assert seen and set(seen) == {1} and len(out["vertices"]) == 1
         assert blas.blas_threads() == 2
+        bad = scans[1].copy()
+        bad[5] = np.nan
+        from nets.core.inputs import InputError
+        with pytest.raises(InputError):          # an error inside a call: the count is restored all the same
+            r.step(bad)
+        assert blas.blas_threads() == 2
     finally:
         set_threads(before)
+
+
+def test_map_in_threads_keeps_order_and_raises_after_every_thread_stops():
+    """The runtime's thread map: results in the items' order; an item that raises stops the others from
+    starting, and the call returns (raising that error) only once no thread is still working."""
+    import time
+    from nets.core.blas import one_blas_thread
+    from nets.runtime import retargeter as rt
+    if rt.WORKERS < 2:
+        pytest.skip("one core: the map runs serially")
+    with one_blas_thread():
+        assert rt._map(lambda i: i * i, list(range(40))) == [i * i for i in range(40)]
+        working, done = [], []
+
+        def fn(i):
+            if i == 1:
+                time.sleep(0.02)
+                raise ValueError("item 1")
+            working.append(i)
+            time.sleep(0.1)
+            done.append(i)
+        with pytest.raises(ValueError, match="item 1"):
+            rt._map(fn, list(range(8)))
+        assert sorted(done) == sorted(working) and len(done) < 7

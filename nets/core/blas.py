@@ -2,11 +2,13 @@
 
 numpy's OpenBLAS starts one thread per core. The runtime's products are a few hundred points by a few
 dozen channels, where BLAS threads cost more than they give, and the runtime runs its own threads
-(``nets.runtime.retargeter.WORKERS``); BLAS threads on top of those oversubscribe the cores
-(``docs/benchmark.md``: the shipped settings with BLAS at 2 threads ran at less than half the speed of
-BLAS at 1). The headless command sets ``OPENBLAS_NUM_THREADS=1`` before numpy loads; inside Blender numpy
+(``nets.runtime.retargeter.WORKERS``); BLAS threads on top of those oversubscribe the cores (measured
+once on this 2-core machine while this was written: the shipped settings' online step took 14.4 ms with
+BLAS at 2 threads and 5.9 ms at 1; ``docs/benchmark.md`` now times the runtime with this module in place).
+The headless command sets ``OPENBLAS_NUM_THREADS=1`` before numpy loads; inside Blender numpy
 is loaded already, so :func:`one_blas_thread` sets OpenBLAS's thread count for the duration of a call and
-restores it after, through OpenBLAS's own ``openblas_set_num_threads``.
+restores it after, through OpenBLAS's own ``openblas_set_num_threads``. The count is the process's: while
+a runtime call runs, other numpy work in the process (another add-on's) runs at one BLAS thread too.
 
 That is what ``threadpoolctl`` does; it is written here by hand because a stock Blender's Python does not
 have threadpoolctl and an extension cannot install it. Only OpenBLAS (what numpy's wheels and Blender's
@@ -28,7 +30,7 @@ _SYMBOLS = (("openblas_get_num_threads64_", "openblas_set_num_threads64_"),
             ("scipy_openblas_get_num_threads", "scipy_openblas_set_num_threads"),
             ("openblas_get_num_threads", "openblas_set_num_threads"))
 _api = None              # (get, set) once found; False when looked for and not found
-_lock = threading.Lock()
+_lock = threading.RLock()
 _depth = 0               # nested one_blas_thread calls (threads of one call share the setting)
 _saved = None
 
@@ -38,34 +40,50 @@ def _candidates() -> list[Path]:
     ones the process has mapped."""
     import numpy
     base = Path(numpy.__file__).resolve().parent
-    out = [p for d in (base / ".libs", base.parent / "numpy.libs", base / ".dylibs", base.parent / "numpy" / ".libs")
+    out = [p for d in (base / ".libs", base.parent / "numpy.libs", base / ".dylibs")
            if d.is_dir() for p in sorted(d.iterdir()) if "openblas" in p.name.lower()]
     try:
-        with open("/proc/self/maps") as f:
-            out += [Path(line.split()[-1]) for line in f if "openblas" in line.lower() and "/" in line]
+        with open("/proc/self/maps") as maps:    # address perms offset dev inode path (the path may have spaces)
+            rows = [line.rstrip("\n").split(maxsplit=5) for line in maps]
+        out += [Path(r[5]) for r in rows if len(r) == 6 and "openblas" in r[5].lower()]
     except OSError:
         pass
-    return list(dict.fromkeys(out))
+    return list(dict.fromkeys(p for p in out if p.is_absolute()))
+
+
+def _loaded(path: Path):
+    """The library at ``path`` if the process has it loaded already, else None (never loads a second copy)."""
+    try:
+        if os.name == "nt":
+            kernel32 = ctypes.WinDLL("kernel32", use_last_error=True)
+            kernel32.GetModuleHandleW.restype = ctypes.c_void_p
+            kernel32.GetModuleHandleW.argtypes = [ctypes.c_wchar_p]
+            handle = kernel32.GetModuleHandleW(str(path))
+            return ctypes.CDLL(str(path), handle=handle) if handle else None
+        return ctypes.CDLL(str(path), mode=os.RTLD_NOLOAD | os.RTLD_LAZY)
+    except (OSError, AttributeError):
+        return None
 
 
 def _find():
     global _api
-    if _api is None:
-        _api = False
-        for path in _candidates():
-            try:
-                lib = ctypes.CDLL(str(path))
-            except OSError:
-                continue
-            for get, set_ in _SYMBOLS:
-                if hasattr(lib, get) and hasattr(lib, set_):
-                    g, s = getattr(lib, get), getattr(lib, set_)
-                    g.restype, g.argtypes = ctypes.c_int, []
-                    s.restype, s.argtypes = None, [ctypes.c_int]
-                    _api = (g, s)
+    with _lock:
+        if _api is None:
+            found = False
+            for path in _candidates():
+                lib = _loaded(path)
+                if lib is None:
+                    continue
+                for get, set_ in _SYMBOLS:
+                    if hasattr(lib, get) and hasattr(lib, set_):
+                        g, s = getattr(lib, get), getattr(lib, set_)
+                        g.restype, g.argtypes = ctypes.c_int, []
+                        s.restype, s.argtypes = None, [ctypes.c_int]
+                        found = (g, s)
+                        break
+                if found:
                     break
-            if _api:
-                break
+            _api = found
     return _api or None
 
 

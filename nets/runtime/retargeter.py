@@ -32,7 +32,7 @@ import functools
 import json
 import os
 import threading
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import ThreadPoolExecutor, wait
 from pathlib import Path
 
 import numpy as np
@@ -61,6 +61,7 @@ CHUNK = 16              # frames per SKR batch and per skinning batch when a cal
 FOLLOW_BLOCK = 32       # frames read together after the first choice (their turns guessed, then checked)
 WORKERS = min(4, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1)
 _pool: ThreadPoolExecutor | None = None
+_pool_lock = threading.Lock()
 
 
 POOL_NAME = "scan-retarget"
@@ -75,30 +76,36 @@ def _map(fn, items: list) -> list:
     """fn over items, in WORKERS threads when there are several: numpy releases the GIL in its array loops and
     BLAS calls, so batches of frames go through SKR (or skinning) on all cores at once (docs/benchmark.md).
     Called from inside such a call (a pool waiting on itself would deadlock), it runs serially, and so does
-    :meth:`Retargeter._skr`: an item's result does not depend on which thread took it."""
+    :meth:`Retargeter._skr`: an item's result does not depend on which thread took it. If an item raises,
+    the others are left undone, every thread is waited for, and the first error is raised."""
     global _pool
     if len(items) < 2 or not _threads_ok():
         return [fn(i) for i in items]
-    if _pool is None:
-        _pool = ThreadPoolExecutor(WORKERS - 1, thread_name_prefix=POOL_NAME)
+    with _pool_lock:
+        if _pool is None:
+            _pool = ThreadPoolExecutor(WORKERS - 1, thread_name_prefix=POOL_NAME)
     # the caller's thread works too: every thread takes the next item until none is left
-    out, todo, lock = [None] * len(items), iter(range(len(items))), threading.Lock()
+    out, todo, lock, failed = [None] * len(items), iter(range(len(items))), threading.Lock(), []
 
     def work():
         _local.inside = True
         try:
-            while True:
+            while not failed:
                 with lock:
                     i = next(todo, None)
                 if i is None:
                     return
-                out[i] = fn(items[i])
+                try:
+                    out[i] = fn(items[i])
+                except BaseException as e:
+                    failed.append(e)
         finally:
             _local.inside = False
     helpers = [_pool.submit(work) for _ in range(min(WORKERS, len(items)) - 1)]
     work()
-    for h in helpers:
-        h.result()
+    wait(helpers)
+    if failed:
+        raise failed[0]
     return out
 
 
@@ -279,6 +286,7 @@ class Retargeter:
         self.pelvis: list = []          # the smoothed pelvis's height above it, frame by frame
         self.pending = np.empty((0, self.hypotheses, 22, 3), np.float32)    # readings before the first choice
         self.smoother = LagSmoother(self.latency)
+        self.block = FOLLOW_BLOCK        # frames the next block of following frames reads at once
         self.rotation_smoother = LagSmoother(self.rotation_lag, degree=1)
         # roots and source joints of the frames whose rotations are still being smoothed
         self.held_root, self.held_raw = np.empty((0, 3), np.float32), np.empty((0, 22, 3), np.float32)
@@ -327,9 +335,12 @@ class Retargeter:
         i = 0
         while i < len(pts):
             j = i + 1
-            while j < len(pts) and j - i < FOLLOW_BLOCK and len(pts[j]) == len(pts[i]):
+            while j < len(pts) and j - i < self.block and len(pts[j]) == len(pts[i]):
                 j += 1
-            i += self._follow_block(np.stack(pts[i:j]), out[i:j])
+            n = self._follow_block(np.stack(pts[i:j]), out[i:j])
+            # a block cut short wasted the readings after the cut: while guesses go wrong, smaller blocks
+            self.block = max(1, self.block // 2) if n < j - i else min(FOLLOW_BLOCK, 2 * self.block)
+            i += n
         return out
 
     def _follow_block(self, P: np.ndarray, out: np.ndarray) -> int:
@@ -342,12 +353,10 @@ class Retargeter:
         known yet, and the previous frame's turned canonical heading stands in for its heading (the two
         agree whenever that frame's turn was right; checked below, frame by frame)."""
         T = len(P)
-        clouds, centre = [P], None
+        clouds, centre, frames = [P], None, [self.skr.canonical_frame(P)]
         if self.follow == 2:
             Pm, centre = _mirror(P)
             clouds.append(Pm)
-        frames = [self.skr.canonical_frame(P)]
-        if self.follow == 2:
             frames.append(mirrored_frame(*frames[0]))
         angles = [np.arctan2(sin[:, 0], cos[:, 0]) for (_, _, cos, sin) in frames]
 
@@ -381,7 +390,7 @@ class Retargeter:
 
     def _skr(self, P: np.ndarray, frame: tuple) -> np.ndarray:
         """SKR on clouds (B, N, 3) in their canonical frames, the batch split over the worker threads (numpy
-        releases the GIL: two readings of one scan take about 70 % of the time of one call on both,
+        releases the GIL: the shipped settings' two readings of a scan took 3.14 ms against 3.91 in one call,
         ``docs/benchmark.md``)."""
         parts = _split(len(P), WORKERS)
         if len(parts) < 2 or not _threads_ok():
@@ -538,7 +547,7 @@ class Retargeter:
         # one product with the target's skinning basis (nets.core.kinematics.SkinningBasis; the fastest of the
         # three forms measured in docs/benchmark.md), CHUNK frames at a time in threads
         res = np.empty((len(G), len(self.vertices), 3), np.float32)
-        if 0 < len(G) < CHUNK and len(self.basis_parts) > 1:     # a frame or a few (stepping): split the vertices
+        if 0 < len(G) < CHUNK and len(self.basis_parts) > 1 and _threads_ok():     # a frame or a few (stepping): split the vertices
 
             def part(i):
                 res[:, self.vertex_parts[i]] = self.basis_parts[i].blend(G, J, self.rest_joints)
