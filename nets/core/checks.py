@@ -96,9 +96,9 @@ def units_scale(size: float, what: str, units: str = "auto", measured: str = "ta
 
 def frame_stats(points: np.ndarray) -> np.ndarray:
     """(N, 3) points of one frame -> (10,) summary: N, the box's min (3) and max (3), the median point (3)."""
-    p = np.asarray(points, np.float32)
-    with np.errstate(all="ignore"):
-        return np.concatenate([[len(p)], p.min(0), p.max(0), np.median(p, 0)]).astype(np.float64)
+    q = np.ascontiguousarray(np.asarray(points, np.float32).T)     # (3, N): each coordinate's values contiguous,
+    with np.errstate(all="ignore"):                                 # reduced two to three times faster than by column
+        return np.concatenate([[q.shape[1]], q.min(1), q.max(1), np.median(q, 1)]).astype(np.float64)
 
 
 def check_source(stats: np.ndarray, names: list[str], what: str = "source", units: str = "auto",
