@@ -103,6 +103,8 @@ def _map(fn, items: list) -> list:
             _local.inside = False
     helpers = [_pool.submit(work) for _ in range(min(WORKERS, len(items)) - 1)]
     work()
+    for h in helpers:          # a helper still queued (the pool busy with another caller's items) is not needed
+        h.cancel()
     wait(helpers)
     if failed:
         raise failed[0]
