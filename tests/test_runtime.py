@@ -831,3 +831,31 @@ def test_map_in_threads_keeps_order_and_raises_after_every_thread_stops():
         with pytest.raises(ValueError, match="item 1"):
             rt._map(fn, list(range(8)))
         assert sorted(done) == sorted(working) and len(done) < 7
+
+
+def test_two_retargeters_in_two_threads_equal_one_after_the_other(weights, demo_inputs):
+    """The runtime's thread pool and BLAS setting are the process's: two Retargeters run at once from two
+    Python threads give what each gives alone."""
+    import threading
+    from nets.runtime.retargeter import Retargeter
+    folder, _ = weights
+    V, F, scans = demo_inputs
+    scans = list(scans[:20])
+    rs = [Retargeter(V, F, folder, follow=f) for f in (1, 2)]
+    alone = [r.run(scans) for r in rs]
+    both, errors = [None, None], []
+
+    def go(i):
+        try:
+            both[i] = rs[i].run(scans)
+        except BaseException as e:          # pragma: no cover - reported below
+            errors.append(e)
+    threads = [threading.Thread(target=go, args=(i,)) for i in (0, 1)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(120)
+    assert not errors and all(b is not None for b in both)
+    for a, b in zip(alone, both):
+        for k in PER_FRAME:
+            assert_close(b[k], a[k], 2e-3 if k in ("rotations", "vertices") else TOL, what=k)
