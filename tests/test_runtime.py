@@ -339,16 +339,19 @@ def demo_inputs():
 
 # (8, 1): the sequence ends before the first choice among the readings is made (latency + 1 frames)
 # follow: after the first choice, one (or two) readings a scan turned as the frame before (Retargeter._follow)
-@pytest.mark.parametrize("latency,rotation_lag,follow", [(0, 0, 0), (3, 0, 0), (2, 2, 0), (0, 1, 0), (8, 1, 0),
-                                                         (0, 0, 1), (2, 1, 2), (8, 1, 1)])
-def test_retargeter_step_equals_run(weights, demo_inputs, latency, rotation_lag, follow):
+# root_lag: the root smoothed over that many of the rotation lag's frames (2, 3, 2: fewer than the rotation lag)
+@pytest.mark.parametrize("latency,rotation_lag,follow,root_lag", [(0, 0, 0, 0), (3, 0, 0, 0), (2, 2, 0, 2), (0, 1, 0, 0),
+                                                                  (8, 1, 0, 1), (0, 0, 1, 0), (2, 1, 2, 1), (8, 1, 1, 0),
+                                                                  (2, 3, 2, 2)])
+def test_retargeter_step_equals_run(weights, demo_inputs, latency, rotation_lag, follow, root_lag):
     from nets.runtime.retargeter import Retargeter
     folder, _ = weights
     V, F, scans = demo_inputs
     scans = list(scans[:6])
     scans[2] = scans[2][:900]                       # scans of another point count go through SKR apart
     scans[4] = np.concatenate([scans[4], scans[3][:300]])   # more points than SKR takes: subsampled
-    r = Retargeter(V, F, folder, latency=latency, rotation_lag=rotation_lag, hypotheses=4, follow=follow)
+    r = Retargeter(V, F, folder, latency=latency, rotation_lag=rotation_lag, hypotheses=4, follow=follow,
+                   root_lag=root_lag)
     assert r.follow == follow
     st = r.static_outputs()
     assert st["rest_joints"].shape == (22, 3) and st["weights"].shape == (len(V), 22)
@@ -493,6 +496,8 @@ def check_demo_parity(folder, V, F, scans):
             heights = 0.5 * (heights + np.array([np.percentile(above[:min(i + 1, rt.HEIGHT_FRAMES)], r.pelvis_height)
                                                  for i in range(len(src))], np.float32))
         root = RootFilter(*r.root_filter_args).run(src[:, 0]) * (r.rest_joints[0, 2] / heights)[:, None]
+        if r.rotation_lag:   # then smoothed over runtime.json's root_lag (at most the rotation lag): a local linear fit
+            root = LagSmoother(min(r.root_lag, r.rotation_lag), degree=1).run(root)
         assert_close(out["root"], root, what="root")
         # SMRM online, one frame per call, the state carried; then FK and LBS in torch
         state, prev, qs = None, src[:1], []
@@ -735,17 +740,44 @@ def test_rotation_lag_smooths_the_output(demo_inputs):
     assert np.linalg.norm(joints[3] - joints[0], axis=-1).mean() < 0.05
 
 
+def test_root_lag_smooths_the_root_within_the_rotation_lag(tmp_path, demo_inputs):
+    """runtime.json's root_lag: the root through the rotation smoother's local linear fit over that many frames
+    (at most the rotation lag: no latency of its own). The frames come out as before, the root's acceleration
+    falls, and the root stays within a centimetre of the unsmoothed one; more than the rotation lag is the
+    rotation lag; a value that is not a whole number of frames is refused."""
+    import json
+    from nets.core.filters import LagSmoother
+    from nets.evaluation.metrics import acceleration
+    from nets.runtime.retargeter import Retargeter
+    V, F, scans = demo_inputs
+    out = {lag: Retargeter(V, F, SHIPPED, rotation_lag=3, root_lag=lag).run(scans, vertices=False) for lag in (0, 3, 9)}
+    assert len(out[3]["root"]) == len(out[0]["root"]) == len(scans)
+    assert_close(out[3]["root"], LagSmoother(3, degree=1).run(out[0]["root"]), 1e-5, what="root")
+    assert np.array_equal(out[3]["rotations"], out[0]["rotations"])      # the root alone changes
+    acc = {lag: float(np.linalg.norm(acceleration(o["root"]), axis=-1).mean()) for lag, o in out.items()}
+    assert acc[3] < 0.8 * acc[0], acc
+    assert np.linalg.norm(out[3]["root"] - out[0]["root"], axis=-1).mean() < 0.01
+    assert np.array_equal(out[9]["root"], out[3]["root"])              # above the rotation lag: the rotation lag
+    for i, bad in enumerate((-1, 31, 2.5, "3", True)):
+        w = tmp_path / f"w{i}"
+        shutil.copytree(SHIPPED, w)
+        (w / "runtime.json").write_text(json.dumps({**json.loads((SHIPPED / "runtime.json").read_text()), "root_lag": bad}))
+        with pytest.raises(ValueError, match="root_lag"):
+            Retargeter(V, F, w)
+
+
 def test_tuner_keeps_the_target_reading(tmp_path):
     """The tuner rewrites runtime.json's online settings and keeps the target's reading, chosen elsewhere."""
     import json
     from nets.evaluation.tune import write_settings
     f = tmp_path / "runtime.json"
     f.write_text(json.dumps({"scan_points": 256, "latency": 1, "target_points": 2048, "target_samples": 8,
-                             "height_quantile": 85, "swing": 0.5, "pelvis_height": 90, "height_model": {"bias": 0}}))
+                             "height_quantile": 85, "swing": 0.5, "pelvis_height": 90, "height_model": {"bias": 0},
+                             "root_lag": 3}))
     write_settings(f, {"scan_points": 512, "latency": 8})
     assert json.loads(f.read_text()) == {"scan_points": 512, "latency": 8, "target_points": 2048, "target_samples": 8,
                                          "height_quantile": 85, "swing": 0.5, "pelvis_height": 90,
-                                         "height_model": {"bias": 0}}
+                                         "height_model": {"bias": 0}, "root_lag": 3}
     write_settings(tmp_path / "new.json", {"latency": 3})
     assert json.loads((tmp_path / "new.json").read_text()) == {"latency": 3}
 

@@ -147,10 +147,11 @@ def run_pipeline(r: Retargeter, src, joint_filter, root_filter, latency: int = 0
 def write_settings(f: Path, settings: dict) -> None:
     """runtime.json with the tuner's settings; the target's reading (``target_points``, ``target_samples``,
     chosen by ``nets.evaluation.skr_check --targets``), the root rule's ``height_quantile``, ``pelvis_height``
-    and ``height_model`` (``nets.training.height``) and the rotations' ``swing`` correction (chosen by
-    ``nets.evaluation.evaluate --valset``) are not the tuner's to choose and are kept as they were."""
+    and ``height_model`` (``nets.training.height``), the rotations' ``swing`` correction and the root's smoothing
+    ``root_lag`` (chosen by ``nets.evaluation.evaluate --valset``) are not the tuner's to choose and are kept as
+    they were."""
     kept = {k: v for k, v in (json.loads(f.read_text()) if f.exists() else {}).items()
-            if k.startswith("target_") or k in ("height_quantile", "swing", "pelvis_height", "height_model")}
+            if k.startswith("target_") or k in ("height_quantile", "swing", "pelvis_height", "height_model", "root_lag")}
     f.write_text(json.dumps({**settings, **kept}) + "\n")
 
 

@@ -46,6 +46,7 @@ from ..core import quat
 from ..core.kinematics import SkinningBasis, forward_kinematics
 from ..core.skeleton import BONE_GROUPS, MIRROR, bone_group_lengths
 from . import networks
+from .rest_refine import RestRefiner
 from .weights import load
 
 WEIGHTS_DIR = Path(__file__).resolve().parent.parent / "weights"
@@ -159,6 +160,20 @@ def height_features(bones: np.ndarray, quantiles) -> np.ndarray:
     return np.log(np.maximum(np.concatenate([np.percentile(b, q, axis=-2) for q in quantiles], -1), 1e-6))
 
 
+def target_clouds(V, faces, n_points: int, samples: int) -> list:
+    """The point samples SKR reads a T-pose target from (:func:`nets.core.inputs.target_sample`, seeds 0 ..)."""
+    return [target_sample(V, faces, n_points, seed=s) for s in range(samples)]
+
+
+def skeleton_of(skr, clouds: list) -> np.ndarray:
+    """SKR's reading of a T-pose: the mean over the clouds and their mirror images (mirrored back)."""
+    mirrored = [c * np.array([-1, 1, 1], np.float32) for c in clouds]
+    J = skr(np.stack(clouds + mirrored))
+    k = len(clouds)
+    Jm = J[k:][:, MIRROR] * np.array([-1, 1, 1], np.float32)    # mirror back, left <-> right
+    return np.concatenate([J[:k], Jm]).mean(0).astype(np.float32)
+
+
 def leg_length(j):
     """(..., 22, 3) -> mean of the left/right thigh + shin lengths (...)."""
     n = lambda a, b: np.linalg.norm(j[..., a, :] - j[..., b, :], axis=-1)
@@ -171,10 +186,10 @@ class Retargeter:
     @_one_blas
     def __init__(self, target_points, faces=None, weights_dir: Path | None = None, preset: str = "compact",
                  scan_points: int | None = None, hypotheses: int | None = None, latency: int | None = None,
-                 rotation_lag: int | None = None, follow: int | None = None):
+                 rotation_lag: int | None = None, follow: int | None = None, root_lag: int | None = None):
         if hypotheses is not None and hypotheses not in (1, 2, 4):
             raise ValueError(f"hypotheses must be 1, 2 or 4, got {hypotheses}")
-        for name, v in (("latency", latency), ("rotation_lag", rotation_lag)):
+        for name, v in (("latency", latency), ("rotation_lag", rotation_lag), ("root_lag", root_lag)):
             if v is not None and not (isinstance(v, (int, np.integer)) and 0 <= v <= 30):
                 raise ValueError(f"{name} must be a whole number of frames from 0 to 30, got {v}")
         if scan_points is not None and not (isinstance(scan_points, (int, np.integer)) and 64 <= scan_points <= 8192):
@@ -228,7 +243,19 @@ class Retargeter:
         # and SMRM's rotations over this many more (a local linear fit, nets.core.filters.LagSmoother): frame t
         # is final once scan t + latency + rotation_lag is in
         self.rotation_lag = int(settings.get("rotation_lag", 0) if rotation_lag is None else rotation_lag)
+        # and the root over this many of those frames (the same local linear fit; at most rotation_lag, so no
+        # latency of its own: the root is held until its frame's rotations come out). Its scale, the running
+        # estimate of the source's pelvis height, changes over the first frames, and the root with it; this
+        # takes out the pelvis's remaining jitter and the steps of that scale (chosen on the validation cases: README, *Results*)
+        if root_lag is None:
+            root_lag = settings.get("root_lag", 0)
+            if not (isinstance(root_lag, int) and not isinstance(root_lag, bool) and 0 <= root_lag <= 30):
+                raise ValueError(f"{folder / 'runtime.json'}: root_lag must be a whole number of frames from 0 to 30, "
+                                 f"got {root_lag!r}")
+        self.root_lag = int(root_lag)
         self.skin = networks.SKIN(*load(folder, "skin"))
+        # a linear correction of SKR's reading of the T-pose, from the T-pose's shape (None: SKR's reading)
+        self.refiner = RestRefiner(folder / "rest_refiner.npz") if (folder / "rest_refiner.npz").exists() else None
         V = check_target(target_points)
         self.vertices = V
         clouds = self._target_clouds(V, faces)
@@ -262,18 +289,16 @@ class Retargeter:
         return [float(v) for v in q], w, float(b)
 
     def target_skeleton(self, V, faces) -> np.ndarray:
-        """SKR on the T-pose target: the mean over several point samples and their mirror images."""
+        """SKR on the T-pose target: the mean over several point samples and their mirror images, then the
+        weights folder's ``rest_refiner.npz`` if it has one (:mod:`nets.runtime.rest_refine`)."""
         return self._skeleton_of(self._target_clouds(V, faces))
 
     def _target_clouds(self, V, faces) -> list:
-        return [target_sample(V, faces, self.n_points, seed=s) for s in range(self.target_samples)]
+        return target_clouds(V, faces, self.n_points, self.target_samples)
 
     def _skeleton_of(self, clouds: list) -> np.ndarray:
-        mirrored = [c * np.array([-1, 1, 1], np.float32) for c in clouds]
-        J = self.skr(np.stack(clouds + mirrored))
-        k = len(clouds)
-        Jm = J[k:][:, MIRROR] * np.array([-1, 1, 1], np.float32)    # mirror back, left <-> right
-        return np.concatenate([J[:k], Jm]).mean(0).astype(np.float32)
+        J = skeleton_of(self.skr, clouds)
+        return J if self.refiner is None else self.refiner(np.concatenate(clouds), J)
 
     def _canonical_heading(self, cloud) -> float:
         _, _, cos, sin = self.skr.canonical_frame(cloud[None])
@@ -290,6 +315,7 @@ class Retargeter:
         self.smoother = LagSmoother(self.latency)
         self.block = FOLLOW_BLOCK        # frames the next block of following frames reads at once
         self.rotation_smoother = LagSmoother(self.rotation_lag, degree=1)
+        self.root_smoother = LagSmoother(min(self.root_lag, self.rotation_lag), degree=1)
         # roots and source joints of the frames whose rotations are still being smoothed
         self.held_root, self.held_raw = np.empty((0, 3), np.float32), np.empty((0, 22, 3), np.float32)
         self.q_last = None              # the last rotations pushed, for the sign continuity of the quaternions
@@ -527,11 +553,12 @@ class Retargeter:
                     if self.q_last is not None:
                         q[t][(q[t] * self.q_last).sum(-1) < 0] *= -1
                     self.q_last = q[t]
-                self.held_root = np.concatenate([self.held_root, root])
+                self.held_root = np.concatenate([self.held_root, self.root_smoother.push(root)])
                 self.held_raw = np.concatenate([self.held_raw, raw])
                 q = self.rotation_smoother.push(q)
             if flush:
                 q = np.concatenate([q.reshape(-1, 22, 4), self.rotation_smoother.flush().reshape(-1, 22, 4)])
+                self.held_root = np.concatenate([self.held_root, self.root_smoother.flush().reshape(-1, 3)])
             q = quat.normalize(q).astype(np.float32)
             n = len(q)
             root, raw = self.held_root[:n], self.held_raw[:n]
