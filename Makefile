@@ -75,9 +75,11 @@ benchmark: $(STAMP)
 	test -f out/demo/case_07_01/gt.npz || $(PY) -m nets.evaluation.demo --out out/demo
 	$(PY) -m dev.bench_blender out/demo/case_07_01
 
-# ship the trained compact run (weights, loss logs, TRAINING.md with the evaluation table)
+# ship the trained compact run (weights, loss logs, TRAINING.md with the evaluation table), then fit the
+# T-pose refiner for the shipped SKR (about 10 minutes: 1,600 fresh bodies read by it)
 ship: $(STAMP)
 	$(PY) -m nets.training.train ship
+	$(PY) -m nets.training.rest_refiner --weights nets/weights/compact --write
 
 # CI's version matrix: `make test` runs the Blender tests on the bpy module of Blender 5.0 (requirements.txt);
 # this runs them again on the bpy module of Blender 4.2 LTS, in its own virtual environment (the headless

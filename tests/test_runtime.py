@@ -343,9 +343,14 @@ def demo_inputs():
 @pytest.mark.parametrize("latency,rotation_lag,follow,root_lag", [(0, 0, 0, 0), (3, 0, 0, 0), (2, 2, 0, 2), (0, 1, 0, 0),
                                                                   (8, 1, 0, 1), (0, 0, 1, 0), (2, 1, 2, 1), (8, 1, 1, 0),
                                                                   (2, 3, 2, 2)])
-def test_retargeter_step_equals_run(weights, demo_inputs, latency, rotation_lag, follow, root_lag):
+def test_retargeter_step_equals_run(weights, demo_inputs, latency, rotation_lag, follow, root_lag, tmp_path):
     from nets.runtime.retargeter import Retargeter
     folder, _ = weights
+    if root_lag:        # and the contact scale on (runtime.json)
+        shutil.copytree(folder, tmp_path / "w")
+        folder = tmp_path / "w"
+        settings = json.loads((folder / "runtime.json").read_text()) if (folder / "runtime.json").exists() else {}
+        (folder / "runtime.json").write_text(json.dumps({**settings, "contact_scale": 50}))
     V, F, scans = demo_inputs
     scans = list(scans[:6])
     scans[2] = scans[2][:900]                       # scans of another point count go through SKR apart
@@ -471,6 +476,9 @@ def check_demo_parity(folder, V, F, scans):
         J = skr(t(np.stack(clouds + [c * flip for c in clouds]))).numpy()
         k = len(clouds)
         rest = np.concatenate([J[:k], J[k:][:, MIRROR] * flip]).mean(0)
+        if (folder / "rest_refiner.npz").exists():      # the T-pose refiner (numpy alone) on torch SKR's reading
+            from nets.runtime.rest_refine import RestRefiner
+            rest = RestRefiner(folder / "rest_refiner.npz")(np.concatenate(clouds), rest)
         assert_close(r.rest_joints, rest, what="rest joints")
         W = prune_torch(skin(t(V[None]), t(r.rest_joints[None]))[0]).numpy()
         assert_close(r.weights, W, what="weights")
@@ -496,9 +504,6 @@ def check_demo_parity(folder, V, F, scans):
             heights = 0.5 * (heights + np.array([np.percentile(above[:min(i + 1, rt.HEIGHT_FRAMES)], r.pelvis_height)
                                                  for i in range(len(src))], np.float32))
         root = RootFilter(*r.root_filter_args).run(src[:, 0]) * (r.rest_joints[0, 2] / heights)[:, None]
-        if r.rotation_lag:   # then smoothed over runtime.json's root_lag (at most the rotation lag): a local linear fit
-            root = LagSmoother(min(r.root_lag, r.rotation_lag), degree=1).run(root)
-        assert_close(out["root"], root, what="root")
         # SMRM online, one frame per call, the state carried; then FK and LBS in torch
         state, prev, qs = None, src[:1], []
         for i in range(len(src)):
@@ -506,6 +511,15 @@ def check_demo_parity(folder, V, F, scans):
             prev = src[i:i + 1]
             qs.append(q[0].numpy())
         q = np.concatenate(qs)
+        if r.contact_scale is not None:     # the root's scale and the floor-contact ratio's, geometric mean
+            J0, G0 = tK.forward_kinematics(t(q), t(np.zeros((len(q), 3))), t(r.rest_joints))
+            low = tK.linear_blend_skinning(t(V), t(r.weights), G0, J0, t(r.rest_joints)).numpy()[..., 2].min(1)
+            ratio = -low / (src[:, 0, 2] - np.array([s[:, 2].min() for s in scans]))
+            c = np.array([np.percentile(ratio[:min(i + 1, rt.HEIGHT_FRAMES)], r.contact_scale) for i in range(len(q))])
+            root = root * np.sqrt(c * heights / r.rest_joints[0, 2])[:, None]
+        if r.rotation_lag:   # then smoothed over runtime.json's root_lag (at most the rotation lag): a local linear fit
+            root = LagSmoother(min(r.root_lag, r.rotation_lag), degree=1).run(root)
+        assert_close(out["root"], root, what="root")
         if r.rotation_lag:   # then smoothed over the rotation lag: signs made continuous, a local linear fit
             for i in range(1, len(q)):
                 q[i][(q[i] * q[i - 1]).sum(-1) < 0] *= -1
@@ -516,6 +530,17 @@ def check_demo_parity(folder, V, F, scans):
         assert_close(out["joints"], joints.numpy(), what="joints")
         verts = tK.linear_blend_skinning(t(V), t(r.weights), G, joints, t(r.rest_joints)).numpy()
         assert_close(out["vertices"], verts, what="vertices")
+
+
+def test_shipped_parity_with_the_contact_scale_on_and_off(tmp_path, demo_inputs):
+    """The same parity with runtime.json's contact_scale set to another percentile and off."""
+    for name, value in (("p30", 30), ("off", None)):
+        folder = tmp_path / name
+        shutil.copytree(SHIPPED, folder)
+        settings = json.loads((folder / "runtime.json").read_text())
+        settings["contact_scale"] = value
+        (folder / "runtime.json").write_text(json.dumps(settings))
+        check_demo_parity(folder, *demo_inputs)
 
 
 def test_long_run_in_threads_equals_stepping(weights, demo_inputs):
@@ -773,11 +798,11 @@ def test_tuner_keeps_the_target_reading(tmp_path):
     f = tmp_path / "runtime.json"
     f.write_text(json.dumps({"scan_points": 256, "latency": 1, "target_points": 2048, "target_samples": 8,
                              "height_quantile": 85, "swing": 0.5, "pelvis_height": 90, "height_model": {"bias": 0},
-                             "root_lag": 3}))
+                             "root_lag": 3, "contact_scale": 50}))
     write_settings(f, {"scan_points": 512, "latency": 8})
     assert json.loads(f.read_text()) == {"scan_points": 512, "latency": 8, "target_points": 2048, "target_samples": 8,
                                          "height_quantile": 85, "swing": 0.5, "pelvis_height": 90,
-                                         "height_model": {"bias": 0}, "root_lag": 3}
+                                         "height_model": {"bias": 0}, "root_lag": 3, "contact_scale": 50}
     write_settings(tmp_path / "new.json", {"latency": 3})
     assert json.loads((tmp_path / "new.json").read_text()) == {"latency": 3}
 

@@ -38,6 +38,7 @@ from ..core.kinematics import forward_kinematics, linear_blend_skinning
 from ..engine.bodies import cache_dir
 from ..retarget import main as retarget_main
 from ..runtime import Retargeter
+from ..runtime.retargeter import leg_length, skeleton_of
 from .metrics import COLUMNS, acc_error, mpjpe, pa_mpjpe, score
 
 PAPER_TABLE4 = {"MPJPE": 0.178, "PA-MPJPE": 0.056, "Acc": 0.016, "PA-Acc": 0.008, "MPVD": 0.145,
@@ -56,7 +57,9 @@ BUDGET = ("SKR rest joints: mean (m)", "SKR rest joints: worst joint (m)", "SKR 
           "Acc, ours with the true root (m/frame^2)",
           "Acc, SMRM on true source joints, true root, rotations not smoothed (m/frame^2)",
           "SKR source joints as smoothed (the runtime's output): Acc, root-relative (m/frame^2)",
-          "source joints held still: Acc, root-relative (m/frame^2)")
+          "source joints held still: Acc, root-relative (m/frame^2)",
+          "SKR rest joints without the T-pose refiner (rest_refiner.npz): mean (m)",
+          "target leg length (thigh + shin) as the runtime reads it: relative error")
 
 
 def lbs(V, W, rest, q, root):
@@ -139,6 +142,9 @@ def evaluate_case(case: Path, preset: str, weights, out_dir: Path) -> dict:
         BUDGET[17]: acc_error(p["source_joints"] - p["source_joints"][:, :1], src_true - src_true[:, :1]),
         BUDGET[18]: acc_error(np.broadcast_to(src_true[:1] - src_true[:1, :1], src_true.shape),
                               src_true - src_true[:, :1]),
+        BUDGET[19]: float(np.linalg.norm(skeleton_of(r.skr, r._target_clouds(r.vertices, faces)) - g["rest_joints"],
+                                         axis=-1).mean()),
+        BUDGET[20]: abs(float(leg_length(p["rest_joints"]) / leg_length(g["rest_joints"])) - 1),
     }
     return {"rows": rows, "budget": budget, "_frames": len(p["joints"]), "_wall_s": wall, "_swing": r.swing}
 

@@ -130,7 +130,8 @@ def turned_round(J, gt) -> float:
 
 def run_pipeline(r: Retargeter, src, joint_filter, root_filter, latency: int = 0, rotation_lag: int = 0) -> np.ndarray:
     """Joints of the target for SKR source joints ``src`` with the given latency, rotation lag and (alpha, beta)
-    filters (the runtime's own rotation smoothing, ``Retargeter._smooth_rotations``)."""
+    filters (the runtime's own contact scale and rotation smoothing, ``Retargeter._contact_root`` and
+    ``_smooth_rotations``)."""
     src = LagSmoother(latency).run(src)
     f = RootFilter(*joint_filter).run(src) if joint_filter[0] < 1 else src
     r.rotation_lag = rotation_lag
@@ -140,18 +141,22 @@ def run_pipeline(r: Retargeter, src, joint_filter, root_filter, latency: int = 0
     heights = r._source_heights(f)
     q, _, _ = r.smrm(f[None], f[:1], heights[None], r.rest_joints[None])
     q = r.corrected(q, f[None])
-    root = RootFilter(*root_filter).run(f[:, 0]) * (r.rest_joints[0, 2] / heights)[:, None]
+    scale = r.rest_joints[0, 2] / heights.astype(np.float64)
+    root = RootFilter(*root_filter).run(f[:, 0]) * scale[:, None]
+    if r.contact_scale is not None:     # the root's scale from floor contact too, as the runtime's
+        root = r._contact_root(q[0], root, scale, f)
     return r._smooth_rotations(q[0], root.astype(np.float32), f, flush=True)["joints"]
 
 
 def write_settings(f: Path, settings: dict) -> None:
     """runtime.json with the tuner's settings; the target's reading (``target_points``, ``target_samples``,
     chosen by ``nets.evaluation.skr_check --targets``), the root rule's ``height_quantile``, ``pelvis_height``
-    and ``height_model`` (``nets.training.height``), the rotations' ``swing`` correction and the root's smoothing
-    ``root_lag`` (chosen by ``nets.evaluation.evaluate --valset``) are not the tuner's to choose and are kept as
-    they were."""
+    and ``height_model`` (``nets.training.height``), the rotations' ``swing`` correction, the root's smoothing
+    ``root_lag`` and its ``contact_scale`` (chosen by ``nets.evaluation.evaluate --valset``) are not the tuner's
+    to choose and are kept as they were."""
     kept = {k: v for k, v in (json.loads(f.read_text()) if f.exists() else {}).items()
-            if k.startswith("target_") or k in ("height_quantile", "swing", "pelvis_height", "height_model", "root_lag")}
+            if k.startswith("target_") or k in ("height_quantile", "swing", "pelvis_height", "height_model", "root_lag",
+                                                "contact_scale")}
     f.write_text(json.dumps({**settings, **kept}) + "\n")
 
 

@@ -22,6 +22,7 @@ weights folder without one keeps SKR's reading.
 """
 from __future__ import annotations
 
+import hashlib
 from pathlib import Path
 
 import numpy as np
@@ -69,19 +70,29 @@ def tpose_features(cloud: np.ndarray, joints: np.ndarray):
     return np.concatenate([j.ravel(), prof.ravel(), [np.log(h)]]), o, h, R
 
 
+def skr_key(skr_file: Path) -> str:
+    """The SKR weights a refiner was fitted for: the SHA-256 of their file."""
+    return hashlib.sha256(Path(skr_file).read_bytes()).hexdigest()
+
+
 class RestRefiner:
-    """``rest_refiner.npz``: mean (FEATURES,), scale (FEATURES,), weights (FEATURES, 66), bias (66,); the
-    correction of the joints, in units of the height and in the facing frame, is
-    ((features - mean) / scale) @ weights + bias."""
+    """``rest_refiner.npz``: mean (FEATURES,), scale (FEATURES,), weights (FEATURES, 66), bias (66,) and skr
+    (the :func:`skr_key` of the SKR it corrects); the correction of the joints, in units of the height and in
+    the facing frame, is ((features - mean) / scale) @ weights + bias. With ``skr_file`` given, a refiner
+    fitted for other SKR weights is refused (it would correct errors that SKR does not make)."""
 
-    KEYS = ("mean", "scale", "weights", "bias")
+    KEYS = ("mean", "scale", "weights", "bias", "skr")
 
-    def __init__(self, path: Path):
+    def __init__(self, path: Path, skr_file: Path | None = None):
         with np.load(path, allow_pickle=False) as d:
             missing = [k for k in self.KEYS if k not in d.files]
             if missing:
                 raise ValueError(f"{path}: missing {', '.join(missing)}")
-            self.mean, self.scale, self.weights, self.bias = (np.asarray(d[k], np.float64) for k in self.KEYS)
+            self.mean, self.scale, self.weights, self.bias = (np.asarray(d[k], np.float64) for k in self.KEYS[:4])
+            self.skr = str(d["skr"])
+        if skr_file is not None and self.skr != skr_key(skr_file):
+            raise ValueError(f"{path} was fitted for other SKR weights than {skr_file}: fit it again "
+                             "(python -m nets.training.rest_refiner --weights <that folder> --write) or remove it")
         shapes = (self.mean.shape, self.scale.shape, self.weights.shape, self.bias.shape)
         if shapes != ((FEATURES,), (FEATURES,), (FEATURES, 66), (66,)) or not all(
                 np.isfinite(a).all() for a in (self.mean, self.scale, self.weights, self.bias)) or (self.scale <= 0).any():

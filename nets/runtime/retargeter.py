@@ -44,7 +44,7 @@ from ..core.ik import correct_swing, heading
 from ..core.inputs import InputError, check_points, check_target, subsample, target_sample
 from ..core import quat
 from ..core.kinematics import SkinningBasis, forward_kinematics
-from ..core.skeleton import BONE_GROUPS, MIRROR, bone_group_lengths
+from ..core.skeleton import BONE_GROUPS, JOINT_NAMES, MIRROR, bone_group_lengths
 from . import networks
 from .rest_refine import RestRefiner
 from .weights import load
@@ -253,9 +253,16 @@ class Retargeter:
                 raise ValueError(f"{folder / 'runtime.json'}: root_lag must be a whole number of frames from 0 to 30, "
                                  f"got {root_lag!r}")
         self.root_lag = int(root_lag)
+        # the root rule's scale from floor contact (a percentile, or None: the leg ratio alone): the ratio of the
+        # target's pelvis height above its own lowest point, posed as SMRM poses it, to the source's smoothed
+        # pelvis height above its scan's lowest point, a running percentile over the first HEIGHT_FRAMES
+        # frames; the root's scale is then the geometric mean of the leg ratio's and this one. Bent legs bend
+        # both bodies alike, so unlike a T-pose height this holds in a crouched walk too
+        self.contact_scale = ranged("contact_scale", None, 100, "a percentile from 0 to 100 or null")
         self.skin = networks.SKIN(*load(folder, "skin"))
         # a linear correction of SKR's reading of the T-pose, from the T-pose's shape (None: SKR's reading)
-        self.refiner = RestRefiner(folder / "rest_refiner.npz") if (folder / "rest_refiner.npz").exists() else None
+        self.refiner = RestRefiner(folder / "rest_refiner.npz", folder / "skr.safetensors") \
+            if (folder / "rest_refiner.npz").exists() else None
         V = check_target(target_points)
         self.vertices = V
         clouds = self._target_clouds(V, faces)
@@ -268,6 +275,11 @@ class Retargeter:
         # and, for stepping, one per worker thread over its share of the vertices
         self.vertex_parts = _split(len(V), WORKERS) if len(V) >= 4096 else [slice(0, len(V))]
         self.basis_parts = [SkinningBasis(V[sl], self.weights[sl]) for sl in self.vertex_parts]
+        # the vertices that can be a posed body's lowest point (mostly moved by the shins and feet), for the
+        # contact scale
+        legs = [JOINT_NAMES.index(f"{side}_{j}") for side in ("left", "right") for j in ("knee", "ankle", "foot")]
+        low = self.weights[:, legs].sum(1) > 0.5
+        self.low_basis = SkinningBasis(V[low], self.weights[low]) if low.any() else self.basis
         self.rest_leg = float(leg_length(self.rest_joints))
         self.reset()
 
@@ -318,6 +330,8 @@ class Retargeter:
         self.root_smoother = LagSmoother(min(self.root_lag, self.rotation_lag), degree=1)
         # roots and source joints of the frames whose rotations are still being smoothed
         self.held_root, self.held_raw = np.empty((0, 3), np.float32), np.empty((0, 22, 3), np.float32)
+        self.n_in = 0                   # frames that have entered _retarget (for the contact scale)
+        self.contacts: list = []        # the contact ratios of the first HEIGHT_FRAMES frames
         self.q_last = None              # the last rotations pushed, for the sign continuity of the quaternions
         # (1, 0) passes positions through unchanged: no filter then
         self.root_filter = RootFilter(*self.root_filter_args) if tuple(self.root_filter_args) != (1, 0) else None
@@ -535,13 +549,32 @@ class Retargeter:
         q = self.corrected(q[0], src)
         self.prev = src[-1:]
         root = src[:, 0] if self.root_filter is None else self.root_filter.run(src[:, 0])
-        root = root * (self.rest_joints[0, 2] / heights)[:, None]
+        scale = self.rest_joints[0, 2] / heights.astype(np.float64)
+        root = root * scale[:, None]
+        if self.contact_scale is not None:
+            root = self._contact_root(q, root, scale, src)
         return self._smooth_rotations(q, root.astype(np.float32), raw)
 
     def corrected(self, q, src):
         """SMRM's rotations (T, 22, 4) turned :attr:`swing` of the way to the bone directions of the source
         joints src (T, 22, 3) it read (:func:`nets.core.ik.correct_swing`)."""
         return correct_swing(q, src, self.rest_joints, self.swing).astype(np.float32) if self.swing else q
+
+    def _contact_root(self, q, root, scale, src) -> np.ndarray:
+        """The roots (T, 3) rescaled by the contact scale (``contact_scale``), given the frames' rotations
+        (T, 22, 4), their leg-ratio roots and scales (T,) and their smoothed source joints (T, 22, 3)."""
+        idx = self.n_in + np.arange(len(q))
+        self.n_in += len(q)
+        J0, G = forward_kinematics(q, np.zeros((len(q), 3), np.float32), self.rest_joints)
+        low = self.low_basis.blend(G, J0, self.rest_joints)[..., 2].min(1)      # the lowest point below the root
+        out = np.asarray(root, np.float64).copy()
+        for t, i in enumerate(idx.tolist()):
+            above = float(src[t, 0, 2]) - self.floors[i] if i < min(HEIGHT_FRAMES, len(self.floors)) else np.nan
+            if above > 1e-3 and low[t] < 0:
+                self.contacts.append(-float(low[t]) / above)
+            if self.contacts:
+                out[t] *= np.sqrt(float(np.percentile(self.contacts, self.contact_scale)) / scale[t])
+        return out
 
     def _smooth_rotations(self, q, root, raw, flush: bool = False) -> dict:
         """SMRM's rotations (T, 22, 4) through the rotation smoother (their roots and source joints held

@@ -15,7 +15,6 @@ cases' targets too (``cache/valset``, as the runtime reads them). The readings a
 from __future__ import annotations
 
 import argparse
-import hashlib
 import json
 import time
 from pathlib import Path
@@ -24,7 +23,7 @@ import numpy as np
 
 from ..core.inputs import load_points_file
 from ..runtime import networks
-from ..runtime.rest_refine import FEATURES, RestRefiner, tpose_features
+from ..runtime.rest_refine import FEATURES, RestRefiner, skr_key, tpose_features
 from ..runtime.retargeter import WEIGHTS_DIR, leg_length, skeleton_of, target_clouds
 from ..runtime.weights import load
 
@@ -42,11 +41,11 @@ def read_bodies(folder: Path, n: int, seed: int, surface_share: float = 0.5) -> 
     (n, 2, 2), SKR's joints and the true ones (n, 22, 3), and which were read from surface samples (n,)."""
     from ..engine.bodies import cache_dir, make_bodies
     from ..engine.pool import sample_phenotypes
-    key = hashlib.sha256((folder / "skr.safetensors").read_bytes()).hexdigest()[:16]
+    key = skr_key(folder / "skr.safetensors")[:16]
     f = cache_dir() / f"rest_readings_{key}_{n}_{seed}_{surface_share}.npz"
     if f.exists():
         with np.load(f, allow_pickle=False) as d:
-            return {k: d[k] for k in d.files}
+            return {**{k: d[k] for k in d.files}, "cached": True}
     skr = networks.SKR(*load(folder, "skr"))
     n_points, samples = _settings(folder)
     rng = np.random.default_rng(seed)
@@ -64,8 +63,9 @@ def read_bodies(folder: Path, n: int, seed: int, surface_share: float = 0.5) -> 
         print(f"  {min(s + 16, n)}/{n} bodies read, {time.time() - t0:.0f} s", flush=True)
     d = {k: np.asarray(v) for k, v in out.items()}
     d["surface"] = surface
+    d["seconds"] = np.array(time.time() - t0)
     np.savez(f, **d)
-    return d
+    return {**d, "cached": False}
 
 
 def targets(d: dict) -> np.ndarray:
@@ -156,14 +156,15 @@ def main(argv=None) -> None:
     rows.append(("SKR alone", f"validation targets ({len(names)})", errors(v["skr"], v["true"])))
     rows.append((f"refined, ridge {best:g} (fitted on all fresh bodies)", f"validation targets ({len(names)})",
                  errors(refined(model, v), v["true"])))
-    key = hashlib.sha256((a.weights / "skr.safetensors").read_bytes()).hexdigest()[:16]
+    key = skr_key(a.weights / "skr.safetensors")[:16]
     cols = list(rows[0][2])
     lines = ["## The T-pose refiner (rest_refiner.npz) on fresh bodies and the validation targets", "",
              f"Command: `python -m nets.training.rest_refiner --weights {a.weights} --bodies {a.bodies} --seed {a.seed} "
              f"--surface-share {a.surface_share} --lambdas {' '.join(f'{x:g}' for x in a.lambdas)}"
              f"{' --write' if a.write else ''}`; SKR `{key}`; {a.bodies} fresh bodies "
-             f"({int(d['surface'].sum())} read from surface samples, the rest from vertex subsets), "
-             f"{time.time() - t0:.0f} s. Chosen: ridge {best:g} (the smallest cross-validated mean rest-joint error).", "",
+             f"({int(d['surface'].sum())} read from surface samples, the rest from vertex subsets; reading them "
+             f"took {float(d.get('seconds', np.nan)):.0f} s{', cached from an earlier run' if d['cached'] else ''}), "
+             f"{time.time() - t0:.0f} s in all. Chosen: ridge {best:g} (the smallest cross-validated mean rest-joint error).", "",
              "| reading | bodies | " + " | ".join(cols) + " |", "|---|---|" + "---:|" * len(cols)]
     lines += [f"| {r} | {b} | " + " | ".join(f"{e[c]:.4f}" for c in cols) + " |" for r, b, e in rows]
     text = "\n".join(lines) + "\n"
@@ -171,8 +172,9 @@ def main(argv=None) -> None:
     if a.out:
         a.out.write_text(text)
     if a.write:
-        np.savez(a.weights / "rest_refiner.npz", **{k: np.asarray(v, np.float64) for k, v in model.items()})
-        RestRefiner(a.weights / "rest_refiner.npz")       # it loads
+        np.savez(a.weights / "rest_refiner.npz", **{k: np.asarray(v, np.float64) for k, v in model.items()},
+                 skr=np.array(skr_key(a.weights / "skr.safetensors")))
+        RestRefiner(a.weights / "rest_refiner.npz", a.weights / "skr.safetensors")       # it loads
         print(f"wrote {a.weights / 'rest_refiner.npz'}")
 
 
