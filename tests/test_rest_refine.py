@@ -61,10 +61,10 @@ def test_features_are_the_same_for_a_target_turned_about_the_vertical():
     assert np.allclose(facing_frame(yaw(J, 0.7)) @ yaw(J, 0.7)[1, :2], J[1, :2])   # turned back onto +x
 
 
-def write_model(path, bias, weights=None, skr=SHIPPED / "skr.safetensors"):
+def write_model(path, bias, weights=None, skr=SHIPPED / "skr.safetensors", reading=(2048, 8)):
     np.savez(path, mean=np.zeros(FEATURES), scale=np.ones(FEATURES),
              weights=np.zeros((FEATURES, 66)) if weights is None else weights, bias=np.asarray(bias, np.float64),
-             skr=np.array(skr_key(skr)))
+             skr=np.array(skr_key(skr)), points=np.array(reading[0]), samples=np.array(reading[1]))
 
 
 def test_refiner_adds_its_correction_in_the_facing_frame(tmp_path):
@@ -83,7 +83,7 @@ def test_refiner_adds_its_correction_in_the_facing_frame(tmp_path):
 
 def test_refiner_file_is_checked(tmp_path):
     np.savez(tmp_path / "a.npz", mean=np.zeros(FEATURES), scale=np.ones(FEATURES), weights=np.zeros((FEATURES, 66)))
-    with pytest.raises(ValueError, match="missing bias, skr"):
+    with pytest.raises(ValueError, match="missing bias, skr, points, samples"):
         RestRefiner(tmp_path / "a.npz")
     write_model(tmp_path / "b.npz", np.zeros(65))
     with pytest.raises(ValueError, match="shapes"):
@@ -97,6 +97,25 @@ def test_refiner_file_is_checked(tmp_path):
     RestRefiner(tmp_path / "d.npz", SHIPPED / "skr.safetensors")
     with pytest.raises(ValueError, match="fitted for other SKR weights"):
         RestRefiner(tmp_path / "d.npz", other)
+    RestRefiner(tmp_path / "d.npz", reading=(2048, 8))
+    (tmp_path / "e.npz").write_bytes((tmp_path / "d.npz").read_bytes()[:100])     # cut short
+    with pytest.raises(ValueError, match="not a readable refiner"):
+        RestRefiner(tmp_path / "e.npz")
+    with pytest.raises(ValueError, match="fitted on 2048 x 8 target points, not 1024 x 4"):
+        RestRefiner(tmp_path / "d.npz", reading=(1024, 4))
+
+
+def test_refiner_moves_no_joint_by_more_than_a_tenth_of_the_height(tmp_path):
+    """A body unlike any the fit saw (here: a bias of half the height) moves each joint at most LIMIT of it."""
+    rng = np.random.default_rng(4)
+    cloud, J = body(rng)
+    bias = np.zeros((22, 3))
+    bias[:, 2], bias[3, 0] = 0.05, 0.5
+    write_model(tmp_path / "m.npz", bias.ravel())
+    r = RestRefiner(tmp_path / "m.npz")
+    h = np.ptp(cloud[:, 2])
+    d = np.linalg.norm(r(cloud, J) - J, axis=-1)
+    assert np.isclose(d[3], RestRefiner.LIMIT * h, rtol=1e-5) and np.allclose(np.delete(d, 3), 0.05 * h, rtol=1e-5)
 
 
 def test_fit_recovers_a_linear_correction_and_the_runtime_applies_what_was_fitted(tmp_path):
@@ -120,7 +139,7 @@ def test_fit_recovers_a_linear_correction_and_the_runtime_applies_what_was_fitte
     assert np.allclose(targets(d), ((d["features"] - true_model["mean"]) / true_model["scale"]) @ W0 + b0, atol=1e-9)
     m = fit(d["features"], targets(d), 1e-6)
     assert np.abs(refined(m, d) - d["true"]).max() < 1e-5
-    np.savez(tmp_path / "rest_refiner.npz", **m, skr=np.array("any"))
+    np.savez(tmp_path / "rest_refiner.npz", **m, skr=np.array("any"), points=np.array(0), samples=np.array(0))
     r = RestRefiner(tmp_path / "rest_refiner.npz")
     for i in (0, 7, 42):
         assert np.allclose(r(clouds[i], skr[i]), refined(m, d, [i])[0], atol=1e-5)

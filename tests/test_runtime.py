@@ -339,7 +339,8 @@ def demo_inputs():
 
 # (8, 1): the sequence ends before the first choice among the readings is made (latency + 1 frames)
 # follow: after the first choice, one (or two) readings a scan turned as the frame before (Retargeter._follow)
-# root_lag: the root smoothed over that many of the rotation lag's frames (2, 3, 2: fewer than the rotation lag)
+# root_lag: the root smoothed over that many of the rotation lag's frames ((2, 3, 2, 2): fewer than the rotation
+# lag), and with the contact scale on
 @pytest.mark.parametrize("latency,rotation_lag,follow,root_lag", [(0, 0, 0, 0), (3, 0, 0, 0), (2, 2, 0, 2), (0, 1, 0, 0),
                                                                   (8, 1, 0, 1), (0, 0, 1, 0), (2, 1, 2, 1), (8, 1, 1, 0),
                                                                   (2, 3, 2, 2)])
@@ -514,9 +515,15 @@ def check_demo_parity(folder, V, F, scans):
         if r.contact_scale is not None:     # the root's scale and the floor-contact ratio's, geometric mean
             J0, G0 = tK.forward_kinematics(t(q), t(np.zeros((len(q), 3))), t(r.rest_joints))
             low = tK.linear_blend_skinning(t(V), t(r.weights), G0, J0, t(r.rest_joints)).numpy()[..., 2].min(1)
-            ratio = -low / (src[:, 0, 2] - np.array([s[:, 2].min() for s in scans]))
-            c = np.array([np.percentile(ratio[:min(i + 1, rt.HEIGHT_FRAMES)], r.contact_scale) for i in range(len(q))])
-            root = root * np.sqrt(c * heights / r.rest_joints[0, 2])[:, None]
+            above = src[:, 0, 2] - np.array([s[:, 2].min() for s in scans])
+            ok = (above > rt.CONTACT_ABOVE * heights) & (low < 0) & (np.arange(len(q)) < rt.HEIGHT_FRAMES)
+            assert ok.any()
+            ratio = -low / above
+            first = int(np.argmax(ok))      # the first frame counted; the frames before keep the leg ratio's scale
+            c = np.array([np.percentile(ratio[:i + 1][ok[:i + 1]], r.contact_scale) if i >= first else np.nan
+                          for i in range(len(q))])
+            f = np.sqrt(np.clip(c * heights / r.rest_joints[0, 2], 1 / rt.CONTACT_RANGE, rt.CONTACT_RANGE))
+            root = root * np.where(np.isnan(f), 1.0, f)[:, None]
         if r.rotation_lag:   # then smoothed over runtime.json's root_lag (at most the rotation lag): a local linear fit
             root = LagSmoother(min(r.root_lag, r.rotation_lag), degree=1).run(root)
         assert_close(out["root"], root, what="root")
@@ -543,19 +550,26 @@ def test_shipped_parity_with_the_contact_scale_on_and_off(tmp_path, demo_inputs)
         check_demo_parity(folder, *demo_inputs)
 
 
-def test_long_run_in_threads_equals_stepping(weights, demo_inputs):
-    """More frames than one batch: run() sends CHUNK-frame batches through SKR and skinning in threads; the
-    result is stepping's, frame for frame, and in order."""
+def test_long_run_in_threads_equals_stepping(weights, demo_inputs, tmp_path, monkeypatch):
+    """More frames than one batch: run() sends CHUNK-frame batches through SKR and skinning (and the contact
+    scale's posing, runtime.json's contact_scale on) in threads; the result is stepping's, frame for frame,
+    and in order."""
     from nets.runtime import retargeter as rt
     folder, _ = weights
+    shutil.copytree(folder, tmp_path / "w")
+    folder = tmp_path / "w"
+    settings = json.loads((folder / "runtime.json").read_text()) if (folder / "runtime.json").exists() else {}
+    (folder / "runtime.json").write_text(json.dumps({**settings, "contact_scale": 50}))
+    monkeypatch.setattr(rt, "HEIGHT_FRAMES", rt.CHUNK + 4)     # the height estimates freeze inside a batch
     V, F, scans = demo_inputs
     scans = list(scans[: 2 * rt.CHUNK + 3])
     r = rt.Retargeter(V, F, folder, latency=0, hypotheses=1, scan_points=300)
     assert (r.hypotheses, r.scan_points) == (1, 300)
     whole = r.run(scans)
+    assert r.contact_scale == 50 and len(r.contacts) == rt.CHUNK + 4
     r.reset()
     steps = [r.step(s) for s in scans]
-    for k in ("source_joints", "joints", "vertices"):
+    for k in ("source_joints", "root", "joints", "vertices"):
         assert_close(np.concatenate([s[k] for s in steps]), whole[k], 2e-3 if k == "vertices" else TOL, what=k)
     # frames in order: each frame's source joints are SKR's reading of that frame's own scan (subsampled
     # with the frame's index as the seed)
@@ -783,11 +797,12 @@ def test_root_lag_smooths_the_root_within_the_rotation_lag(tmp_path, demo_inputs
     assert acc[3] < 0.8 * acc[0], acc
     assert np.linalg.norm(out[3]["root"] - out[0]["root"], axis=-1).mean() < 0.01
     assert np.array_equal(out[9]["root"], out[3]["root"])              # above the rotation lag: the rotation lag
-    for i, bad in enumerate((-1, 31, 2.5, "3", True)):
+    for i, (key, bad) in enumerate([("root_lag", v) for v in (-1, 31, 2.5, "3", True)] +
+                                   [("contact_scale", v) for v in (-1, 101)]):
         w = tmp_path / f"w{i}"
         shutil.copytree(SHIPPED, w)
-        (w / "runtime.json").write_text(json.dumps({**json.loads((SHIPPED / "runtime.json").read_text()), "root_lag": bad}))
-        with pytest.raises(ValueError, match="root_lag"):
+        (w / "runtime.json").write_text(json.dumps({**json.loads((SHIPPED / "runtime.json").read_text()), key: bad}))
+        with pytest.raises(ValueError, match=key):
             Retargeter(V, F, w)
 
 

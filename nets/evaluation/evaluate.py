@@ -47,7 +47,8 @@ GROUPS = {"adult": "adult test bodies", "child_elderly": "child and elderly bodi
           "val": "validation cases (nets.evaluation.tune.valset)"}
 ROWS = ("still T-pose (root by SPEC 5 on the true source pelvis)", "analytic rotations from our SKR joints + our SKIN",
         "ours (SKR + SMRM + SKIN)", "ground-truth skeleton + our SKIN", "our SKR + SMRM + ground-truth weights")
-BUDGET = ("SKR rest joints: mean (m)", "SKR rest joints: worst joint (m)", "SKR source joints: MPJPE (m)",
+BUDGET = ("rest joints (SKR, then the T-pose refiner): mean (m)",
+          "rest joints (SKR, then the T-pose refiner): worst joint (m)", "SKR source joints: MPJPE (m)",
           "SKR source joints: PA-MPJPE (m)", "SMRM on true source joints: MPJPE (m)",
           "SMRM on true source joints: rotation error (rad)", "analytic on true source joints: MPJPE (m)",
           "analytic on true source joints: rotation error (rad)", "SKIN on the predicted skeleton: vertex error (m)",

@@ -19,6 +19,7 @@ import numpy as np
 
 from ..core.inputs import load_points_file, load_source
 from ..runtime import Retargeter
+from ..runtime.retargeter import skeleton_of, target_clouds
 from .tune import valset
 
 TARGET_GRID = [(1024, 4), (1024, 8), (2048, 4), (2048, 8), (4096, 4)]
@@ -31,9 +32,8 @@ def target_grid(weights) -> str:
         V, F = load_points_file(case / "target.ply")
         gt = np.load(case / "gt.npz")["rest_joints"]
         r = Retargeter(V, F, weights)
-        for g in TARGET_GRID:
-            r.n_points, r.target_samples = g
-            e = np.linalg.norm(r.target_skeleton(V, F) - gt, axis=-1)
+        for g in TARGET_GRID:       # SKR alone (the T-pose refiner is fitted for one reading: nets.training.rest_refiner)
+            e = np.linalg.norm(skeleton_of(r.skr, target_clouds(V, F, *g)) - gt, axis=-1)
             errs[g].append((e.mean(), e.max()))
     lines = [f"## SKR on the validation targets: `python -m nets.evaluation.skr_check --targets"
              f"{' --weights ' + str(weights) if weights else ''}`\n",

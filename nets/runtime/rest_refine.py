@@ -23,6 +23,7 @@ weights folder without one keeps SKR's reading.
 from __future__ import annotations
 
 import hashlib
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -81,18 +82,27 @@ class RestRefiner:
     the facing frame, is ((features - mean) / scale) @ weights + bias. With ``skr_file`` given, a refiner
     fitted for other SKR weights is refused (it would correct errors that SKR does not make)."""
 
-    KEYS = ("mean", "scale", "weights", "bias", "skr")
+    KEYS = ("mean", "scale", "weights", "bias", "skr", "points", "samples")
+    LIMIT = 0.1         # no joint is moved by more than this share of the body's height
 
-    def __init__(self, path: Path, skr_file: Path | None = None):
-        with np.load(path, allow_pickle=False) as d:
-            missing = [k for k in self.KEYS if k not in d.files]
-            if missing:
-                raise ValueError(f"{path}: missing {', '.join(missing)}")
-            self.mean, self.scale, self.weights, self.bias = (np.asarray(d[k], np.float64) for k in self.KEYS[:4])
-            self.skr = str(d["skr"])
+    def __init__(self, path: Path, skr_file: Path | None = None, reading: tuple[int, int] | None = None):
+        """``skr_file``: the SKR it must have been fitted for; ``reading``: (points, samples), the target
+        reading it must have been fitted on (its features depend on the point count)."""
+        try:
+            with np.load(path, allow_pickle=False) as d:
+                missing = [k for k in self.KEYS if k not in d.files]
+                if missing:
+                    raise ValueError(f"{path}: missing {', '.join(missing)}")
+                self.mean, self.scale, self.weights, self.bias = (np.asarray(d[k], np.float64) for k in self.KEYS[:4])
+                self.skr, self.reading = str(d["skr"]), (int(d["points"]), int(d["samples"]))
+        except (OSError, EOFError, zipfile.BadZipFile, TypeError) as e:     # not an .npz, or cut short
+            raise ValueError(f"{path}: not a readable refiner ({type(e).__name__})") from None
+        refit = "fit it again (python -m nets.training.rest_refiner --write) or remove it"
         if skr_file is not None and self.skr != skr_key(skr_file):
-            raise ValueError(f"{path} was fitted for other SKR weights than {skr_file}: fit it again "
-                             "(python -m nets.training.rest_refiner --weights <that folder> --write) or remove it")
+            raise ValueError(f"rest_refiner.npz was fitted for other SKR weights: {refit}")
+        if reading is not None and tuple(reading) != self.reading:
+            raise ValueError(f"rest_refiner.npz was fitted on {self.reading[0]} x {self.reading[1]} target points, "
+                             f"not {reading[0]} x {reading[1]}: {refit}")
         shapes = (self.mean.shape, self.scale.shape, self.weights.shape, self.bias.shape)
         if shapes != ((FEATURES,), (FEATURES,), (FEATURES, 66), (66,)) or not all(
                 np.isfinite(a).all() for a in (self.mean, self.scale, self.weights, self.bias)) or (self.scale <= 0).any():
@@ -102,7 +112,9 @@ class RestRefiner:
     def correction(self, cloud: np.ndarray, joints: np.ndarray) -> np.ndarray:
         """The correction (22, 3) in metres, world frame."""
         x, _, h, R = tpose_features(cloud, joints)
-        d = (((x - self.mean) / self.scale) @ self.weights + self.bias).reshape(22, 3) * h
+        d = (((x - self.mean) / self.scale) @ self.weights + self.bias).reshape(22, 3)
+        n = np.linalg.norm(d, axis=-1, keepdims=True)
+        d = d * np.minimum(1.0, self.LIMIT / np.maximum(n, 1e-12)) * h     # a body unlike any it was fitted on
         return np.concatenate([d[:, :2] @ R, d[:, 2:]], 1)      # turned back: R is a rotation
 
     def __call__(self, cloud: np.ndarray, joints: np.ndarray) -> np.ndarray:

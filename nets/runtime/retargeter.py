@@ -16,7 +16,12 @@ the ratio of leg lengths (thigh + shin, both sides), the source's taken as the
 running percentile (:data:`HEIGHT_QUANTILE`, or ``runtime.json``'s ``height_quantile``: it depends on how
 short a given SKR reads bent legs) over the frames seen so far (up to :data:`HEIGHT_FRAMES`),
 robust to SKR's per-frame errors and to its shortening of bent legs (chosen on
-the validation cases, where the median read low), then frozen. With ``runtime.json``'s ``pelvis_height``
+the validation cases, where the median read low), then frozen. With ``runtime.json``'s ``contact_scale`` (a
+percentile; 50 in the shipped settings) the root's scale is the geometric mean of that rule's and a second
+one from floor contact: the target's pelvis height above its own lowest point, posed by SMRM's rotations,
+over the source's smoothed pelvis height above its scan's lowest point (a running percentile over the same
+frames; bent legs bend both bodies alike). The target's T-pose reading goes through ``rest_refiner.npz``
+(:mod:`nets.runtime.rest_refine`) when the weights folder has one. With ``runtime.json``'s ``pelvis_height``
 set (a percentile), that estimate is averaged with a second one that does not depend on the body's
 proportions: the running percentile of the pelvis's own height above the scan's lowest point (the standing
 foot; an upright walk's highest pelvis is near its standing height). 90 read the validation walks best
@@ -44,7 +49,7 @@ from ..core.ik import correct_swing, heading
 from ..core.inputs import InputError, check_points, check_target, subsample, target_sample
 from ..core import quat
 from ..core.kinematics import SkinningBasis, forward_kinematics
-from ..core.skeleton import BONE_GROUPS, JOINT_NAMES, MIRROR, bone_group_lengths
+from ..core.skeleton import BONE_GROUPS, MIRROR, bone_group_lengths
 from . import networks
 from .rest_refine import RestRefiner
 from .weights import load
@@ -58,6 +63,8 @@ TARGET_SAMPLES = 4      # SKR on the target: this many point samples, each also 
                         # validation targets, `python -m nets.evaluation.skr_check --targets`)
 HYPOTHESES = 4          # SKR on a scan: the cloud, its mirror image, each read both ways round (see below)
 CLOSE = 0.02            # hypotheses within this of the best one (mean joint distance, m) are averaged
+CONTACT_ABOVE = 0.5     # the contact scale reads frames whose source pelvis is at least this share of its height up
+CONTACT_RANGE = 1.25    # and turns the leg ratio's scale by at most this factor either way
 CHUNK = 16              # frames per SKR batch and per skinning batch when a call has many frames
 FOLLOW_BLOCK = 32       # frames read together after the first choice (their turns guessed, then checked)
 WORKERS = min(4, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1)
@@ -261,8 +268,8 @@ class Retargeter:
         self.contact_scale = ranged("contact_scale", None, 100, "a percentile from 0 to 100 or null")
         self.skin = networks.SKIN(*load(folder, "skin"))
         # a linear correction of SKR's reading of the T-pose, from the T-pose's shape (None: SKR's reading)
-        self.refiner = RestRefiner(folder / "rest_refiner.npz", folder / "skr.safetensors") \
-            if (folder / "rest_refiner.npz").exists() else None
+        self.refiner = RestRefiner(folder / "rest_refiner.npz", folder / "skr.safetensors",
+                                   (self.n_points, self.target_samples)) if (folder / "rest_refiner.npz").exists() else None
         V = check_target(target_points)
         self.vertices = V
         clouds = self._target_clouds(V, faces)
@@ -275,11 +282,6 @@ class Retargeter:
         # and, for stepping, one per worker thread over its share of the vertices
         self.vertex_parts = _split(len(V), WORKERS) if len(V) >= 4096 else [slice(0, len(V))]
         self.basis_parts = [SkinningBasis(V[sl], self.weights[sl]) for sl in self.vertex_parts]
-        # the vertices that can be a posed body's lowest point (mostly moved by the shins and feet), for the
-        # contact scale
-        legs = [JOINT_NAMES.index(f"{side}_{j}") for side in ("left", "right") for j in ("knee", "ankle", "foot")]
-        low = self.weights[:, legs].sum(1) > 0.5
-        self.low_basis = SkinningBasis(V[low], self.weights[low]) if low.any() else self.basis
         self.rest_leg = float(leg_length(self.rest_joints))
         self.reset()
 
@@ -332,6 +334,7 @@ class Retargeter:
         self.held_root, self.held_raw = np.empty((0, 3), np.float32), np.empty((0, 22, 3), np.float32)
         self.n_in = 0                   # frames that have entered _retarget (for the contact scale)
         self.contacts: list = []        # the contact ratios of the first HEIGHT_FRAMES frames
+        self.contact = None             # and their running percentile
         self.q_last = None              # the last rotations pushed, for the sign continuity of the quaternions
         # (1, 0) passes positions through unchanged: no filter then
         self.root_filter = RootFilter(*self.root_filter_args) if tuple(self.root_filter_args) != (1, 0) else None
@@ -562,18 +565,28 @@ class Retargeter:
 
     def _contact_root(self, q, root, scale, src) -> np.ndarray:
         """The roots (T, 3) rescaled by the contact scale (``contact_scale``), given the frames' rotations
-        (T, 22, 4), their leg-ratio roots and scales (T,) and their smoothed source joints (T, 22, 3)."""
+        (T, 22, 4), their leg-ratio roots and scales (T,) and their smoothed source joints (T, 22, 3). A frame
+        counts while the source's pelvis is at least CONTACT_ABOVE of its estimated T-pose height above the
+        scan's lowest point (not lying or sitting on the floor), and the scale is turned by at most
+        CONTACT_RANGE either way."""
         idx = self.n_in + np.arange(len(q))
         self.n_in += len(q)
-        J0, G = forward_kinematics(q, np.zeros((len(q), 3), np.float32), self.rest_joints)
-        low = self.low_basis.blend(G, J0, self.rest_joints)[..., 2].min(1)      # the lowest point below the root
+        n = int(np.clip(min(HEIGHT_FRAMES, len(self.floors)) - idx[0], 0, len(q)))   # frames still read
+        low = np.full(len(q), np.nan)
+        if n:
+            J0, G = forward_kinematics(q[:n], np.zeros((n, 3), np.float32), self.rest_joints)
+            for a in range(0, n, CHUNK):        # the lowest point below the root, CHUNK frames at a time (memory)
+                b = min(a + CHUNK, n)
+                low[a:b] = self.basis.blend(G[a:b], J0[a:b], self.rest_joints)[..., 2].min(1)
         out = np.asarray(root, np.float64).copy()
         for t, i in enumerate(idx.tolist()):
-            above = float(src[t, 0, 2]) - self.floors[i] if i < min(HEIGHT_FRAMES, len(self.floors)) else np.nan
-            if above > 1e-3 and low[t] < 0:
-                self.contacts.append(-float(low[t]) / above)
-            if self.contacts:
-                out[t] *= np.sqrt(float(np.percentile(self.contacts, self.contact_scale)) / scale[t])
+            if t < n:
+                above = float(src[t, 0, 2]) - self.floors[i]
+                if above > CONTACT_ABOVE * self.rest_joints[0, 2] / scale[t] and low[t] < 0:
+                    self.contacts.append(-float(low[t]) / above)
+                    self.contact = float(np.percentile(self.contacts, self.contact_scale))
+            if self.contact is not None:
+                out[t] *= np.sqrt(np.clip(self.contact / scale[t], 1 / CONTACT_RANGE, CONTACT_RANGE))
         return out
 
     def _smooth_rotations(self, q, root, raw, flush: bool = False) -> dict:

@@ -9,8 +9,9 @@ samples of the mesh for a share of the bodies and bare vertex subsets (a point-c
 through SKR without a refiner. A ridge regression of SKR's error (in units of the body's height, in the frame
 the skeleton faces) on the T-pose features is fitted for each ridge weight given, scored by 5-fold
 cross-validation over the bodies, and the best is refitted on all of them. It is scored on the validation
-cases' targets too (``cache/valset``, as the runtime reads them). The readings are cached
-(``cache/rest_readings_<SKR hash>_<bodies>_<seed>.npz``); ``--write`` puts the model in the weights folder.
+cases' targets too (``cache/valset``, as the runtime reads them; skipped when there are none). The readings are
+cached (``cache/rest_readings_<SKR hash>_<points>x<samples>_<bodies>_<seed>_<surface share>.npz``); ``--write``
+puts the model in the weights folder, tied to that SKR and that reading (the runtime refuses it otherwise).
 """
 from __future__ import annotations
 
@@ -27,7 +28,7 @@ from ..runtime.rest_refine import FEATURES, RestRefiner, skr_key, tpose_features
 from ..runtime.retargeter import WEIGHTS_DIR, leg_length, skeleton_of, target_clouds
 from ..runtime.weights import load
 
-LAMBDAS = (0.3, 1.0, 3.0, 10.0)
+LAMBDAS = (0.01, 0.03, 0.1, 0.3, 1.0, 3.0)
 
 
 def _settings(folder: Path) -> tuple[int, int]:
@@ -41,13 +42,13 @@ def read_bodies(folder: Path, n: int, seed: int, surface_share: float = 0.5) -> 
     (n, 2, 2), SKR's joints and the true ones (n, 22, 3), and which were read from surface samples (n,)."""
     from ..engine.bodies import cache_dir, make_bodies
     from ..engine.pool import sample_phenotypes
+    n_points, samples = _settings(folder)
     key = skr_key(folder / "skr.safetensors")[:16]
-    f = cache_dir() / f"rest_readings_{key}_{n}_{seed}_{surface_share}.npz"
+    f = cache_dir() / f"rest_readings_{key}_{n_points}x{samples}_{n}_{seed}_{surface_share}.npz"
     if f.exists():
         with np.load(f, allow_pickle=False) as d:
             return {**{k: d[k] for k in d.files}, "cached": True}
     skr = networks.SKR(*load(folder, "skr"))
-    n_points, samples = _settings(folder)
     rng = np.random.default_rng(seed)
     ph = sample_phenotypes(n, rng, corners=True)
     surface = rng.random(n) < surface_share
@@ -105,7 +106,8 @@ def valset_targets(folder: Path) -> tuple[dict, list[str]]:
     n_points, samples = _settings(folder)
     out = {k: [] for k in ("features", "heights", "turns", "skr", "true")}
     names = []
-    for case in sorted(p for p in (cache_dir() / "valset").iterdir() if (p / "target.ply").exists()):
+    folder_v = cache_dir() / "valset"
+    for case in sorted(p for p in (folder_v.iterdir() if folder_v.exists() else []) if (p / "target.ply").exists()):
         V, F = load_points_file(case / "target.ply")
         clouds = target_clouds(V, F, n_points, samples)
         J = skeleton_of(skr, clouds)
@@ -143,6 +145,13 @@ def main(argv=None) -> None:
         cv[lam] = J
     best = min(cv, key=lambda lam: errors(cv[lam], d["true"])["rest joints: mean (m)"])
     model = fit(X, Y, best)
+    if a.write:
+        n_points, samples = _settings(a.weights)
+        np.savez(a.weights / "rest_refiner.npz", **{k: np.asarray(v, np.float64) for k, v in model.items()},
+                 skr=np.array(skr_key(a.weights / "skr.safetensors")), points=np.array(n_points),
+                 samples=np.array(samples))
+        RestRefiner(a.weights / "rest_refiner.npz", a.weights / "skr.safetensors", (n_points, samples))   # it loads
+        print(f"wrote {a.weights / 'rest_refiner.npz'}")
     v, names = valset_targets(a.weights)
     rows = [("SKR alone", "fresh bodies", errors(d["skr"], d["true"]))]
     for kind, sel in (("surface samples", d["surface"]), ("vertex subsets", ~d["surface"])):
@@ -153,9 +162,10 @@ def main(argv=None) -> None:
             for kind, sel in (("surface samples", d["surface"]), ("vertex subsets", ~d["surface"])):
                 rows.append((f"refined, ridge {lam:g} (5-fold cross-validated)", f"fresh bodies, {kind}",
                              errors(J[sel], d["true"][sel])))
-    rows.append(("SKR alone", f"validation targets ({len(names)})", errors(v["skr"], v["true"])))
-    rows.append((f"refined, ridge {best:g} (fitted on all fresh bodies)", f"validation targets ({len(names)})",
-                 errors(refined(model, v), v["true"])))
+    if names:
+        rows.append(("SKR alone", f"validation targets ({len(names)})", errors(v["skr"], v["true"])))
+        rows.append((f"refined, ridge {best:g} (fitted on all fresh bodies)", f"validation targets ({len(names)})",
+                     errors(refined(model, v), v["true"])))
     key = skr_key(a.weights / "skr.safetensors")[:16]
     cols = list(rows[0][2])
     lines = ["## The T-pose refiner (rest_refiner.npz) on fresh bodies and the validation targets", "",
@@ -171,11 +181,6 @@ def main(argv=None) -> None:
     print(text)
     if a.out:
         a.out.write_text(text)
-    if a.write:
-        np.savez(a.weights / "rest_refiner.npz", **{k: np.asarray(v, np.float64) for k, v in model.items()},
-                 skr=np.array(skr_key(a.weights / "skr.safetensors")))
-        RestRefiner(a.weights / "rest_refiner.npz", a.weights / "skr.safetensors")       # it loads
-        print(f"wrote {a.weights / 'rest_refiner.npz'}")
 
 
 if __name__ == "__main__":
