@@ -165,6 +165,13 @@ def test_retargeter_reads_the_target_through_the_weights_folders_refiner(tmp_pat
     assert np.allclose(r.rest_joints, plain.rest_joints + [0, 0, 0.01 * h], atol=1e-5)
     assert np.allclose(r.weights, prune_weights(r.skin(r.vertices[None], r.rest_joints[None])[0]), atol=1e-6)  # SKIN reads it
     assert not np.allclose(r.weights, plain.weights, atol=1e-3)
+    # a point-cloud target with fewer points than the reading the refiner was fitted on keeps SKR's reading
+    few = V[np.random.default_rng(0).choice(len(V), 1000, replace=False)]
+    sparse = Retargeter(few, None, w)
+    assert sparse.refiner is not None
+    shutil.copytree(SHIPPED, tmp_path / "plain")
+    (tmp_path / "plain" / "rest_refiner.npz").unlink(missing_ok=True)
+    assert np.allclose(sparse.rest_joints, Retargeter(few, None, tmp_path / "plain").rest_joints, atol=1e-6)
     other = tmp_path / "other_skr.safetensors"
     other.write_bytes((SHIPPED / "skr.safetensors").read_bytes() + b" ")
     write_model(w / "rest_refiner.npz", bias.ravel(), skr=other)      # fitted for another SKR: refused

@@ -311,8 +311,14 @@ class Retargeter:
         return target_clouds(V, faces, self.n_points, self.target_samples)
 
     def _skeleton_of(self, clouds: list) -> np.ndarray:
+        """SKR's reading, then the refiner's, if there is one and the clouds are of the reading it was fitted
+        on: a point-cloud target with fewer points than ``target_points`` keeps SKR's reading (in a scratch
+        check, not recorded, the refiner moved the joints of the demo target cut to 1,000 points away from the
+        full mesh's reading)."""
         J = skeleton_of(self.skr, clouds)
-        return J if self.refiner is None else self.refiner(np.concatenate(clouds), J)
+        if self.refiner is None or min(len(c) for c in clouds) < self.n_points:
+            return J
+        return self.refiner(np.concatenate(clouds), J)
 
     def _canonical_heading(self, cloud) -> float:
         _, _, cos, sin = self.skr.canonical_frame(cloud[None])
