@@ -76,6 +76,19 @@ def skr_key(skr_file: Path) -> str:
     return hashlib.sha256(Path(skr_file).read_bytes()).hexdigest()
 
 
+LIMIT = 0.1             # no joint is moved by more than this share of the body's height
+
+
+def corrections(model: dict, x: np.ndarray, h: np.ndarray, R: np.ndarray) -> np.ndarray:
+    """The corrections (B, 22, 3) in metres, world frame, of bodies with features x (B, FEATURES), heights h
+    (B,) and turns R (B, 2, 2) (:func:`tpose_features`), by the arrays of a refiner (mean, scale, weights,
+    bias): in units of the height and in the facing frame, each joint's at most LIMIT."""
+    d = (((x - model["mean"]) / model["scale"]) @ model["weights"] + model["bias"]).reshape(-1, 22, 3)
+    n = np.linalg.norm(d, axis=-1, keepdims=True)
+    d = d * np.minimum(1.0, LIMIT / np.maximum(n, 1e-12)) * np.asarray(h)[:, None, None]   # unlike any fitted on
+    return np.concatenate([np.einsum("bji,bkj->bki", R, d[..., :2]), d[..., 2:]], -1)       # turned back (R^T)
+
+
 class RestRefiner:
     """``rest_refiner.npz``: mean (FEATURES,), scale (FEATURES,), weights (FEATURES, 66), bias (66,) and skr
     (the :func:`skr_key` of the SKR it corrects); the correction of the joints, in units of the height and in
@@ -83,7 +96,7 @@ class RestRefiner:
     fitted for other SKR weights is refused (it would correct errors that SKR does not make)."""
 
     KEYS = ("mean", "scale", "weights", "bias", "skr", "points", "samples")
-    LIMIT = 0.1         # no joint is moved by more than this share of the body's height
+    LIMIT = LIMIT
 
     def __init__(self, path: Path, skr_file: Path | None = None, reading: tuple[int, int] | None = None):
         """``skr_file``: the SKR it must have been fitted for; ``reading``: (points, samples), the target
@@ -112,10 +125,7 @@ class RestRefiner:
     def correction(self, cloud: np.ndarray, joints: np.ndarray) -> np.ndarray:
         """The correction (22, 3) in metres, world frame."""
         x, _, h, R = tpose_features(cloud, joints)
-        d = (((x - self.mean) / self.scale) @ self.weights + self.bias).reshape(22, 3)
-        n = np.linalg.norm(d, axis=-1, keepdims=True)
-        d = d * np.minimum(1.0, self.LIMIT / np.maximum(n, 1e-12)) * h     # a body unlike any it was fitted on
-        return np.concatenate([d[:, :2] @ R, d[:, 2:]], 1)      # turned back: R is a rotation
+        return corrections(vars(self), x[None], np.array([h]), R[None])[0]
 
     def __call__(self, cloud: np.ndarray, joints: np.ndarray) -> np.ndarray:
         return (np.asarray(joints, np.float64) + self.correction(cloud, joints)).astype(np.float32)

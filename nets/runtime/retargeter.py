@@ -196,7 +196,7 @@ class Retargeter:
                  rotation_lag: int | None = None, follow: int | None = None, root_lag: int | None = None):
         if hypotheses is not None and hypotheses not in (1, 2, 4):
             raise ValueError(f"hypotheses must be 1, 2 or 4, got {hypotheses}")
-        for name, v in (("latency", latency), ("rotation_lag", rotation_lag), ("root_lag", root_lag)):
+        for name, v in (("latency", latency), ("rotation_lag", rotation_lag)):
             if v is not None and not (isinstance(v, (int, np.integer)) and 0 <= v <= 30):
                 raise ValueError(f"{name} must be a whole number of frames from 0 to 30, got {v}")
         if scan_points is not None and not (isinstance(scan_points, (int, np.integer)) and 64 <= scan_points <= 8192):
@@ -254,11 +254,10 @@ class Retargeter:
         # latency of its own: the root is held until its frame's rotations come out). Its scale, the running
         # estimate of the source's pelvis height, changes over the first frames, and the root with it; this
         # takes out the pelvis's remaining jitter and the steps of that scale (chosen on the validation cases: README, *Results*)
-        if root_lag is None:
-            root_lag = settings.get("root_lag", 0)
-            if not (isinstance(root_lag, int) and not isinstance(root_lag, bool) and 0 <= root_lag <= 30):
-                raise ValueError(f"{folder / 'runtime.json'}: root_lag must be a whole number of frames from 0 to 30, "
-                                 f"got {root_lag!r}")
+        root_lag = settings.get("root_lag", 0) if root_lag is None else root_lag
+        if not (isinstance(root_lag, (int, np.integer)) and not isinstance(root_lag, bool) and 0 <= root_lag <= 30):
+            raise ValueError(f"root_lag (argument or {folder / 'runtime.json'}) must be a whole number of frames "
+                             f"from 0 to 30, got {root_lag!r}")
         self.root_lag = int(root_lag)
         # the root rule's scale from floor contact (a percentile, or None: the leg ratio alone): the ratio of the
         # target's pelvis height above its own lowest point, posed as SMRM poses it, to the source's smoothed

@@ -24,8 +24,8 @@ import numpy as np
 
 from ..core.inputs import load_points_file
 from ..runtime import networks
-from ..runtime.rest_refine import FEATURES, RestRefiner, skr_key, tpose_features
-from ..runtime.retargeter import WEIGHTS_DIR, leg_length, skeleton_of, target_clouds
+from ..runtime.rest_refine import FEATURES, RestRefiner, corrections, skr_key, tpose_features
+from ..runtime.retargeter import TARGET_SAMPLES, WEIGHTS_DIR, leg_length, skeleton_of, target_clouds
 from ..runtime.weights import load
 
 LAMBDAS = (0.01, 0.03, 0.1, 0.3, 1.0, 3.0)
@@ -34,7 +34,15 @@ LAMBDAS = (0.01, 0.03, 0.1, 0.3, 1.0, 3.0)
 def _settings(folder: Path) -> tuple[int, int]:
     s = json.loads((folder / "runtime.json").read_text()) if (folder / "runtime.json").exists() else {}
     P, cfg = load(folder, "skr")
-    return int(s.get("target_points", cfg["points"])), int(s.get("target_samples", 4))
+    return int(s.get("target_points", cfg["points"])), int(s.get("target_samples", TARGET_SAMPLES))
+
+
+def read_target(skr, V, faces, n_points: int, samples: int) -> tuple:
+    """One T-pose read as the runtime reads a target: (features, height, turn, SKR's joints)."""
+    clouds = target_clouds(V, faces, n_points, samples)
+    J = skeleton_of(skr, clouds)
+    x, _, h, R = tpose_features(np.concatenate(clouds), J)
+    return x, h, R, J
 
 
 def read_bodies(folder: Path, n: int, seed: int, surface_share: float = 0.5) -> dict:
@@ -56,10 +64,8 @@ def read_bodies(folder: Path, n: int, seed: int, surface_share: float = 0.5) -> 
     t0 = time.time()
     for s in range(0, n, 16):
         for i, b in enumerate(make_bodies(ph[s:s + 16]), s):
-            clouds = target_clouds(b.vertices, b.faces if surface[i] else None, n_points, samples)
-            J = skeleton_of(skr, clouds)
-            x, _, h, R = tpose_features(np.concatenate(clouds), J)
-            for k, v in zip(out, (x, h, R, J, b.rest_joints)):
+            for k, v in zip(out, (*read_target(skr, b.vertices, b.faces if surface[i] else None, n_points, samples),
+                                  b.rest_joints)):
                 out[k].append(v)
         print(f"  {min(s + 16, n)}/{n} bodies read, {time.time() - t0:.0f} s", flush=True)
     d = {k: np.asarray(v) for k, v in out.items()}
@@ -86,10 +92,7 @@ def fit(X: np.ndarray, Y: np.ndarray, lam: float) -> dict:
 
 def refined(model: dict, d: dict, idx=slice(None)) -> np.ndarray:
     """The refined joints (n, 22, 3) of readings d (what :class:`RestRefiner` computes, from its features)."""
-    c = (((d["features"][idx] - model["mean"]) / model["scale"]) @ model["weights"] + model["bias"]).reshape(-1, 22, 3)
-    c = c * d["heights"][idx, None, None]
-    xy = np.einsum("nji,nkj->nki", d["turns"][idx], c[..., :2])        # turned back (R^T)
-    return d["skr"][idx] + np.concatenate([xy, c[..., 2:]], -1)
+    return d["skr"][idx] + corrections(model, d["features"][idx], d["heights"][idx], d["turns"][idx])
 
 
 def errors(J: np.ndarray, T: np.ndarray) -> dict:
@@ -109,12 +112,9 @@ def valset_targets(folder: Path) -> tuple[dict, list[str]]:
     folder_v = cache_dir() / "valset"
     for case in sorted(p for p in (folder_v.iterdir() if folder_v.exists() else []) if (p / "target.ply").exists()):
         V, F = load_points_file(case / "target.ply")
-        clouds = target_clouds(V, F, n_points, samples)
-        J = skeleton_of(skr, clouds)
-        x, _, h, R = tpose_features(np.concatenate(clouds), J)
         with np.load(case / "gt.npz") as g:
             T = g["rest_joints"]
-        for k, v in zip(out, (x, h, R, J, T)):
+        for k, v in zip(out, (*read_target(skr, V, F, n_points, samples), T)):
             out[k].append(v)
         names.append(case.name)
     return {k: np.asarray(v) for k, v in out.items()}, names
