@@ -2,7 +2,8 @@
 import numpy as np
 
 from nets.core.skeleton import BONE_GROUPS, BONES, bone_group_lengths
-from nets.training.height import cross_validated, features, fit
+from nets.runtime.retargeter import CONTACT_RANGE
+from nets.training.height import cross_validated, features, fit, with_contact
 
 
 def test_bone_groups_pair_left_and_right():
@@ -34,12 +35,32 @@ def test_fit_recovers_a_linear_law_and_cross_validates_it():
 
 def test_features_are_log_percentiles_over_the_frames():
     """Three frames whose bones all scale by 1, 2 and 3: the 50th percentile of every group is the middle
-    frame's length, the 100th the largest; and a body twice as large adds log 2 to every feature."""
+    frame's length, the 100th the largest; a body twice as large adds log 2 to every feature; and frames of
+    NaN (a short sequence padded) are left out, not read."""
     J = np.zeros((22, 3))
     for c, p in BONES:
         J[c] = J[p] + [0.1, 0, 0.05]
-    src = np.stack([J, 2 * J, 3 * J])
+    src = np.stack([J, 2 * J, 3 * J])[None]
     f = features(src, quantiles=(50, 100))
     L = bone_group_lengths(J)
-    assert np.allclose(f, np.log(np.r_[2 * L, 3 * L]))
+    assert f.shape == (1, 26) and np.allclose(f, np.log(np.r_[2 * L, 3 * L]))
     assert np.allclose(features(2 * src, (50, 100)), f + np.log(2))
+    padded = np.concatenate([src, np.full((1, 2, 22, 3), np.nan)], 1)
+    both = features(np.concatenate([padded, 2 * padded]), (50, 100))
+    assert np.allclose(both, np.r_[f, f + np.log(2)])
+
+
+def test_the_contact_scale_turns_an_estimate_as_the_runtime_does():
+    """Target pelvis 1 m, estimate 0.8 m (root scale 1.25): contact ratios whose median is 1.3 (mean 1.35) give
+    the scale sqrt(1.25 * 1.3), so the estimate 1 / sqrt(1.625), and their 100th percentile 1.55 gives
+    sqrt(1.25 * 1.55); a ratio beyond CONTACT_RANGE either way is capped there; a sequence without contact
+    ratios (all NaN) keeps its estimate; no contact percentile changes nothing."""
+    est, tgt = np.array([0.8, 0.8, 0.8, 0.8]), np.ones(4)
+    c = np.array([[1.2, 1.3, 1.55, np.nan], [9.0, 9.0, 9.0, 9.0], [0.1, 0.1, np.nan, np.nan], [np.nan] * 4])
+    out = with_contact(est, c, tgt, 50)
+    assert np.isclose(out[0], 1 / np.sqrt(1.25 * 1.3))
+    assert np.isclose(out[1], 1 / (1.25 * np.sqrt(CONTACT_RANGE)))
+    assert np.isclose(out[2], 1 / (1.25 / np.sqrt(CONTACT_RANGE)))
+    assert out[3] == 0.8
+    assert np.isclose(with_contact(est, c, tgt, 100)[0], 1 / np.sqrt(1.25 * 1.55))
+    assert np.array_equal(with_contact(est, c, tgt, None), est)

@@ -15,8 +15,8 @@ would try, each from the runtime's own SKR source joints (``Retargeter.run`` on 
 - the pelvis's height above the scan's lowest point (a percentile over the frames), its mean with the
   leg ratio, and the larger of the two (the pelvis's height bounds its standing height from below);
 - with ``runtime.json``'s ``height_model`` set (``--weights`` of a folder that has one), that model: a ridge
-  regression of the log pelvis height on the source's bone lengths as the runtime reads them, fitted on the
-  training pool's readings (``nets.training.height``);
+  regression of the log pelvis height on the source's bone lengths as the runtime reads them, fitted on
+  fresh sequences the runtime read (``nets.training.height``);
 - a regression of the pelvis height on bone lengths (all 21, or the four of the legs), least squares over
   the training pool's bodies (whole phenotype space), the bones a percentile over the frames.
 

@@ -28,7 +28,7 @@ foot; an upright walk's highest pelvis is near its standing height). 90 read the
 (``python -m nets.evaluation.root_scale``), but a crouched walk never shows the standing pelvis, so it is off
 in the shipped settings (README, *Results*). ``runtime.json``'s ``height_model`` replaces the leg ratio by a
 ridge regression of the log pelvis height on the logs of the source's bone lengths (running percentiles over
-the same frames), fitted on the training pool's readings (``python -m nets.training.height``); also off in
+the same frames), fitted on fresh sequences the runtime read (``python -m nets.training.height``); also off in
 the shipped settings (README, *Results*).
 """
 from __future__ import annotations

@@ -1,19 +1,22 @@
-"""Fit the source pelvis-height model of the root rule on readings of the training pool.
+"""Fit the source pelvis-height model of the root rule on fresh sequences read by the runtime.
 
-    python -m nets.training.height --runtime nets/weights/compact [--windows 400] [--write]
+    python -m nets.training.height --runtime nets/weights/compact [--sequences 600] [--write]
 
 SPEC 5's root rule scales the source's root by the ratio of T-pose pelvis heights, and a posed scan
 sequence never shows the source's. The runtime's default reads it from the leg ratio (the target's pelvis
 height times the source's thigh + shin over the target's). This fits a second estimate: a ridge regression
 of the log pelvis height on the logs of the source's bone lengths as the runtime reads them (13 bones, the
-left/right pairs averaged; two running percentiles over the frames, as the leg ratio's), on windows of the
-training clips played on bodies of the whole phenotype space (the SKR training pool), each scan read by the
-numpy runtime with its weights and settings (``nets.training.skr_windows.build_runtime``) and lag-smoothed
-as the runtime smooths it. Bone lengths read the body, not the motion, so the estimate does not need the
-source to stand up (the pelvis's height above the floor did, ``docs/root_scale.md``).
+left/right pairs averaged; two running percentiles over the frames, as the leg ratio's), on sequences of the
+training clips played on fresh bodies of the whole phenotype space, scanned as SPEC 6 scans are and read by
+the numpy runtime with its weights and settings (:func:`readings`). Bone lengths read the body, not the
+motion, so the estimate does not need the source to stand up (the pelvis's height above the floor did,
+``docs/root_scale.md``).
 
-The model is written to ``runtime.json`` (``height_model``) with ``--write``; the fit's own cross-validated
-error and the leg ratio's on the same windows are printed and written to ``--out``.
+The runtime's contact scale (``runtime.json``'s ``contact_scale``) then turns whichever estimate is used
+toward the floor-contact ratio; the table shows each estimate alone and so turned (the runtime's whole rule,
+at its final values; the contact ratios are those read with the leg ratio's heights, which SMRM's input and
+the contact rule's threshold depend on a little), and the ridge weight is chosen on the whole rule. The model is written to ``runtime.json``
+(``height_model``) with ``--write``; the table is printed and written to ``--out``.
 """
 from __future__ import annotations
 
@@ -26,17 +29,35 @@ import numpy as np
 
 import hashlib
 
-from ..core.filters import LagSmoother, RootFilter
+from ..core.filters import RootFilter
 from ..core.skeleton import BONE_GROUPS, bone_group_lengths
-from ..runtime.retargeter import HEIGHT_FRAMES, HEIGHT_QUANTILE, height_features, leg_length
+from ..runtime.retargeter import CONTACT_RANGE, HEIGHT_FRAMES, HEIGHT_QUANTILE, height_features
 
 QUANTILES = (85, 50)
 
 
 def features(src: np.ndarray, quantiles=QUANTILES) -> np.ndarray:
-    """Source joints (..., T, 22, 3) -> (..., 13 * len(quantiles)) logs of the bone-group lengths'
-    percentiles over the T frames."""
-    return height_features(bone_group_lengths(np.asarray(src, np.float64)), quantiles)
+    """Source joints (n, T, 22, 3) -> (n, 13 * len(quantiles)) logs of the bone-group lengths' percentiles
+    over each sequence's frames (frames that are NaN, after a short sequence's end, left out)."""
+    src = np.asarray(src, np.float64)
+    return np.stack([height_features(bone_group_lengths(s[np.isfinite(s).all((1, 2))]), quantiles) for s in src])
+
+
+def with_contact(heights: np.ndarray, contacts: np.ndarray, target_heights: np.ndarray, percentile) -> np.ndarray:
+    """Source pelvis-height estimates (n,) as the runtime's contact scale turns them (``Retargeter.
+    _contact_root``, at the end of each sequence's first HEIGHT_FRAMES frames): the root scale s = target
+    height / estimate times sqrt(clip(c / s, 1 / CONTACT_RANGE, CONTACT_RANGE)), c the contact ratios'
+    ``percentile`` (None: unchanged; a sequence without contact ratios, NaN padded, keeps its estimate)."""
+    if percentile is None:
+        return heights
+    out = np.asarray(heights, np.float64).copy()
+    for i, c in enumerate(contacts):
+        c = c[np.isfinite(c)]
+        if len(c):
+            s = target_heights[i] / heights[i]
+            out[i] = target_heights[i] / (s * np.sqrt(np.clip(np.percentile(c, percentile) / s,
+                                                              1 / CONTACT_RANGE, CONTACT_RANGE)))
+    return out
 
 
 def fit(X: np.ndarray, y: np.ndarray, lam: float) -> tuple[np.ndarray, float]:
@@ -61,31 +82,82 @@ def cross_validated(X: np.ndarray, y: np.ndarray, lam: float, folds: int = 5, gr
     return out
 
 
-def readings(folder: Path, n: int, seed: int, bodies: int = 1536) -> dict:
-    """n windows of HEIGHT_FRAMES frames of the training clips on the pool's bodies, read and lag-smoothed
-    as the runtime of ``folder`` does; with the true source pelvis heights and the targets' rest readings."""
-    from .skr_windows import build_runtime
-    from .train import load_data
-    pool = load_data(None, bodies=bodies, corners=True)["train"]
-    w = build_runtime(folder, pool, n, HEIGHT_FRAMES - 1, seed)
+CHUNK = 8     # sequences drawn from one random stream (np.random.default_rng([seed, chunk])): the same
+              # readings for any number of jobs
+
+
+def readings(folder: Path, n: int, seed: int, frames: int = HEIGHT_FRAMES, jobs: int = 1) -> dict:
+    """n sequences of up to ``frames`` frames of the training clips, each played on a fresh body (the arcsine
+    law over the whole phenotype space, the test bodies' boxes held out: ``nets.engine.pool.
+    sample_phenotypes``), scanned as SPEC 6 scans are (``nets.engine.synth.synthesize_scans``) and retargeted
+    onto another fresh body by the numpy runtime of ``folder`` (``Retargeter.run``); with the source joints as
+    the runtime smooths them (NaN after a short clip's last frame), the contact ratios it read, its leg ratio's
+    heights, and the true source pelvis heights. Fresh bodies rather than the SKR pool's, for the reason the
+    T-pose refiner has (``nets.training.rest_refiner``): SKR reads the bodies it was trained on better.
+    ``jobs`` > 1 reads chunks of :data:`CHUNK` sequences in that many processes."""
+    chunks = [(folder, min(CHUNK, n - s), seed, c, frames) for c, s in enumerate(range(0, n, CHUNK))]
+    t0 = time.time()
+    parts = []
+    if jobs > 1:
+        from concurrent.futures import ProcessPoolExecutor
+        with ProcessPoolExecutor(jobs) as ex:
+            for part in ex.map(_read_chunk, *zip(*chunks)):
+                parts.append(part)
+                print(f"  {sum(len(p['height']) for p in parts)}/{n} sequences, {time.time() - t0:.0f} s", flush=True)
+    else:
+        for c in chunks:
+            parts.append(_read_chunk(*c))
+            print(f"  {sum(len(p['height']) for p in parts)}/{n} sequences, {time.time() - t0:.0f} s", flush=True)
+    d = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+    d["runtime"] = np.array(weights_id(folder))
+    return d
+
+
+def _read_chunk(folder: Path, n: int, seed: int, chunk: int, frames: int) -> dict:
+    """``n`` sequences of :func:`readings` from the random stream (seed, chunk)."""
+    from ..engine.bodies import make_bodies
+    from ..engine.dataset import motion, splits
+    from ..engine.pool import sample_phenotypes
+    from ..engine.synth import pose_sequence, retarget_root, synthesize_scans
+    from ..runtime import Retargeter
+    rng = np.random.default_rng([seed, chunk])
+    clips = splits()["train"]
+    ph = sample_phenotypes(2 * n, rng, corners=True)
     settings = json.loads((folder / "runtime.json").read_text())
-    lag = int(settings.get("latency", 0))
-    # as the runtime's _retarget: the lag smoother, then the joint filter if one is set (each window's last
-    # frames are smoothed one-sided, as a stream's are only at its end)
-    src = np.stack([LagSmoother(lag).run(s) for s in w["source_skr"]])
     jf = tuple(settings.get("joint_filter", (1.0, 0.0)))
-    if jf[0] < 1:
-        src = np.stack([RootFilter(*jf).run(s) for s in src])
-    return {"source": src.astype(np.float32), "rest": w["rest_skr"], "height": pool.R[w["a"], 0, 2].numpy(),
-            "target_height": pool.R[w["b"], 0, 2].numpy(), "body": np.asarray(w["a"]),
-            "runtime": np.array(weights_id(folder))}
+    out = {k: [] for k in ("source", "contacts", "leg_rule", "height", "target_height")}
+    bodies = make_bodies(ph)
+    for A, B in zip(bodies[0::2], bodies[1::2]):
+        m = motion(clips[int(rng.integers(len(clips)))])
+        start = int(np.argmax(np.abs(m["root"]).sum(1) > 0))     # as nets.engine.dataset.build_test_case
+        T = min(frames, len(m["rotations"]) - start)
+        start += int(rng.integers(len(m["rotations"]) - start - T + 1))
+        rots, root = m["rotations"][start:start + T], m["root"][start:start + T]
+        scans = synthesize_scans(pose_sequence(A, rots, retarget_root(root, A)).vertices, A.faces, rng)
+        r = Retargeter(B.vertices, B.faces, weights_dir=folder)
+        r.height_model = None       # the leg ratio's heights, as the readings' key (weights_id) assumes
+        # the runtime's source joints come out of its lag smoother; its _retarget then applies the joint filter
+        # if one is set
+        src = r.run(scans, vertices=False)["source_joints"]
+        if jf[0] < 1:
+            src = RootFilter(*jf).run(src)
+        pad = lambda a: np.concatenate([a, np.full((frames - len(a),) + a.shape[1:], np.nan)])
+        out["source"].append(pad(src.astype(np.float64)))
+        out["contacts"].append(pad(np.asarray(r.contacts, np.float64)[:frames]))
+        out["leg_rule"].append(r.rest_joints[0, 2] * r.leg / r.rest_leg)
+        out["height"].append(A.rest_joints[0, 2])
+        out["target_height"].append(r.rest_joints[0, 2])
+    return {k: np.asarray(v) for k, v in out.items()}
 
 
 def weights_id(folder: Path) -> str:
-    """What the readings depend on: the SKR weights and the runtime's settings (a height_model aside)."""
+    """What the readings depend on: the folder's networks and refiner, and the runtime's settings (a
+    height_model aside)."""
     settings = json.loads((folder / "runtime.json").read_text())
     settings.pop("height_model", None)
-    h = hashlib.sha256((folder / "skr.safetensors").read_bytes())
+    h = hashlib.sha256()
+    for f in sorted(list(folder.glob("*.safetensors")) + list(folder.glob("*.npz"))):
+        h.update(f.name.encode() + f.read_bytes())
     h.update(json.dumps(settings, sort_keys=True).encode())
     return h.hexdigest()[:16]
 
@@ -93,52 +165,70 @@ def weights_id(folder: Path) -> str:
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(prog="python -m nets.training.height", description=__doc__.splitlines()[0])
     ap.add_argument("--runtime", type=Path, default=Path("nets/weights/compact"))
-    ap.add_argument("--windows", type=int, default=400)
+    ap.add_argument("--sequences", type=int, default=600)
     ap.add_argument("--seed", type=int, default=7)
-    ap.add_argument("--lam", type=float, nargs="+", default=[0.1, 1.0, 10.0, 100.0])
+    ap.add_argument("--jobs", type=int, default=1, help="processes reading the sequences")
+    ap.add_argument("--lam", type=float, nargs="+", default=[0.1, 0.3, 1.0, 3.0, 10.0])
     ap.add_argument("--data", type=Path, default=Path("cache/height_readings.npz"),
-                    help="the readings (.npz; built once, reused while the folder's SKR, settings and --windows "
-                         "are the same)")
+                    help="the readings (.npz; built once, reused while the folder's weights, settings, "
+                         "--sequences and --seed are the same)")
     ap.add_argument("--out", type=Path, default=Path("docs/height_model.md"))
     ap.add_argument("--write", action="store_true", help="write the chosen model to the folder's runtime.json")
     a = ap.parse_args(argv)
     t0 = time.time()
     if a.data.suffix != ".npz":
         ap.error("--data must name an .npz file")
-    d = dict(np.load(a.data)) if a.data.exists() else None
-    key = weights_id(a.runtime)
-    if d is not None and (str(d.get("runtime")) != key or len(d["height"]) != a.windows):
-        print(f"{a.data} holds other readings (weights {d.get('runtime')}, {len(d['height'])} windows): "
-              f"reading again with {a.runtime} ({key})")
-        d = None
+    if a.sequences < 10:
+        ap.error("--sequences must be at least 10 (five folds of cross-validation)")
+    key = f"{weights_id(a.runtime)}_{a.sequences}_{a.seed}"
+    d = None
+    if a.data.exists():
+        with np.load(a.data, allow_pickle=False) as f:
+            d = {k: f[k] for k in f.files}
+        if str(d.get("key")) != key:
+            print(f"{a.data} holds other readings ({d.get('key')}): reading again ({key})")
+            d = None
     if d is None:
-        d = readings(a.runtime, a.windows, a.seed)
-        d["build_s"] = np.float64(time.time() - t0)
+        d = readings(a.runtime, a.sequences, a.seed, jobs=a.jobs)
+        d["key"], d["build_s"], d["jobs"] = np.array(key), np.float64(time.time() - t0), np.int64(a.jobs)
         a.data.parent.mkdir(parents=True, exist_ok=True)
         np.savez(a.data, **d)
-    src, rest, h = d["source"].astype(np.float64), d["rest"].astype(np.float64), d["height"].astype(np.float64)
+    h, hb = d["height"].astype(np.float64), d["target_height"].astype(np.float64)
     settings = json.loads((a.runtime / "runtime.json").read_text())
     q = settings.get("height_quantile", HEIGHT_QUANTILE)
+    contact = settings.get("contact_scale")
+    turned = lambda est: with_contact(est, d["contacts"], hb, contact)
     rel = lambda e: np.abs(e / h - 1)
-    rule = rest[:, 0, 2] * np.percentile(leg_length(src), q, axis=1) / leg_length(rest)
-    X, y = features(src), np.log(h)
+    X, y = features(d["source"]), np.log(h)
+    rule = d["leg_rule"].astype(np.float64)
     rows = [(f"leg ratio, {q:g}th percentile (the runtime without a model)", rel(rule), None)]
+    if contact is not None:
+        rows.append((f"the leg ratio, then the contact scale ({contact:g}th percentile): the runtime without a model",
+                     rel(turned(rule)), None))
     for lam in a.lam:
-        cv = cross_validated(X, y, lam, groups=d.get("body", h))
-        rows.append((f"bone-length model, ridge {lam:g} (5-fold cross-validated, folds by body)", rel(np.exp(cv)), lam))
-    best = min(rows[1:], key=lambda r: r[1].mean())
-    lines = ["## The source pelvis-height model (root rule scale) on the training pool's readings\n",
-             f"Command: `python -m nets.training.height --runtime {a.runtime} --windows {len(h)}`; {len(h)} windows "
-             f"of {src.shape[1]} frames (weights `{d['runtime']}`; the training clips on {len(np.unique(d.get('body', h)))} bodies of the SKR training pool), "
-             "read by the runtime; relative error |estimate / truth - 1|. Features: the logs of the 85th and 50th "
+        cv = np.exp(cross_validated(X, y, lam))      # one sequence a body: folds by body
+        rows.append((f"bone-length model, ridge {lam:g} (5-fold cross-validated)", rel(cv), None))
+        if contact is not None:
+            rows.append((f"bone-length model, ridge {lam:g}, then the contact scale (5-fold cross-validated)",
+                         rel(turned(cv)), lam))
+        else:
+            rows[-1] = (*rows[-1][:2], lam)
+    best = min((r for r in rows if r[2] is not None), key=lambda r: r[1].mean())
+    lines = ["## The source pelvis-height model (root rule scale) on fresh sequences\n",
+             f"Command: `python -m nets.training.height --runtime {a.runtime} --sequences {len(h)} --seed {a.seed}`; "
+             f"{len(h)} sequences of up to {d['source'].shape[1]} frames of the training clips, each on a fresh "
+             "body (the whole phenotype space) scanned as SPEC 6 scans are and retargeted onto another by the runtime "
+             f"(weights and settings `{d['key']}`); relative error |estimate / truth - 1| of the source's T-pose "
+             "pelvis height. Features: the logs of the 85th and 50th "
              f"percentiles of {len(BONE_GROUPS)} bone lengths (left/right averaged) over the frames.\n",
              "| estimate | mean | 95th percentile | worst |", "|---|---:|---:|---:|"]
     for name, e, _ in rows:
         lines.append(f"| {name} | {e.mean():.4f} | {np.percentile(e, 95):.4f} | {e.max():.4f} |")
     w, b = fit(X, y, best[2])
     model = {"quantiles": list(QUANTILES), "weights": [round(float(v), 6) for v in w], "bias": round(b, 6)}
-    lines.append(f"\nChosen: ridge {best[2]:g}, fitted on all {len(h)} windows (the readings, `{a.data}`, took "
-                 f"{float(d.get('build_s', np.nan)):.0f} s to build, one thread).")
+    lines.append(f"\nChosen: ridge {best[2]:g} (the lowest mean of the runtime's whole rule), fitted on all "
+                 f"{len(h)} sequences (the readings, `{a.data}`, took {float(d.get('build_s', np.nan)):.0f} s to build in "
+                 f"{int(d.get('jobs', 1))} processes, `--jobs`).")
     text = "\n".join(lines) + "\n"
     print(text)
     a.out.parent.mkdir(parents=True, exist_ok=True)
