@@ -54,7 +54,8 @@ def test_the_contact_scale_turns_an_estimate_as_the_runtime_does():
     """Target pelvis 1 m, estimate 0.8 m (root scale 1.25): contact ratios whose median is 1.3 (mean 1.35) give
     the scale sqrt(1.25 * 1.3), so the estimate 1 / sqrt(1.625), and their 100th percentile 1.55 gives
     sqrt(1.25 * 1.55); a ratio beyond CONTACT_RANGE either way is capped there; a sequence without contact
-    ratios (all NaN) keeps its estimate; no contact percentile changes nothing."""
+    ratios (all NaN) keeps its estimate; no contact percentile changes nothing; the weight 1 gives the contact
+    ratio's scale alone and 0 the estimate's."""
     est, tgt = np.array([0.8, 0.8, 0.8, 0.8]), np.ones(4)
     c = np.array([[1.2, 1.3, 1.55, np.nan], [9.0, 9.0, 9.0, 9.0], [0.1, 0.1, np.nan, np.nan], [np.nan] * 4])
     out = with_contact(est, c, tgt, 50)
@@ -64,3 +65,5 @@ def test_the_contact_scale_turns_an_estimate_as_the_runtime_does():
     assert out[3] == 0.8
     assert np.isclose(with_contact(est, c, tgt, 100)[0], 1 / np.sqrt(1.25 * 1.55))
     assert np.array_equal(with_contact(est, c, tgt, None), est)
+    assert np.isclose(with_contact(est, c, tgt, 50, weight=1.0)[0], 1 / 1.3)      # the contact ratio alone
+    assert np.array_equal(with_contact(est, c, tgt, 50, weight=0.0), est)       # the estimate alone

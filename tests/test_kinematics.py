@@ -123,6 +123,25 @@ def test_numpy_lbs_one_hot_is_rigid_and_sparse_equals_dense():
     assert np.allclose(K.linear_blend_skinning(pts, (idx, w), G, j, Rj),
                        K.linear_blend_skinning(pts, W, G, j, Rj), atol=1e-5)
 
+    # the skinning basis (the runtime's LBS): its blend is the same LBS, its lowest the blend's lowest z
+    B = K.SkinningBasis(pts, W)
+    v = K.linear_blend_skinning(pts, W, G, j, Rj)
+    assert np.allclose(B.blend(G, j, Rj), v, atol=1e-4)
+    assert np.allclose(B.lowest(G, j, Rj), v[..., 2].min(1), atol=1e-4)
+
+
+def test_lowest_vertex_hand_case():
+    """One bone's rigid points (0, 0, -1) and (0, 0, 2) about a joint at the origin, raised 5 m: as they
+    rest the lowest is at 4; turned half a turn about x, at 3."""
+    from nets.core import kinematics as K
+    pts, W = np.array([[0.0, 0, -1], [0, 0, 2]]), np.zeros((2, 22))
+    W[:, 0] = 1
+    B, rest = K.SkinningBasis(pts, W), np.zeros((22, 3))
+    G = np.tile(np.eye(3), (2, 22, 1, 1))
+    G[1] = np.diag([1.0, -1, -1])
+    J = np.tile([0.0, 0, 5], (2, 22, 1))
+    assert np.allclose(B.lowest(G, J, rest), [4, 3])
+
 
 def test_swing_matrix_hand_cases_and_quaternion_twin():
     from nets.core import quat

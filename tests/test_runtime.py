@@ -340,18 +340,18 @@ def demo_inputs():
 # (8, 1): the sequence ends before the first choice among the readings is made (latency + 1 frames)
 # follow: after the first choice, one (or two) readings a scan turned as the frame before (Retargeter._follow)
 # root_lag: the root smoothed over that many of the rotation lag's frames ((2, 3, 2, 2): fewer than the rotation
-# lag), and with the contact scale on
+# lag), and with the contact scale and the floor contact on
 @pytest.mark.parametrize("latency,rotation_lag,follow,root_lag", [(0, 0, 0, 0), (3, 0, 0, 0), (2, 2, 0, 2), (0, 1, 0, 0),
                                                                   (8, 1, 0, 1), (0, 0, 1, 0), (2, 1, 2, 1), (8, 1, 1, 0),
                                                                   (2, 3, 2, 2)])
 def test_retargeter_step_equals_run(weights, demo_inputs, latency, rotation_lag, follow, root_lag, tmp_path):
     from nets.runtime.retargeter import Retargeter
     folder, _ = weights
-    if root_lag:        # and the contact scale on (runtime.json)
+    if root_lag:        # and the contact scale and the floor contact on (runtime.json)
         shutil.copytree(folder, tmp_path / "w")
         folder = tmp_path / "w"
         settings = json.loads((folder / "runtime.json").read_text()) if (folder / "runtime.json").exists() else {}
-        (folder / "runtime.json").write_text(json.dumps({**settings, "contact_scale": 50}))
+        (folder / "runtime.json").write_text(json.dumps({**settings, "contact_scale": 50, "floor_contact": 0.8}))
     V, F, scans = demo_inputs
     scans = list(scans[:6])
     scans[2] = scans[2][:900]                       # scans of another point count go through SKR apart
@@ -522,8 +522,14 @@ def check_demo_parity(folder, V, F, scans):
             first = int(np.argmax(ok))      # the first frame counted; the frames before keep the leg ratio's scale
             c = np.array([np.percentile(ratio[:i + 1][ok[:i + 1]], r.contact_scale) if i >= first else np.nan
                           for i in range(len(q))])
-            f = np.sqrt(np.clip(c * heights / r.rest_joints[0, 2], 1 / rt.CONTACT_RANGE, rt.CONTACT_RANGE))
+            f = np.clip(c * heights / r.rest_joints[0, 2], 1 / rt.CONTACT_RANGE, rt.CONTACT_RANGE) ** r.contact_weight
             root = root * np.where(np.isnan(f), 1.0, f)[:, None]
+            heights = heights / np.where(np.isnan(f), 1.0, f)       # the root's whole scale is now rest / heights
+        if r.floor_contact is not None:     # the root's height: the target's lowest point toward the scan's, scaled
+            J0, G0 = tK.forward_kinematics(t(q), t(np.zeros((len(q), 3))), t(r.rest_joints))
+            low = tK.linear_blend_skinning(t(V), t(r.weights), G0, J0, t(r.rest_joints)).numpy()[..., 2].min(1)
+            floor = np.array([s[:, 2].min() for s in scans])
+            root[:, 2] += r.floor_contact * (r.rest_joints[0, 2] / heights * floor - (root[:, 2] + low))
         if r.rotation_lag:   # then smoothed over runtime.json's root_lag (at most the rotation lag): a local linear fit
             root = LagSmoother(min(r.root_lag, r.rotation_lag), degree=1).run(root)
         assert_close(out["root"], root, what="root")
@@ -540,12 +546,13 @@ def check_demo_parity(folder, V, F, scans):
 
 
 def test_shipped_parity_with_the_contact_scale_on_and_off(tmp_path, demo_inputs):
-    """The same parity with runtime.json's contact_scale set to another percentile and off."""
-    for name, value in (("p30", 30), ("off", None)):
+    """The same parity with runtime.json's contact_scale set to another percentile (and the contact ratio's
+    weight to another fraction) and off, and the floor contact on with either and off."""
+    for name, value, weight, floor in (("p30", 30, 0.8, 0.7), ("off", None, 0.5, 1.0), ("p50", 50, 0.5, None)):
         folder = tmp_path / name
         shutil.copytree(SHIPPED, folder)
         settings = json.loads((folder / "runtime.json").read_text())
-        settings["contact_scale"] = value
+        settings["contact_scale"], settings["contact_weight"], settings["floor_contact"] = value, weight, floor
         (folder / "runtime.json").write_text(json.dumps(settings))
         check_demo_parity(folder, *demo_inputs)
 
@@ -798,7 +805,8 @@ def test_root_lag_smooths_the_root_within_the_rotation_lag(tmp_path, demo_inputs
     assert np.linalg.norm(out[3]["root"] - out[0]["root"], axis=-1).mean() < 0.01
     assert np.array_equal(out[9]["root"], out[3]["root"])              # above the rotation lag: the rotation lag
     for i, (key, bad) in enumerate([("root_lag", v) for v in (-1, 31, 2.5, "3", True)] +
-                                   [("contact_scale", v) for v in (-1, 101)]):
+                                   [("contact_scale", v) for v in (-1, 101)] + [("contact_weight", v) for v in (-0.1, 1.5)] +
+                                   [("floor_contact", v) for v in (-0.5, 2)]):
         w = tmp_path / f"w{i}"
         shutil.copytree(SHIPPED, w)
         (w / "runtime.json").write_text(json.dumps({**json.loads((SHIPPED / "runtime.json").read_text()), key: bad}))
@@ -813,11 +821,12 @@ def test_tuner_keeps_the_target_reading(tmp_path):
     f = tmp_path / "runtime.json"
     f.write_text(json.dumps({"scan_points": 256, "latency": 1, "target_points": 2048, "target_samples": 8,
                              "height_quantile": 85, "swing": 0.5, "pelvis_height": 90, "height_model": {"bias": 0},
-                             "root_lag": 3, "contact_scale": 50}))
+                             "root_lag": 3, "contact_scale": 50, "contact_weight": 0.8, "floor_contact": 1.0}))
     write_settings(f, {"scan_points": 512, "latency": 8})
     assert json.loads(f.read_text()) == {"scan_points": 512, "latency": 8, "target_points": 2048, "target_samples": 8,
                                          "height_quantile": 85, "swing": 0.5, "pelvis_height": 90,
-                                         "height_model": {"bias": 0}, "root_lag": 3, "contact_scale": 50}
+                                         "height_model": {"bias": 0}, "root_lag": 3, "contact_scale": 50,
+                                         "contact_weight": 0.8, "floor_contact": 1.0}
     write_settings(tmp_path / "new.json", {"latency": 3})
     assert json.loads((tmp_path / "new.json").read_text()) == {"latency": 3}
 
@@ -931,3 +940,27 @@ def test_two_retargeters_in_two_threads_equal_one_after_the_other(weights, demo_
     for a, b in zip(alone, both):
         for k in PER_FRAME:
             assert_close(b[k], a[k], 2e-3 if k in ("rotations", "vertices") else TOL, what=k)
+
+
+def test_floor_contact_puts_the_lowest_vertex_at_the_scans_lowest_point_scaled(tmp_path, demo_inputs):
+    """runtime.json's floor_contact 1, the rotations not smoothed (so that the rotations the root's height
+    was set for are the ones given out) and the contact scale off: in every frame the target's lowest vertex
+    is its scan's lowest point times the root's scale (the root's horizontal distance from the origin over the
+    smoothed source pelvis's, the root filter off); 0.5 puts it half way from where the leg ratio's root alone puts it."""
+    from nets.runtime.retargeter import Retargeter
+    V, F, scans = demo_inputs
+    lows = {}
+    for frac in (None, 1.0, 0.5):
+        w = tmp_path / f"w{frac}"
+        shutil.copytree(SHIPPED, w)
+        settings = json.loads((w / "runtime.json").read_text())
+        (w / "runtime.json").write_text(json.dumps({**settings, "contact_scale": None, "floor_contact": frac,
+                                                    "root_filter": [1.0, 0.0]}))
+        out = Retargeter(V, F, w, rotation_lag=0).run(scans)
+        lows[frac] = out["vertices"][..., 2].min(1)
+        scale = np.linalg.norm(out["root"][:, :2], axis=1) / np.linalg.norm(out["source_joints"][:, 0, :2], axis=1)
+        floor = np.array([s[:, 2].min() for s in scans])
+        if frac == 1.0:
+            assert np.allclose(lows[frac], scale * floor, atol=2e-5), np.abs(lows[frac] - scale * floor).max()
+    assert np.abs(lows[None] - lows[1.0]).max() > 0.005        # the rule moves the root here
+    assert np.allclose(lows[0.5], 0.5 * (lows[None] + lows[1.0]), atol=2e-5)

@@ -81,6 +81,19 @@ class SkinningBasis:
             out += M[:, :, k] * self.coords[k]
         return np.ascontiguousarray(np.swapaxes(out, 1, 2))
 
+    def lowest(self, G, J, rest):
+        """The height of each frame's lowest vertex (F,): :meth:`blend`'s z row alone (a (4 F, 22) x (22, V)
+        product, a third of blend's), then its minimum over the vertices."""
+        F, nj = G.shape[:2]
+        b = J - (G @ rest[None, :, :, None])[..., 0]
+        # C[f, k, j]: joint j's coefficient of x, y, z, 1 (k) in the output z: [A_j | b_j][2, k]
+        C = np.concatenate([G[:, :, 2], b[..., 2:3]], -1).astype(np.float32).transpose(0, 2, 1).reshape(F * 4, nj)
+        M = (C @ self.by_joint).reshape(F, 4, -1)
+        z = M[:, 3]
+        for k in range(3):
+            z += M[:, k] * self.coords[k]
+        return z.min(1)
+
 
 def sparse_weights(W, k: int = 4):
     """Dense (V, 22) weights with at most k non-zeros per row -> joint indices (V, k) and weights (V, k)."""

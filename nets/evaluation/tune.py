@@ -135,16 +135,20 @@ def run_pipeline(r: Retargeter, src, joint_filter, root_filter, latency: int = 0
     src = LagSmoother(latency).run(src)
     f = RootFilter(*joint_filter).run(src) if joint_filter[0] < 1 else src
     r.rotation_lag = rotation_lag
-    floors = r.floors           # the scans' lowest points, which the pelvis-height estimate reads
+    floors, scan_floors = r.floors, r.scan_floors    # the scans' lowest points, which the root rule reads
     r.reset()
-    r.floors = floors
+    r.floors, r.scan_floors = floors, scan_floors
     heights = r._source_heights(f)
     q, _, _ = r.smrm(f[None], f[:1], heights[None], r.rest_joints[None])
     q = r.corrected(q, f[None])
     scale = r.rest_joints[0, 2] / heights.astype(np.float64)
     root = RootFilter(*root_filter).run(f[:, 0]) * scale[:, None]
+    low = r._lowest(q[0]) if r.floor_contact is not None else None
     if r.contact_scale is not None:     # the root's scale from floor contact too, as the runtime's
-        root = r._contact_root(q[0], root, scale, f)
+        root, factor = r._contact_root(q[0], root, scale, f, low)
+        scale = scale * factor
+    if r.floor_contact is not None:     # and its height
+        root = r._floor_root(root, scale, low)
     return r._smooth_rotations(q[0], root.astype(np.float32), f, flush=True)["joints"]
 
 
@@ -152,11 +156,11 @@ def write_settings(f: Path, settings: dict) -> None:
     """runtime.json with the tuner's settings; the target's reading (``target_points``, ``target_samples``,
     chosen by ``nets.evaluation.skr_check --targets``), the root rule's ``height_quantile``, ``pelvis_height``
     and ``height_model`` (``nets.training.height``), the rotations' ``swing`` correction, the root's smoothing
-    ``root_lag`` and its ``contact_scale`` (chosen by ``nets.evaluation.evaluate --valset``) are not the tuner's
-    to choose and are kept as they were."""
+    ``root_lag``, its ``contact_scale``, ``contact_weight`` and ``floor_contact`` (chosen by ``nets.evaluation.evaluate
+    --valset``) are not the tuner's to choose and are kept as they were."""
     kept = {k: v for k, v in (json.loads(f.read_text()) if f.exists() else {}).items()
             if k.startswith("target_") or k in ("height_quantile", "swing", "pelvis_height", "height_model", "root_lag",
-                                                "contact_scale")}
+                                                "contact_scale", "contact_weight", "floor_contact")}
     f.write_text(json.dumps({**settings, **kept}) + "\n")
 
 
@@ -184,6 +188,7 @@ def main(argv=None) -> None:
         for V, F, scans, gj in cases:
             r = Retargeter(V, F, a.weights, scan_points=points, hypotheses=hyps, follow=follow)
             r.floors = [float(s[:, 2].min()) for s in scans[:HEIGHT_FRAMES]]
+            r.scan_floors = [float(s[:, 2].min()) for s in scans] if r.floor_contact is not None else []
             H = None if follow else r._hypotheses(np.stack([subsample(s, r.scan_points, i) for i, s in enumerate(scans)]))
             data.append((r, H, gj, scans))
         for close in (GRID_CLOSE if hyps > 1 else GRID_CLOSE[:1]):

@@ -65,6 +65,7 @@ HYPOTHESES = 4          # SKR on a scan: the cloud, its mirror image, each read 
 CLOSE = 0.02            # hypotheses within this of the best one (mean joint distance, m) are averaged
 CONTACT_ABOVE = 0.5     # the contact scale reads frames whose source pelvis is at least this share of its height up
 CONTACT_RANGE = 1.25    # and turns the leg ratio's scale by at most this factor either way
+CONTACT_WEIGHT = 0.5    # the contact ratio's weight in the geometric mean of the two scales (runtime.json's contact_weight)
 CHUNK = 16              # frames per SKR batch and per skinning batch when a call has many frames
 FOLLOW_BLOCK = 32       # frames read together after the first choice (their turns guessed, then checked)
 WORKERS = min(4, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1)
@@ -262,9 +263,15 @@ class Retargeter:
         # the root rule's scale from floor contact (a percentile, or None: the leg ratio alone): the ratio of the
         # target's pelvis height above its own lowest point, posed as SMRM poses it, to the source's smoothed
         # pelvis height above its scan's lowest point, a running percentile over the first HEIGHT_FRAMES
-        # frames; the root's scale is then the geometric mean of the leg ratio's and this one. Bent legs bend
-        # both bodies alike, so unlike a T-pose height this holds in a crouched walk too
+        # frames; the root's scale is then the weighted geometric mean of the leg ratio's and this one (the weight
+        # of this one: contact_weight, 0.5 by default). Bent legs bend both bodies alike, so unlike a T-pose
+        # height this holds in a crouched walk too
         self.contact_scale = ranged("contact_scale", None, 100, "a percentile from 0 to 100 or null")
+        self.contact_weight = ranged("contact_weight", CONTACT_WEIGHT, 1, "a fraction from 0 to 1")
+        # the root's height from floor contact (a fraction, or None: off): the root is raised or lowered this
+        # fraction of the way to where the target's lowest vertex, posed as SMRM poses it, is the source scan's
+        # lowest point times the root's scale (SPEC 5's rule scales the whole motion, the floor contact with it)
+        self.floor_contact = ranged("floor_contact", None, 1, "a fraction from 0 to 1 or null")
         self.skin = networks.SKIN(*load(folder, "skin"))
         # a linear correction of SKR's reading of the T-pose, from the T-pose's shape (None: SKR's reading)
         self.refiner = RestRefiner(folder / "rest_refiner.npz", folder / "skr.safetensors",
@@ -338,6 +345,7 @@ class Retargeter:
         # roots and source joints of the frames whose rotations are still being smoothed
         self.held_root, self.held_raw = np.empty((0, 3), np.float32), np.empty((0, 22, 3), np.float32)
         self.n_in = 0                   # frames that have entered _retarget (for the contact scale)
+        self.scan_floors: list = []     # with floor_contact, the lowest point of each scan not yet retargeted
         self.contacts: list = []        # the contact ratios of the first HEIGHT_FRAMES frames
         self.contact = None             # and their running percentile
         self.q_last = None              # the last rotations pushed, for the sign continuity of the quaternions
@@ -351,6 +359,8 @@ class Retargeter:
         f0 = self.frame
         full = [check_points(s, f"scan {f0 + i}") for i, s in enumerate(scans)]
         self.floors += [float(s[:, 2].min()) for s in full[:max(HEIGHT_FRAMES - len(self.floors), 0)]]
+        if self.floor_contact is not None:
+            self.scan_floors += [float(s[:, 2].min()) for s in full]
         pts = [subsample(s, self.scan_points, f0 + i) for i, s in enumerate(full)]
         self.frame += len(pts)
         if self.follow and self.chosen is not None:
@@ -559,31 +569,54 @@ class Retargeter:
         root = src[:, 0] if self.root_filter is None else self.root_filter.run(src[:, 0])
         scale = self.rest_joints[0, 2] / heights.astype(np.float64)
         root = root * scale[:, None]
+        low = self._lowest(q) if self.floor_contact is not None else None
         if self.contact_scale is not None:
-            root = self._contact_root(q, root, scale, src)
+            root, factor = self._contact_root(q, root, scale, src, low)
+            scale = scale * factor
+        if self.floor_contact is not None:
+            root = self._floor_root(root, scale, low)
         return self._smooth_rotations(q, root.astype(np.float32), raw)
+
+    def _lowest(self, q, n: int | None = None) -> np.ndarray:
+        """The height of the target's lowest vertex below its root (n,) in the first n (default all) of the
+        frames' rotations q (T, 22, 4), CHUNK frames at a time (memory)."""
+        n = len(q) if n is None else n
+        low = np.empty(n)
+        if n:
+            J0, G = forward_kinematics(q[:n], np.zeros((n, 3), np.float32), self.rest_joints)
+            for a in range(0, n, CHUNK):
+                b = min(a + CHUNK, n)
+                low[a:b] = self.basis.lowest(G[a:b], J0[a:b], self.rest_joints)
+        return low
+
+    def _floor_root(self, root, scale, low) -> np.ndarray:
+        """The roots (T, 3) raised or lowered ``floor_contact`` of the way to where the target's lowest vertex
+        (low (T,), below the root) is its scan's lowest point times the root's scale (T,)."""
+        floor = np.asarray(self.scan_floors[:len(root)], np.float64)
+        self.scan_floors = self.scan_floors[len(root):]
+        out = np.asarray(root, np.float64).copy()
+        out[:, 2] += self.floor_contact * (scale * floor - (out[:, 2] + low))
+        return out
 
     def corrected(self, q, src):
         """SMRM's rotations (T, 22, 4) turned :attr:`swing` of the way to the bone directions of the source
         joints src (T, 22, 3) it read (:func:`nets.core.ik.correct_swing`)."""
         return correct_swing(q, src, self.rest_joints, self.swing).astype(np.float32) if self.swing else q
 
-    def _contact_root(self, q, root, scale, src) -> np.ndarray:
-        """The roots (T, 3) rescaled by the contact scale (``contact_scale``), given the frames' rotations
-        (T, 22, 4), their leg-ratio roots and scales (T,) and their smoothed source joints (T, 22, 3). A frame
+    def _contact_root(self, q, root, scale, src, low=None) -> tuple[np.ndarray, np.ndarray]:
+        """The roots (T, 3) rescaled by the contact scale (``contact_scale``), and the factors (T,) they were
+        scaled by, given the frames' rotations (T, 22, 4), their leg-ratio roots and scales (T,), their
+        smoothed source joints (T, 22, 3) and, if already posed, the target's lowest point below the root in
+        each frame (T,) (:meth:`_lowest`). A frame
         counts while the source's pelvis is at least CONTACT_ABOVE of its estimated T-pose height above the
-        scan's lowest point (not lying or sitting on the floor), and the scale is turned by at most
-        CONTACT_RANGE either way."""
+        scan's lowest point (not lying or sitting on the floor); the scale is turned by the clipped ratio of the
+        two scales (at most CONTACT_RANGE either way) to the power ``contact_weight``."""
         idx = self.n_in + np.arange(len(q))
         self.n_in += len(q)
         n = int(np.clip(min(HEIGHT_FRAMES, len(self.floors)) - idx[0], 0, len(q)))   # frames still read
-        low = np.full(len(q), np.nan)
-        if n:
-            J0, G = forward_kinematics(q[:n], np.zeros((n, 3), np.float32), self.rest_joints)
-            for a in range(0, n, CHUNK):        # the lowest point below the root, CHUNK frames at a time (memory)
-                b = min(a + CHUNK, n)
-                low[a:b] = self.basis.blend(G[a:b], J0[a:b], self.rest_joints)[..., 2].min(1)
+        low = self._lowest(q, n) if low is None else low
         out = np.asarray(root, np.float64).copy()
+        factor = np.ones(len(q))
         for t, i in enumerate(idx.tolist()):
             if t < n:
                 above = float(src[t, 0, 2]) - self.floors[i]
@@ -591,8 +624,8 @@ class Retargeter:
                     self.contacts.append(-float(low[t]) / above)
                     self.contact = float(np.percentile(self.contacts, self.contact_scale))
             if self.contact is not None:
-                out[t] *= np.sqrt(np.clip(self.contact / scale[t], 1 / CONTACT_RANGE, CONTACT_RANGE))
-        return out
+                factor[t] = np.clip(self.contact / scale[t], 1 / CONTACT_RANGE, CONTACT_RANGE) ** self.contact_weight
+        return out * factor[:, None], factor
 
     def _smooth_rotations(self, q, root, raw, flush: bool = False) -> dict:
         """SMRM's rotations (T, 22, 4) through the rotation smoother (their roots and source joints held

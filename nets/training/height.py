@@ -31,7 +31,7 @@ import hashlib
 
 from ..core.filters import RootFilter
 from ..core.skeleton import BONE_GROUPS, bone_group_lengths
-from ..runtime.retargeter import CONTACT_RANGE, HEIGHT_FRAMES, HEIGHT_QUANTILE, height_features
+from ..runtime.retargeter import CONTACT_RANGE, CONTACT_WEIGHT, HEIGHT_FRAMES, HEIGHT_QUANTILE, height_features
 
 QUANTILES = (85, 50)
 
@@ -43,10 +43,11 @@ def features(src: np.ndarray, quantiles=QUANTILES) -> np.ndarray:
     return np.stack([height_features(bone_group_lengths(s[np.isfinite(s).all((1, 2))]), quantiles) for s in src])
 
 
-def with_contact(heights: np.ndarray, contacts: np.ndarray, target_heights: np.ndarray, percentile) -> np.ndarray:
+def with_contact(heights: np.ndarray, contacts: np.ndarray, target_heights: np.ndarray, percentile,
+                 weight: float = CONTACT_WEIGHT) -> np.ndarray:
     """Source pelvis-height estimates (n,) as the runtime's contact scale turns them (``Retargeter.
     _contact_root``, at the end of each sequence's first HEIGHT_FRAMES frames): the root scale s = target
-    height / estimate times sqrt(clip(c / s, 1 / CONTACT_RANGE, CONTACT_RANGE)), c the contact ratios'
+    height / estimate times clip(c / s, 1 / CONTACT_RANGE, CONTACT_RANGE) ** ``weight``, c the contact ratios'
     ``percentile`` (None: unchanged; a sequence without contact ratios, NaN padded, keeps its estimate)."""
     if percentile is None:
         return heights
@@ -55,8 +56,8 @@ def with_contact(heights: np.ndarray, contacts: np.ndarray, target_heights: np.n
         c = c[np.isfinite(c)]
         if len(c):
             s = target_heights[i] / heights[i]
-            out[i] = target_heights[i] / (s * np.sqrt(np.clip(np.percentile(c, percentile) / s,
-                                                              1 / CONTACT_RANGE, CONTACT_RANGE)))
+            out[i] = target_heights[i] / (s * np.clip(np.percentile(c, percentile) / s,
+                                                      1 / CONTACT_RANGE, CONTACT_RANGE) ** weight)
     return out
 
 
@@ -197,7 +198,7 @@ def main(argv=None) -> None:
     settings = json.loads((a.runtime / "runtime.json").read_text())
     q = settings.get("height_quantile", HEIGHT_QUANTILE)
     contact = settings.get("contact_scale")
-    turned = lambda est: with_contact(est, d["contacts"], hb, contact)
+    turned = lambda est: with_contact(est, d["contacts"], hb, contact, settings.get("contact_weight", CONTACT_WEIGHT))
     rel = lambda e: np.abs(e / h - 1)
     X, y = features(d["source"]), np.log(h)
     rule = d["leg_rule"].astype(np.float64)
