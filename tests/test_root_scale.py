@@ -68,3 +68,15 @@ def test_pelvis_height_estimates_and_the_runtime_mark():
     out = estimates(src, scans, rest, 1.0, {}, runtime_q=85, height_model=([50], w, float(np.log(2))))
     assert np.isclose(out["bone-length model (runtime.json's height_model) (the runtime)"], 2 * 0.1 * scale)
     assert [k for k in out if k.endswith("(the runtime)")] == ["bone-length model (runtime.json's height_model) (the runtime)"]
+
+
+def test_the_budgets_scale_row_reads_the_horizontal_root():
+    """evaluate's root-scale row: root = 1.2 x the pelvis horizontally, its height moved by the floor contact,
+    reads 1.2; a pelvis that stays at the origin is read from the heights."""
+    from nets.evaluation.evaluate import rule_scale
+    g = np.random.default_rng(0)
+    pelvis = np.c_[np.linspace(0, 3, 20), np.linspace(1, 2, 20), 0.9 + 0.05 * g.random(20)]
+    root = 1.2 * pelvis + [0, 0, 0.03]
+    assert np.isclose(rule_scale(root, pelvis), 1.2)
+    still = np.c_[np.zeros((20, 2)), pelvis[:, 2:]]
+    assert np.isclose(rule_scale(1.2 * still, still), 1.2)

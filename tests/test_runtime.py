@@ -964,3 +964,25 @@ def test_floor_contact_puts_the_lowest_vertex_at_the_scans_lowest_point_scaled(t
             assert np.allclose(lows[frac], scale * floor, atol=2e-5), np.abs(lows[frac] - scale * floor).max()
     assert np.abs(lows[None] - lows[1.0]).max() > 0.005        # the rule moves the root here
     assert np.allclose(lows[0.5], 0.5 * (lows[None] + lows[1.0]), atol=2e-5)
+
+
+def test_tuner_pipeline_repeats_with_the_floor_contact(tmp_path, demo_inputs):
+    """The tuner runs its pipeline many times on one Retargeter: with runtime.json's floor_contact on, each
+    run reads every scan's lowest point afresh (a second run equals the first) and equals the runtime's own
+    run with the same settings."""
+    from nets.evaluation.tune import run_pipeline
+    from nets.runtime.retargeter import HEIGHT_FRAMES, Retargeter
+    V, F, scans = demo_inputs
+    w = tmp_path / "w"
+    shutil.copytree(SHIPPED, w)
+    settings = json.loads((w / "runtime.json").read_text())
+    (w / "runtime.json").write_text(json.dumps({**settings, "floor_contact": 1.0}))
+    r = Retargeter(V, F, w, latency=0, rotation_lag=0)
+    r.floors = [float(s[:, 2].min()) for s in scans[:HEIGHT_FRAMES]]
+    r.tune_scan_floors = [float(s[:, 2].min()) for s in scans]
+    raw = r._scan_joints(scans, flush=True)
+    first = run_pipeline(r, raw, (1.0, 0.0), (1.0, 0.0))
+    second = run_pipeline(r, raw, (1.0, 0.0), (1.0, 0.0))
+    assert first.shape == (len(scans), 22, 3) and np.array_equal(first, second)
+    whole = Retargeter(V, F, w, latency=0, rotation_lag=0).run(scans, vertices=False)
+    assert_close(first, whole["joints"], 1e-4, what="joints")

@@ -99,6 +99,7 @@ def bench_current(frames: int, weights: Path | None, hypotheses: int | None = No
     else:
         t_skr = _timeit(lambda: r._choose(r._hypotheses(pts)), frames)
     src = r.skr(pts)
+    r.scan_floors = [float(scans[0][:, 2].min())] if r.floor_contact is not None else []   # as _scan_joints keeps
     r._retarget(src)
     h = np.array([r.rest_joints[0, 2]], np.float32)
     t_smrm = _timeit(lambda: r.smrm(src[None], src, h, r.rest_joints[None], r.state), frames)
@@ -211,7 +212,8 @@ def startup() -> tuple[float, bool]:
 
 
 INTERLEAVED = [("shipped settings (runtime.json)", {}), ("every scan read 4 ways (`--follow 0`)", {"follow": 0}),
-               ("one reading a scan from the first (`--hypotheses 1`)", {"hypotheses": 1})]
+               ("one reading a scan from the first (`--hypotheses 1`)", {"hypotheses": 1}),
+               ("shipped settings without the root's height from floor contact (`floor_contact` 0)", {"floor_contact": 0})]
 
 
 def interleaved(frames: int, weights: Path | None, out: Path) -> str:

@@ -63,6 +63,16 @@ BUDGET = ("rest joints (SKR, then the T-pose refiner): mean (m)",
           "target leg length (thigh + shin) as the runtime reads it: relative error")
 
 
+def rule_scale(root: np.ndarray, pelvis: np.ndarray, frames: int = 10) -> float:
+    """The scale s of root = s * pelvis (T, 3) over the last ``frames`` frames, read from the horizontal
+    coordinates (least squares: the runtime's floor contact moves the root's height, not its horizontal
+    position); from the heights if the pelvis stays within 10 cm of the origin there."""
+    r, p = np.asarray(root[-frames:], np.float64), np.asarray(pelvis[-frames:], np.float64)
+    if np.linalg.norm(p[:, :2], axis=1).max() < 0.1:
+        return float((r[:, 2] * p[:, 2]).sum() / (p[:, 2] ** 2).sum())
+    return float((r[:, :2] * p[:, :2]).sum() / (p[:, :2] ** 2).sum())
+
+
 def lbs(V, W, rest, q, root):
     J, G = forward_kinematics(np.asarray(q, np.float32), np.asarray(root, np.float32), np.asarray(rest, np.float32))
     return linear_blend_skinning(V, W, G, J, rest), J
@@ -132,9 +142,8 @@ def evaluate_case(case: Path, preset: str, weights, out_dir: Path) -> dict:
         BUDGET[10]: floor_error(p["vertices"], g["vertices"]), BUDGET[11]: floor_error(V[None] + shift, g["vertices"]),
         BUDGET[12]: float(np.linalg.norm(p["root"] - g["root"], axis=-1).mean()),
         BUDGET[13]: float(np.degrees(np.abs(np.angle(np.exp(1j * (yaw(p["rotations"][:, 0]) - yaw(g["rotations"][:, 0])))))).mean()),
-        # the scale of SPEC 5's root rule the runtime used at the last frame, against the true one
-        BUDGET[14]: abs(float(p["root"][-1, 2] / p["source_joints"][-1, 0, 2]) /
-                        float(g["root"][-1, 2] / g["source_joints"][-1, 0, 2]) - 1),
+        # the scale of SPEC 5's root rule the runtime used at the end, against the true one
+        BUDGET[14]: abs(rule_scale(p["root"], p["source_joints"][:, 0]) / rule_scale(g["root"], g["source_joints"][:, 0]) - 1),
         # where Acc comes from: the root (ours with the true root put back), SMRM itself (on true joints), and
         # the SKR joints after the lag smoother (what SMRM reads unless runtime.json sets a joint filter),
         # against a source pose held still (the acceleration of the source's own pose; source scale, not target)

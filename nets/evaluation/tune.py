@@ -135,9 +135,10 @@ def run_pipeline(r: Retargeter, src, joint_filter, root_filter, latency: int = 0
     src = LagSmoother(latency).run(src)
     f = RootFilter(*joint_filter).run(src) if joint_filter[0] < 1 else src
     r.rotation_lag = rotation_lag
-    floors, scan_floors = r.floors, r.scan_floors    # the scans' lowest points, which the root rule reads
+    floors = r.floors           # the scans' lowest points, which the root rule reads
+    scan_floors = getattr(r, "tune_scan_floors", [])     # every scan's (set by main; _floor_root consumes a copy)
     r.reset()
-    r.floors, r.scan_floors = floors, scan_floors
+    r.floors, r.scan_floors = floors, list(scan_floors)
     heights = r._source_heights(f)
     q, _, _ = r.smrm(f[None], f[:1], heights[None], r.rest_joints[None])
     q = r.corrected(q, f[None])
@@ -188,7 +189,7 @@ def main(argv=None) -> None:
         for V, F, scans, gj in cases:
             r = Retargeter(V, F, a.weights, scan_points=points, hypotheses=hyps, follow=follow)
             r.floors = [float(s[:, 2].min()) for s in scans[:HEIGHT_FRAMES]]
-            r.scan_floors = [float(s[:, 2].min()) for s in scans] if r.floor_contact is not None else []
+            r.tune_scan_floors = [float(s[:, 2].min()) for s in scans] if r.floor_contact is not None else []
             H = None if follow else r._hypotheses(np.stack([subsample(s, r.scan_points, i) for i, s in enumerate(scans)]))
             data.append((r, H, gj, scans))
         for close in (GRID_CLOSE if hyps > 1 else GRID_CLOSE[:1]):

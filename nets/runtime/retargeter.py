@@ -194,7 +194,8 @@ class Retargeter:
     @_one_blas
     def __init__(self, target_points, faces=None, weights_dir: Path | None = None, preset: str = "compact",
                  scan_points: int | None = None, hypotheses: int | None = None, latency: int | None = None,
-                 rotation_lag: int | None = None, follow: int | None = None, root_lag: int | None = None):
+                 rotation_lag: int | None = None, follow: int | None = None, root_lag: int | None = None,
+                 floor_contact: float | None = None):
         if hypotheses is not None and hypotheses not in (1, 2, 4):
             raise ValueError(f"hypotheses must be 1, 2 or 4, got {hypotheses}")
         for name, v in (("latency", latency), ("rotation_lag", rotation_lag)):
@@ -272,6 +273,12 @@ class Retargeter:
         # fraction of the way to where the target's lowest vertex, posed as SMRM poses it, is the source scan's
         # lowest point times the root's scale (SPEC 5's rule scales the whole motion, the floor contact with it)
         self.floor_contact = ranged("floor_contact", None, 1, "a fraction from 0 to 1 or null")
+        if floor_contact is not None:       # the argument in place of runtime.json's; 0 is off
+            if not 0 <= float(floor_contact) <= 1:
+                raise ValueError(f"floor_contact must be a fraction from 0 to 1, got {floor_contact}")
+            self.floor_contact = float(floor_contact)
+        if self.floor_contact == 0:         # nothing to move: no posing for it
+            self.floor_contact = None
         self.skin = networks.SKIN(*load(folder, "skin"))
         # a linear correction of SKR's reading of the T-pose, from the T-pose's shape (None: SKR's reading)
         self.refiner = RestRefiner(folder / "rest_refiner.npz", folder / "skr.safetensors",
