@@ -365,9 +365,12 @@ class Retargeter:
         :meth:`first_frames` readings (or the end of the sequence), which the lag smoother holds anyway."""
         f0 = self.frame
         full = [check_points(s, f"scan {f0 + i}") for i, s in enumerate(scans)]
-        self.floors += [float(s[:, 2].min()) for s in full[:max(HEIGHT_FRAMES - len(self.floors), 0)]]
+        # each scan's lowest point, once: the root rule reads the first HEIGHT_FRAMES, the floor contact all
+        lows = [float(s[:, 2].min()) for s in full] if self.floor_contact is not None else \
+            [float(s[:, 2].min()) for s in full[:max(HEIGHT_FRAMES - len(self.floors), 0)]]
+        self.floors += lows[:max(HEIGHT_FRAMES - len(self.floors), 0)]
         if self.floor_contact is not None:
-            self.scan_floors += [float(s[:, 2].min()) for s in full]
+            self.scan_floors += lows
         pts = [subsample(s, self.scan_points, f0 + i) for i, s in enumerate(full)]
         self.frame += len(pts)
         if self.follow and self.chosen is not None:
@@ -622,7 +625,6 @@ class Retargeter:
         self.n_in += len(q)
         n = int(np.clip(min(HEIGHT_FRAMES, len(self.floors)) - idx[0], 0, len(q)))   # frames still read
         low = self._lowest(q, n) if low is None else low
-        out = np.asarray(root, np.float64).copy()
         factor = np.ones(len(q))
         for t, i in enumerate(idx.tolist()):
             if t < n:
@@ -632,7 +634,7 @@ class Retargeter:
                     self.contact = float(np.percentile(self.contacts, self.contact_scale))
             if self.contact is not None:
                 factor[t] = np.clip(self.contact / scale[t], 1 / CONTACT_RANGE, CONTACT_RANGE) ** self.contact_weight
-        return out * factor[:, None], factor
+        return np.asarray(root, np.float64) * factor[:, None], factor
 
     def _smooth_rotations(self, q, root, raw, flush: bool = False) -> dict:
         """SMRM's rotations (T, 22, 4) through the rotation smoother (their roots and source joints held
