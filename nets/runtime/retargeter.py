@@ -52,6 +52,7 @@ from ..core.kinematics import SkinningBasis, forward_kinematics
 from ..core.skeleton import BONE_GROUPS, MIRROR, bone_group_lengths
 from . import networks
 from .rest_refine import RestRefiner
+from .source_refine import SourceRefiner
 from .weights import load
 
 WEIGHTS_DIR = Path(__file__).resolve().parent.parent / "weights"
@@ -283,6 +284,9 @@ class Retargeter:
         # a linear correction of SKR's reading of the T-pose, from the T-pose's shape (None: SKR's reading)
         self.refiner = RestRefiner(folder / "rest_refiner.npz", folder / "skr.safetensors",
                                    (self.n_points, self.target_samples)) if (folder / "rest_refiner.npz").exists() else None
+        # and of SKR's source joints, frame by frame, from the joints (None: SKR's joints as smoothed)
+        self.source_refiner = SourceRefiner(folder / "source_refiner.npz", folder / "skr.safetensors") \
+            if (folder / "source_refiner.npz").exists() else None
         V = check_target(target_points)
         self.vertices = V
         clouds = self._target_clouds(V, faces)
@@ -566,6 +570,8 @@ class Retargeter:
         """src (T, 22, 3) source joints of the next T frames (smoothed) -> the outputs of those frames."""
         if not len(src):
             return self._smooth_rotations(np.empty((0, 22, 4), np.float32), np.empty((0, 3), np.float32), src)
+        if self.source_refiner is not None:   # SKR's errors that repeat from frame to frame
+            src = self.source_refiner(src)
         raw = src
         if self.source_filter is not None:    # SKR's per-frame jitter, causally smoothed as in training
             src = self.source_filter.run(src)

@@ -93,7 +93,8 @@ def readings(folder: Path, n: int, seed: int, frames: int = HEIGHT_FRAMES, jobs:
     sample_phenotypes``), scanned as SPEC 6 scans are (``nets.engine.synth.synthesize_scans``) and retargeted
     onto another fresh body by the numpy runtime of ``folder`` (``Retargeter.run``); with the source joints as
     the runtime smooths them (NaN after a short clip's last frame), the contact ratios it read, its leg ratio's
-    heights, and the true source pelvis heights. Fresh bodies rather than the SKR pool's, for the reason the
+    heights, the true source pelvis heights, and the true source joints (NaN padded likewise; read without the
+    source refiner, ``nets.runtime.source_refine``, which corrects what the lag smoother gives out). Fresh bodies rather than the SKR pool's, for the reason the
     T-pose refiner has (``nets.training.rest_refiner``): SKR reads the bodies it was trained on better.
     ``jobs`` > 1 reads chunks of :data:`CHUNK` sequences in that many processes."""
     chunks = [(folder, min(CHUNK, n - s), seed, c, frames) for c, s in enumerate(range(0, n, CHUNK))]
@@ -126,7 +127,7 @@ def _read_chunk(folder: Path, n: int, seed: int, chunk: int, frames: int) -> dic
     ph = sample_phenotypes(2 * n, rng, corners=True)
     settings = json.loads((folder / "runtime.json").read_text())
     jf = tuple(settings.get("joint_filter", (1.0, 0.0)))
-    out = {k: [] for k in ("source", "contacts", "leg_rule", "height", "target_height")}
+    out = {k: [] for k in ("source", "truth", "contacts", "leg_rule", "height", "target_height")}
     bodies = make_bodies(ph)
     for A, B in zip(bodies[0::2], bodies[1::2]):
         m = motion(clips[int(rng.integers(len(clips)))])
@@ -134,9 +135,11 @@ def _read_chunk(folder: Path, n: int, seed: int, chunk: int, frames: int) -> dic
         T = min(frames, len(m["rotations"]) - start)
         start += int(rng.integers(len(m["rotations"]) - start - T + 1))
         rots, root = m["rotations"][start:start + T], m["root"][start:start + T]
-        scans = synthesize_scans(pose_sequence(A, rots, retarget_root(root, A)).vertices, A.faces, rng)
+        posed = pose_sequence(A, rots, retarget_root(root, A))
+        scans = synthesize_scans(posed.vertices, A.faces, rng)
         r = Retargeter(B.vertices, B.faces, weights_dir=folder)
         r.height_model = None       # the leg ratio's heights, as the readings' key (weights_id) assumes
+        r.source_refiner = None     # SKR's joints as the lag smoother gives them (what the source refiner reads)
         # the runtime's source joints come out of its lag smoother; its _retarget then applies the joint filter
         # if one is set
         src = r.run(scans, vertices=False)["source_joints"]
@@ -144,6 +147,7 @@ def _read_chunk(folder: Path, n: int, seed: int, chunk: int, frames: int) -> dic
             src = RootFilter(*jf).run(src)
         pad = lambda a: np.concatenate([a, np.full((frames - len(a),) + a.shape[1:], np.nan)])
         out["source"].append(pad(src.astype(np.float64)))
+        out["truth"].append(pad(posed.joints.astype(np.float64)))
         out["contacts"].append(pad(np.asarray(r.contacts, np.float64)[:frames]))
         out["leg_rule"].append(r.rest_joints[0, 2] * r.leg / r.rest_leg)
         out["height"].append(A.rest_joints[0, 2])
@@ -152,12 +156,14 @@ def _read_chunk(folder: Path, n: int, seed: int, chunk: int, frames: int) -> dic
 
 
 def weights_id(folder: Path) -> str:
-    """What the readings depend on: the folder's networks and refiner, and the runtime's settings (a
+    """What the readings depend on: the folder's networks and T-pose refiner, and the runtime's settings (a
     height_model aside)."""
     settings = json.loads((folder / "runtime.json").read_text())
     settings.pop("height_model", None)
     h = hashlib.sha256()
     for f in sorted(list(folder.glob("*.safetensors")) + list(folder.glob("*.npz"))):
+        if f.name == "source_refiner.npz":      # the readings are made without it
+            continue
         h.update(f.name.encode() + f.read_bytes())
     h.update(json.dumps(settings, sort_keys=True).encode())
     return h.hexdigest()[:16]
