@@ -76,10 +76,13 @@ benchmark: $(STAMP)
 	$(PY) -m dev.bench_blender out/demo/case_07_01
 
 # ship the trained compact run (weights, loss logs, TRAINING.md with the evaluation table), then fit the
-# T-pose refiner for the shipped SKR (about 10 minutes: 1,600 fresh bodies read by it)
+# T-pose refiner for the shipped SKR (about 10 minutes: 1,600 fresh bodies read by it) and, with it, the
+# source refiner (about 7 minutes: 480 fresh sequences read by the runtime in two processes)
 ship: $(STAMP)
 	$(PY) -m nets.training.train ship
 	$(PY) -m nets.training.rest_refiner --weights nets/weights/compact --write
+	$(PY) -m nets.training.source_refiner --weights nets/weights/compact --sequences 480 --jobs 2 --write \
+	  --out docs/source_refiner.md
 
 # CI's version matrix: `make test` runs the Blender tests on the bpy module of Blender 5.0 (requirements.txt);
 # this runs them again on the bpy module of Blender 4.2 LTS, in its own virtual environment (the headless

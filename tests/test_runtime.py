@@ -487,6 +487,9 @@ def check_demo_parity(folder, V, F, scans):
         src = np.concatenate([skr(t(subsample(s, r.scan_points, i)[None])).numpy() for i, s in enumerate(scans)])
         # smoothed over the runtime's latency (a fixed-lag local quadratic fit, nets.core.filters)
         src = LagSmoother(r.latency).run(src)
+        if (folder / "source_refiner.npz").exists():    # the source refiner (numpy alone), on the smoothed joints
+            from nets.runtime.source_refine import SourceRefiner
+            src = SourceRefiner(folder / "source_refiner.npz")(src)
         assert_close(out["source_joints"], src, what="source joints")
         src = out["source_joints"]
         if r.joint_filter[0] < 1:   # the online filter of the SKR joints, as runtime.json or SMRM's config says

@@ -14,7 +14,7 @@ scores it against ``gt.npz`` (SPEC 8). On the same cases:
   what a non-learned tool would do with the same inputs as SMRM;
 - *ground-truth skeleton + our SKIN* (isolates the skinning) and *our SKR + SMRM
   + ground-truth weights* (isolates the skeleton path);
-- the error budget: SKR rest joints, SKR source joints, SMRM and the analytic
+- the error budget: SKR rest joints, the source joints (SKR, then the source refiner, and without it), SMRM and the analytic
   rule on the true source joints (true target skeleton), SKIN on the predicted
   skeleton (true rotations and root), the bones that got weights, the
   floor error (mean |lowest vertex z - truth| per frame), and where Acc comes
@@ -33,7 +33,7 @@ import numpy as np
 
 from ..core import quat
 from ..core.ik import analytic_rotations, correct_swing
-from ..core.inputs import load_points_file
+from ..core.inputs import load_points_file, load_source
 from ..core.kinematics import forward_kinematics, linear_blend_skinning
 from ..engine.bodies import cache_dir
 from ..retarget import main as retarget_main
@@ -48,8 +48,9 @@ GROUPS = {"adult": "adult test bodies", "child_elderly": "child and elderly bodi
 ROWS = ("still T-pose (root by SPEC 5 on the true source pelvis)", "analytic rotations from our SKR joints + our SKIN",
         "ours (SKR + SMRM + SKIN)", "ground-truth skeleton + our SKIN", "our SKR + SMRM + ground-truth weights")
 BUDGET = ("rest joints (SKR, then the T-pose refiner): mean (m)",
-          "rest joints (SKR, then the T-pose refiner): worst joint (m)", "SKR source joints: MPJPE (m)",
-          "SKR source joints: PA-MPJPE (m)", "SMRM on true source joints: MPJPE (m)",
+          "rest joints (SKR, then the T-pose refiner): worst joint (m)",
+          "source joints (SKR, then the source refiner): MPJPE (m)",
+          "source joints (SKR, then the source refiner): PA-MPJPE (m)", "SMRM on true source joints: MPJPE (m)",
           "SMRM on true source joints: rotation error (rad)", "analytic on true source joints: MPJPE (m)",
           "analytic on true source joints: rotation error (rad)", "SKIN on the predicted skeleton: vertex error (m)",
           "bones with weights (of 22, fewest over cases)", "floor error, ours (m)", "floor error, still T-pose (m)",
@@ -57,10 +58,11 @@ BUDGET = ("rest joints (SKR, then the T-pose refiner): mean (m)",
           "root scale (source pelvis height as the runtime estimates it): relative error",
           "Acc, ours with the true root (m/frame^2)",
           "Acc, SMRM on true source joints, true root, rotations not smoothed (m/frame^2)",
-          "SKR source joints as smoothed (the runtime's output): Acc, root-relative (m/frame^2)",
+          "source joints as SMRM reads them (smoothed, then the source refiner): Acc, root-relative (m/frame^2)",
           "source joints held still: Acc, root-relative (m/frame^2)",
           "SKR rest joints without the T-pose refiner (rest_refiner.npz): mean (m)",
-          "target leg length (thigh + shin) as the runtime reads it: relative error")
+          "target leg length (thigh + shin) as the runtime reads it: relative error",
+          "SKR source joints without the source refiner (source_refiner.npz): MPJPE (m)")
 
 
 def rule_scale(root: np.ndarray, pelvis: np.ndarray, frames: int = 10) -> float:
@@ -92,6 +94,19 @@ def smrm_rotations(r: Retargeter, src, rest, height):
     """SMRM's rotations for source joints src on the skeleton rest, with the runtime's swing correction."""
     q, _, _ = r.smrm(src[None], src[:1], np.array([height], np.float32), rest[None])
     return correct_swing(q[0], src, rest, r.swing).astype(np.float32) if r.swing else q[0]
+
+
+def unrefined_source(r: Retargeter, case: Path, refined: np.ndarray) -> np.ndarray:
+    """The case's source joints as the runtime reads them without its source refiner (SKR's, smoothed): the
+    runtime's own (``refined``) when it has none, else a second run of it with the refiner taken out."""
+    if r.source_refiner is None:
+        return refined
+    keep, r.source_refiner = r.source_refiner, None
+    try:
+        return r.run(load_source(case / "source"), vertices=False)["source_joints"]
+    finally:
+        r.source_refiner = keep
+        r.reset()
 
 
 def evaluate_case(case: Path, preset: str, weights, out_dir: Path) -> dict:
@@ -155,6 +170,7 @@ def evaluate_case(case: Path, preset: str, weights, out_dir: Path) -> dict:
         BUDGET[19]: float(np.linalg.norm(skeleton_of(r.skr, r._target_clouds(r.vertices, faces)) - g["rest_joints"],
                                          axis=-1).mean()),
         BUDGET[20]: abs(float(leg_length(p["rest_joints"]) / leg_length(g["rest_joints"])) - 1),
+        BUDGET[21]: mpjpe(unrefined_source(r, case, p["source_joints"]), src_true),
     }
     return {"rows": rows, "budget": budget, "_frames": len(p["joints"]), "_wall_s": wall, "_swing": r.swing}
 

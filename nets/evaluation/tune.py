@@ -130,9 +130,11 @@ def turned_round(J, gt) -> float:
 
 def run_pipeline(r: Retargeter, src, joint_filter, root_filter, latency: int = 0, rotation_lag: int = 0) -> np.ndarray:
     """Joints of the target for SKR source joints ``src`` with the given latency, rotation lag and (alpha, beta)
-    filters (the runtime's own contact scale and rotation smoothing, ``Retargeter._contact_root`` and
+    filters (the runtime's own source refiner, contact scale and rotation smoothing, ``Retargeter._contact_root`` and
     ``_smooth_rotations``)."""
     src = LagSmoother(latency).run(src)
+    if r.source_refiner is not None:    # as the runtime's _retarget, on the smoothed joints
+        src = r.source_refiner(src)
     f = RootFilter(*joint_filter).run(src) if joint_filter[0] < 1 else src
     r.rotation_lag = rotation_lag
     floors = r.floors           # the scans' lowest points, which the root rule reads

@@ -543,14 +543,15 @@ def ship(runs: dict[str, list[Path]], dest: Path, eval_md: Path | None = None) -
         if not f.exists():
             f = run / f"{name}.safetensors"
         shutil.copy(f, dest / f"{name}.safetensors")
-        refiner = dest / "rest_refiner.npz"
-        if name == "skr" and refiner.exists():
+        for refiner, module in ((dest / "rest_refiner.npz", "rest_refiner"), (dest / "source_refiner.npz", "source_refiner")):
+            if name != "skr" or not refiner.exists():
+                continue
             from ..runtime.rest_refine import skr_key
             with np.load(refiner, allow_pickle=False) as d:
                 stale = "skr" not in d.files or str(d["skr"]) != skr_key(dest / "skr.safetensors")
             if stale:       # fitted for the SKR shipped before: the runtime would refuse it
                 refiner.unlink()
-                print(f"removed {refiner} (fitted for other SKR weights): python -m nets.training.rest_refiner "
+                print(f"removed {refiner} (fitted for other SKR weights): python -m nets.training.{module} "
                       f"--weights {dest} --write fits it again")
         meta = _meta(f)
         minutes, steps = 0.0, 0
