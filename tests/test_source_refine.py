@@ -71,10 +71,10 @@ def test_refiner_file_is_checked(tmp_path):
     with pytest.raises(ValueError, match="missing vertical, skr"):
         SourceRefiner(tmp_path / "a.npz")
     write_model(tmp_path / "b.npz", H=np.zeros((21, 22)))
-    with pytest.raises(ValueError, match=r"horizontal must be a finite \(22, 22\) array"):
+    with pytest.raises(ValueError, match=r"horizontal must be a \(22, 22\) array"):
         SourceRefiner(tmp_path / "b.npz")
     write_model(tmp_path / "c.npz", Z=np.full((22, 22), np.nan))
-    with pytest.raises(ValueError, match="vertical must be a finite"):
+    with pytest.raises(ValueError, match="vertical must be finite"):
         SourceRefiner(tmp_path / "c.npz")
     H = np.zeros((22, 22))
     H[0, 3] = 0.1
@@ -90,6 +90,9 @@ def test_refiner_file_is_checked(tmp_path):
     (tmp_path / "f.npz").write_bytes((tmp_path / "e.npz").read_bytes()[:100])    # cut short
     with pytest.raises(ValueError, match="not a readable source refiner"):
         SourceRefiner(tmp_path / "f.npz")
+    np.savez(tmp_path / "g.npz", horizontal=np.array([object()]), vertical=np.zeros((22, 22)), skr=np.array("x"))
+    with pytest.raises(ValueError, match="g.npz: not a readable source refiner"):           # pickled objects
+        SourceRefiner(tmp_path / "g.npz")
 
 
 def test_fit_recovers_a_linear_distortion_and_the_runtime_applies_what_was_fitted(tmp_path):
@@ -114,8 +117,8 @@ def test_fit_recovers_a_linear_distortion_and_the_runtime_applies_what_was_fitte
 
 def test_retargeter_reads_the_source_through_the_weights_folders_refiner(tmp_path):
     """With a refiner that lengthens the left forearm by 20 %, the runtime's source joints are the plain
-    runtime's with the wrist moved so (the lag smoother and the refiner commute: both are linear and the
-    refiner is unchanged by a shift); SMRM reads them too. A refiner for other SKR weights is refused."""
+    runtime's (the lag smoother's) with the wrist moved so; SMRM reads them too. A refiner for other SKR
+    weights is refused, unless the runtime is built without it."""
     from nets.core.inputs import load_points_file, load_source
     from nets.runtime.retargeter import Retargeter
     demo = Path(__file__).resolve().parent.parent / "nets" / "data" / "demo"
@@ -141,3 +144,16 @@ def test_retargeter_reads_the_source_through_the_weights_folders_refiner(tmp_pat
     write_model(w / "source_refiner.npz", H, H.copy(), skr=other)
     with pytest.raises(ValueError, match="fitted for other SKR weights"):
         Retargeter(V, F, w)
+    assert Retargeter(V, F, w, source_refiner=False).source_refiner is None      # to fit it again
+
+
+def test_readings_key_ignores_the_source_refiner_only_when_asked(tmp_path):
+    from nets.training.height import weights_id
+    w = tmp_path / "w"
+    shutil.copytree(SHIPPED, w, ignore=shutil.ignore_patterns("candidates"))
+    (w / "source_refiner.npz").unlink(missing_ok=True)
+    a, a_off = weights_id(w), weights_id(w, source_refiner=False)
+    write_model(w / "source_refiner.npz")
+    assert weights_id(w, source_refiner=False) == a_off and weights_id(w) != a
+    (w / "rest_refiner.npz").write_bytes(b"other")
+    assert weights_id(w, source_refiner=False) != a_off

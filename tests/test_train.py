@@ -179,3 +179,21 @@ def test_average_of_weight_files(tmp_path):
         average([paths[0], other], tmp_path / "bad.safetensors")
     with pytest.raises(ValueError, match="at least two"):
         average([paths[0]], tmp_path / "bad.safetensors")
+
+
+def test_ship_removes_refiners_fitted_for_the_skr_shipped_before(tmp_path):
+    """Shipping a new SKR removes the T-pose and source refiners fitted for another SKR (the runtime would
+    refuse them) and keeps one fitted for the new SKR."""
+    from safetensors.numpy import save_file
+    from nets.runtime.rest_refine import skr_key
+    run, dest = tmp_path / "run", tmp_path / "dest"
+    run.mkdir(), dest.mkdir()
+    save_file({"w": np.zeros(3, np.float32)}, str(run / "skr_best.safetensors"), metadata={"step": "5", "val_loss": "0.1"})
+    (run / "skr_log.csv").write_text("step,time_s,train_loss,val_loss\n5,60.0,0.2,0.1\n")
+    np.savez(dest / "rest_refiner.npz", skr=np.array("another SKR"))
+    np.savez(dest / "source_refiner.npz", skr=np.array("another SKR"))
+    train.ship({"skr": [run]}, dest)
+    assert not (dest / "rest_refiner.npz").exists() and not (dest / "source_refiner.npz").exists()
+    np.savez(dest / "source_refiner.npz", skr=np.array(skr_key(dest / "skr.safetensors")))
+    train.ship({"skr": [run]}, dest)
+    assert (dest / "source_refiner.npz").exists()

@@ -74,9 +74,10 @@ def test_no_python_file_imports_torch_anny_or_roma(zip_files):
 def test_the_runtime_weights_and_wheel_are_there(zip_files):
     need = ["blender_manifest.toml", "__init__.py", "nets/__init__.py", "nets/retarget.py",
             "nets/runtime/__init__.py", "nets/runtime/networks.py", "nets/runtime/retargeter.py",
-            "nets/runtime/weights.py", "nets/runtime/rest_refine.py", "nets/core/quat.py", "nets/core/kinematics.py",
+            "nets/runtime/weights.py", "nets/runtime/rest_refine.py", "nets/runtime/source_refine.py", "nets/core/quat.py", "nets/core/kinematics.py",
             *(f"nets/weights/compact/{k}.safetensors" for k in ("skr", "smrm", "skin")),
-            "nets/weights/compact/runtime.json", "nets/weights/compact/rest_refiner.npz"]
+            "nets/weights/compact/runtime.json", "nets/weights/compact/rest_refiner.npz",
+            "nets/weights/compact/source_refiner.npz"]
     assert [n for n in need if n not in zip_files] == []
     assert any(n.startswith("wheels/trimesh-") and n.endswith(".whl") for n in zip_files)
 

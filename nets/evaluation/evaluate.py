@@ -58,7 +58,7 @@ BUDGET = ("rest joints (SKR, then the T-pose refiner): mean (m)",
           "root scale (source pelvis height as the runtime estimates it): relative error",
           "Acc, ours with the true root (m/frame^2)",
           "Acc, SMRM on true source joints, true root, rotations not smoothed (m/frame^2)",
-          "source joints as SMRM reads them (smoothed, then the source refiner): Acc, root-relative (m/frame^2)",
+          "source joints as smoothed and refined (the runtime's output): Acc, root-relative (m/frame^2)",
           "source joints held still: Acc, root-relative (m/frame^2)",
           "SKR rest joints without the T-pose refiner (rest_refiner.npz): mean (m)",
           "target leg length (thigh + shin) as the runtime reads it: relative error",
@@ -160,7 +160,8 @@ def evaluate_case(case: Path, preset: str, weights, out_dir: Path) -> dict:
         # the scale of SPEC 5's root rule the runtime used at the end, against the true one
         BUDGET[14]: abs(rule_scale(p["root"], p["source_joints"][:, 0]) / rule_scale(g["root"], g["source_joints"][:, 0]) - 1),
         # where Acc comes from: the root (ours with the true root put back), SMRM itself (on true joints), and
-        # the SKR joints after the lag smoother (what SMRM reads unless runtime.json sets a joint filter),
+        # the SKR joints after the lag smoother and the source refiner (what SMRM reads unless runtime.json sets
+        # a joint filter),
         # against a source pose held still (the acceleration of the source's own pose; source scale, not target)
         BUDGET[15]: acc_error(p["joints"] - p["root"][:, None] + g["root"][:, None], g["joints"]),
         BUDGET[16]: acc_error(j_smrm, g["joints"]),

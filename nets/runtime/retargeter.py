@@ -196,7 +196,7 @@ class Retargeter:
     def __init__(self, target_points, faces=None, weights_dir: Path | None = None, preset: str = "compact",
                  scan_points: int | None = None, hypotheses: int | None = None, latency: int | None = None,
                  rotation_lag: int | None = None, follow: int | None = None, root_lag: int | None = None,
-                 floor_contact: float | None = None):
+                 floor_contact: float | None = None, source_refiner: bool = True):
         if hypotheses is not None and hypotheses not in (1, 2, 4):
             raise ValueError(f"hypotheses must be 1, 2 or 4, got {hypotheses}")
         for name, v in (("latency", latency), ("rotation_lag", rotation_lag)):
@@ -285,8 +285,9 @@ class Retargeter:
         self.refiner = RestRefiner(folder / "rest_refiner.npz", folder / "skr.safetensors",
                                    (self.n_points, self.target_samples)) if (folder / "rest_refiner.npz").exists() else None
         # and of SKR's source joints, frame by frame, from the joints (None: SKR's joints as smoothed)
+        # (source_refiner=False: without it, to fit it again for other SKR weights)
         self.source_refiner = SourceRefiner(folder / "source_refiner.npz", folder / "skr.safetensors") \
-            if (folder / "source_refiner.npz").exists() else None
+            if source_refiner and (folder / "source_refiner.npz").exists() else None
         V = check_target(target_points)
         self.vertices = V
         clouds = self._target_clouds(V, faces)

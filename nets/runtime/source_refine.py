@@ -1,10 +1,8 @@
 """A linear correction of SKR's source joints, frame by frame, from the joints themselves (numpy).
 
-SKR reads every scan on its own, and what it gets wrong is partly the same from
-one frame to the next: in a scratch check on the validation cases (not
-recorded) a linear map of the smoothed joints fitted on some clips took a ninth
-off their root-relative error on the others, the ankles, feet and wrists most
-(a regression pulls the ends of the limbs toward the body). :class:`SourceRefiner`
+SKR reads every scan on its own, and part of what it gets wrong is the same from
+one frame to the next (a regression pulls the ends of the limbs toward the body,
+and the knees, ankles, feet and wrists are its worst joints). :class:`SourceRefiner`
 adds to each joint i, measured from the pelvis (rel_k = J_k - J_pelvis),
 
     d_i = sum_k H_ik rel_k   horizontally (x and y alike),   d_i,z = sum_k Z_ik rel_k,z
@@ -27,7 +25,8 @@ import numpy as np
 
 from .rest_refine import skr_key
 
-LIMIT = 0.15        # no joint is moved by more than this share of the skeleton's pelvis height
+LIMIT = 0.15        # no joint is moved by more than this share of the frame's pelvis height above its lowest joint
+                    # (a body lying on the floor is hardly corrected: the fit saw standing, walking bodies)
 
 
 def correct(H: np.ndarray, Z: np.ndarray, joints: np.ndarray) -> np.ndarray:
@@ -49,19 +48,25 @@ class SourceRefiner:
     def __init__(self, path: Path, skr_file: Path | None = None):
         try:
             with np.load(path, allow_pickle=False) as d:
-                missing = [k for k in self.KEYS if k not in d.files]
-                if missing:
-                    raise ValueError(f"{path}: missing {', '.join(missing)}")
-                self.H, self.Z = (np.asarray(d[k], np.float64) for k in self.KEYS[:2])
-                self.skr = str(d["skr"])
-        except (OSError, EOFError, zipfile.BadZipFile, TypeError) as e:     # not an .npz, or cut short
+                arrays = {k: d[k] for k in self.KEYS if k in d.files}
+        except (OSError, EOFError, zipfile.BadZipFile, TypeError, ValueError) as e:    # not an .npz, cut short, pickles
             raise ValueError(f"{path}: not a readable source refiner ({type(e).__name__})") from None
+        missing = [k for k in self.KEYS if k not in arrays]
+        if missing:
+            raise ValueError(f"{path}: missing {', '.join(missing)}")
+        try:
+            self.H, self.Z = (np.asarray(arrays[k], np.float64) for k in self.KEYS[:2])
+        except (TypeError, ValueError):
+            raise ValueError(f"{path}: horizontal and vertical must be numeric arrays") from None
+        self.skr = str(arrays["skr"])
         if skr_file is not None and self.skr != skr_key(skr_file):
             raise ValueError("source_refiner.npz was fitted for other SKR weights: fit it again "
-                             "(python -m nets.training.source_refiner --write) or remove it")
+                             "(python -m nets.training.source_refiner --weights <this folder> --write) or remove it")
         for name, m in (("horizontal", self.H), ("vertical", self.Z)):
-            if m.shape != (22, 22) or not np.isfinite(m).all():
-                raise ValueError(f"{path}: {name} must be a finite (22, 22) array, got shape {m.shape}")
+            if m.shape != (22, 22):
+                raise ValueError(f"{path}: {name} must be a (22, 22) array, got shape {m.shape}")
+            if not np.isfinite(m).all():
+                raise ValueError(f"{path}: {name} must be finite")
         if np.abs(self.H[0]).max() > 0 or np.abs(self.Z[0]).max() > 0:
             raise ValueError(f"{path}: the pelvis's rows must be zero (the pelvis is not moved)")
 

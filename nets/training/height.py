@@ -87,17 +87,21 @@ CHUNK = 8     # sequences drawn from one random stream (np.random.default_rng([s
               # readings for any number of jobs
 
 
-def readings(folder: Path, n: int, seed: int, frames: int = HEIGHT_FRAMES, jobs: int = 1) -> dict:
+def readings(folder: Path, n: int, seed: int, frames: int = HEIGHT_FRAMES, jobs: int = 1,
+             source_refiner: bool = True) -> dict:
     """n sequences of up to ``frames`` frames of the training clips, each played on a fresh body (the arcsine
     law over the whole phenotype space, the test bodies' boxes held out: ``nets.engine.pool.
     sample_phenotypes``), scanned as SPEC 6 scans are (``nets.engine.synth.synthesize_scans``) and retargeted
     onto another fresh body by the numpy runtime of ``folder`` (``Retargeter.run``); with the source joints as
     the runtime smooths them (NaN after a short clip's last frame), the contact ratios it read, its leg ratio's
-    heights, the true source pelvis heights, and the true source joints (NaN padded likewise; read without the
-    source refiner, ``nets.runtime.source_refine``, which corrects what the lag smoother gives out). Fresh bodies rather than the SKR pool's, for the reason the
-    T-pose refiner has (``nets.training.rest_refiner``): SKR reads the bodies it was trained on better.
-    ``jobs`` > 1 reads chunks of :data:`CHUNK` sequences in that many processes."""
-    chunks = [(folder, min(CHUNK, n - s), seed, c, frames) for c, s in enumerate(range(0, n, CHUNK))]
+    heights, the true source pelvis heights, the true source joints (NaN padded likewise), the joints that the
+    source refiner reads (``smoothed``: the lag smoother's, before the refiner and the joint filter) and each
+    sequence's clip (its index in the training split). With ``source_refiner`` False the runtime is built without
+    the folder's source refiner (``nets.runtime.source_refine``; to fit it again, when the one there was fitted for
+    other SKR weights). Fresh bodies rather than the SKR pool's, for the reason the T-pose refiner has
+    (``nets.training.rest_refiner``): SKR reads the bodies it was trained on better. ``jobs`` > 1 reads chunks of
+    :data:`CHUNK` sequences in that many processes."""
+    chunks = [(folder, min(CHUNK, n - s), seed, c, frames, source_refiner) for c, s in enumerate(range(0, n, CHUNK))]
     t0 = time.time()
     parts = []
     if jobs > 1:
@@ -115,7 +119,19 @@ def readings(folder: Path, n: int, seed: int, frames: int = HEIGHT_FRAMES, jobs:
     return d
 
 
-def _read_chunk(folder: Path, n: int, seed: int, chunk: int, frames: int) -> dict:
+class _RefinerInput:
+    """Stands in for the runtime's source refiner: keeps the joints it is given, then refines them as the
+    refiner would (or passes them through, without one)."""
+
+    def __init__(self, inner):
+        self.inner, self.seen = inner, []
+
+    def __call__(self, joints):
+        self.seen.append(np.array(joints, np.float64))
+        return joints if self.inner is None else self.inner(joints)
+
+
+def _read_chunk(folder: Path, n: int, seed: int, chunk: int, frames: int, source_refiner: bool = True) -> dict:
     """``n`` sequences of :func:`readings` from the random stream (seed, chunk)."""
     from ..engine.bodies import make_bodies
     from ..engine.dataset import motion, splits
@@ -127,27 +143,30 @@ def _read_chunk(folder: Path, n: int, seed: int, chunk: int, frames: int) -> dic
     ph = sample_phenotypes(2 * n, rng, corners=True)
     settings = json.loads((folder / "runtime.json").read_text())
     jf = tuple(settings.get("joint_filter", (1.0, 0.0)))
-    out = {k: [] for k in ("source", "truth", "contacts", "leg_rule", "height", "target_height")}
+    out = {k: [] for k in ("source", "smoothed", "truth", "clip", "contacts", "leg_rule", "height", "target_height")}
     bodies = make_bodies(ph)
     for A, B in zip(bodies[0::2], bodies[1::2]):
-        m = motion(clips[int(rng.integers(len(clips)))])
+        ci = int(rng.integers(len(clips)))
+        m = motion(clips[ci])
         start = int(np.argmax(np.abs(m["root"]).sum(1) > 0))     # as nets.engine.dataset.build_test_case
         T = min(frames, len(m["rotations"]) - start)
         start += int(rng.integers(len(m["rotations"]) - start - T + 1))
         rots, root = m["rotations"][start:start + T], m["root"][start:start + T]
         posed = pose_sequence(A, rots, retarget_root(root, A))
         scans = synthesize_scans(posed.vertices, A.faces, rng)
-        r = Retargeter(B.vertices, B.faces, weights_dir=folder)
+        r = Retargeter(B.vertices, B.faces, weights_dir=folder, source_refiner=source_refiner)
         r.height_model = None       # the leg ratio's heights, as the readings' key (weights_id) assumes
-        r.source_refiner = None     # SKR's joints as the lag smoother gives them (what the source refiner reads)
-        # the runtime's source joints come out of its lag smoother; its _retarget then applies the joint filter
-        # if one is set
+        r.source_refiner = _RefinerInput(r.source_refiner)
+        # the runtime's source joints come out of its lag smoother and its source refiner; its _retarget then
+        # applies the joint filter if one is set
         src = r.run(scans, vertices=False)["source_joints"]
         if jf[0] < 1:
             src = RootFilter(*jf).run(src)
         pad = lambda a: np.concatenate([a, np.full((frames - len(a),) + a.shape[1:], np.nan)])
         out["source"].append(pad(src.astype(np.float64)))
+        out["smoothed"].append(pad(np.concatenate(r.source_refiner.seen)))
         out["truth"].append(pad(posed.joints.astype(np.float64)))
+        out["clip"].append(ci)
         out["contacts"].append(pad(np.asarray(r.contacts, np.float64)[:frames]))
         out["leg_rule"].append(r.rest_joints[0, 2] * r.leg / r.rest_leg)
         out["height"].append(A.rest_joints[0, 2])
@@ -155,14 +174,14 @@ def _read_chunk(folder: Path, n: int, seed: int, chunk: int, frames: int) -> dic
     return {k: np.asarray(v) for k, v in out.items()}
 
 
-def weights_id(folder: Path) -> str:
-    """What the readings depend on: the folder's networks and T-pose refiner, and the runtime's settings (a
-    height_model aside)."""
+def weights_id(folder: Path, source_refiner: bool = True) -> str:
+    """What the readings depend on: the folder's networks and refiners (the source refiner only with
+    ``source_refiner``), and the runtime's settings (a height_model aside)."""
     settings = json.loads((folder / "runtime.json").read_text())
     settings.pop("height_model", None)
     h = hashlib.sha256()
     for f in sorted(list(folder.glob("*.safetensors")) + list(folder.glob("*.npz"))):
-        if f.name == "source_refiner.npz":      # the readings are made without it
+        if f.name == "source_refiner.npz" and not source_refiner:      # the readings are made without it
             continue
         h.update(f.name.encode() + f.read_bytes())
     h.update(json.dumps(settings, sort_keys=True).encode())

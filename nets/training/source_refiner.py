@@ -1,14 +1,16 @@
 """Fit the source refiner (``source_refiner.npz``, :mod:`nets.runtime.source_refine`) on fresh sequences.
 
-    python -m nets.training.source_refiner --weights nets/weights/compact [--sequences 400] [--jobs 2] [--write]
+    python -m nets.training.source_refiner --weights nets/weights/compact [--sequences 480] [--jobs 2] [--write]
 
 The sequences are those of ``nets.training.height`` (:func:`nets.training.height.readings`): the training
 clips played on fresh bodies of the whole phenotype space (the test bodies' boxes held out), scanned as
 SPEC 6 scans are and read by the numpy runtime of the weights folder, without a source refiner; each frame's
-smoothed SKR joints are paired with the true ones. The refiner's two (22, 22) matrices are a ridge regression
-of the root-relative error on the root-relative joints (x and y rows together, z rows apart), for each ridge
-weight given, scored by 5-fold cross-validation over the sequences (a sequence's frames in one fold) with the
-runtime's limit on the move; the best is refitted on all of them. The readings are cached (``--data``, reused
+smoothed SKR joints (what the refiner reads: after the lag smoother, before any joint filter) are paired with
+the true ones. The refiner's two (22, 22) matrices are a ridge regression of the root-relative error on the
+root-relative joints (x and y rows together, z rows apart), for each ridge weight given, scored by 5-fold
+cross-validation over the training clips (every sequence of a clip in one fold) with the runtime's limit on
+the move; the best is refitted on all of them. The refiner is tied to the SKR weights; it was fitted on the
+readings of the folder's ``runtime.json`` (latency, scan points, readings), so a change there calls for a refit. The readings are cached (``--data``, reused
 while the folder's weights and settings, ``--sequences`` and ``--seed`` are the same); ``--write`` puts the
 model in the weights folder, tied to its SKR (the runtime refuses it otherwise). The table is printed and
 written to ``--out``.
@@ -27,19 +29,19 @@ from ..runtime.retargeter import WEIGHTS_DIR
 from ..runtime.source_refine import SourceRefiner, correct
 from .height import readings, weights_id
 
-LAMBDAS = (1e-4, 3e-4, 1e-3, 3e-3, 1e-2)
+LAMBDAS = (1e-4, 3e-4, 1e-3, 3e-3, 1e-2, 3e-2)
 GROUPS = {"all joints": list(range(22)),
           "knees, ankles, feet": [JOINT_NAMES.index(f"{s}_{p}") for p in ("knee", "ankle", "foot") for s in ("left", "right")],
           "elbows, wrists": [JOINT_NAMES.index(f"{s}_{p}") for p in ("elbow", "wrist") for s in ("left", "right")]}
 
 
 def frames_of(d: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The readings' frames that are there (not NaN padding): SKR's joints and the true ones (n, 22, 3), and
-    each frame's sequence (n,)."""
-    S, T = np.asarray(d["source"], np.float64), np.asarray(d["truth"], np.float64)
+    """The readings' frames that are there (not NaN padding): SKR's smoothed joints and the true ones
+    (n, 22, 3), and each frame's clip (n,)."""
+    S, T = np.asarray(d["smoothed"], np.float64), np.asarray(d["truth"], np.float64)
     ok = np.isfinite(S).all((2, 3)) & np.isfinite(T).all((2, 3))
-    seq = np.broadcast_to(np.arange(len(S))[:, None], ok.shape)
-    return S[ok], T[ok], seq[ok]
+    clip = np.broadcast_to(np.asarray(d["clip"])[:, None], ok.shape)
+    return S[ok], T[ok], clip[ok]
 
 
 def fit(S: np.ndarray, T: np.ndarray, lam: float) -> tuple[np.ndarray, np.ndarray]:
@@ -66,7 +68,7 @@ def errors(S: np.ndarray, T: np.ndarray) -> dict:
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(prog="python -m nets.training.source_refiner", description=__doc__.splitlines()[0])
     ap.add_argument("--weights", type=Path, default=WEIGHTS_DIR / "compact")
-    ap.add_argument("--sequences", type=int, default=400)
+    ap.add_argument("--sequences", type=int, default=480)
     ap.add_argument("--seed", type=int, default=13)
     ap.add_argument("--jobs", type=int, default=1, help="processes reading the sequences")
     ap.add_argument("--lambdas", type=float, nargs="+", default=list(LAMBDAS))
@@ -81,22 +83,22 @@ def main(argv=None) -> None:
     if a.sequences < 10:
         ap.error("--sequences must be at least 10 (five folds of cross-validation)")
     t0 = time.time()
-    key = f"{weights_id(a.weights)}_{a.sequences}_{a.seed}"
+    key = f"{weights_id(a.weights, source_refiner=False)}_{a.sequences}_{a.seed}"
     d = None
     if a.data.exists():
         with np.load(a.data, allow_pickle=False) as f:
             d = {k: f[k] for k in f.files}
-        if str(d.get("key")) != key or "truth" not in d:
+        if str(d.get("key")) != key or not {"truth", "smoothed", "clip"} <= set(d):
             print(f"{a.data} holds other readings ({d.get('key')}): reading again ({key})")
             d = None
     cached = d is not None
     if d is None:
-        d = readings(a.weights, a.sequences, a.seed, jobs=a.jobs)
+        d = readings(a.weights, a.sequences, a.seed, jobs=a.jobs, source_refiner=False)
         d["key"], d["build_s"], d["jobs"] = np.array(key), np.float64(time.time() - t0), np.int64(a.jobs)
         a.data.parent.mkdir(parents=True, exist_ok=True)
         np.savez(a.data, **d)
-    S, T, seq = frames_of(d)
-    fold = seq % 5
+    S, T, clip = frames_of(d)
+    fold = np.unique(clip, return_inverse=True)[1] % 5
     cv = {}
     for lam in a.lambdas:
         R = np.empty_like(S)
@@ -112,13 +114,13 @@ def main(argv=None) -> None:
         SourceRefiner(path, a.weights / "skr.safetensors")          # it loads
         print(f"wrote {path}")
     rows = [("SKR's joints as smoothed", errors(S, T))]
-    rows += [(f"refined, ridge {lam:g} (5-fold cross-validated)", errors(R, T)) for lam, R in cv.items()]
+    rows += [(f"refined, ridge {lam:g} (5-fold over the clips)", errors(R, T)) for lam, R in cv.items()]
     cols = list(GROUPS)
     lines = ["## The source refiner (source_refiner.npz) on fresh sequences", "",
              f"Command: `python -m nets.training.source_refiner --weights {a.weights} --sequences {a.sequences} "
              f"--seed {a.seed} --lambdas {' '.join(f'{x:g}' for x in a.lambdas)}{' --write' if a.write else ''}`; "
              f"SKR `{skr_key(a.weights / 'skr.safetensors')[:16]}`; {len(S)} frames of {a.sequences} sequences "
-             f"(reading them took {float(d['build_s']):.0f} s with {int(d['jobs'])} processes"
+             f"of {len(np.unique(clip))} clips (reading them took {float(d['build_s']):.0f} s with {int(d['jobs'])} processes"
              f"{', cached from an earlier run' if cached else ''}), {time.time() - t0:.0f} s in all. "
              f"Mean root-relative joint error (m), source scale. Chosen: ridge {best:g} (the smallest "
              f"cross-validated error over all joints).", "",
