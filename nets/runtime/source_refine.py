@@ -34,7 +34,7 @@ def correct(H: np.ndarray, Z: np.ndarray, joints: np.ndarray) -> np.ndarray:
     J = np.asarray(joints, np.float64)
     rel = J - J[..., :1, :]
     d = np.concatenate([np.einsum("ik,...kc->...ic", H, rel[..., :2]), np.einsum("ik,...kc->...ic", Z, rel[..., 2:])], -1)
-    size = np.maximum(rel[..., 0:1, 2:] - rel[..., :, 2:].min(-2, keepdims=True), 1e-3)   # pelvis above the lowest joint
+    size = np.maximum(-rel[..., 2:].min(-2, keepdims=True), 1e-3)     # the pelvis's height above the lowest joint
     n = np.linalg.norm(d, axis=-1, keepdims=True)
     return d * np.minimum(1.0, LIMIT * size / np.maximum(n, 1e-12))
 

@@ -174,6 +174,26 @@ def _read_chunk(folder: Path, n: int, seed: int, chunk: int, frames: int, source
     return {k: np.asarray(v) for k, v in out.items()}
 
 
+def cached_readings(path: Path, folder: Path, n: int, seed: int, jobs: int = 1, source_refiner: bool = True,
+                    need=()) -> tuple[dict, bool]:
+    """The :func:`readings` of ``folder`` (n sequences, ``seed``), from ``path`` if it holds those (the same
+    :func:`weights_id`, n and seed, and the arrays named in ``need``), else read and saved there with their key,
+    the seconds they took and the processes; and whether they came from the file."""
+    key = f"{weights_id(folder, source_refiner)}_{n}_{seed}"
+    if path.exists():
+        with np.load(path, allow_pickle=False) as f:
+            d = {k: f[k] for k in f.files}
+        if str(d.get("key")) == key and set(need) <= set(d):
+            return d, True
+        print(f"{path} holds other readings ({d.get('key')}): reading again ({key})")
+    t0 = time.time()
+    d = readings(folder, n, seed, jobs=jobs, source_refiner=source_refiner)
+    d["key"], d["build_s"], d["jobs"] = np.array(key), np.float64(time.time() - t0), np.int64(jobs)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    np.savez(path, **d)
+    return d, False
+
+
 def weights_id(folder: Path, source_refiner: bool = True) -> str:
     """What the readings depend on: the folder's networks and refiners (the source refiner only with
     ``source_refiner``), and the runtime's settings (a height_model aside)."""
@@ -201,24 +221,11 @@ def main(argv=None) -> None:
     ap.add_argument("--out", type=Path, default=Path("docs/height_model.md"))
     ap.add_argument("--write", action="store_true", help="write the chosen model to the folder's runtime.json")
     a = ap.parse_args(argv)
-    t0 = time.time()
     if a.data.suffix != ".npz":
         ap.error("--data must name an .npz file")
     if a.sequences < 10:
         ap.error("--sequences must be at least 10 (five folds of cross-validation)")
-    key = f"{weights_id(a.runtime)}_{a.sequences}_{a.seed}"
-    d = None
-    if a.data.exists():
-        with np.load(a.data, allow_pickle=False) as f:
-            d = {k: f[k] for k in f.files}
-        if str(d.get("key")) != key:
-            print(f"{a.data} holds other readings ({d.get('key')}): reading again ({key})")
-            d = None
-    if d is None:
-        d = readings(a.runtime, a.sequences, a.seed, jobs=a.jobs)
-        d["key"], d["build_s"], d["jobs"] = np.array(key), np.float64(time.time() - t0), np.int64(a.jobs)
-        a.data.parent.mkdir(parents=True, exist_ok=True)
-        np.savez(a.data, **d)
+    d, _ = cached_readings(a.data, a.runtime, a.sequences, a.seed, a.jobs)
     h, hb = d["height"].astype(np.float64), d["target_height"].astype(np.float64)
     settings = json.loads((a.runtime / "runtime.json").read_text())
     q = settings.get("height_quantile", HEIGHT_QUANTILE)

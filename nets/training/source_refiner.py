@@ -10,9 +10,10 @@ the true ones. The refiner's two (22, 22) matrices are a ridge regression of the
 root-relative joints (x and y rows together, z rows apart), for each ridge weight given, scored by 5-fold
 cross-validation over the training clips (every sequence of a clip in one fold) with the runtime's limit on
 the move; the best is refitted on all of them. The refiner is tied to the SKR weights; it was fitted on the
-readings of the folder's ``runtime.json`` (latency, scan points, readings), so a change there calls for a refit. The readings are cached (``--data``, reused
-while the folder's weights and settings, ``--sequences`` and ``--seed`` are the same); ``--write`` puts the
-model in the weights folder, tied to its SKR (the runtime refuses it otherwise). The table is printed and
+readings of the folder's ``runtime.json`` (latency, scan points, readings), so a change there calls for a
+refit. The readings are cached (``--data``, reused while the folder's weights and settings, ``--sequences``
+and ``--seed`` are the same); ``--write`` puts the model in the weights folder, tied to its SKR (the runtime
+refuses it otherwise). The table is printed and
 written to ``--out``.
 """
 from __future__ import annotations
@@ -27,7 +28,7 @@ from ..core.skeleton import JOINT_NAMES
 from ..runtime.rest_refine import skr_key
 from ..runtime.retargeter import WEIGHTS_DIR
 from ..runtime.source_refine import SourceRefiner, correct
-from .height import readings, weights_id
+from .height import cached_readings
 
 LAMBDAS = (1e-4, 3e-4, 1e-3, 3e-3, 1e-2, 3e-2)
 GROUPS = {"all joints": list(range(22)),
@@ -83,20 +84,8 @@ def main(argv=None) -> None:
     if a.sequences < 10:
         ap.error("--sequences must be at least 10 (five folds of cross-validation)")
     t0 = time.time()
-    key = f"{weights_id(a.weights, source_refiner=False)}_{a.sequences}_{a.seed}"
-    d = None
-    if a.data.exists():
-        with np.load(a.data, allow_pickle=False) as f:
-            d = {k: f[k] for k in f.files}
-        if str(d.get("key")) != key or not {"truth", "smoothed", "clip"} <= set(d):
-            print(f"{a.data} holds other readings ({d.get('key')}): reading again ({key})")
-            d = None
-    cached = d is not None
-    if d is None:
-        d = readings(a.weights, a.sequences, a.seed, jobs=a.jobs, source_refiner=False)
-        d["key"], d["build_s"], d["jobs"] = np.array(key), np.float64(time.time() - t0), np.int64(a.jobs)
-        a.data.parent.mkdir(parents=True, exist_ok=True)
-        np.savez(a.data, **d)
+    d, cached = cached_readings(a.data, a.weights, a.sequences, a.seed, a.jobs, source_refiner=False,
+                                need=("truth", "smoothed", "clip"))
     S, T, clip = frames_of(d)
     fold = np.unique(clip, return_inverse=True)[1] % 5
     cv = {}
