@@ -77,11 +77,12 @@ benchmark: $(STAMP)
 
 # ship the trained compact run (weights, loss logs, TRAINING.md with the evaluation table), then fit the
 # T-pose refiner for the shipped SKR (about 10 minutes: 1,600 fresh bodies read by it) and, with it, the
-# source refiner (about 7 minutes: 480 fresh sequences read by the runtime in two processes)
+# source refiner (1,440 fresh sequences read by the runtime in two processes, then its MLP fitted twice:
+# about 40 minutes)
 ship: $(STAMP)
 	$(PY) -m nets.training.train ship
 	$(PY) -m nets.training.rest_refiner --weights nets/weights/compact --write
-	$(PY) -m nets.training.source_refiner --weights nets/weights/compact --sequences 480 --jobs 2 --write \
+	$(PY) -m nets.training.source_refiner --weights nets/weights/compact --sequences 1440 --jobs 2 --write \
 	  --out docs/source_refiner.md
 
 # CI's version matrix: `make test` runs the Blender tests on the bpy module of Blender 5.0 (requirements.txt);

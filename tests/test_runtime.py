@@ -486,7 +486,8 @@ def check_demo_parity(folder, V, F, scans):
         # the source: SKR per scan (subsampled as the runtime does), the source height by the leg-length rule
         src = np.concatenate([skr(t(subsample(s, r.scan_points, i)[None])).numpy() for i, s in enumerate(scans)])
         # smoothed over the runtime's latency (a fixed-lag local quadratic fit, nets.core.filters)
-        src = LagSmoother(r.latency).run(src)
+        src = LagSmoother(r.latency, width=r.latency_width).run(src)
+        unrefined = src
         if (folder / "source_refiner.npz").exists():    # the source refiner (numpy alone), on the smoothed joints
             from nets.runtime.source_refine import SourceRefiner
             src = SourceRefiner(folder / "source_refiner.npz")(src)
@@ -494,12 +495,14 @@ def check_demo_parity(folder, V, F, scans):
         src = out["source_joints"]
         if r.joint_filter[0] < 1:   # the online filter of the SKR joints, as runtime.json or SMRM's config says
             src = RootFilter(*r.joint_filter).run(src)
-        legs = rt.leg_length(src)
+        # the leg lengths from the joints runtime.json's height_joints names
+        legs = rt.leg_length(unrefined if r.height_joints == "unrefined" else src)
         heights = np.array([r.rest_joints[0, 2] * np.percentile(legs[:min(i + 1, rt.HEIGHT_FRAMES)], r.height_quantile) / r.rest_leg
                             for i in range(len(src))], np.float32)
         if r.height_model is not None:      # the bone-length model in place of the leg ratio
             qs, w, b = r.height_model
-            bones = np.stack([[np.linalg.norm(j[c] - j[p]) for c, p in BONES] for j in src.astype(np.float64)])
+            read = unrefined if r.height_joints == "unrefined" else src
+            bones = np.stack([[np.linalg.norm(j[c] - j[p]) for c, p in BONES] for j in read.astype(np.float64)])
             groups = np.stack([bones[:, list(g)].mean(1) for g in BONE_GROUPS], 1)
             heights = np.array([np.exp(np.log(np.concatenate([np.percentile(groups[:min(i + 1, rt.HEIGHT_FRAMES)], q, 0)
                                                               for q in qs])) @ w + b) for i in range(len(src))], np.float32)
@@ -687,9 +690,18 @@ def test_runtime_settings_file_and_overrides(weights, demo_inputs, tmp_path):
         with pytest.raises(ValueError, match="target_"):
             Retargeter(V, F, w)
     # runtime.json's numbers in a range, else their defaults; checked: the root rule's percentile of the
-    # source's leg length, the swing correction of SMRM's rotations, the pelvis-height estimate's percentile
+    # source's leg length, the swing correction of SMRM's rotations, the pelvis-height estimate's percentile,
+    # the lag smoother's width (above 0)
+    (w / "runtime.json").write_text(json.dumps({"height_joints": "unrefined"}))
+    assert Retargeter(V, F, w).height_joints == "unrefined"
+    (w / "runtime.json").write_text(json.dumps({}))
+    assert Retargeter(V, F, w).height_joints == "refined"
+    (w / "runtime.json").write_text(json.dumps({"height_joints": "raw"}))
+    with pytest.raises(ValueError, match="height_joints"):
+        Retargeter(V, F, w)
     for key, good, default, bads in (("height_quantile", 80, 90, (-1, 101)), ("swing", 0.5, 0, (-0.1, 1.5)),
-                                     ("pelvis_height", 90, None, (-1, 101))):
+                                     ("pelvis_height", 90, None, (-1, 101)),
+                                     ("latency_width", 3.0, None, (0, -1, 101))):
         (w / "runtime.json").write_text(json.dumps({key: good}))
         assert getattr(Retargeter(V, F, w), key) == good
         (w / "runtime.json").write_text(json.dumps({}))

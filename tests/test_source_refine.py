@@ -7,12 +7,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from nets.core.skeleton import JOINT_NAMES, PARENTS
+from nets.core.skeleton import JOINT_NAMES, MIRROR, PARENTS
 from nets.runtime.rest_refine import skr_key
-from nets.runtime.source_refine import LIMIT, SourceRefiner, correct
+from nets.runtime.source_refine import IN, LIMIT, SourceRefiner, canonical, correct
 
 SHIPPED = Path(__file__).resolve().parent.parent / "nets" / "weights" / "compact"
-WRIST, ELBOW, ANKLE = (JOINT_NAMES.index(n) for n in ("left_wrist", "left_elbow", "left_ankle"))
+WRIST, ANKLE = (JOINT_NAMES.index(n) for n in ("left_wrist", "left_ankle"))
 
 
 def yaw(points, a):
@@ -30,57 +30,91 @@ def skeleton(rng, frames=5):
     return J
 
 
-def write_model(path, H=None, Z=None, skr=SHIPPED / "skr.safetensors"):
-    np.savez(path, horizontal=np.zeros((22, 22)) if H is None else H, vertical=np.zeros((22, 22)) if Z is None else Z,
-             skr=np.array(skr_key(skr)))
+def layers_of(rng=None, hidden=8, bias=None, scale=0.05):
+    """MLP layers (63 -> hidden -> hidden -> 63): random weights (or zero), the last bias ``bias`` if given."""
+    shapes = [(IN, hidden), (hidden, hidden), (hidden, IN)]
+    out = [(rng.normal(0, scale, s) if rng is not None else np.zeros(s), np.zeros(s[1])) for s in shapes]
+    if bias is not None:
+        out[-1] = (out[-1][0], np.asarray(bias, np.float64))
+    return out
 
 
-def test_a_bone_pulled_short_is_lengthened_by_its_multiple():
-    """H = Z with row wrist = 0.1 (wrist - elbow): the wrist moves 10 % of its forearm further out, nothing else."""
+def write_model(path, layers=None, skr=SHIPPED / "skr.safetensors"):
+    from nets.training.source_refiner import save
+    save(path, layers_of() if layers is None else layers, skr)
+
+
+def wrist_bias(amount):
+    """The last bias that moves the left wrist ``amount`` (in units of the skeleton's size) along the body's
+    left-right axis, and nothing else."""
+    b = np.zeros(IN)
+    b[3 * (WRIST - 1)] = amount
+    return b
+
+
+def test_a_constant_output_moves_the_joint_along_the_bodys_own_axis():
+    """An MLP that gives 0.1 for the wrist's x (its own frame) moves the wrist 0.1 x the skeleton's RMS size
+    along the body's left-right axis (hips and shoulders), in world coordinates, and nothing else."""
     J = skeleton(np.random.default_rng(0))
-    H = np.zeros((22, 22))
-    H[WRIST, WRIST], H[WRIST, ELBOW] = 0.1, -0.1
-    d = correct(H, H.copy(), J)
-    assert np.allclose(d[:, WRIST], 0.1 * (J[:, WRIST] - J[:, ELBOW]))
+    d = correct(layers_of(bias=wrist_bias(0.1)), J)
+    rel = J - J[:, :1]
+    size = np.sqrt((rel ** 2).sum(-1).mean(-1))
+    across = J[:, 1] - J[:, 2] + J[:, 16] - J[:, 17]
+    across[:, 2] = 0
+    want = 0.1 * size[:, None] * across / np.linalg.norm(across, axis=-1, keepdims=True)
+    assert np.allclose(d[:, WRIST], want)
     assert np.allclose(np.delete(d, WRIST, axis=1), 0)
 
 
 def test_the_correction_turns_moves_and_grows_with_the_body():
     rng = np.random.default_rng(1)
     J = skeleton(rng)
-    H, Z = rng.normal(0, 0.05, (22, 22)), rng.normal(0, 0.05, (22, 22))
-    H[0] = Z[0] = 0
-    d = correct(H, Z, J)
-    assert np.allclose(correct(H, Z, yaw(J, 0.8)), yaw(d, 0.8))                  # turned about the vertical
-    assert np.allclose(correct(H, Z, J + [3.0, -1.0, 0.5]), d)                   # moved
-    assert np.allclose(correct(H, Z, 1.7 * J), 1.7 * d)                          # scaled about the origin
+    layers = layers_of(rng, scale=0.3)
+    d = correct(layers, J)
+    assert np.abs(d).max() > 1e-3                                                # something to compare
+    assert np.allclose(correct(layers, yaw(J, 0.8)), yaw(d, 0.8))                # turned about the vertical
+    assert np.allclose(correct(layers, J + [3.0, -1.0, 0.5]), d)                 # moved
+    assert np.allclose(correct(layers, 1.7 * J), 1.7 * d)                        # scaled about the origin
     assert np.allclose(d[:, 0], 0)                                               # the pelvis stays
+
+
+def test_the_mirror_image_in_the_skeletons_frame():
+    """canonical() of a skeleton mirrored in the world (x -> -x, left and right swapped) is the mirror image
+    of its canonical() (what the fit's augmentation assumes); mirroring twice gives the same."""
+    from nets.training.source_refiner import mirrored
+    J = skeleton(np.random.default_rng(4))
+    Jm = J[:, list(MIRROR)] * [-1.0, 1.0, 1.0]
+    x, _, _ = canonical(J)
+    xm, _, _ = canonical(Jm)
+    assert np.allclose(xm, mirrored(x)) and np.allclose(mirrored(mirrored(x)), x)
 
 
 def test_no_joint_is_moved_further_than_the_limit():
     J = skeleton(np.random.default_rng(2))
-    Z = np.zeros((22, 22))
-    Z[ANKLE, ANKLE] = 10.0                                                       # far beyond anything fitted
-    d = correct(np.zeros((22, 22)), Z, J)
+    b = np.zeros(IN)
+    b[3 * (ANKLE - 1) + 2] = 10.0                                                # far beyond anything fitted
+    d = correct(layers_of(bias=b), J)
     size = J[:, 0, 2] - J[:, :, 2].min(1)
     assert np.allclose(np.linalg.norm(d[:, ANKLE], axis=-1), LIMIT * size)
 
 
 def test_refiner_file_is_checked(tmp_path):
-    np.savez(tmp_path / "a.npz", horizontal=np.zeros((22, 22)))
-    with pytest.raises(ValueError, match="missing vertical, skr"):
+    np.savez(tmp_path / "a.npz", horizontal=np.zeros((22, 22)), vertical=np.zeros((22, 22)), skr=np.array("x"))
+    with pytest.raises(ValueError, match="missing w0, b0.*older format"):                 # the linear refiner's
         SourceRefiner(tmp_path / "a.npz")
-    write_model(tmp_path / "b.npz", H=np.zeros((21, 22)))
-    with pytest.raises(ValueError, match=r"horizontal must be a \(22, 22\) array"):
+    bad = layers_of()
+    bad[1] = (np.zeros((7, 8)), np.zeros(8))
+    write_model(tmp_path / "b.npz", bad)
+    with pytest.raises(ValueError, match=r"layer 1 must be a \(8, H\) weight"):
         SourceRefiner(tmp_path / "b.npz")
-    write_model(tmp_path / "c.npz", Z=np.full((22, 22), np.nan))
-    with pytest.raises(ValueError, match="vertical must be finite"):
+    bad = layers_of()
+    bad[2] = (np.zeros((8, 62)), np.zeros(62))
+    write_model(tmp_path / "b2.npz", bad)
+    with pytest.raises(ValueError, match=r"layer 2 must be a \(8, 63\)"):
+        SourceRefiner(tmp_path / "b2.npz")
+    write_model(tmp_path / "c.npz", layers_of(bias=np.full(IN, np.nan)))
+    with pytest.raises(ValueError, match="layer 2 must be finite"):
         SourceRefiner(tmp_path / "c.npz")
-    H = np.zeros((22, 22))
-    H[0, 3] = 0.1
-    write_model(tmp_path / "d.npz", H=H)
-    with pytest.raises(ValueError, match="pelvis's rows must be zero"):
-        SourceRefiner(tmp_path / "d.npz")
     write_model(tmp_path / "e.npz")
     SourceRefiner(tmp_path / "e.npz", SHIPPED / "skr.safetensors")
     other = tmp_path / "other_skr.safetensors"
@@ -90,34 +124,35 @@ def test_refiner_file_is_checked(tmp_path):
     (tmp_path / "f.npz").write_bytes((tmp_path / "e.npz").read_bytes()[:100])    # cut short
     with pytest.raises(ValueError, match="not a readable source refiner"):
         SourceRefiner(tmp_path / "f.npz")
-    np.savez(tmp_path / "g.npz", horizontal=np.array([object()]), vertical=np.zeros((22, 22)), skr=np.array("x"))
+    arrays = {f"{k}{i}": a for i, wb in enumerate(layers_of()) for k, a in zip("wb", wb)}
+    np.savez(tmp_path / "g.npz", **{**arrays, "w0": np.array([object()])}, skr=np.array("x"))
     with pytest.raises(ValueError, match="g.npz: not a readable source refiner"):           # pickled objects
         SourceRefiner(tmp_path / "g.npz")
 
 
-def test_fit_recovers_a_linear_distortion_and_the_runtime_applies_what_was_fitted(tmp_path):
-    """Readings whose truth is SKR's joints plus a known equivariant linear correction, on bodies turned
-    every way: the ridge fit with a small weight recovers the matrices, and SourceRefiner loaded from them
-    gives the truth."""
-    from nets.training.source_refiner import errors, fit
+def test_fit_learns_a_known_correction_and_the_runtime_applies_what_was_fitted(tmp_path):
+    """Readings whose truth is SKR's joints with the left wrist moved 5 % of the body's size along its
+    left-right axis (and its mirror image: the right wrist the other way), on bodies turned every way: the
+    torch fit takes most of that error away, and SourceRefiner loaded from the saved layers gives what the
+    fitted layers give."""
+    from nets.training.source_refiner import errors, train
     rng = np.random.default_rng(3)
-    H0, Z0 = rng.normal(0, 0.01, (22, 22)), rng.normal(0, 0.01, (22, 22))
-    H0[0] = Z0[0] = H0[:, 0] = Z0[:, 0] = 0          # the pelvis is not moved, and is where rel is measured from
     S = np.concatenate([yaw(skeleton(rng, 20), a) for a in rng.uniform(-3, 3, 30)])
-    T = S + correct(H0, Z0, S)
-    d = np.concatenate([np.einsum("ik,tkc->tic", H0, (S - S[:, :1])[..., :2]),
-                        np.einsum("ik,tkc->tic", Z0, (S - S[:, :1])[..., 2:])], -1)
-    assert np.allclose(T - S, d)                                                 # within the limit everywhere
-    H, Z = fit(S, T, 1e-9)
-    assert np.abs(H - H0).max() < 1e-4 and np.abs(Z - Z0).max() < 1e-4
-    write_model(tmp_path / "m.npz", H, Z)
-    assert np.allclose(SourceRefiner(tmp_path / "m.npz")(S), T, atol=1e-5)
-    assert errors(S, T)["all joints"] > 0.001 and errors(SourceRefiner(tmp_path / "m.npz")(S), T)["all joints"] < 1e-5
+    b = wrist_bias(0.05)
+    right = JOINT_NAMES.index("right_wrist")
+    b[3 * (right - 1)] = -0.05
+    T = S + correct(layers_of(bias=b), S)
+    layers = train(S, T, seed=0, hidden=32, epochs=100, dropout=0.0, log=lambda *a: None)
+    R = S + correct(layers, S)
+    assert errors(S, T)["all joints"] > 0.001
+    assert errors(R, T)["all joints"] < 0.3 * errors(S, T)["all joints"]
+    write_model(tmp_path / "m.npz", layers)
+    assert np.allclose(SourceRefiner(tmp_path / "m.npz")(S), R, atol=1e-5)
 
 
 def test_retargeter_reads_the_source_through_the_weights_folders_refiner(tmp_path):
-    """With a refiner that lengthens the left forearm by 20 %, the runtime's source joints are the plain
-    runtime's (the lag smoother's) with the wrist moved so; SMRM reads them too. A refiner for other SKR
+    """With a refiner that moves the left wrist along the body's left-right axis, the runtime's source joints
+    are the plain runtime's (the lag smoother's) so corrected; SMRM reads them too. A refiner for other SKR
     weights is refused, unless the runtime is built without it."""
     from nets.core.inputs import load_points_file, load_source
     from nets.runtime.retargeter import Retargeter
@@ -130,18 +165,34 @@ def test_retargeter_reads_the_source_through_the_weights_folders_refiner(tmp_pat
     plain = Retargeter(V, F, w)
     assert plain.source_refiner is None
     a = plain.run(scans, vertices=False)
-    H = np.zeros((22, 22))
-    H[WRIST, WRIST], H[WRIST, ELBOW] = 0.2, -0.2
-    write_model(w / "source_refiner.npz", H, H.copy())
+    layers = layers_of(bias=wrist_bias(0.2))
+    write_model(w / "source_refiner.npz", layers)
     r = Retargeter(V, F, w)
     b = r.run(scans, vertices=False)
-    want = a["source_joints"].copy()
-    want[:, WRIST] += 0.2 * (want[:, WRIST] - want[:, ELBOW])
+    want = a["source_joints"] + correct(layers, a["source_joints"])
+    assert np.abs(want - a["source_joints"])[:, WRIST].max() > 0.01
     assert np.allclose(b["source_joints"], want, atol=1e-5)
     assert not np.allclose(b["rotations"], a["rotations"], atol=1e-4)            # SMRM read the corrected joints
+    # a refiner that lowers both ankles lengthens the legs that the root rule reads ("refined", the default),
+    # unless runtime.json's height_joints says to read them before the refiner ("unrefined")
+    import json
+    low = np.zeros(IN)
+    for name in ("left_ankle", "right_ankle"):
+        low[3 * (JOINT_NAMES.index(name) - 1) + 2] = -0.05
+    write_model(w / "source_refiner.npz", layers_of(bias=low))
+    settings = json.loads((w / "runtime.json").read_text())
+    legs = {}
+    for how in ("refined", "unrefined"):
+        (w / "runtime.json").write_text(json.dumps({**settings, "height_joints": how}))
+        r = Retargeter(V, F, w)
+        r.run(scans, vertices=False)
+        legs[how] = r.leg
+    plain.run(scans, vertices=False)
+    assert legs["refined"] > plain.leg + 0.01 and abs(legs["unrefined"] - plain.leg) < 1e-6
+    (w / "runtime.json").write_text(json.dumps(settings))
     other = tmp_path / "other_skr.safetensors"
     other.write_bytes((SHIPPED / "skr.safetensors").read_bytes() + b" ")
-    write_model(w / "source_refiner.npz", H, H.copy(), skr=other)
+    write_model(w / "source_refiner.npz", layers, skr=other)
     with pytest.raises(ValueError, match="fitted for other SKR weights"):
         Retargeter(V, F, w)
     assert Retargeter(V, F, w, source_refiner=False).source_refiner is None      # to fit it again

@@ -45,17 +45,21 @@ class RootFilter:
 
 class LagSmoother:
     """Fixed-lag smoothing of a stream of frames (T, ...): frame t is given out once frame t + ``lag`` is in
-    (or at :meth:`flush`), as a local quadratic fit over frames t - lag .. t + lag, Gaussian-weighted, taken
-    at t. Unlike a causal filter it has no lag in its estimate (a quadratic trajectory passes unchanged), at
+    (or at :meth:`flush`), as a local quadratic fit over frames t - lag .. t + lag, Gaussian-weighted (standard
+    deviation ``width`` frames, by default lag / 2 + 1 / 2), taken at t. Unlike a causal filter it has no lag
+    in its estimate (a quadratic trajectory passes unchanged), at
     the price of ``lag`` frames of latency; ``lag`` 0 passes frames through.
 
     Written here rather than taken from scipy (``savgol_filter``) because the extension runs on the numpy of
     a stock Blender, and because the stream needs the one-sided windows of its first and last frames."""
 
-    def __init__(self, lag: int = 0, degree: int = 2):
+    def __init__(self, lag: int = 0, degree: int = 2, width: float | None = None):
         if lag < 0:
             raise ValueError(f"lag must be >= 0, got {lag}")
+        if width is not None and not 0 < width <= 100:
+            raise ValueError(f"width must be above 0 and at most 100 frames, got {width}")
         self.lag, self.degree = int(lag), degree
+        self.width = 0.5 * self.lag + 0.5 if width is None else float(width)
         self._coef: dict = {}
         self.shape: tuple | None = None     # of one frame, from the first push
         self.reset()
@@ -69,7 +73,7 @@ class LagSmoother:
         key = (past, future)
         if key not in self._coef:
             tt = np.arange(-past, future + 1, dtype=np.float64)
-            w = np.exp(-0.5 * (tt / (0.5 * self.lag + 0.5)) ** 2)
+            w = np.exp(-0.5 * (tt / self.width) ** 2)
             A = np.vander(tt, min(self.degree, past + future) + 1, increasing=True)
             # the intercept of the weighted least-squares fit: row 0 of (A^T W A)^-1 A^T W
             self._coef[key] = np.linalg.solve(A.T @ (w[:, None] * A), A.T * w)[0]

@@ -132,7 +132,7 @@ def run_pipeline(r: Retargeter, src, joint_filter, root_filter, latency: int = 0
     """Joints of the target for SKR source joints ``src`` with the given latency, rotation lag and (alpha, beta)
     filters (the runtime's own source refiner, contact scale and rotation smoothing, ``Retargeter._contact_root`` and
     ``_smooth_rotations``)."""
-    src = LagSmoother(latency).run(src)
+    src = unrefined = LagSmoother(latency, width=r.latency_width).run(src)
     if r.source_refiner is not None:    # as the runtime's _retarget, on the smoothed joints
         src = r.source_refiner(src)
     f = RootFilter(*joint_filter).run(src) if joint_filter[0] < 1 else src
@@ -141,7 +141,7 @@ def run_pipeline(r: Retargeter, src, joint_filter, root_filter, latency: int = 0
     scan_floors = getattr(r, "tune_scan_floors", [])     # every scan's (set by main; _floor_root consumes a copy)
     r.reset()
     r.floors, r.scan_floors = floors, list(scan_floors)
-    heights = r._source_heights(f)
+    heights = r._source_heights(unrefined if r.height_joints == "unrefined" else f)
     q, _, _ = r.smrm(f[None], f[:1], heights[None], r.rest_joints[None])
     q = r.corrected(q, f[None])
     scale = r.rest_joints[0, 2] / heights.astype(np.float64)
@@ -157,13 +157,15 @@ def run_pipeline(r: Retargeter, src, joint_filter, root_filter, latency: int = 0
 
 def write_settings(f: Path, settings: dict) -> None:
     """runtime.json with the tuner's settings; the target's reading (``target_points``, ``target_samples``,
-    chosen by ``nets.evaluation.skr_check --targets``), the root rule's ``height_quantile``, ``pelvis_height``
-    and ``height_model`` (``nets.training.height``), the rotations' ``swing`` correction, the root's smoothing
-    ``root_lag``, its ``contact_scale``, ``contact_weight`` and ``floor_contact`` (chosen by ``nets.evaluation.evaluate
-    --valset``) are not the tuner's to choose and are kept as they were."""
+    chosen by ``nets.evaluation.skr_check --targets``), the root rule's ``height_quantile``, ``height_joints``, ``pelvis_height``
+    and ``height_model`` (``nets.training.height``), the rotations' ``swing`` correction, the lag smoother's
+    ``latency_width``, the root's smoothing ``root_lag``, its ``contact_scale``, ``contact_weight`` and
+    ``floor_contact`` (chosen by ``nets.evaluation.evaluate --valset``) are not the tuner's to choose and are
+    kept as they were."""
     kept = {k: v for k, v in (json.loads(f.read_text()) if f.exists() else {}).items()
-            if k.startswith("target_") or k in ("height_quantile", "swing", "pelvis_height", "height_model", "root_lag",
-                                                "contact_scale", "contact_weight", "floor_contact")}
+            if k.startswith("target_") or k in ("height_quantile", "height_joints", "swing", "latency_width", "pelvis_height",
+                                                "height_model", "root_lag", "contact_scale", "contact_weight",
+                                                "floor_contact")}
     f.write_text(json.dumps({**settings, **kept}) + "\n")
 
 

@@ -244,12 +244,23 @@ class Retargeter:
         # a model of the source's pelvis height from its bone lengths, in place of the leg ratio (None: the leg
         # ratio; nets.training.height fits it)
         self.height_model = self._height_model(settings.get("height_model"), folder)
+        # which source joints the root rule's leg lengths (and height_model's bones) are read from: "refined", the
+        # ones SMRM reads (after the source refiner and any joint filter), or "unrefined", the lag smoother's
+        # (before both; the leg ratio's percentile was first chosen for those)
+        self.height_joints = settings.get("height_joints", "refined")
+        if self.height_joints not in ("refined", "unrefined"):
+            raise ValueError(f"{folder / 'runtime.json'}: height_joints must be \"refined\" or \"unrefined\", "
+                             f"got {self.height_joints!r}")
         # the fraction of the way SMRM's rotations are turned to the source's bone directions (nets.core.ik.
         # correct_swing: 1 puts the joints where the analytic rule does, keeping SMRM's twist and leaves)
         self.swing = ranged("swing", 0.0, 1, "a fraction from 0 to 1")
         # frames of latency: SKR's source joints are smoothed over this many frames on either side
         # (nets.core.filters.LagSmoother); 0 is strictly causal
         self.latency = int(settings.get("latency", 0) if latency is None else latency)
+        # the lag smoother's Gaussian width (frames; None: latency / 2 + 1 / 2, nets.core.filters.LagSmoother)
+        self.latency_width = ranged("latency_width", None, 100, "a width in frames from 0 to 100 or null")
+        if self.latency_width == 0:
+            raise ValueError(f"{folder / 'runtime.json'}: latency_width must be above 0 frames or null")
         # and SMRM's rotations over this many more (a local linear fit, nets.core.filters.LagSmoother): frame t
         # is final once scan t + latency + rotation_lag is in
         self.rotation_lag = int(settings.get("rotation_lag", 0) if rotation_lag is None else rotation_lag)
@@ -350,7 +361,7 @@ class Retargeter:
         self.floors: list = []          # the lowest point of each of the first HEIGHT_FRAMES scans
         self.pelvis: list = []          # the smoothed pelvis's height above it, frame by frame
         self.pending = np.empty((0, self.hypotheses, 22, 3), np.float32)    # readings before the first choice
-        self.smoother = LagSmoother(self.latency)
+        self.smoother = LagSmoother(self.latency, width=self.latency_width)
         self.block = FOLLOW_BLOCK        # frames the next block of following frames reads at once
         self.rotation_smoother = LagSmoother(self.rotation_lag, degree=1)
         self.root_smoother = LagSmoother(min(self.root_lag, self.rotation_lag), degree=1)
@@ -571,12 +582,13 @@ class Retargeter:
         """src (T, 22, 3) source joints of the next T frames (smoothed) -> the outputs of those frames."""
         if not len(src):
             return self._smooth_rotations(np.empty((0, 22, 4), np.float32), np.empty((0, 3), np.float32), src)
+        unrefined = src
         if self.source_refiner is not None:   # SKR's errors that repeat from frame to frame
             src = self.source_refiner(src)
         raw = src
         if self.source_filter is not None:    # SKR's per-frame jitter, causally smoothed as in training
             src = self.source_filter.run(src)
-        heights = self._source_heights(src)
+        heights = self._source_heights(unrefined if self.height_joints == "unrefined" else src)
         prev = src[:1] if self.prev is None else self.prev
         # one SMRM call over the T frames (the GRU runs frame by frame inside), each frame with the source
         # height a stepping caller has at that frame

@@ -1,20 +1,27 @@
-"""A linear correction of SKR's source joints, frame by frame, from the joints themselves (numpy).
+"""A learned correction of SKR's source joints, frame by frame, from the joints themselves (numpy).
 
 SKR reads every scan on its own, and part of what it gets wrong is the same from
-one frame to the next (a regression pulls the ends of the limbs toward the body,
-and the knees, ankles, feet and wrists are its worst joints). :class:`SourceRefiner`
-adds to each joint i, measured from the pelvis (rel_k = J_k - J_pelvis),
+one frame to the next (a regression pulls the ends of the limbs toward the body
+and a pose toward the poses it saw most; the knees, ankles, feet and wrists are
+its worst joints). :class:`SourceRefiner` moves each joint by what a small MLP
+reads off the whole skeleton, in the skeleton's own frame:
 
-    d_i = sum_k H_ik rel_k   horizontally (x and y alike),   d_i,z = sum_k Z_ik rel_k,z
+- the joints measured from the pelvis, turned so that the body's left-right axis
+  (hips and shoulders, :func:`nets.core.ik.heading`) is +X, and divided by their
+  RMS distance from the pelvis;
+- two hidden layers with ReLU, then the 21 non-pelvis joints' corrections in that
+  frame, turned and scaled back.
 
-so that the correction turns with the body about the vertical, moves with it and
-grows with its size (no heading, no unit, no bias: a bone pulled short is a
-multiple of the bone); the pelvis itself is left where it is. Each joint is
-moved at most :data:`LIMIT` of the pelvis's height above the lowest joint. The
-two (22, 22) matrices are a ridge regression fitted on fresh sequences read by
-the runtime (``python -m nets.training.source_refiner``), stored beside the
-networks as ``source_refiner.npz`` (arrays only) and tied to the SKR they were
-fitted for; a weights folder without one keeps SKR's joints.
+So the correction turns with the body about the vertical, moves with it and grows
+with its size (no heading, no unit in it); the pelvis itself is left where it is.
+Each joint is moved at most :data:`LIMIT` of the pelvis's height above the lowest
+joint. A linear map (one matrix for x and y, one for z) was the first refiner:
+on fresh sequences of held-out clips the MLP took 14 % off the joints' error
+where the map took 2 % (``docs/source_refiner.md``). The weights are fitted on
+fresh sequences read by the runtime (``python -m nets.training.source_refiner``,
+torch), stored beside the networks as ``source_refiner.npz`` (arrays only) and
+tied to the SKR they were fitted for; a weights folder without one keeps SKR's
+joints.
 """
 from __future__ import annotations
 
@@ -23,27 +30,57 @@ from pathlib import Path
 
 import numpy as np
 
+from ..core.ik import heading
 from .rest_refine import skr_key
 
 LIMIT = 0.15        # no joint is moved by more than this share of the frame's pelvis height above its lowest joint
                     # (a body lying on the floor is hardly corrected: the fit saw standing, walking bodies)
+LAYERS = 3          # (63, H), (H, H), (H, 63): the MLP's linear layers, ReLU between them
+IN = 63             # the 21 non-pelvis joints, x y z
 
 
-def correct(H: np.ndarray, Z: np.ndarray, joints: np.ndarray) -> np.ndarray:
-    """Source joints (..., 22, 3) -> the corrections (..., 22, 3) of the matrices H, Z (22, 22)."""
+def canonical(joints: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Source joints (..., 22, 3) -> the MLP's input (..., 63), the turn R (..., 3, 3) that puts the body's
+    left-right axis on +X, and the size (..., 1, 1) (RMS joint distance from the pelvis)."""
     J = np.asarray(joints, np.float64)
     rel = J - J[..., :1, :]
-    d = np.concatenate([np.einsum("ik,...kc->...ic", H, rel[..., :2]), np.einsum("ik,...kc->...ic", Z, rel[..., 2:])], -1)
-    size = np.maximum(-rel[..., 2:].min(-2, keepdims=True), 1e-3)     # the pelvis's height above the lowest joint
+    h = heading(J)
+    c, s = np.cos(h), np.sin(h)
+    R = np.zeros(h.shape + (3, 3))
+    R[..., 0, 0], R[..., 0, 1], R[..., 1, 0], R[..., 1, 1], R[..., 2, 2] = c, s, -s, c, 1.0   # a turn by -h
+    size = np.maximum(np.sqrt((rel ** 2).sum(-1).mean(-1)), 1e-6)[..., None, None]
+    x = np.einsum("...ij,...kj->...ki", R, rel) / size
+    return x[..., 1:, :].reshape(x.shape[:-2] + (IN,)), R, size
+
+
+def mlp(layers: list, x: np.ndarray) -> np.ndarray:
+    """x (..., 63) through the (weight (in, out), bias (out,)) layers, ReLU between them."""
+    for i, (w, b) in enumerate(layers):
+        x = x @ w + b
+        if i < len(layers) - 1:
+            x = np.maximum(x, 0)
+    return x
+
+
+def correct(layers: list, joints: np.ndarray) -> np.ndarray:
+    """Source joints (..., 22, 3) -> the corrections (..., 22, 3) of the MLP ``layers`` (the pelvis's zero),
+    each at most LIMIT times the pelvis's height above the lowest joint."""
+    J = np.asarray(joints, np.float64)
+    x, R, size = canonical(J)
+    d = mlp(layers, x).reshape(x.shape[:-1] + (21, 3)) * size
+    d = np.einsum("...ji,...kj->...ki", R, d)                       # turned back: R^T d
+    d = np.concatenate([np.zeros_like(d[..., :1, :]), d], -2)
+    low = np.maximum(J[..., :1, 2:] - J[..., :, 2:].min(-2, keepdims=True), 1e-3)
     n = np.linalg.norm(d, axis=-1, keepdims=True)
-    return d * np.minimum(1.0, LIMIT * size / np.maximum(n, 1e-12))
+    return d * np.minimum(1.0, LIMIT * low / np.maximum(n, 1e-12))
 
 
 class SourceRefiner:
-    """``source_refiner.npz``: horizontal (22, 22), vertical (22, 22) and skr (the :func:`skr_key` of the SKR
-    whose joints it corrects). With ``skr_file`` given, a refiner fitted for other SKR weights is refused."""
+    """``source_refiner.npz``: w0, b0, w1, b1, w2, b2 (the MLP's layers, (63, H) ... (H, 63)) and skr (the
+    :func:`skr_key` of the SKR whose joints it corrects). With ``skr_file`` given, a refiner fitted for other SKR
+    weights is refused."""
 
-    KEYS = ("horizontal", "vertical", "skr")
+    KEYS = tuple(f"{k}{i}" for i in range(LAYERS) for k in "wb") + ("skr",)
 
     def __init__(self, path: Path, skr_file: Path | None = None):
         try:
@@ -53,24 +90,28 @@ class SourceRefiner:
             raise ValueError(f"{path}: not a readable source refiner ({type(e).__name__})") from None
         missing = [k for k in self.KEYS if k not in arrays]
         if missing:
-            raise ValueError(f"{path}: missing {', '.join(missing)}")
+            raise ValueError(f"{path}: missing {', '.join(missing)} (a source refiner of an older format: fit it "
+                             "again, python -m nets.training.source_refiner --weights <this folder> --write)")
         try:
-            self.H, self.Z = (np.asarray(arrays[k], np.float64) for k in self.KEYS[:2])
+            self.layers = [(np.asarray(arrays[f"w{i}"], np.float64), np.asarray(arrays[f"b{i}"], np.float64))
+                           for i in range(LAYERS)]
         except (TypeError, ValueError):
-            raise ValueError(f"{path}: horizontal and vertical must be numeric arrays") from None
+            raise ValueError(f"{path}: the layers must be numeric arrays") from None
+        width = IN
+        for i, (w, b) in enumerate(self.layers):
+            out = IN if i == LAYERS - 1 else (w.shape[1] if w.ndim == 2 else -1)
+            if w.shape != (width, out) or b.shape != (out,) or out < 1:
+                raise ValueError(f"{path}: layer {i} must be a ({width}, {out if i == LAYERS - 1 else 'H'}) weight "
+                                 f"and its bias, got {w.shape} and {b.shape}")
+            if not (np.isfinite(w).all() and np.isfinite(b).all()):
+                raise ValueError(f"{path}: layer {i} must be finite")
+            width = out
         self.skr = str(arrays["skr"])
         if skr_file is not None and self.skr != skr_key(skr_file):
             raise ValueError("source_refiner.npz was fitted for other SKR weights: fit it again "
                              "(python -m nets.training.source_refiner --weights <this folder> --write) or remove it")
-        for name, m in (("horizontal", self.H), ("vertical", self.Z)):
-            if m.shape != (22, 22):
-                raise ValueError(f"{path}: {name} must be a (22, 22) array, got shape {m.shape}")
-            if not np.isfinite(m).all():
-                raise ValueError(f"{path}: {name} must be finite")
-        if np.abs(self.H[0]).max() > 0 or np.abs(self.Z[0]).max() > 0:
-            raise ValueError(f"{path}: the pelvis's rows must be zero (the pelvis is not moved)")
 
     def __call__(self, joints: np.ndarray) -> np.ndarray:
         """(T, 22, 3) -> (T, 22, 3) float32, corrected."""
         J = np.asarray(joints, np.float64)
-        return (J + correct(self.H, self.Z, J)).astype(np.float32)
+        return (J + correct(self.layers, J)).astype(np.float32)

@@ -1,20 +1,21 @@
 """Fit the source refiner (``source_refiner.npz``, :mod:`nets.runtime.source_refine`) on fresh sequences.
 
-    python -m nets.training.source_refiner --weights nets/weights/compact [--sequences 480] [--jobs 2] [--write]
+    python -m nets.training.source_refiner --weights nets/weights/compact [--sequences 1440] [--jobs 2] [--write]
 
 The sequences are those of ``nets.training.height`` (:func:`nets.training.height.readings`): the training
 clips played on fresh bodies of the whole phenotype space (the test bodies' boxes held out), scanned as
 SPEC 6 scans are and read by the numpy runtime of the weights folder, without a source refiner; each frame's
 smoothed SKR joints (what the refiner reads: after the lag smoother, before any joint filter) are paired with
-the true ones. The refiner's two (22, 22) matrices are a ridge regression of the root-relative error on the
-root-relative joints (x and y rows together, z rows apart), for each ridge weight given, scored by 5-fold
-cross-validation over the training clips (every sequence of a clip in one fold) with the runtime's limit on
-the move; the best is refitted on all of them. The refiner is tied to the SKR weights; it was fitted on the
-readings of the folder's ``runtime.json`` (latency, scan points, readings), so a change there calls for a
-refit. The readings are cached (``--data``, reused while the folder's weights and settings, ``--sequences``
-and ``--seed`` are the same); ``--write`` puts the model in the weights folder, tied to its SKR (the runtime
-refuses it otherwise). The table is printed and
-written to ``--out``.
+the true ones. The refiner's MLP is trained (torch, AdamW, a cosine schedule, dropout) to give the
+root-relative error in the skeleton's own frame (:func:`nets.runtime.source_refine.canonical`), each frame
+also mirrored left to right (the refiner should not prefer a side). It is first fitted on the sequences of
+four fifths of the training clips and scored on the others (every sequence of a clip on one side), with the
+runtime's limit on the move, against SKR's joints as they are; then fitted again on all of them, which is the
+one written. The refiner is tied to the SKR weights; it was fitted on the readings of the folder's
+``runtime.json`` (latency, its width, scan points, readings), so a change there calls for a refit. The
+readings are cached (``--data``, reused while the folder's weights and settings, ``--sequences`` and
+``--seed`` are the same); ``--write`` puts the model in the weights folder, tied to its SKR (the runtime
+refuses it otherwise). The table is printed and written to ``--out``.
 """
 from __future__ import annotations
 
@@ -24,16 +25,16 @@ from pathlib import Path
 
 import numpy as np
 
-from ..core.skeleton import JOINT_NAMES
+from ..core.skeleton import JOINT_NAMES, MIRROR
 from ..runtime.rest_refine import skr_key
 from ..runtime.retargeter import WEIGHTS_DIR
-from ..runtime.source_refine import SourceRefiner, correct
+from ..runtime.source_refine import IN, SourceRefiner, canonical, correct
 from .height import cached_readings
 
-LAMBDAS = (1e-4, 3e-4, 1e-3, 3e-3, 1e-2, 3e-2)
 GROUPS = {"all joints": list(range(22)),
           "knees, ankles, feet": [JOINT_NAMES.index(f"{s}_{p}") for p in ("knee", "ankle", "foot") for s in ("left", "right")],
           "elbows, wrists": [JOINT_NAMES.index(f"{s}_{p}") for p in ("elbow", "wrist") for s in ("left", "right")]}
+HIDDEN, EPOCHS, DROPOUT, LR, DECAY, BATCH = 512, 40, 0.2, 1e-3, 1e-4, 256
 
 
 def frames_of(d: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -45,19 +46,56 @@ def frames_of(d: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return S[ok], T[ok], clip[ok]
 
 
-def fit(S: np.ndarray, T: np.ndarray, lam: float) -> tuple[np.ndarray, np.ndarray]:
-    """Ridge regression of the root-relative error on the root-relative joints -> H, Z (22, 22): d_i = sum_k
-    H_ik rel_k for x and y, Z for z (:func:`nets.runtime.source_refine.correct`); ``lam`` per row of data."""
-    rel = S - S[:, :1]
-    err = (T - T[:, :1]) - rel
-    out = []
-    for axes in ((0, 1), (2,)):
-        A = rel[..., axes].transpose(0, 2, 1).reshape(-1, 22)           # (frames x axes, 22 joints)
-        B = err[..., axes].transpose(0, 2, 1).reshape(-1, 22)
-        C = np.linalg.solve(A.T @ A + lam * len(A) * np.eye(22), A.T @ B).T     # (i, k)
-        C[0] = 0                                                        # the pelvis is not moved
-        out.append(C)
-    return out[0], out[1]
+def targets(S: np.ndarray, T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The MLP's inputs (n, 63) and targets (n, 63): SKR's joints and the root-relative error (the true
+    joints from the true pelvis, minus SKR's from its pelvis), both in the frame and units of SKR's skeleton."""
+    x, R, size = canonical(S)
+    err = (T - T[:, :1]) - (S - S[:, :1])
+    y = np.einsum("nij,nkj->nki", R, err[:, 1:]) / size
+    return x, y.reshape(len(S), IN)
+
+
+def mirrored(a: np.ndarray) -> np.ndarray:
+    """(n, 63) of joints 1..21 in the skeleton's frame (left-right axis +X) -> their mirror image (x -> -x,
+    left and right swapped); the mirrored skeleton's left-right axis is +X again."""
+    j = np.concatenate([np.zeros((len(a), 1, 3)), a.reshape(-1, 21, 3)], 1)[:, list(MIRROR)] * [-1.0, 1.0, 1.0]
+    return j[:, 1:].reshape(len(a), IN)
+
+
+def train(S: np.ndarray, T: np.ndarray, seed: int = 0, hidden: int = HIDDEN, epochs: int = EPOCHS,
+          dropout: float = DROPOUT, log=print) -> list:
+    """The refiner's layers [(weight (in, out), bias (out,))] fitted to the frames S, T (n, 22, 3)."""
+    import torch
+    torch.manual_seed(seed)
+    rng = np.random.default_rng(seed)
+    x, y = targets(S, T)
+    x, y = np.concatenate([x, mirrored(x)]), np.concatenate([y, mirrored(y)])
+    X, Y = torch.tensor(x, dtype=torch.float32), torch.tensor(y, dtype=torch.float32)
+    net = torch.nn.Sequential(torch.nn.Linear(IN, hidden), torch.nn.ReLU(), torch.nn.Dropout(dropout),
+                              torch.nn.Linear(hidden, hidden), torch.nn.ReLU(), torch.nn.Dropout(dropout),
+                              torch.nn.Linear(hidden, IN))
+    with torch.no_grad():       # it starts as no correction at all
+        net[-1].weight.zero_()
+        net[-1].bias.zero_()
+    opt = torch.optim.AdamW(net.parameters(), LR, weight_decay=DECAY)
+    sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, epochs)
+    t0 = time.time()
+    for ep in range(epochs):
+        net.train()
+        order = torch.from_numpy(rng.permutation(len(X)))
+        total = 0.0
+        for b in range(0, len(X), BATCH):
+            i = order[b:b + BATCH]
+            loss = ((net(X[i]) - Y[i]) ** 2).sum(-1).mean()
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            total += loss.item() * len(i)
+        sched.step()
+        if ep % 10 == 9 or ep == epochs - 1:
+            log(f"  epoch {ep + 1}/{epochs}: loss {total / len(X):.5f}, {time.time() - t0:.0f} s")
+    lin = [m for m in net if isinstance(m, torch.nn.Linear)]
+    return [(m.weight.detach().double().numpy().T.copy(), m.bias.detach().double().numpy().copy()) for m in lin]
 
 
 def errors(S: np.ndarray, T: np.ndarray) -> dict:
@@ -66,13 +104,19 @@ def errors(S: np.ndarray, T: np.ndarray) -> dict:
     return {g: float(e[:, js].mean()) for g, js in GROUPS.items()}
 
 
+def save(path: Path, layers: list, skr_file: Path) -> None:
+    np.savez(path, **{f"{k}{i}": a.astype(np.float32) for i, wb in enumerate(layers) for k, a in zip("wb", wb)},
+             skr=np.array(skr_key(skr_file)))
+
+
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(prog="python -m nets.training.source_refiner", description=__doc__.splitlines()[0])
     ap.add_argument("--weights", type=Path, default=WEIGHTS_DIR / "compact")
-    ap.add_argument("--sequences", type=int, default=480)
-    ap.add_argument("--seed", type=int, default=13)
+    ap.add_argument("--sequences", type=int, default=1440)
+    ap.add_argument("--seed", type=int, default=21)
     ap.add_argument("--jobs", type=int, default=1, help="processes reading the sequences")
-    ap.add_argument("--lambdas", type=float, nargs="+", default=list(LAMBDAS))
+    ap.add_argument("--epochs", type=int, default=EPOCHS)
+    ap.add_argument("--hidden", type=int, default=HIDDEN)
     ap.add_argument("--data", type=Path, default=Path("cache/source_readings.npz"),
                     help="the readings (.npz; built once, reused while the folder's weights, settings, "
                          "--sequences and --seed are the same)")
@@ -82,37 +126,40 @@ def main(argv=None) -> None:
     if a.data.suffix != ".npz":
         ap.error("--data must name an .npz file")
     if a.sequences < 10:
-        ap.error("--sequences must be at least 10 (five folds of cross-validation)")
+        ap.error("--sequences must be at least 10 (clips on both sides of the held-out split)")
+    if a.epochs < 1 or a.hidden < 1:
+        ap.error("--epochs and --hidden must be at least 1")
+    import torch
+    torch.set_num_threads(1)
     t0 = time.time()
     d, cached = cached_readings(a.data, a.weights, a.sequences, a.seed, a.jobs, source_refiner=False,
                                 need=("truth", "smoothed", "clip"))
     S, T, clip = frames_of(d)
-    fold = np.unique(clip, return_inverse=True)[1] % 5
-    cv = {}
-    for lam in a.lambdas:
-        R = np.empty_like(S)
-        for f in range(5):
-            H, Z = fit(S[fold != f], T[fold != f], lam)
-            R[fold == f] = S[fold == f] + correct(H, Z, S[fold == f])
-        cv[lam] = R
-    best = min(cv, key=lambda lam: errors(cv[lam], T)["all joints"])
-    H, Z = fit(S, T, best)
+    held = np.unique(clip, return_inverse=True)[1] % 5 == 0         # a fifth of the clips, held out
+    print(f"{len(S)} frames of {len(np.unique(clip))} clips; fitting on {int((~held).sum())} frames, "
+          f"scoring on {int(held.sum())} of {len(np.unique(clip[held]))} held-out clips")
+    layers = train(S[~held], T[~held], a.seed, a.hidden, a.epochs)
+    R_held = S[held] + correct(layers, S[held])
+    print(f"fitting on all {len(S)} frames")
+    layers = train(S, T, a.seed, a.hidden, a.epochs)
     if a.write:
         path = a.weights / "source_refiner.npz"
-        np.savez(path, horizontal=H, vertical=Z, skr=np.array(skr_key(a.weights / "skr.safetensors")))
+        save(path, layers, a.weights / "skr.safetensors")
         SourceRefiner(path, a.weights / "skr.safetensors")          # it loads
         print(f"wrote {path}")
-    rows = [("SKR's joints as smoothed", errors(S, T))]
-    rows += [(f"refined, ridge {lam:g} (5-fold over the clips)", errors(R, T)) for lam, R in cv.items()]
+    rows = [("SKR's joints as smoothed (held-out clips)", errors(S[held], T[held])),
+            ("refined, fitted on the other clips (held-out clips)", errors(R_held, T[held])),
+            ("SKR's joints as smoothed (all clips)", errors(S, T)),
+            ("refined, fitted on all clips (all clips: training error)", errors(S + correct(layers, S), T))]
     cols = list(GROUPS)
     lines = ["## The source refiner (source_refiner.npz) on fresh sequences", "",
              f"Command: `python -m nets.training.source_refiner --weights {a.weights} --sequences {a.sequences} "
-             f"--seed {a.seed} --lambdas {' '.join(f'{x:g}' for x in a.lambdas)}{' --write' if a.write else ''}`; "
+             f"--seed {a.seed} --epochs {a.epochs} --hidden {a.hidden}{' --write' if a.write else ''}`; "
              f"SKR `{skr_key(a.weights / 'skr.safetensors')[:16]}`; {len(S)} frames of {a.sequences} sequences "
-             f"of {len(np.unique(clip))} clips (reading them took {float(d['build_s']):.0f} s with {int(d['jobs'])} processes"
-             f"{', cached from an earlier run' if cached else ''}), {time.time() - t0:.0f} s in all. "
-             f"Mean root-relative joint error (m), source scale. Chosen: ridge {best:g} (the smallest "
-             f"cross-validated error over all joints).", "",
+             f"of {len(np.unique(clip))} clips (reading them took {float(d['build_s']):.0f} s with {int(d['jobs'])} "
+             f"processes{', cached from an earlier run' if cached else ''}), {time.time() - t0:.0f} s in all. "
+             f"Mean root-relative joint error (m), source scale; held out: the {len(np.unique(clip[held]))} clips "
+             f"of every fifth clip index ({int(held.sum())} frames), the MLP fitted on the others for that row.", "",
              "| reading | " + " | ".join(cols) + " |", "|---|" + "---:|" * len(cols)]
     lines += [f"| {r} | " + " | ".join(f"{e[c]:.4f}" for c in cols) + " |" for r, e in rows]
     text = "\n".join(lines) + "\n"
