@@ -56,21 +56,21 @@ def test_white_noise_is_reduced():
 
 def test_width_sets_the_weights():
     """The Gaussian's width: lag / 2 + 1 / 2 frames by default; a narrower one weighs the frame itself more
-    (a very narrow one passes it through), and a quadratic still passes unchanged."""
+    and its far neighbours less, and a quadratic still passes unchanged."""
     c = LagSmoother(8).coefficients(8, 8)
     assert np.allclose(c, LagSmoother(8, width=4.5).coefficients(8, 8))
     narrow = LagSmoother(8, width=3.0).coefficients(8, 8)
-    assert narrow[8] > c[8] and abs(narrow.sum() - 1) < 1e-9
-    assert np.allclose(LagSmoother(8, width=0.05).coefficients(8, 8), np.eye(17)[8], atol=1e-6)
+    assert narrow[8] > c[8] and abs(narrow[0]) < abs(c[0])     # the far frames count for less
     t = np.arange(30, dtype=np.float64)
     x = np.stack([0.2 * t ** 2 - t, 3 * t, np.ones_like(t)], -1)
-    assert np.abs(LagSmoother(8, width=3.0).run(x) - x).max() < 1e-3 * np.abs(x).max()
+    for w in (0.5, 3.0):        # the ends' one-sided windows too
+        assert np.abs(LagSmoother(8, width=w).run(x) - x).max() < 1e-3 * np.abs(x).max()
 
 
 def test_bad_lag_or_width_refused():
     with pytest.raises(ValueError):
         LagSmoother(-1)
-    for bad in (0, -1, 101):
+    for bad in (0, 0.3, -1, 101):
         with pytest.raises(ValueError, match="width"):
             LagSmoother(3, width=bad)
 

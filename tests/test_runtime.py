@@ -507,7 +507,8 @@ def check_demo_parity(folder, V, F, scans):
             heights = np.array([np.exp(np.log(np.concatenate([np.percentile(groups[:min(i + 1, rt.HEIGHT_FRAMES)], q, 0)
                                                               for q in qs])) @ w + b) for i in range(len(src))], np.float32)
         if r.pelvis_height is not None:     # averaged with the pelvis's height above each scan's lowest point
-            above = src[:, 0, 2] - np.array([s[:, 2].min() for s in scans])
+            pelvis = (unrefined if r.height_joints == "unrefined" else src)[:, 0, 2]
+            above = pelvis - np.array([s[:, 2].min() for s in scans])
             heights = 0.5 * (heights + np.array([np.percentile(above[:min(i + 1, rt.HEIGHT_FRAMES)], r.pelvis_height)
                                                  for i in range(len(src))], np.float32))
         root = RootFilter(*r.root_filter_args).run(src[:, 0]) * (r.rest_joints[0, 2] / heights)[:, None]
@@ -701,7 +702,7 @@ def test_runtime_settings_file_and_overrides(weights, demo_inputs, tmp_path):
         Retargeter(V, F, w)
     for key, good, default, bads in (("height_quantile", 80, 90, (-1, 101)), ("swing", 0.5, 0, (-0.1, 1.5)),
                                      ("pelvis_height", 90, None, (-1, 101)),
-                                     ("latency_width", 3.0, None, (0, -1, 101))):
+                                     ("latency_width", 3.0, None, (0, 0.3, -1, 101))):
         (w / "runtime.json").write_text(json.dumps({key: good}))
         assert getattr(Retargeter(V, F, w), key) == good
         (w / "runtime.json").write_text(json.dumps({}))

@@ -103,6 +103,16 @@ def test_refiner_file_is_checked(tmp_path):
     with pytest.raises(ValueError, match="missing w0, b0.*older format"):                 # the linear refiner's
         SourceRefiner(tmp_path / "a.npz")
     bad = layers_of()
+    bad[0] = (np.zeros((62, 8)), np.zeros(8))
+    write_model(tmp_path / "b0.npz", bad)
+    with pytest.raises(ValueError, match=r"layer 0 must be a \(63, H\) weight"):
+        SourceRefiner(tmp_path / "b0.npz")
+    bad = layers_of()
+    bad[0] = (np.zeros((63, 8)), np.zeros(7))
+    write_model(tmp_path / "b1.npz", bad)
+    with pytest.raises(ValueError, match="layer 0 must be"):
+        SourceRefiner(tmp_path / "b1.npz")
+    bad = layers_of()
     bad[1] = (np.zeros((7, 8)), np.zeros(8))
     write_model(tmp_path / "b.npz", bad)
     with pytest.raises(ValueError, match=r"layer 1 must be a \(8, H\) weight"):

@@ -12,6 +12,7 @@ from __future__ import annotations
 import numpy as np
 
 ALPHA, BETA = 0.3, 0.1
+MIN_WIDTH = 0.5     # frames: narrower Gaussians underflow in the one-sided windows at a stream's ends (a singular fit)
 
 
 class RootFilter:
@@ -56,8 +57,8 @@ class LagSmoother:
     def __init__(self, lag: int = 0, degree: int = 2, width: float | None = None):
         if lag < 0:
             raise ValueError(f"lag must be >= 0, got {lag}")
-        if width is not None and not 0 < width <= 100:
-            raise ValueError(f"width must be above 0 and at most 100 frames, got {width}")
+        if width is not None and not MIN_WIDTH <= width <= 100:
+            raise ValueError(f"width must be from {MIN_WIDTH} to 100 frames, got {width}")
         self.lag, self.degree = int(lag), degree
         self.width = 0.5 * self.lag + 0.5 if width is None else float(width)
         self._coef: dict = {}

@@ -44,7 +44,7 @@ import numpy as np
 
 from ..core.blas import one_blas_thread, single_threaded
 from ..core.canonical import mirrored_frame
-from ..core.filters import ALPHA, BETA, LagSmoother, RootFilter
+from ..core.filters import ALPHA, BETA, MIN_WIDTH, LagSmoother, RootFilter
 from ..core.ik import correct_swing, heading
 from ..core.inputs import InputError, check_points, check_target, subsample, target_sample
 from ..core import quat
@@ -244,9 +244,10 @@ class Retargeter:
         # a model of the source's pelvis height from its bone lengths, in place of the leg ratio (None: the leg
         # ratio; nets.training.height fits it)
         self.height_model = self._height_model(settings.get("height_model"), folder)
-        # which source joints the root rule's leg lengths (and height_model's bones) are read from: "refined", the
-        # ones SMRM reads (after the source refiner and any joint filter), or "unrefined", the lag smoother's
-        # (before both; the leg ratio's percentile was first chosen for those)
+        # which source joints the root rule reads (the leg lengths, height_model's bones, pelvis_height's pelvis):
+        # "refined", the ones SMRM reads (after the source refiner and any joint filter), or "unrefined", the lag
+        # smoother's (before both; the leg ratio's percentile was first chosen for those). nets.training.height
+        # and nets.evaluation.root_scale read the refined ones (the shipped setting)
         self.height_joints = settings.get("height_joints", "refined")
         if self.height_joints not in ("refined", "unrefined"):
             raise ValueError(f"{folder / 'runtime.json'}: height_joints must be \"refined\" or \"unrefined\", "
@@ -257,10 +258,12 @@ class Retargeter:
         # frames of latency: SKR's source joints are smoothed over this many frames on either side
         # (nets.core.filters.LagSmoother); 0 is strictly causal
         self.latency = int(settings.get("latency", 0) if latency is None else latency)
-        # the lag smoother's Gaussian width (frames; None: latency / 2 + 1 / 2, nets.core.filters.LagSmoother)
-        self.latency_width = ranged("latency_width", None, 100, "a width in frames from 0 to 100 or null")
-        if self.latency_width == 0:
-            raise ValueError(f"{folder / 'runtime.json'}: latency_width must be above 0 frames or null")
+        # the lag smoother's Gaussian width (frames; None: latency / 2 + 1 / 2, nets.core.filters.LagSmoother). A
+        # number of frames, not a share of the latency: a --latency argument keeps runtime.json's width
+        self.latency_width = ranged("latency_width", None, 100, "a width in frames from 0.5 to 100 or null")
+        if self.latency_width is not None and self.latency_width < MIN_WIDTH:
+            raise ValueError(f"{folder / 'runtime.json'}: latency_width must be a width in frames from 0.5 to 100 "
+                             f"or null, got {self.latency_width}")
         # and SMRM's rotations over this many more (a local linear fit, nets.core.filters.LagSmoother): frame t
         # is final once scan t + latency + rotation_lag is in
         self.rotation_lag = int(settings.get("rotation_lag", 0) if rotation_lag is None else rotation_lag)
@@ -295,7 +298,8 @@ class Retargeter:
         # a linear correction of SKR's reading of the T-pose, from the T-pose's shape (None: SKR's reading)
         self.refiner = RestRefiner(folder / "rest_refiner.npz", folder / "skr.safetensors",
                                    (self.n_points, self.target_samples)) if (folder / "rest_refiner.npz").exists() else None
-        # and of SKR's source joints, frame by frame, from the joints (None: SKR's joints as smoothed)
+        # and a learned one (an MLP) of SKR's source joints, frame by frame, from the joints (None: SKR's joints as
+        # smoothed)
         # (source_refiner=False: without it, to fit it again for other SKR weights)
         self.source_refiner = SourceRefiner(folder / "source_refiner.npz", folder / "skr.safetensors") \
             if source_refiner and (folder / "source_refiner.npz").exists() else None

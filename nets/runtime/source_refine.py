@@ -35,7 +35,7 @@ from .rest_refine import skr_key
 
 LIMIT = 0.15        # no joint is moved by more than this share of the frame's pelvis height above its lowest joint
                     # (a body lying on the floor is hardly corrected: the fit saw standing, walking bodies)
-LAYERS = 3          # (63, H), (H, H), (H, 63): the MLP's linear layers, ReLU between them
+LAYERS = 3          # (63, H0), (H0, H1), (H1, 63): the MLP's linear layers, ReLU between them (H0 = H1 = 512 shipped)
 IN = 63             # the 21 non-pelvis joints, x y z
 
 
@@ -76,7 +76,7 @@ def correct(layers: list, joints: np.ndarray) -> np.ndarray:
 
 
 class SourceRefiner:
-    """``source_refiner.npz``: w0, b0, w1, b1, w2, b2 (the MLP's layers, (63, H) ... (H, 63)) and skr (the
+    """``source_refiner.npz``: w0, b0, w1, b1, w2, b2 (the MLP's layers, (63, H0), (H0, H1), (H1, 63)) and skr (the
     :func:`skr_key` of the SKR whose joints it corrects). With ``skr_file`` given, a refiner fitted for other SKR
     weights is refused."""
 

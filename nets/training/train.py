@@ -355,7 +355,8 @@ class SMRMStage(Stage):
         self.scale = torch.full((22, 3), 0.1)
         self.filt = cfg.joint_filter
         # the runtime's fixed-lag smoothing of the source joints (nets.core.filters.LagSmoother), applied to
-        # every training window as the runtime does with this latency (0: none)
+        # every training window as the runtime does with this latency (0: none), at the default width (the
+        # shipped SMRM was fine-tuned so; runtime.json's latency_width, chosen later, is narrower)
         self.smoother = LagSmoother(latency) if latency else None
         self.skr_windows = None
         if skr_windows:   # windows whose source joints a trained SKR read (nets.training.skr_windows)
