@@ -102,26 +102,15 @@ def test_refiner_file_is_checked(tmp_path):
     np.savez(tmp_path / "a.npz", horizontal=np.zeros((22, 22)), vertical=np.zeros((22, 22)), skr=np.array("x"))
     with pytest.raises(ValueError, match="missing w0, b0.*older format"):                 # the linear refiner's
         SourceRefiner(tmp_path / "a.npz")
-    bad = layers_of()
-    bad[0] = (np.zeros((62, 8)), np.zeros(8))
-    write_model(tmp_path / "b0.npz", bad)
-    with pytest.raises(ValueError, match=r"layer 0 must be a \(63, H\) weight"):
-        SourceRefiner(tmp_path / "b0.npz")
-    bad = layers_of()
-    bad[0] = (np.zeros((63, 8)), np.zeros(7))
-    write_model(tmp_path / "b1.npz", bad)
-    with pytest.raises(ValueError, match="layer 0 must be"):
-        SourceRefiner(tmp_path / "b1.npz")
-    bad = layers_of()
-    bad[1] = (np.zeros((7, 8)), np.zeros(8))
-    write_model(tmp_path / "b.npz", bad)
-    with pytest.raises(ValueError, match=r"layer 1 must be a \(8, H\) weight"):
-        SourceRefiner(tmp_path / "b.npz")
-    bad = layers_of()
-    bad[2] = (np.zeros((8, 62)), np.zeros(62))
-    write_model(tmp_path / "b2.npz", bad)
-    with pytest.raises(ValueError, match=r"layer 2 must be a \(8, 63\)"):
-        SourceRefiner(tmp_path / "b2.npz")
+    for i, (layer, w, b, match) in enumerate([(0, (62, 8), 8, r"layer 0 must be a \(63, H\) weight"),
+                                               (0, (63, 8), 7, "layer 0 must be"),       # the bias's length
+                                               (1, (7, 8), 8, r"layer 1 must be a \(8, H\) weight"),
+                                               (2, (8, 62), 62, r"layer 2 must be a \(8, 63\)")]):
+        bad = layers_of()
+        bad[layer] = (np.zeros(w), np.zeros(b))
+        write_model(tmp_path / f"b{i}.npz", bad)
+        with pytest.raises(ValueError, match=match):
+            SourceRefiner(tmp_path / f"b{i}.npz")
     write_model(tmp_path / "c.npz", layers_of(bias=np.full(IN, np.nan)))
     with pytest.raises(ValueError, match="layer 2 must be finite"):
         SourceRefiner(tmp_path / "c.npz")
