@@ -155,17 +155,19 @@ def run_pipeline(r: Retargeter, src, joint_filter, root_filter, latency: int = 0
     return r._smooth_rotations(q[0], root.astype(np.float32), f, flush=True)["joints"]
 
 
+KEPT = ("height_quantile", "height_joints", "swing", "latency_width", "pelvis_height", "height_model", "root_lag",
+        "contact_scale", "contact_weight", "floor_contact")      # runtime.json's keys chosen elsewhere
+
+
 def write_settings(f: Path, settings: dict) -> None:
     """runtime.json with the tuner's settings; the target's reading (``target_points``, ``target_samples``,
-    chosen by ``nets.evaluation.skr_check --targets``), the root rule's ``height_quantile``, ``height_joints``, ``pelvis_height``
-    and ``height_model`` (``nets.training.height``), the rotations' ``swing`` correction, the lag smoother's
-    ``latency_width``, the root's smoothing ``root_lag``, its ``contact_scale``, ``contact_weight`` and
-    ``floor_contact`` (chosen by ``nets.evaluation.evaluate --valset``) are not the tuner's to choose and are
-    kept as they were."""
+    chosen by ``nets.evaluation.skr_check --targets``), the root rule's ``height_quantile``, ``height_joints``,
+    ``pelvis_height`` and ``height_model`` (``nets.training.height``), the rotations' ``swing`` correction, the
+    lag smoother's ``latency_width``, the root's smoothing ``root_lag``, its ``contact_scale``,
+    ``contact_weight`` and ``floor_contact`` (chosen by ``nets.evaluation.evaluate --valset``) are not the
+    tuner's to choose and are kept as they were."""
     kept = {k: v for k, v in (json.loads(f.read_text()) if f.exists() else {}).items()
-            if k.startswith("target_") or k in ("height_quantile", "height_joints", "swing", "latency_width", "pelvis_height",
-                                                "height_model", "root_lag", "contact_scale", "contact_weight",
-                                                "floor_contact")}
+            if k.startswith("target_") or k in KEPT}
     f.write_text(json.dumps({**settings, **kept}) + "\n")
 
 
