@@ -42,3 +42,33 @@ def test_fast_case_plays_the_clip_faster(shared, mid_body, tmp_path):
     assert np.allclose(fast["rotations"][:4], slow["rotations"][::2], atol=1e-5)
     assert float(fast["fps"]) == 30.0
     assert json.loads((tmp_path / "s2" / "case.json").read_text())["speed"] == 2.0
+
+
+def test_crouched_case_bends_the_knees_and_keeps_the_feet_on_the_floor(shared, mid_body, tmp_path):
+    """bend=30: the knee's angle between thigh and shin grows by 30 degrees in every frame, the thigh leans
+    forward (towards the body's front, -Y in T-pose, turned with the pelvis) by about half that, the soles
+    stay level (the foot's bone keeps its angle to the floor), and the body's lowest point stays where the
+    upright clip had it; case.json says so."""
+    from nets.core.skeleton import JOINT_NAMES
+    ix = {n: JOINT_NAMES.index(n) for n in ("pelvis", "left_hip", "left_knee", "left_ankle", "left_foot")}
+    for bend in (0.0, 30.0):
+        dataset.build_test_case(tmp_path / f"b{bend:g}", "07_01", mid_body, mid_body, 6, np.random.default_rng(0),
+                                bend=bend)
+    up, bent = (np.load(tmp_path / f"b{b}" / "gt.npz") for b in ("0", "30"))
+
+    def angle(u, v):
+        u, v = u / np.linalg.norm(u, axis=-1, keepdims=True), v / np.linalg.norm(v, axis=-1, keepdims=True)
+        return np.degrees(np.arccos(np.clip((u * v).sum(-1), -1, 1)))
+    knee = {}
+    for name, g in (("up", up), ("bent", bent)):
+        J = g["joints"]
+        thigh, shin = J[:, ix["left_knee"]] - J[:, ix["left_hip"]], J[:, ix["left_ankle"]] - J[:, ix["left_knee"]]
+        foot = J[:, ix["left_foot"]] - J[:, ix["left_ankle"]]
+        knee[name] = (angle(thigh, shin), np.degrees(np.arcsin(foot[:, 2] / np.linalg.norm(foot, axis=-1))))
+    assert np.allclose(knee["bent"][0] - knee["up"][0], 30, atol=2)      # a hinge: the bend adds up in plane
+    assert np.allclose(knee["bent"][1], knee["up"][1], atol=3)           # the sole's slope kept
+    low = lambda g: g["vertices"][..., 2].min(1)
+    assert np.allclose(low(bent), low(up), atol=1e-4)
+    assert (bent["root"][:, 2] < up["root"][:, 2] - 0.02).all()          # the pelvis lower
+    assert json.loads((tmp_path / "b30" / "case.json").read_text())["bend"] == 30.0
+    assert "bend" not in json.loads((tmp_path / "b0" / "case.json").read_text())

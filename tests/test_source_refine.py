@@ -207,3 +207,34 @@ def test_readings_key_ignores_the_source_refiner_only_when_asked(tmp_path):
     assert weights_id(w, source_refiner=False) == a_off and weights_id(w) != a
     (w / "rest_refiner.npz").write_bytes(b"other")
     assert weights_id(w, source_refiner=False) != a_off
+
+
+def test_refine_first_refines_before_the_lag_smoother(tmp_path):
+    """runtime.json's refine_first: the refiner works on SKR's chosen readings and the lag smoother then
+    smooths the refined joints, so the source joints are the smoothed refined readings (not the refined
+    smoothed ones). A value that is not true or false is refused."""
+    import json
+    from nets.core.filters import LagSmoother
+    from nets.core.inputs import load_points_file, load_source
+    from nets.runtime.retargeter import Retargeter
+    demo = Path(__file__).resolve().parent.parent / "nets" / "data" / "demo"
+    V, F = load_points_file(demo / "target.ply")
+    scans = load_source(demo / "source")[:20]
+    w = tmp_path / "w"
+    shutil.copytree(SHIPPED, w)
+    settings = json.loads((w / "runtime.json").read_text())
+    out = {}
+    for first in (False, True):
+        (w / "runtime.json").write_text(json.dumps({**settings, "refine_first": first}))
+        r = Retargeter(V, F, w)
+        out[first] = r.run(scans, vertices=False)
+        assert r.refine_first is first
+    r = Retargeter(V, F, w)                     # the readings themselves, before any smoothing
+    raw = r._scan_joints(scans, flush=True)
+    smooth = lambda J: LagSmoother(r.latency, width=r.latency_width).run(J)
+    assert np.allclose(out[True]["source_joints"], smooth(r.source_refiner(raw)), atol=1e-4)
+    assert np.allclose(out[False]["source_joints"], r.source_refiner(smooth(raw)), atol=1e-4)
+    assert not np.allclose(out[True]["source_joints"], out[False]["source_joints"], atol=1e-4)
+    (w / "runtime.json").write_text(json.dumps({**settings, "refine_first": "yes"}))
+    with pytest.raises(ValueError, match="refine_first"):
+        Retargeter(V, F, w)

@@ -147,14 +147,40 @@ def write_ply(path: Path, points: np.ndarray, faces: np.ndarray | None = None) -
     Path(path).write_bytes(data)
 
 
+def bent_legs(rotations: np.ndarray, root: np.ndarray, body: Body, degrees: float) -> tuple[np.ndarray, np.ndarray]:
+    """A clip's rotations (T, 22, 4) and normalised root (T, 3) with both legs bent ``degrees`` more at the knee
+    (the thighs half that forward at the hips, the feet half that up at the ankles, so the shins lean forward
+    and the soles stay level, as in a crouched walk), the root lowered frame by frame so that the body's lowest
+    point (posed on ``body``) stays where the clip had it. Each extra bend turns a joint about the body's
+    left-right axis (X, SPEC 2) in its rest frame: R' = R B."""
+    from ..core.quat import multiply
+    from ..core.skeleton import JOINT_NAMES
+    half = np.radians(degrees) / 4          # a quaternion's half angle of half the knee's bend
+    turn = lambda k: np.array([np.cos(k * half), np.sin(k * half), 0, 0], np.float32)   # about +X; -: forward
+    q = np.asarray(rotations, np.float32).copy()
+    for side in ("left", "right"):
+        for name, k in (("hip", -1), ("knee", 2), ("ankle", -1)):
+            j = JOINT_NAMES.index(f"{side}_{name}")
+            q[:, j] = multiply(q[:, j], turn(k))
+    h = body.pelvis_height
+    before = pose_sequence(body, rotations, retarget_root(root, body)).vertices[..., 2].min(1)
+    after = pose_sequence(body, q, retarget_root(root, body)).vertices[..., 2].min(1)
+    lowered = np.asarray(root, np.float32).copy()
+    lowered[:, 2] -= ((after - before) / h).astype(np.float32)
+    return q, lowered
+
+
 def build_test_case(out: Path, clip: str, source: Body, target: Body, frames: int, rng: np.random.Generator,
-                    scan_config: ScanConfig = ScanConfig(), speed: float = 1.0) -> None:
+                    scan_config: ScanConfig = ScanConfig(), speed: float = 1.0, bend: float = 0.0) -> None:
     """One case: ``source/NNNN.ply`` scans, ``target.ply`` T-pose mesh, ``gt.npz``; with ``speed`` s, the clip
-    played s times as fast (resampled at 30 / s frames a second, the frames then shown at 30)."""
+    played s times as fast (resampled at 30 / s frames a second, the frames then shown at 30); with ``bend``
+    degrees, its legs bent that much more at the knees (:func:`bent_legs`, on the source body)."""
     m = motion(clip, fps=30.0 / speed)
     # a few CMU files hold more calibration frames (root exactly at the origin, rest pose): not motion
     start = int(np.argmax(np.abs(m["root"]).sum(1) > 0))
     rots, root = m["rotations"][start:start + frames], m["root"][start:start + frames]
+    if bend:
+        rots, root = bent_legs(rots, root, source, bend)
     src = pose_sequence(source, rots, retarget_root(root, source))
     gt = pose_sequence(target, rots, retarget_root(root, target))
     (out / "source").mkdir(parents=True, exist_ok=True)
@@ -165,7 +191,8 @@ def build_test_case(out: Path, clip: str, source: Body, target: Body, frames: in
                         root=gt.root, rest_joints=target.rest_joints, weights=target.weights,
                         source_joints=src.joints, fps=np.float32(30.0))
     (out / "case.json").write_text(json.dumps({"clip": clip, "source": source.name, "target": target.name,
-                                               "frames": int(len(rots)), "speed": speed}, indent=1))
+                                               "frames": int(len(rots)), "speed": speed,
+                                               **({"bend": bend} if bend else {})}, indent=1))
 
 
 def build_test_set(out: Path, frames: int = TEST_FRAMES, seed: int = 7) -> list[dict]:

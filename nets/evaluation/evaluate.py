@@ -2,6 +2,7 @@
 
     python -m nets.evaluation.evaluate [--testset cache/testset] [--preset compact] [--out docs/eval_compact.md]
     python -m nets.evaluation.evaluate --valset --weights DIR --out FILE     # candidates, on validation cases
+    python -m nets.evaluation.evaluate --valset --only val_crouch --out FILE  # a subset of the cases
 
 For every case it runs the headless retarget command (``python -m nets.retarget``,
 the code path of the Blender operator) on the case's PLY scans and target and
@@ -210,6 +211,8 @@ def main(argv=None) -> None:
     ap.add_argument("--valset", action="store_true",
                     help="the validation cases of nets.evaluation.tune.valset instead of the test set "
                          "(to compare candidate weights)")
+    ap.add_argument("--only", default=None, metavar="TEXT",
+                    help="only the cases whose names contain TEXT (e.g. val_crouch), in a work folder of their own")
     a = ap.parse_args(argv)
     if a.valset:
         from .tune import valset
@@ -222,15 +225,23 @@ def main(argv=None) -> None:
     if not (testset / "cases.json").exists():
         raise SystemExit(f"no test set at {testset}: run `python -m nets.engine.dataset test` first")
     cases = json.loads((testset / "cases.json").read_text())
-    # per set and weights folder, so that candidates can be scored side by side
-    work = cache_dir() / "eval" / (a.preset + ("_val" if a.valset else "") + (f"_{a.weights.name}" if a.weights else ""))
+    if a.only is not None:
+        if a.out is None:
+            raise SystemExit("--only needs --out (docs/eval_*.md is the whole test set's)")
+        cases = [c for c in cases if a.only in c["name"]]
+        if not cases:
+            raise SystemExit(f"no case name in {testset / 'cases.json'} contains {a.only!r}")
+    # per set and weights folder (and --only), so that candidates can be scored side by side
+    work = cache_dir() / "eval" / (a.preset + ("_val" if a.valset else "") + (f"_{a.weights.name}" if a.weights else "")
+                                   + (f"_only_{a.only}" if a.only is not None else ""))
     work.mkdir(parents=True, exist_ok=True)
     results = {c["name"]: evaluate_case(testset / c["name"], a.preset, a.weights, work) for c in cases}
     frames = sum(r["_frames"] for r in results.values())
     wall = sum(r["_wall_s"] for r in results.values())
     swing = max(r["_swing"] for r in results.values())
     cmd = (f"python -m nets.evaluation.evaluate --preset {a.preset}" + (" --valset" if a.valset else "") +
-           (f" --weights {a.weights}" if a.weights else "") + (f" --out {a.out}" if a.valset else ""))
+           (f" --weights {a.weights}" if a.weights else "") + (f" --only {a.only}" if a.only is not None else "") +
+           (f" --out {a.out}" if a.valset or a.out else ""))
     text = (f"## Evaluation, preset `{a.preset}`\n\nMetres, SPEC section 8, means over cases; "
             f"{len(cases)} cases, {frames} frames; retarget command wall time {wall:.1f} s in all "
             f"(file reading included). Command: `{cmd}`. The paper's row is its "

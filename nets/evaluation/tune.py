@@ -62,19 +62,24 @@ TIE = 0.001         # m of MPJPE (+ 5 Acc): settings this close to the best are 
 # the validation clips the first ten cases leave out (03_01 comes twice there): the ten extra cases use them
 EXTRA_CLIPS = ["03_02", "03_03", "08_02", "08_05", "08_08", "08_11"]
 FAST = 2.0          # the fast cases' speed-up: a walk twice as fast moves about as far a frame as a run does
+CROUCH = 35.0       # the crouched cases' extra knee bend (degrees; nets.engine.dataset.bent_legs)
 # what the tables say of the cases valset() builds with its defaults
-VALSET_NOTE = ("twenty of them with bodies near the extremes of the phenotype space, six of those with the clip played "
-               "twice as fast")
+VALSET_NOTE = ("twenty-six of them with bodies near the extremes of the phenotype space, six of those with the clip "
+               "played twice as fast and six with the legs bent 35 degrees more (a crouched walk)")
 
 
-def valset(n: int = 6, corners: int = 4, frames: int = 150, extra: int = 10, fast: int = 6) -> list[Path]:
+def valset(n: int = 6, corners: int = 4, frames: int = 150, extra: int = 10, fast: int = 6,
+           crouch: int = 6) -> list[Path]:
     """n cases of validation bodies drawn uniformly over the phenotype space, then ``corners`` more whose
     bodies come from the arcsine law (near the extremes, as the test bodies are), then ``extra`` more from the
     arcsine law on the validation clips those leave out (added when ten cases disagreed with the test set
     on how many SKR readings a scan needs: a validation set must be able to tell), then ``fast`` more with
     the clips played at :data:`FAST` times their speed (the validation subjects only walk, while runs and
     boxing are motions a user brings too: added when the validation cases, all walks, preferred SMRM to the
-    analytic rotations by more than the test set's runs and boxing did)."""
+    analytic rotations by more than the test set's runs and boxing did), then ``crouch`` more with the legs
+    bent :data:`CROUCH` degrees more (the validation walks are all upright, while a crouched walk is a motion
+    a user brings too: added when the root rule's leg percentile, chosen on upright walks, read a crouched
+    source short, a failure no upright case can show)."""
     out = cache_dir() / "valset"
     clips = [c for c in splits()["val"]]
     bodies = get_bodies(sample_phenotypes(2 * n, np.random.default_rng(2024)))
@@ -103,6 +108,15 @@ def valset(n: int = 6, corners: int = 4, frames: int = 150, extra: int = 10, fas
             if not (case / "gt.npz").exists():
                 build_test_case(case, clip, more[2 * i], more[2 * i + 1], frames, np.random.default_rng(200 + i),
                                 speed=FAST)
+            cases.append(case)
+    if crouch:
+        more = get_bodies(sample_phenotypes(2 * crouch, np.random.default_rng(2028), corners=True))
+        for i in range(crouch):
+            clip = clips[(2 * i + 4) % len(clips)]
+            case = out / f"val_crouch_{i}_{clip}"
+            if not (case / "gt.npz").exists():
+                build_test_case(case, clip, more[2 * i], more[2 * i + 1], frames, np.random.default_rng(300 + i),
+                                bend=CROUCH)
             cases.append(case)
     return cases
 

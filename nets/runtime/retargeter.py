@@ -252,6 +252,12 @@ class Retargeter:
         if self.height_joints not in ("refined", "unrefined"):
             raise ValueError(f"{folder / 'runtime.json'}: height_joints must be \"refined\" or \"unrefined\", "
                              f"got {self.height_joints!r}")
+        # where the source refiner works: false, on the lag smoother's joints (the refiner is fitted on those);
+        # true, on SKR's chosen readings before the smoother, which then also smooths the refiner's own
+        # frame-to-frame jitter (the root rule's "unrefined" joints are then the smoothed refined ones)
+        self.refine_first = settings.get("refine_first", False)
+        if not isinstance(self.refine_first, bool):
+            raise ValueError(f"{folder / 'runtime.json'}: refine_first must be true or false, got {self.refine_first!r}")
         # the fraction of the way SMRM's rotations are turned to the source's bone directions (nets.core.ik.
         # correct_swing: 1 puts the joints where the analytic rule does, keeping SMRM's twist and leaves)
         self.swing = ranged("swing", 0.0, 1, "a fraction from 0 to 1")
@@ -587,7 +593,7 @@ class Retargeter:
         if not len(src):
             return self._smooth_rotations(np.empty((0, 22, 4), np.float32), np.empty((0, 3), np.float32), src)
         unrefined = src
-        if self.source_refiner is not None:   # SKR's errors that repeat from frame to frame
+        if self.source_refiner is not None and not self.refine_first:   # SKR's errors that repeat from frame to frame
             src = self.source_refiner(src)
         raw = src
         if self.source_filter is not None:    # SKR's per-frame jitter, causally smoothed as in training
@@ -709,12 +715,19 @@ class Retargeter:
         """The next scans (list of (N_t, 3)) -> the outputs of the frames that became final (without
         vertices, see :meth:`pose_vertices`): with L = latency + rotation_lag, frame t comes out once scan
         t + L is in, and the last L frames at :meth:`finish`."""
-        return self._retarget(self.smoother.push(self._scan_joints(scans)))
+        return self._retarget(self.smoother.push(self._refined_first(self._scan_joints(scans))))
+
+    def _refined_first(self, joints: np.ndarray) -> np.ndarray:
+        """SKR's chosen readings (T, 22, 3) through the source refiner when ``refine_first`` is set."""
+        if self.source_refiner is None or not self.refine_first or not len(joints):
+            return joints
+        return self.source_refiner(joints)
 
     @_one_blas
     def finish(self, vertices: bool = True) -> dict:
         """The end of the sequence: the outputs of the frames still held (latency + rotation_lag of them)."""
-        a = self._retarget(np.concatenate([self.smoother.push(self._scan_joints([], flush=True)).reshape(-1, 22, 3),
+        a = self._retarget(np.concatenate([self.smoother.push(self._refined_first(self._scan_joints([], flush=True)))
+                                           .reshape(-1, 22, 3),
                                            self.smoother.flush().reshape(-1, 22, 3)]))
         b = self._smooth_rotations(np.empty((0, 22, 4), np.float32), np.empty((0, 3), np.float32),
                                    np.empty((0, 22, 3), np.float32), flush=True)

@@ -85,10 +85,11 @@ def cross_validated(X: np.ndarray, y: np.ndarray, lam: float, folds: int = 5, gr
 
 CHUNK = 8     # sequences drawn from one random stream (np.random.default_rng([seed, chunk])): the same
               # readings for any number of jobs
+BEND = (15.0, 45.0)     # with bent=True, each sequence's extra knee bend (degrees, uniform; nets.engine.dataset.bent_legs)
 
 
 def readings(folder: Path, n: int, seed: int, frames: int = HEIGHT_FRAMES, jobs: int = 1,
-             source_refiner: bool = True) -> dict:
+             source_refiner: bool = True, bent: bool = False) -> dict:
     """n sequences of up to ``frames`` frames of the training clips, each played on a fresh body (the arcsine
     law over the whole phenotype space, the test bodies' boxes held out: ``nets.engine.pool.
     sample_phenotypes``), scanned as SPEC 6 scans are (``nets.engine.synth.synthesize_scans``) and retargeted
@@ -100,8 +101,10 @@ def readings(folder: Path, n: int, seed: int, frames: int = HEIGHT_FRAMES, jobs:
     the folder's source refiner (``nets.runtime.source_refine``; to fit it again, when the one there was fitted for
     other SKR weights). Fresh bodies rather than the SKR pool's, for the reason the T-pose refiner has
     (``nets.training.rest_refiner``): SKR reads the bodies it was trained on better. ``jobs`` > 1 reads chunks of
-    :data:`CHUNK` sequences in that many processes."""
-    chunks = [(folder, min(CHUNK, n - s), seed, c, frames, source_refiner) for c, s in enumerate(range(0, n, CHUNK))]
+    :data:`CHUNK` sequences in that many processes. With ``bent``, every sequence has its legs bent more by an
+    angle drawn from :data:`BEND` (a crouched walk, run or jump: the training clips stand upright)."""
+    chunks = [(folder, min(CHUNK, n - s), seed, c, frames, source_refiner, bent)
+              for c, s in enumerate(range(0, n, CHUNK))]
     t0 = time.time()
     parts = []
     if jobs > 1:
@@ -131,10 +134,11 @@ class _RefinerInput:
         return joints if self.inner is None else self.inner(joints)
 
 
-def _read_chunk(folder: Path, n: int, seed: int, chunk: int, frames: int, source_refiner: bool = True) -> dict:
+def _read_chunk(folder: Path, n: int, seed: int, chunk: int, frames: int, source_refiner: bool = True,
+                bent: bool = False) -> dict:
     """``n`` sequences of :func:`readings` from the random stream (seed, chunk)."""
     from ..engine.bodies import make_bodies
-    from ..engine.dataset import motion, splits
+    from ..engine.dataset import bent_legs, motion, splits
     from ..engine.pool import sample_phenotypes
     from ..engine.synth import pose_sequence, retarget_root, synthesize_scans
     from ..runtime import Retargeter
@@ -152,6 +156,8 @@ def _read_chunk(folder: Path, n: int, seed: int, chunk: int, frames: int, source
         T = min(frames, len(m["rotations"]) - start)
         start += int(rng.integers(len(m["rotations"]) - start - T + 1))
         rots, root = m["rotations"][start:start + T], m["root"][start:start + T]
+        if bent:
+            rots, root = bent_legs(rots, root, A, float(rng.uniform(*BEND)))
         posed = pose_sequence(A, rots, retarget_root(root, A))
         scans = synthesize_scans(posed.vertices, A.faces, rng)
         r = Retargeter(B.vertices, B.faces, weights_dir=folder, source_refiner=source_refiner)
@@ -175,11 +181,11 @@ def _read_chunk(folder: Path, n: int, seed: int, chunk: int, frames: int, source
 
 
 def cached_readings(path: Path, folder: Path, n: int, seed: int, jobs: int = 1, source_refiner: bool = True,
-                    need=()) -> tuple[dict, bool]:
-    """The :func:`readings` of ``folder`` (n sequences, ``seed``), from ``path`` if it holds those (the same
-    :func:`weights_id`, n and seed, and the arrays named in ``need``), else read and saved there with their key,
-    the seconds they took and the processes; and whether they came from the file."""
-    key = f"{weights_id(folder, source_refiner)}_{n}_{seed}"
+                    need=(), bent: bool = False) -> tuple[dict, bool]:
+    """The :func:`readings` of ``folder`` (n sequences, ``seed``, ``bent``), from ``path`` if it holds those (the
+    same :func:`weights_id`, n, seed and bent, and the arrays named in ``need``), else read and saved there with
+    their key, the seconds they took and the processes; and whether they came from the file."""
+    key = f"{weights_id(folder, source_refiner)}_{n}_{seed}" + ("_bent" if bent else "")
     if path.exists():
         with np.load(path, allow_pickle=False) as f:
             d = {k: f[k] for k in f.files}
@@ -187,7 +193,7 @@ def cached_readings(path: Path, folder: Path, n: int, seed: int, jobs: int = 1, 
             return d, True
         print(f"{path} holds other readings ({d.get('key')}): reading again ({key})")
     t0 = time.time()
-    d = readings(folder, n, seed, jobs=jobs, source_refiner=source_refiner)
+    d = readings(folder, n, seed, jobs=jobs, source_refiner=source_refiner, bent=bent)
     d["key"], d["build_s"], d["jobs"] = np.array(key), np.float64(time.time() - t0), np.int64(jobs)
     path.parent.mkdir(parents=True, exist_ok=True)
     np.savez(path, **d)

@@ -120,6 +120,9 @@ def main(argv=None) -> None:
     ap.add_argument("--data", type=Path, default=Path("cache/source_readings.npz"),
                     help="the readings (.npz; built once, reused while the folder's weights, settings, "
                          "--sequences and --seed are the same)")
+    ap.add_argument("--bent", type=int, default=0,
+                    help="this many more sequences with the legs bent more (nets.training.height.BEND), read into "
+                         "--data's name + _bent (seed --seed + 1)")
     ap.add_argument("--write", action="store_true", help="write source_refiner.npz into the weights folder")
     ap.add_argument("--out", type=Path, default=None, help="the report (markdown); default: print only")
     a = ap.parse_args(argv)
@@ -129,12 +132,23 @@ def main(argv=None) -> None:
         ap.error("--sequences must be at least 10 (clips on both sides of the held-out split)")
     if a.epochs < 1 or a.hidden < 1:
         ap.error("--epochs and --hidden must be at least 1")
+    if a.bent < 0:
+        ap.error("--bent must be 0 or more")
     import torch
     torch.set_num_threads(1)
     t0 = time.time()
     d, cached = cached_readings(a.data, a.weights, a.sequences, a.seed, a.jobs, source_refiner=False,
                                 need=("truth", "smoothed", "clip"))
     S, T, clip = frames_of(d)
+    bent = np.zeros(len(S), bool)
+    if a.bent:      # the crouched sequences, of the same clips (a clip's on the same side of the split)
+        b, bent_cached = cached_readings(a.data.with_name(a.data.stem + "_bent.npz"), a.weights, a.bent, a.seed + 1,
+                                         a.jobs, source_refiner=False, need=("truth", "smoothed", "clip"), bent=True)
+        Sb, Tb, cb = frames_of(b)
+        S, T, clip = np.concatenate([S, Sb]), np.concatenate([T, Tb]), np.concatenate([clip, cb])
+        bent = np.concatenate([bent, np.ones(len(Sb), bool)])
+        d["build_s"] = np.float64(d["build_s"]) + np.float64(b["build_s"])
+        cached = cached and bent_cached
     held = np.unique(clip, return_inverse=True)[1] % 5 == 0         # a fifth of the clips, held out
     print(f"{len(S)} frames of {len(np.unique(clip))} clips; fitting on {int((~held).sum())} frames, "
           f"scoring on {int(held.sum())} of {len(np.unique(clip[held]))} held-out clips")
@@ -148,14 +162,22 @@ def main(argv=None) -> None:
         SourceRefiner(path, a.weights / "skr.safetensors")          # it loads
         print(f"wrote {path}")
     rows = [("SKR's joints as smoothed (held-out clips)", errors(S[held], T[held])),
-            ("refined, fitted on the other clips (held-out clips)", errors(R_held, T[held])),
-            ("SKR's joints as smoothed (all clips)", errors(S, T)),
-            ("refined, fitted on all clips (all clips: training error)", errors(S + correct(layers, S), T))]
+            ("refined, fitted on the other clips (held-out clips)", errors(R_held, T[held]))]
+    if a.bent:      # the held-out rows split: upright and bent sequences
+        hb = bent[held]
+        rows += [("SKR's joints as smoothed (held-out clips, upright)", errors(S[held][~hb], T[held][~hb])),
+                 ("refined, fitted on the other clips (held-out clips, upright)", errors(R_held[~hb], T[held][~hb])),
+                 ("SKR's joints as smoothed (held-out clips, legs bent)", errors(S[held][hb], T[held][hb])),
+                 ("refined, fitted on the other clips (held-out clips, legs bent)", errors(R_held[hb], T[held][hb]))]
+    rows += [("SKR's joints as smoothed (all clips)", errors(S, T)),
+             ("refined, fitted on all clips (all clips: training error)", errors(S + correct(layers, S), T))]
     cols = list(GROUPS)
     lines = ["## The source refiner (source_refiner.npz) on fresh sequences", "",
              f"Command: `python -m nets.training.source_refiner --weights {a.weights} --sequences {a.sequences} "
-             f"--seed {a.seed} --epochs {a.epochs} --hidden {a.hidden}{' --write' if a.write else ''}`; "
-             f"SKR `{skr_key(a.weights / 'skr.safetensors')[:16]}`; {len(S)} frames of {a.sequences} sequences "
+             f"--seed {a.seed} --epochs {a.epochs} --hidden {a.hidden}{f' --bent {a.bent}' if a.bent else ''}"
+             f"{' --write' if a.write else ''}`; "
+             f"SKR `{skr_key(a.weights / 'skr.safetensors')[:16]}`; {len(S)} frames of {a.sequences + a.bent} sequences "
+             f"({a.bent} of them with the legs bent more) "
              f"of {len(np.unique(clip))} clips (reading them took {float(d['build_s']):.0f} s with {int(d['jobs'])} "
              f"processes{', cached from an earlier run' if cached else ''}), {time.time() - t0:.0f} s in all. "
              f"Mean root-relative joint error (m), source scale; held out: the {len(np.unique(clip[held]))} clips "
