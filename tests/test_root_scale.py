@@ -80,3 +80,16 @@ def test_the_budgets_scale_row_reads_the_horizontal_root():
     assert np.isclose(rule_scale(root, pelvis), 1.2)
     still = np.c_[np.zeros((20, 2)), pelvis[:, 2:]]
     assert np.isclose(rule_scale(1.2 * still, still), 1.2)
+
+
+def test_evaluate_only_needs_out_and_a_matching_case(tmp_path):
+    """``evaluate --only TEXT`` scores a subset, so it must not overwrite docs/eval_*.md (the whole test set's):
+    it refuses to run without --out, and says so when no case's name contains TEXT."""
+    import json
+    import pytest
+    from nets.evaluation.evaluate import main
+    (tmp_path / "cases.json").write_text(json.dumps([{"name": "adult_a_07_01", "group": "adult"}]))
+    with pytest.raises(SystemExit, match="--only needs --out"):
+        main(["--testset", str(tmp_path), "--only", "adult"])
+    with pytest.raises(SystemExit, match="no case name"):
+        main(["--testset", str(tmp_path), "--only", "crouch", "--out", str(tmp_path / "x.md")])
