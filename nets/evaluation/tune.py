@@ -92,32 +92,22 @@ def valset(n: int = 6, corners: int = 4, frames: int = 150, extra: int = 10, fas
         if not (case / "gt.npz").exists():
             build_test_case(case, clip, bodies[2 * i], bodies[2 * i + 1], frames, np.random.default_rng(i))
         cases.append(case)
-    if extra:
-        more = get_bodies(sample_phenotypes(2 * extra, np.random.default_rng(2026), corners=True))
-        for i in range(extra):
-            clip = EXTRA_CLIPS[i % len(EXTRA_CLIPS)]
-            case = out / f"val_extra_{i}_{clip}"
+    def group(name: str, count: int, body_seed: int, case_seed: int, clip_of, **kind) -> None:
+        """``count`` cases val_{name}_{i}_{clip}, bodies from the arcsine law (seed body_seed), case i's scans
+        from seed case_seed + i, ``kind`` passed to build_test_case (speed, bend)."""
+        if not count:
+            return
+        more = get_bodies(sample_phenotypes(2 * count, np.random.default_rng(body_seed), corners=True))
+        for i in range(count):
+            clip = clip_of(i)
+            case = out / f"val_{name}_{i}_{clip}"
             if not (case / "gt.npz").exists():
-                build_test_case(case, clip, more[2 * i], more[2 * i + 1], frames, np.random.default_rng(100 + i))
+                build_test_case(case, clip, more[2 * i], more[2 * i + 1], frames, np.random.default_rng(case_seed + i),
+                                **kind)
             cases.append(case)
-    if fast:
-        more = get_bodies(sample_phenotypes(2 * fast, np.random.default_rng(2027), corners=True))
-        for i in range(fast):
-            clip = clips[(2 * i + 1) % len(clips)]
-            case = out / f"val_fast_{i}_{clip}"
-            if not (case / "gt.npz").exists():
-                build_test_case(case, clip, more[2 * i], more[2 * i + 1], frames, np.random.default_rng(200 + i),
-                                speed=FAST)
-            cases.append(case)
-    if crouch:
-        more = get_bodies(sample_phenotypes(2 * crouch, np.random.default_rng(2028), corners=True))
-        for i in range(crouch):
-            clip = clips[(2 * i + 4) % len(clips)]
-            case = out / f"val_crouch_{i}_{clip}"
-            if not (case / "gt.npz").exists():
-                build_test_case(case, clip, more[2 * i], more[2 * i + 1], frames, np.random.default_rng(300 + i),
-                                bend=CROUCH)
-            cases.append(case)
+    group("extra", extra, 2026, 100, lambda i: EXTRA_CLIPS[i % len(EXTRA_CLIPS)])
+    group("fast", fast, 2027, 200, lambda i: clips[(2 * i + 1) % len(clips)], speed=FAST)
+    group("crouch", crouch, 2028, 300, lambda i: clips[(2 * i + 4) % len(clips)], bend=CROUCH)
     return cases
 
 
