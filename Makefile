@@ -82,7 +82,7 @@ benchmark: $(STAMP)
 ship: $(STAMP)
 	$(PY) -m nets.training.train ship
 	$(PY) -m nets.training.rest_refiner --weights nets/weights/compact --write
-	$(PY) -m nets.training.source_refiner --weights nets/weights/compact --sequences 1440 --jobs 2 --write \
+	$(PY) -m nets.training.source_refiner --weights nets/weights/compact --sequences 1440 --bent 480 --jobs 2 --write \
 	  --out docs/source_refiner.md
 
 # CI's version matrix: `make test` runs the Blender tests on the bpy module of Blender 5.0 (requirements.txt);

@@ -1,6 +1,6 @@
 """Fit the source refiner (``source_refiner.npz``, :mod:`nets.runtime.source_refine`) on fresh sequences.
 
-    python -m nets.training.source_refiner --weights nets/weights/compact [--sequences 1440] [--jobs 2] [--write]
+    python -m nets.training.source_refiner --weights nets/weights/compact [--sequences 1440] [--bent 480] [--jobs 2] [--write]
 
 The sequences are those of ``nets.training.height`` (:func:`nets.training.height.readings`): the training
 clips played on fresh bodies of the whole phenotype space (the test bodies' boxes held out), scanned as
@@ -16,6 +16,11 @@ one written. The refiner is tied to the SKR weights; it was fitted on the readin
 readings are cached (``--data``, reused while the folder's weights and settings, ``--sequences`` and
 ``--seed`` are the same); ``--write`` puts the model in the weights folder, tied to its SKR (the runtime
 refuses it otherwise). The table is printed and written to ``--out``.
+
+``--bent N`` adds N more sequences whose legs are bent more (``nets.training.height.BEND``; a crouched walk,
+run or jump, which the training clips hardly show and SKR reads with the knees too straight), read into a
+second file (``--data``'s name + ``_bent``, seed ``--seed`` + 1); they are split by clip with the others, and
+the table shows the held-out clips' upright and bent sequences apart.
 """
 from __future__ import annotations
 
@@ -120,7 +125,7 @@ def main(argv=None) -> None:
     ap.add_argument("--data", type=Path, default=Path("cache/source_readings.npz"),
                     help="the readings (.npz; built once, reused while the folder's weights, settings, "
                          "--sequences and --seed are the same)")
-    ap.add_argument("--bent", type=int, default=0,
+    ap.add_argument("--bent", type=int, default=480,
                     help="this many more sequences with the legs bent more (nets.training.height.BEND), read into "
                          "--data's name + _bent (seed --seed + 1)")
     ap.add_argument("--write", action="store_true", help="write source_refiner.npz into the weights folder")
