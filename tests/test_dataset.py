@@ -50,7 +50,7 @@ def test_crouched_case_bends_the_knees_and_keeps_the_feet_on_the_floor(shared, m
     stay level (the foot's bone keeps its angle to the floor), and the body's lowest point stays where the
     upright clip had it; case.json says so."""
     from nets.core.skeleton import JOINT_NAMES
-    ix = {n: JOINT_NAMES.index(n) for n in ("pelvis", "left_hip", "left_knee", "left_ankle", "left_foot")}
+    ix = {n: JOINT_NAMES.index(n) for n in ("pelvis", "left_hip", "right_hip", "left_knee", "left_ankle", "left_foot")}
     for bend in (0.0, 30.0):
         dataset.build_test_case(tmp_path / f"b{bend:g}", "07_01", mid_body, mid_body, 6, np.random.default_rng(0),
                                 bend=bend)
@@ -64,9 +64,13 @@ def test_crouched_case_bends_the_knees_and_keeps_the_feet_on_the_floor(shared, m
         J = g["joints"]
         thigh, shin = J[:, ix["left_knee"]] - J[:, ix["left_hip"]], J[:, ix["left_ankle"]] - J[:, ix["left_knee"]]
         foot = J[:, ix["left_foot"]] - J[:, ix["left_ankle"]]
-        knee[name] = (angle(thigh, shin), np.degrees(np.arcsin(foot[:, 2] / np.linalg.norm(foot, axis=-1))))
+        front = np.cross(J[:, ix["left_hip"]] - J[:, ix["right_hip"]], [0.0, 0.0, 1.0])   # -Y in T-pose
+        front /= np.linalg.norm(front, axis=-1, keepdims=True)
+        lean = np.degrees(np.arctan2((thigh * front).sum(-1), -thigh[:, 2]))      # the thigh forward of down
+        knee[name] = (angle(thigh, shin), np.degrees(np.arcsin(foot[:, 2] / np.linalg.norm(foot, axis=-1))), lean)
     assert np.allclose(knee["bent"][0] - knee["up"][0], 30, atol=2)      # a hinge: the bend adds up in plane
     assert np.allclose(knee["bent"][1], knee["up"][1], atol=3)           # the sole's slope kept
+    assert np.allclose(knee["bent"][2] - knee["up"][2], 15, atol=4)      # the thigh forward by half the bend
     low = lambda g: g["vertices"][..., 2].min(1)
     assert np.allclose(low(bent), low(up), atol=1e-4)
     assert (bent["root"][:, 2] < up["root"][:, 2] - 0.02).all()          # the pelvis lower

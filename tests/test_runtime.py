@@ -837,12 +837,13 @@ def test_tuner_keeps_the_target_reading(tmp_path):
     f = tmp_path / "runtime.json"
     f.write_text(json.dumps({"scan_points": 256, "latency": 1, "target_points": 2048, "target_samples": 8,
                              "height_quantile": 85, "swing": 0.5, "pelvis_height": 90, "height_model": {"bias": 0},
-                             "root_lag": 3, "contact_scale": 50, "contact_weight": 0.8, "floor_contact": 1.0}))
+                             "root_lag": 3, "contact_scale": 50, "contact_weight": 0.8, "floor_contact": 1.0,
+                             "refine_first": True}))
     write_settings(f, {"scan_points": 512, "latency": 8})
     assert json.loads(f.read_text()) == {"scan_points": 512, "latency": 8, "target_points": 2048, "target_samples": 8,
                                          "height_quantile": 85, "swing": 0.5, "pelvis_height": 90,
                                          "height_model": {"bias": 0}, "root_lag": 3, "contact_scale": 50,
-                                         "contact_weight": 0.8, "floor_contact": 1.0}
+                                         "contact_weight": 0.8, "floor_contact": 1.0, "refine_first": True}
     write_settings(tmp_path / "new.json", {"latency": 3})
     assert json.loads((tmp_path / "new.json").read_text()) == {"latency": 3}
 
@@ -1002,3 +1003,23 @@ def test_tuner_pipeline_repeats_with_the_floor_contact(tmp_path, demo_inputs):
     assert first.shape == (len(scans), 22, 3) and np.array_equal(first, second)
     whole = Retargeter(V, F, w, latency=0, rotation_lag=0).run(scans, vertices=False)
     assert_close(first, whole["joints"], 1e-4, what="joints")
+
+
+@pytest.mark.parametrize("first", [False, True])
+def test_tuner_pipeline_refines_where_the_runtime_does(tmp_path, demo_inputs, first):
+    """runtime.json's refine_first (the source refiner before the lag smoother, or after it): the tuner's
+    pipeline on SKR's readings equals the runtime's own run, with a latency (so that the order matters)."""
+    from nets.evaluation.tune import run_pipeline
+    from nets.runtime.retargeter import HEIGHT_FRAMES, Retargeter
+    V, F, scans = demo_inputs
+    w = tmp_path / "w"
+    shutil.copytree(SHIPPED, w)
+    settings = json.loads((w / "runtime.json").read_text())
+    (w / "runtime.json").write_text(json.dumps({**settings, "refine_first": first}))
+    r = Retargeter(V, F, w, latency=3, rotation_lag=0)
+    r.floors = [float(s[:, 2].min()) for s in scans[:HEIGHT_FRAMES]]
+    r.tune_scan_floors = [float(s[:, 2].min()) for s in scans]
+    raw = r._scan_joints(scans, flush=True)
+    tuned = run_pipeline(r, raw, (1.0, 0.0), (1.0, 0.0), latency=3)
+    whole = Retargeter(V, F, w, latency=3, rotation_lag=0).run(scans, vertices=False)
+    assert_close(tuned, whole["joints"], 1e-4, what="joints")

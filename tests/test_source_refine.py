@@ -235,6 +235,15 @@ def test_refine_first_refines_before_the_lag_smoother(tmp_path):
     assert np.allclose(out[True]["source_joints"], smooth(r.source_refiner(raw)), atol=1e-4)
     assert np.allclose(out[False]["source_joints"], r.source_refiner(smooth(raw)), atol=1e-4)
     assert not np.allclose(out[True]["source_joints"], out[False]["source_joints"], atol=1e-4)
+    # frame by frame (step, then finish) as in one call
+    (w / "runtime.json").write_text(json.dumps({**settings, "refine_first": True}))
+    r = Retargeter(V, F, w)
+    parts = [r.step(s)["source_joints"] for s in scans] + [r.finish()["source_joints"]]
+    assert np.allclose(np.concatenate(parts), out[True]["source_joints"], atol=1e-5)
+    # the joints before the refiner, which height_joints "unrefined" reads, do not exist then
+    (w / "runtime.json").write_text(json.dumps({**settings, "refine_first": True, "height_joints": "unrefined"}))
+    with pytest.raises(ValueError, match="refine_first false"):
+        Retargeter(V, F, w)
     (w / "runtime.json").write_text(json.dumps({**settings, "refine_first": "yes"}))
     with pytest.raises(ValueError, match="refine_first"):
         Retargeter(V, F, w)

@@ -226,6 +226,8 @@ def main(argv=None) -> None:
         raise SystemExit(f"no test set at {testset}: run `python -m nets.engine.dataset test` first")
     cases = json.loads((testset / "cases.json").read_text())
     if a.only is not None:
+        if not a.only or "/" in a.only or "\\" in a.only:
+            raise SystemExit("--only needs some text of a case's name (no slashes)")
         if a.out is None:
             raise SystemExit("--only needs --out (docs/eval_*.md is the whole test set's)")
         cases = [c for c in cases if a.only in c["name"]]
@@ -241,7 +243,7 @@ def main(argv=None) -> None:
     swing = max(r["_swing"] for r in results.values())
     cmd = (f"python -m nets.evaluation.evaluate --preset {a.preset}" + (" --valset" if a.valset else "") +
            (f" --weights {a.weights}" if a.weights else "") + (f" --only {a.only}" if a.only is not None else "") +
-           (f" --out {a.out}" if a.valset or a.out else ""))
+           (f" --out {a.out}" if a.out else ""))
     text = (f"## Evaluation, preset `{a.preset}`\n\nMetres, SPEC section 8, means over cases; "
             f"{len(cases)} cases, {frames} frames; retarget command wall time {wall:.1f} s in all "
             f"(file reading included). Command: `{cmd}`. The paper's row is its "

@@ -2,8 +2,9 @@
 
     python -m nets.evaluation.tune [--weights DIR]
 
-Builds (once, cached in ``cache/valset``) twenty-six cases like the test set's (twenty with bodies near the
-extremes, six of those with the clip played twice as fast), from validation clips (CMU subjects 03, 08) and
+Builds (once, cached in ``cache/valset``) thirty-two cases like the test set's (twenty-six with bodies near
+the extremes, six of those with the clip played twice as fast and six with the legs bent more), from
+validation clips (CMU subjects 03, 08) and
 validation bodies drawn over the whole phenotype space, runs SKR once per case, then scores the rest of the
 pipeline (SMRM, root rule, FK) for a grid of SKR readings (points and hypotheses a
 scan), latencies, rotation lags and causal alpha-beta filters on the SKR source joints and on the
@@ -136,8 +137,10 @@ def run_pipeline(r: Retargeter, src, joint_filter, root_filter, latency: int = 0
     """Joints of the target for SKR source joints ``src`` with the given latency, rotation lag and (alpha, beta)
     filters (the runtime's own source refiner, contact scale and rotation smoothing, ``Retargeter._contact_root`` and
     ``_smooth_rotations``)."""
+    if r.source_refiner is not None and r.refine_first:     # as the runtime's push, before the smoother
+        src = r.source_refiner(src)
     src = unrefined = LagSmoother(latency, width=r.latency_width).run(src)
-    if r.source_refiner is not None:    # as the runtime's _retarget, on the smoothed joints
+    if r.source_refiner is not None and not r.refine_first:     # as the runtime's _retarget, on the smoothed joints
         src = r.source_refiner(src)
     f = RootFilter(*joint_filter).run(src) if joint_filter[0] < 1 else src
     r.rotation_lag = rotation_lag
@@ -160,7 +163,7 @@ def run_pipeline(r: Retargeter, src, joint_filter, root_filter, latency: int = 0
 
 
 KEPT = ("height_quantile", "height_joints", "swing", "latency_width", "pelvis_height", "height_model", "root_lag",
-        "contact_scale", "contact_weight", "floor_contact")      # runtime.json's keys chosen elsewhere
+        "contact_scale", "contact_weight", "floor_contact", "refine_first")      # runtime.json's keys chosen elsewhere
 
 
 def write_settings(f: Path, settings: dict) -> None:

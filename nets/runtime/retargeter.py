@@ -254,10 +254,13 @@ class Retargeter:
                              f"got {self.height_joints!r}")
         # where the source refiner works: false, on the lag smoother's joints (the refiner is fitted on those);
         # true, on SKR's chosen readings before the smoother, which then also smooths the refiner's own
-        # frame-to-frame jitter (the root rule's "unrefined" joints are then the smoothed refined ones)
+        # frame-to-frame jitter (then height_joints must be "refined"; nets.training.height's readings of such a
+        # folder hand the refiner SKR's readings before the smoother, where it then works)
         self.refine_first = settings.get("refine_first", False)
         if not isinstance(self.refine_first, bool):
             raise ValueError(f"{folder / 'runtime.json'}: refine_first must be true or false, got {self.refine_first!r}")
+        if self.refine_first and self.height_joints == "unrefined":     # there are no smoothed unrefined joints
+            raise ValueError(f"{folder / 'runtime.json'}: height_joints \"unrefined\" needs refine_first false")
         # the fraction of the way SMRM's rotations are turned to the source's bone directions (nets.core.ik.
         # correct_swing: 1 puts the joints where the analytic rule does, keeping SMRM's twist and leaves)
         self.swing = ranged("swing", 0.0, 1, "a fraction from 0 to 1")

@@ -96,7 +96,8 @@ def readings(folder: Path, n: int, seed: int, frames: int = HEIGHT_FRAMES, jobs:
     onto another fresh body by the numpy runtime of ``folder`` (``Retargeter.run``); with the source joints as
     the runtime smooths them (NaN after a short clip's last frame), the contact ratios it read, its leg ratio's
     heights, the true source pelvis heights, the true source joints (NaN padded likewise), the joints that the
-    source refiner reads (``smoothed``: the lag smoother's, before the refiner and the joint filter) and each
+    source refiner reads (``smoothed``: the lag smoother's, before the refiner and the joint filter; SKR's chosen
+    readings before the smoother where ``runtime.json`` sets ``refine_first``) and each
     sequence's clip (its index in the training split). With ``source_refiner`` False the runtime is built without
     the folder's source refiner (``nets.runtime.source_refine``; to fit it again, when the one there was fitted for
     other SKR weights). Fresh bodies rather than the SKR pool's, for the reason the T-pose refiner has
@@ -185,7 +186,7 @@ def cached_readings(path: Path, folder: Path, n: int, seed: int, jobs: int = 1, 
     """The :func:`readings` of ``folder`` (n sequences, ``seed``, ``bent``), from ``path`` if it holds those (the
     same :func:`weights_id`, n, seed and bent, and the arrays named in ``need``), else read and saved there with
     their key, the seconds they took and the processes; and whether they came from the file."""
-    key = f"{weights_id(folder, source_refiner)}_{n}_{seed}" + ("_bent" if bent else "")
+    key = f"{weights_id(folder, source_refiner)}_{n}_{seed}" + (f"_bent{BEND[0]:g}-{BEND[1]:g}" if bent else "")
     if path.exists():
         with np.load(path, allow_pickle=False) as f:
             d = {k: f[k] for k in f.files}

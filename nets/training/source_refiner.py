@@ -124,7 +124,7 @@ def main(argv=None) -> None:
     ap.add_argument("--hidden", type=int, default=HIDDEN)
     ap.add_argument("--data", type=Path, default=Path("cache/source_readings.npz"),
                     help="the readings (.npz; built once, reused while the folder's weights, settings, "
-                         "--sequences and --seed are the same)")
+                         "--sequences and --seed are the same; the --bent ones likewise, in a file of their own)")
     ap.add_argument("--bent", type=int, default=480,
                     help="this many more sequences with the legs bent more (nets.training.height.BEND), read into "
                          "--data's name + _bent (seed --seed + 1)")
@@ -168,21 +168,21 @@ def main(argv=None) -> None:
         print(f"wrote {path}")
     rows = [("SKR's joints as smoothed (held-out clips)", errors(S[held], T[held])),
             ("refined, fitted on the other clips (held-out clips)", errors(R_held, T[held]))]
-    if a.bent:      # the held-out rows split: upright and bent sequences
-        hb = bent[held]
-        rows += [("SKR's joints as smoothed (held-out clips, upright)", errors(S[held][~hb], T[held][~hb])),
-                 ("refined, fitted on the other clips (held-out clips, upright)", errors(R_held[~hb], T[held][~hb])),
-                 ("SKR's joints as smoothed (held-out clips, legs bent)", errors(S[held][hb], T[held][hb])),
-                 ("refined, fitted on the other clips (held-out clips, legs bent)", errors(R_held[hb], T[held][hb]))]
+    hb = bent[held]
+    for name, part in (("upright", ~hb), ("legs bent", hb)):   # the held-out rows split, when both are there
+        if a.bent and part.any():
+            rows += [(f"SKR's joints as smoothed (held-out clips, {name})", errors(S[held][part], T[held][part])),
+                     (f"refined, fitted on the other clips (held-out clips, {name})",
+                      errors(R_held[part], T[held][part]))]
     rows += [("SKR's joints as smoothed (all clips)", errors(S, T)),
              ("refined, fitted on all clips (all clips: training error)", errors(S + correct(layers, S), T))]
     cols = list(GROUPS)
     lines = ["## The source refiner (source_refiner.npz) on fresh sequences", "",
              f"Command: `python -m nets.training.source_refiner --weights {a.weights} --sequences {a.sequences} "
-             f"--seed {a.seed} --epochs {a.epochs} --hidden {a.hidden}{f' --bent {a.bent}' if a.bent else ''}"
+             f"--seed {a.seed} --epochs {a.epochs} --hidden {a.hidden} --bent {a.bent}"
              f"{' --write' if a.write else ''}`; "
              f"SKR `{skr_key(a.weights / 'skr.safetensors')[:16]}`; {len(S)} frames of {a.sequences + a.bent} sequences "
-             f"({a.bent} of them with the legs bent more) "
+             f"{f'({a.bent} of them with the legs bent more) ' if a.bent else ''}"
              f"of {len(np.unique(clip))} clips (reading them took {float(d['build_s']):.0f} s with {int(d['jobs'])} "
              f"processes{', cached from an earlier run' if cached else ''}), {time.time() - t0:.0f} s in all. "
              f"Mean root-relative joint error (m), source scale; held out: the {len(np.unique(clip[held]))} clips "
