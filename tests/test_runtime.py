@@ -838,13 +838,12 @@ def test_tuner_keeps_the_target_reading(tmp_path):
     f.write_text(json.dumps({"scan_points": 256, "latency": 1, "target_points": 2048, "target_samples": 8,
                              "height_quantile": 85, "swing": 0.5, "pelvis_height": 90, "height_model": {"bias": 0},
                              "root_lag": 3, "contact_scale": 50, "contact_weight": 0.8, "floor_contact": 1.0,
-                             "refine_first": True, "root_width": 6.0}))
+                             "refine_first": True}))
     write_settings(f, {"scan_points": 512, "latency": 8})
     assert json.loads(f.read_text()) == {"scan_points": 512, "latency": 8, "target_points": 2048, "target_samples": 8,
                                          "height_quantile": 85, "swing": 0.5, "pelvis_height": 90,
                                          "height_model": {"bias": 0}, "root_lag": 3, "contact_scale": 50,
-                                         "contact_weight": 0.8, "floor_contact": 1.0, "refine_first": True,
-                                         "root_width": 6.0}
+                                         "contact_weight": 0.8, "floor_contact": 1.0, "refine_first": True}
     write_settings(tmp_path / "new.json", {"latency": 3})
     assert json.loads((tmp_path / "new.json").read_text()) == {"latency": 3}
 
@@ -1006,18 +1005,17 @@ def test_tuner_pipeline_repeats_with_the_floor_contact(tmp_path, demo_inputs):
     assert_close(first, whole["joints"], 1e-4, what="joints")
 
 
-@pytest.mark.parametrize("first,root_width", [(False, None), (True, None), (False, 6.0)])
-def test_tuner_pipeline_refines_where_the_runtime_does(tmp_path, demo_inputs, first, root_width):
+@pytest.mark.parametrize("first", [False, True])
+def test_tuner_pipeline_refines_where_the_runtime_does(tmp_path, demo_inputs, first):
     """runtime.json's refine_first (the source refiner before the lag smoother, or after it): the tuner's
-    pipeline on SKR's readings equals the runtime's own run, with a latency (so that the order matters); and
-    so with root_width (the root's pelvis smoothed at its own width)."""
+    pipeline on SKR's readings equals the runtime's own run, with a latency (so that the order matters)."""
     from nets.evaluation.tune import run_pipeline
     from nets.runtime.retargeter import HEIGHT_FRAMES, Retargeter
     V, F, scans = demo_inputs
     w = tmp_path / "w"
     shutil.copytree(SHIPPED, w)
     settings = json.loads((w / "runtime.json").read_text())
-    (w / "runtime.json").write_text(json.dumps({**settings, "refine_first": first, "root_width": root_width}))
+    (w / "runtime.json").write_text(json.dumps({**settings, "refine_first": first}))
     r = Retargeter(V, F, w, latency=3, rotation_lag=0)
     r.floors = [float(s[:, 2].min()) for s in scans[:HEIGHT_FRAMES]]
     r.tune_scan_floors = [float(s[:, 2].min()) for s in scans]
@@ -1025,32 +1023,3 @@ def test_tuner_pipeline_refines_where_the_runtime_does(tmp_path, demo_inputs, fi
     tuned = run_pipeline(r, raw, (1.0, 0.0), (1.0, 0.0), latency=3)
     whole = Retargeter(V, F, w, latency=3, rotation_lag=0).run(scans, vertices=False)
     assert_close(tuned, whole["joints"], 1e-4, what="joints")
-
-
-def test_root_width_smooths_the_root_alone(tmp_path, demo_inputs):
-    """runtime.json's root_width: the pelvis's own width in the lag smoother, for the root. At the joints'
-    width the outputs equal those without it; wider, the root moves and its frame-to-frame acceleration
-    falls while the source joints stay as they were; stepping frame by frame gives the same; a width under
-    half a frame is refused."""
-    from nets.runtime.retargeter import Retargeter
-    V, F, scans = demo_inputs
-    w = tmp_path / "w"
-    shutil.copytree(SHIPPED, w)
-    settings = json.loads((w / "runtime.json").read_text())
-    out = {}
-    for width in (None, settings.get("latency_width", 4.5), 8.0):
-        (w / "runtime.json").write_text(json.dumps({**settings, "latency_width": settings.get("latency_width", 4.5),
-                                                    "root_width": width}))
-        out[width] = Retargeter(V, F, w).run(scans, vertices=False)
-    same = out[settings.get("latency_width", 4.5)]
-    assert np.allclose(same["root"], out[None]["root"], atol=1e-6)
-    assert np.allclose(out[8.0]["source_joints"], out[None]["source_joints"], atol=1e-6)
-    assert not np.allclose(out[8.0]["root"], out[None]["root"], atol=1e-4)
-    acc = lambda r: np.linalg.norm(r[2:] - 2 * r[1:-1] + r[:-2], axis=-1).mean()
-    assert acc(out[8.0]["root"]) < acc(out[None]["root"])
-    r = Retargeter(V, F, w)                     # root_width 8 still in runtime.json
-    parts = [r.step(s)["root"] for s in scans] + [r.finish()["root"]]
-    assert np.allclose(np.concatenate(parts), out[8.0]["root"], atol=1e-5)
-    (w / "runtime.json").write_text(json.dumps({**settings, "root_width": 0.3}))
-    with pytest.raises(ValueError, match="root_width"):
-        Retargeter(V, F, w)

@@ -139,8 +139,6 @@ def run_pipeline(r: Retargeter, src, joint_filter, root_filter, latency: int = 0
     ``_smooth_rotations``)."""
     if r.source_refiner is not None and r.refine_first:     # as the runtime's push, before the smoother
         src = r.source_refiner(src)
-    # the root's pelvis: with root_width, smoothed at its own width (Retargeter._pelvis)
-    pelvis = LagSmoother(latency, width=r.root_width).run(src[:, 0]) if r.root_width else None
     src = unrefined = LagSmoother(latency, width=r.latency_width).run(src)
     if r.source_refiner is not None and not r.refine_first:     # as the runtime's _retarget, on the smoothed joints
         src = r.source_refiner(src)
@@ -154,7 +152,7 @@ def run_pipeline(r: Retargeter, src, joint_filter, root_filter, latency: int = 0
     q, _, _ = r.smrm(f[None], f[:1], heights[None], r.rest_joints[None])
     q = r.corrected(q, f[None])
     scale = r.rest_joints[0, 2] / heights.astype(np.float64)
-    root = RootFilter(*root_filter).run(f[:, 0] if pelvis is None else pelvis) * scale[:, None]
+    root = RootFilter(*root_filter).run(f[:, 0]) * scale[:, None]
     low = r._lowest(q[0]) if r.floor_contact is not None else None
     if r.contact_scale is not None:     # the root's scale from floor contact too, as the runtime's
         root, factor = r._contact_root(q[0], root, scale, f, low)
@@ -165,7 +163,7 @@ def run_pipeline(r: Retargeter, src, joint_filter, root_filter, latency: int = 0
 
 
 KEPT = ("height_quantile", "height_joints", "swing", "latency_width", "pelvis_height", "height_model", "root_lag",
-        "contact_scale", "contact_weight", "floor_contact", "refine_first", "root_width")   # runtime.json's keys chosen elsewhere
+        "contact_scale", "contact_weight", "floor_contact", "refine_first")      # runtime.json's keys chosen elsewhere
 
 
 def write_settings(f: Path, settings: dict) -> None:

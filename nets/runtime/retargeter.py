@@ -273,12 +273,6 @@ class Retargeter:
         if self.latency_width is not None and self.latency_width < MIN_WIDTH:
             raise ValueError(f"{folder / 'runtime.json'}: latency_width must be a width in frames from 0.5 to 100 "
                              f"or null, got {self.latency_width}")
-        # the pelvis's own width in that smoother, for the root (frames; None: latency_width): the root may be
-        # smoothed more than the pose, over the same frames (so with no latency of its own)
-        self.root_width = ranged("root_width", None, 100, "a width in frames from 0.5 to 100 or null")
-        if self.root_width is not None and self.root_width < MIN_WIDTH:
-            raise ValueError(f"{folder / 'runtime.json'}: root_width must be a width in frames from 0.5 to 100 "
-                             f"or null, got {self.root_width}")
         # and SMRM's rotations over this many more (a local linear fit, nets.core.filters.LagSmoother): frame t
         # is final once scan t + latency + rotation_lag is in
         self.rotation_lag = int(settings.get("rotation_lag", 0) if rotation_lag is None else rotation_lag)
@@ -381,7 +375,6 @@ class Retargeter:
         self.pelvis: list = []          # the smoothed pelvis's height above it, frame by frame
         self.pending = np.empty((0, self.hypotheses, 22, 3), np.float32)    # readings before the first choice
         self.smoother = LagSmoother(self.latency, width=self.latency_width)
-        self.pelvis_smoother = LagSmoother(self.latency, width=self.root_width) if self.root_width else None
         self.block = FOLLOW_BLOCK        # frames the next block of following frames reads at once
         self.rotation_smoother = LagSmoother(self.rotation_lag, degree=1)
         self.root_smoother = LagSmoother(min(self.root_lag, self.rotation_lag), degree=1)
@@ -598,9 +591,8 @@ class Retargeter:
                 out[i] = 0.5 * (out[i] + self.above)
         return out
 
-    def _retarget(self, src: np.ndarray, pelvis: np.ndarray | None = None) -> dict:
-        """src (T, 22, 3) source joints of the next T frames (smoothed) -> the outputs of those frames; the root
-        follows ``pelvis`` (T, 3) where given (the pelvis smoothed at ``root_width``), else src's pelvis."""
+    def _retarget(self, src: np.ndarray) -> dict:
+        """src (T, 22, 3) source joints of the next T frames (smoothed) -> the outputs of those frames."""
         if not len(src):
             return self._smooth_rotations(np.empty((0, 22, 4), np.float32), np.empty((0, 3), np.float32), src)
         unrefined = src
@@ -616,8 +608,7 @@ class Retargeter:
         q, _, self.state = self.smrm(src[None], prev, heights[None], self.rest_joints[None], self.state)
         q = self.corrected(q[0], src)
         self.prev = src[-1:]
-        pelvis = src[:, 0] if pelvis is None else pelvis
-        root = pelvis if self.root_filter is None else self.root_filter.run(pelvis)
+        root = src[:, 0] if self.root_filter is None else self.root_filter.run(src[:, 0])
         scale = self.rest_joints[0, 2] / heights.astype(np.float64)
         root = root * scale[:, None]
         low = self._lowest(q) if self.floor_contact is not None else None
@@ -727,16 +718,7 @@ class Retargeter:
         """The next scans (list of (N_t, 3)) -> the outputs of the frames that became final (without
         vertices, see :meth:`pose_vertices`): with L = latency + rotation_lag, frame t comes out once scan
         t + L is in, and the last L frames at :meth:`finish`."""
-        J = self._refined_first(self._scan_joints(scans))
-        return self._retarget(self.smoother.push(J), self._pelvis(J))
-
-    def _pelvis(self, J: np.ndarray, flush: bool = False) -> np.ndarray | None:
-        """With ``root_width``, the pelvis of the readings J (T, 22, 3) through its own lag smoother: the frames
-        that are final (as many as the joints' smoother gives out); None without it."""
-        if self.pelvis_smoother is None:
-            return None
-        out = self.pelvis_smoother.push(J.reshape(-1, 22, 3)[:, 0])
-        return np.concatenate([out.reshape(-1, 3), self.pelvis_smoother.flush().reshape(-1, 3)]) if flush else out
+        return self._retarget(self.smoother.push(self._refined_first(self._scan_joints(scans))))
 
     def _refined_first(self, joints: np.ndarray) -> np.ndarray:
         """SKR's chosen readings (T, 22, 3) through the source refiner when ``refine_first`` is set."""
@@ -747,9 +729,9 @@ class Retargeter:
     @_one_blas
     def finish(self, vertices: bool = True) -> dict:
         """The end of the sequence: the outputs of the frames still held (latency + rotation_lag of them)."""
-        J = self._refined_first(self._scan_joints([], flush=True))
-        a = self._retarget(np.concatenate([self.smoother.push(J).reshape(-1, 22, 3),
-                                           self.smoother.flush().reshape(-1, 22, 3)]), self._pelvis(J, flush=True))
+        a = self._retarget(np.concatenate([self.smoother.push(self._refined_first(self._scan_joints([], flush=True)))
+                                           .reshape(-1, 22, 3),
+                                           self.smoother.flush().reshape(-1, 22, 3)]))
         b = self._smooth_rotations(np.empty((0, 22, 4), np.float32), np.empty((0, 3), np.float32),
                                    np.empty((0, 22, 3), np.float32), flush=True)
         out = {k: np.concatenate([a[k], b[k]]) for k in a}
