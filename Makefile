@@ -77,8 +77,8 @@ benchmark: $(STAMP)
 
 # ship the trained compact run (weights, loss logs, TRAINING.md with the evaluation table), then fit the
 # T-pose refiner for the shipped SKR (about 10 minutes: 1,600 fresh bodies read by it) and, with it, the
-# source refiner (1,440 fresh sequences read by the runtime in two processes, then its MLP fitted twice:
-# about 40 minutes)
+# source refiner (1,440 fresh sequences and 480 more with the legs bent, read by the runtime in two processes,
+# then its MLP fitted twice: about 55 minutes)
 ship: $(STAMP)
 	$(PY) -m nets.training.train ship
 	$(PY) -m nets.training.rest_refiner --weights nets/weights/compact --write
