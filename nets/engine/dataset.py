@@ -162,11 +162,10 @@ def bent_legs(rotations: np.ndarray, root: np.ndarray, body: Body, degrees: floa
         for name, k in (("hip", -1), ("knee", 2), ("ankle", -1)):
             j = JOINT_NAMES.index(f"{side}_{name}")
             q[:, j] = multiply(q[:, j], turn(k))
-    h = body.pelvis_height
-    before = pose_sequence(body, rotations, retarget_root(root, body)).vertices[..., 2].min(1)
-    after = pose_sequence(body, q, retarget_root(root, body)).vertices[..., 2].min(1)
+    placed = retarget_root(root, body)
+    low = lambda rots: pose_sequence(body, rots, placed).vertices[..., 2].min(1)
     lowered = np.asarray(root, np.float32).copy()
-    lowered[:, 2] -= ((after - before) / h).astype(np.float32)
+    lowered[:, 2] -= ((low(q) - low(rotations)) / body.pelvis_height).astype(np.float32)
     return q, lowered
 
 

@@ -137,11 +137,9 @@ def run_pipeline(r: Retargeter, src, joint_filter, root_filter, latency: int = 0
     """Joints of the target for SKR source joints ``src`` with the given latency, rotation lag and (alpha, beta)
     filters (the runtime's own source refiner, contact scale and rotation smoothing, ``Retargeter._contact_root`` and
     ``_smooth_rotations``)."""
-    if r.source_refiner is not None and r.refine_first:     # as the runtime's push, before the smoother
-        src = r.source_refiner(src)
-    src = unrefined = LagSmoother(latency, width=r.latency_width).run(src)
-    if r.source_refiner is not None and not r.refine_first:     # as the runtime's _retarget, on the smoothed joints
-        src = r.source_refiner(src)
+    # the source refiner where the runtime has it: before the lag smoother (push) or after it (_retarget)
+    src = unrefined = LagSmoother(latency, width=r.latency_width).run(r._refined_first(src))
+    src = r._refined_after(src)
     f = RootFilter(*joint_filter).run(src) if joint_filter[0] < 1 else src
     r.rotation_lag = rotation_lag
     floors = r.floors           # the scans' lowest points, which the root rule reads

@@ -596,8 +596,7 @@ class Retargeter:
         if not len(src):
             return self._smooth_rotations(np.empty((0, 22, 4), np.float32), np.empty((0, 3), np.float32), src)
         unrefined = src
-        if self.source_refiner is not None and not self.refine_first:   # SKR's errors that repeat from frame to frame
-            src = self.source_refiner(src)
+        src = self._refined_after(src)      # SKR's errors that repeat from frame to frame
         raw = src
         if self.source_filter is not None:    # SKR's per-frame jitter, causally smoothed as in training
             src = self.source_filter.run(src)
@@ -723,6 +722,12 @@ class Retargeter:
     def _refined_first(self, joints: np.ndarray) -> np.ndarray:
         """SKR's chosen readings (T, 22, 3) through the source refiner when ``refine_first`` is set."""
         if self.source_refiner is None or not self.refine_first or not len(joints):
+            return joints
+        return self.source_refiner(joints)
+
+    def _refined_after(self, joints: np.ndarray) -> np.ndarray:
+        """The lag smoother's joints (T, 22, 3) through the source refiner unless ``refine_first`` is set."""
+        if self.source_refiner is None or self.refine_first:
             return joints
         return self.source_refiner(joints)
 

@@ -142,13 +142,13 @@ def main(argv=None) -> None:
     import torch
     torch.set_num_threads(1)
     t0 = time.time()
-    d, cached = cached_readings(a.data, a.weights, a.sequences, a.seed, a.jobs, source_refiner=False,
-                                need=("truth", "smoothed", "clip"))
+    read = lambda path, n, seed, bent=False: cached_readings(path, a.weights, n, seed, a.jobs, source_refiner=False,
+                                                             need=("truth", "smoothed", "clip"), bent=bent)
+    d, cached = read(a.data, a.sequences, a.seed)
     S, T, clip = frames_of(d)
     bent = np.zeros(len(S), bool)
     if a.bent:      # the crouched sequences, of the same clips (a clip's on the same side of the split)
-        b, bent_cached = cached_readings(a.data.with_name(a.data.stem + "_bent.npz"), a.weights, a.bent, a.seed + 1,
-                                         a.jobs, source_refiner=False, need=("truth", "smoothed", "clip"), bent=True)
+        b, bent_cached = read(a.data.with_name(a.data.stem + "_bent.npz"), a.bent, a.seed + 1, bent=True)
         Sb, Tb, cb = frames_of(b)
         S, T, clip = np.concatenate([S, Sb]), np.concatenate([T, Tb]), np.concatenate([clip, cb])
         bent = np.concatenate([bent, np.ones(len(Sb), bool)])
