@@ -47,8 +47,8 @@ def test_fast_case_plays_the_clip_faster(shared, mid_body, tmp_path):
 def test_crouched_case_bends_the_knees_and_keeps_the_feet_on_the_floor(shared, mid_body, tmp_path):
     """bend=30: the knee's angle between thigh and shin grows by 30 degrees in every frame, the thigh leans
     forward (towards the body's front, -Y in T-pose, turned with the pelvis) by about half that, the soles
-    stay level (the foot's bone keeps its angle to the floor), and the body's lowest point stays where the
-    upright clip had it; case.json says so."""
+    stay level (the foot's bone keeps its angle to the floor), and the body's lowest point stays near where
+    the upright clip had it (the next test: within a centimetre on a longer clip); case.json says so."""
     from nets.core.skeleton import JOINT_NAMES
     ix = {n: JOINT_NAMES.index(n) for n in ("pelvis", "left_hip", "right_hip", "left_knee", "left_ankle", "left_foot")}
     for bend in (0.0, 30.0):
@@ -72,7 +72,27 @@ def test_crouched_case_bends_the_knees_and_keeps_the_feet_on_the_floor(shared, m
     assert np.allclose(knee["bent"][1], knee["up"][1], atol=3)           # the sole's slope kept
     assert np.allclose(knee["bent"][2] - knee["up"][2], 15, atol=4)      # the thigh forward by half the bend
     low = lambda g: g["vertices"][..., 2].min(1)
-    assert np.allclose(low(bent), low(up), atol=1e-4)
+    assert np.abs(low(bent) - low(up)).mean() < 0.02     # the lowering smoothed (over all 6 frames here)
     assert (bent["root"][:, 2] < up["root"][:, 2] - 0.02).all()          # the pelvis lower
     assert json.loads((tmp_path / "b30" / "case.json").read_text())["bend"] == 30.0
     assert "bend" not in json.loads((tmp_path / "b0" / "case.json").read_text())
+
+
+def test_bent_legs_lowers_the_pelvis_smoothly(shared, mid_body):
+    """Frame by frame (smooth=0) the lowering keeps the body's lowest point exactly where the clip had it, but
+    the pelvis then jolts (its vertical acceleration twice the upright clip's: the lowest vertex moves from
+    foot to foot at other frames in the bent pose); smoothed (the default), the pelvis moves about as smoothly
+    as in the upright clip, its lowest point on average within a centimetre of the clip's. A training clip."""
+    from nets.engine.dataset import bent_legs, motion, pose_sequence, retarget_root
+    m = motion("02_01", fps=30.0)
+    start = int(np.argmax(np.abs(m["root"]).sum(1) > 0))
+    rots, root = m["rotations"][start:start + 60], m["root"][start:start + 60]
+    pose = lambda q, r: pose_sequence(mid_body, q, retarget_root(r, mid_body))
+    low = lambda p: p.vertices[..., 2].min(1)
+    jolt = lambda p: float(np.abs(np.diff(p.root[:, 2], 2)).mean())
+    up = pose(rots, root)
+    exact, smooth = (pose(*bent_legs(rots, root, mid_body, 35.0, **kw)) for kw in ({"smooth": 0}, {}))
+    assert np.allclose(low(exact), low(up), atol=1e-4)
+    assert jolt(exact) > 2 * jolt(up)
+    assert jolt(smooth) < 1.3 * jolt(up)
+    assert np.abs(low(smooth) - low(up)).mean() < 0.01

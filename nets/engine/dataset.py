@@ -30,6 +30,9 @@ MOCAP_DIR = Path(__file__).resolve().parent.parent.parent.parent / "shared" / "m
 SUBJECT_SPLIT = {"train": ["01", "02", "05", "06", "16", "29"], "val": ["03", "08"], "test": ["07", "09", "17"]}
 TEST_CLIPS = ["07_01", "09_12", "17_10", "09_01", "07_12", "17_03"]
 TEST_FRAMES = 150
+BEND_SMOOTH = 3.0   # frames: the Gaussian that smooths bent_legs' lowering of the pelvis: the feet stay within a
+                    # centimetre of the clip's lowest point on average, and the pelvis moves as smoothly as in the
+                    # upright clip (tests/test_dataset.py measures both)
 
 
 def mocap_dir() -> Path:
@@ -147,12 +150,18 @@ def write_ply(path: Path, points: np.ndarray, faces: np.ndarray | None = None) -
     Path(path).write_bytes(data)
 
 
-def bent_legs(rotations: np.ndarray, root: np.ndarray, body: Body, degrees: float) -> tuple[np.ndarray, np.ndarray]:
+def bent_legs(rotations: np.ndarray, root: np.ndarray, body: Body, degrees: float,
+              smooth: float = BEND_SMOOTH) -> tuple[np.ndarray, np.ndarray]:
     """A clip's rotations (T, 22, 4) and normalised root (T, 3) with both legs bent ``degrees`` more at the knee
     (the thighs half that forward at the hips, the feet half that up at the ankles, so the shins lean forward
-    and the soles stay level, as in a crouched walk), the root lowered frame by frame so that the body's lowest
-    point (posed on ``body``) stays where the clip had it. Each extra bend turns a joint about the body's
-    left-right axis (X, SPEC 2) in its rest frame: R' = R B."""
+    and the soles stay level, as in a crouched walk), the root lowered so that the body's lowest point (posed
+    on ``body``) stays where the clip had it: by how much that point rose in each frame, smoothed over time
+    by a Gaussian of ``smooth`` frames (0: frame by frame). Unsmoothed, the lowering is the difference of two
+    minima over the vertices, each with a kink wherever the lowest vertex moves from one foot (or toe, or
+    heel) to another, at different frames in the two poses: a pelvis that jolts up and down every few frames
+    (its acceleration 2 to 3 times the clip's), which no crouched walk has. Each extra bend turns a joint
+    about the body's left-right axis (X, SPEC 2) in its rest frame: R' = R B."""
+    from scipy.ndimage import gaussian_filter1d
     from ..core.quat import multiply
     from ..core.skeleton import JOINT_NAMES
     half = np.radians(degrees) / 4          # a quaternion's half angle of half the knee's bend
@@ -165,7 +174,10 @@ def bent_legs(rotations: np.ndarray, root: np.ndarray, body: Body, degrees: floa
     placed = retarget_root(root, body)
     low = lambda rots: pose_sequence(body, rots, placed).vertices[..., 2].min(1)
     lowered = np.asarray(root, np.float32).copy()
-    lowered[:, 2] -= ((low(q) - low(rotations)) / body.pelvis_height).astype(np.float32)
+    rise = (low(q) - low(rotations)) / body.pelvis_height
+    if smooth:
+        rise = gaussian_filter1d(rise, smooth, mode="nearest")
+    lowered[:, 2] -= rise.astype(np.float32)
     return q, lowered
 
 
