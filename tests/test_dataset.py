@@ -76,6 +76,7 @@ def test_crouched_case_bends_the_knees_and_keeps_the_feet_on_the_floor(shared, m
     assert (bent["root"][:, 2] < up["root"][:, 2] - 0.02).all()          # the pelvis lower
     assert json.loads((tmp_path / "b30" / "case.json").read_text())["bend"] == 30.0
     assert "bend" not in json.loads((tmp_path / "b0" / "case.json").read_text())
+    assert json.loads((tmp_path / "b30" / "case.json").read_text())["bend_smooth"] == dataset.BEND_SMOOTH
 
 
 def test_bent_legs_lowers_the_pelvis_smoothly(shared, mid_body):
@@ -96,3 +97,16 @@ def test_bent_legs_lowers_the_pelvis_smoothly(shared, mid_body):
     assert jolt(exact) > 2 * jolt(up)
     assert jolt(smooth) < 1.3 * jolt(up)
     assert np.abs(low(smooth) - low(up)).mean() < 0.01
+
+
+def test_valset_rebuilds_crouched_cases_of_another_smoothing(tmp_path):
+    """A cached crouched case whose case.json lacks the current bend smoothing is rebuilt, not reused; an
+    upright case never is."""
+    from nets.evaluation.tune import _stale
+    case = tmp_path / "c"
+    case.mkdir()
+    (case / "case.json").write_text(json.dumps({"bend": 35.0}))
+    assert _stale(case, {"bend": 35.0})
+    assert not _stale(case, {"speed": 2.0})
+    (case / "case.json").write_text(json.dumps({"bend": 35.0, "bend_smooth": dataset.BEND_SMOOTH}))
+    assert not _stale(case, {"bend": 35.0})

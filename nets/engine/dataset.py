@@ -203,7 +203,8 @@ def build_test_case(out: Path, clip: str, source: Body, target: Body, frames: in
                         source_joints=src.joints, fps=np.float32(30.0))
     (out / "case.json").write_text(json.dumps({"clip": clip, "source": source.name, "target": target.name,
                                                "frames": int(len(rots)), "speed": speed,
-                                               **({"bend": bend} if bend else {})}, indent=1))
+                                               **({"bend": bend, "bend_smooth": BEND_SMOOTH} if bend else {})},
+                                              indent=1))
 
 
 def build_test_set(out: Path, frames: int = TEST_FRAMES, seed: int = 7) -> list[dict]:

@@ -27,7 +27,7 @@ from ..core.ik import heading
 from ..core.inputs import load_points_file, load_source, subsample
 from ..core.kinematics import forward_kinematics
 from ..engine.bodies import cache_dir, get_bodies
-from ..engine.dataset import build_test_case, splits
+from ..engine.dataset import BEND_SMOOTH, build_test_case, splits
 from ..engine.pool import sample_phenotypes
 from ..runtime import Retargeter
 from ..runtime.retargeter import HEIGHT_FRAMES
@@ -69,6 +69,14 @@ VALSET_NOTE = ("twenty-six of them with bodies near the extremes of the phenotyp
                "played twice as fast and six with the legs bent 35 degrees more (a crouched walk)")
 
 
+def _stale(case: Path, kind: dict) -> bool:
+    """A cached crouched case built by an earlier bent_legs (its pelvis lowered with another smoothing)."""
+    if not kind.get("bend"):
+        return False
+    made = json.loads((case / "case.json").read_text()) if (case / "case.json").exists() else {}
+    return made.get("bend_smooth") != BEND_SMOOTH
+
+
 def valset(n: int = 6, corners: int = 4, frames: int = 150, extra: int = 10, fast: int = 6,
            crouch: int = 6) -> list[Path]:
     """n cases of validation bodies drawn uniformly over the phenotype space, then ``corners`` more whose
@@ -102,7 +110,7 @@ def valset(n: int = 6, corners: int = 4, frames: int = 150, extra: int = 10, fas
         for i in range(count):
             clip = clip_of(i)
             case = out / f"val_{name}_{i}_{clip}"
-            if not (case / "gt.npz").exists():
+            if not (case / "gt.npz").exists() or _stale(case, kind):
                 build_test_case(case, clip, more[2 * i], more[2 * i + 1], frames, np.random.default_rng(case_seed + i),
                                 **kind)
             cases.append(case)
