@@ -340,7 +340,7 @@ def demo_inputs():
 # (8, 1): the sequence ends before the first choice among the readings is made (latency + 1 frames)
 # follow: after the first choice, one (or two) readings a scan turned as the frame before (Retargeter._follow)
 # root_lag: the root smoothed over that many of the rotation lag's frames ((2, 3, 2, 2): fewer than the rotation
-# lag), and with the contact scale and the floor contact on
+# lag), and with the contact scale, the floor contact and the swing after the rotation smoother on
 @pytest.mark.parametrize("latency,rotation_lag,follow,root_lag", [(0, 0, 0, 0), (3, 0, 0, 0), (2, 2, 0, 2), (0, 1, 0, 0),
                                                                   (8, 1, 0, 1), (0, 0, 1, 0), (2, 1, 2, 1), (8, 1, 1, 0),
                                                                   (2, 3, 2, 2)])
@@ -351,7 +351,8 @@ def test_retargeter_step_equals_run(weights, demo_inputs, latency, rotation_lag,
         shutil.copytree(folder, tmp_path / "w")
         folder = tmp_path / "w"
         settings = json.loads((folder / "runtime.json").read_text()) if (folder / "runtime.json").exists() else {}
-        (folder / "runtime.json").write_text(json.dumps({**settings, "contact_scale": 50, "floor_contact": 0.8}))
+        (folder / "runtime.json").write_text(json.dumps({**settings, "contact_scale": 50, "floor_contact": 0.8,
+                                                         "swing_after": 0.4}))
     V, F, scans = demo_inputs
     scans = list(scans[:6])
     scans[2] = scans[2][:900]                       # scans of another point count go through SKR apart
@@ -701,6 +702,8 @@ def test_runtime_settings_file_and_overrides(weights, demo_inputs, tmp_path):
     with pytest.raises(ValueError, match="height_joints"):
         Retargeter(V, F, w)
     for key, good, default, bads in (("height_quantile", 80, 90, (-1, 101)), ("swing", 0.5, 0, (-0.1, 1.5)),
+                                     ("swing_after", 0.3, 0, (-0.1, 1.5)),
+                                     ("swing_after_width", 2.0, 1.5, (0, 0.3, -1, 101)),
                                      ("pelvis_height", 90, None, (-1, 101)),
                                      ("latency_width", 3.0, None, (0, 0.3, -1, 101))):
         (w / "runtime.json").write_text(json.dumps({key: good}))
@@ -838,12 +841,13 @@ def test_tuner_keeps_the_target_reading(tmp_path):
     f.write_text(json.dumps({"scan_points": 256, "latency": 1, "target_points": 2048, "target_samples": 8,
                              "height_quantile": 85, "swing": 0.5, "pelvis_height": 90, "height_model": {"bias": 0},
                              "root_lag": 3, "contact_scale": 50, "contact_weight": 0.8, "floor_contact": 1.0,
-                             "refine_first": True}))
+                             "refine_first": True, "swing_after": 0.3, "swing_after_width": 2.0}))
     write_settings(f, {"scan_points": 512, "latency": 8})
     assert json.loads(f.read_text()) == {"scan_points": 512, "latency": 8, "target_points": 2048, "target_samples": 8,
                                          "height_quantile": 85, "swing": 0.5, "pelvis_height": 90,
                                          "height_model": {"bias": 0}, "root_lag": 3, "contact_scale": 50,
-                                         "contact_weight": 0.8, "floor_contact": 1.0, "refine_first": True}
+                                         "contact_weight": 0.8, "floor_contact": 1.0, "refine_first": True,
+                                         "swing_after": 0.3, "swing_after_width": 2.0}
     write_settings(tmp_path / "new.json", {"latency": 3})
     assert json.loads((tmp_path / "new.json").read_text()) == {"latency": 3}
 
@@ -1023,3 +1027,41 @@ def test_tuner_pipeline_refines_where_the_runtime_does(tmp_path, demo_inputs, fi
     tuned = run_pipeline(r, raw, (1.0, 0.0), (1.0, 0.0), latency=3)
     whole = Retargeter(V, F, w, latency=3, rotation_lag=0).run(scans, vertices=False)
     assert_close(tuned, whole["joints"], 1e-4, what="joints")
+
+
+@pytest.mark.parametrize("rotation_lag", [0, 3])
+def test_swing_after_turns_the_bones_to_the_source_joints(tmp_path, demo_inputs, rotation_lag):
+    """swing_after 1 puts every bone with one child along the source joints' bone (with no rotation lag the
+    source joints as they come, else smoothed over the lag's frames: within a few degrees), 0.5 about half
+    way there (a slerp of each local rotation, whose parents turn too), 0 (the default) leaves the rotations
+    as they were; the twist about each bone and the root are kept."""
+    import shutil
+    from nets.core.ik import CHILDREN
+    from nets.core import quat
+    from nets.runtime import Retargeter
+    V, F, scans = demo_inputs
+    one = [j for j in range(22) if len(CHILDREN[j]) == 1 and j]
+    kids = [CHILDREN[j][0] for j in one]
+    unit = lambda v: v / np.linalg.norm(v, axis=-1, keepdims=True)
+    out = {}
+    for w in (0.0, 0.5, 1.0):
+        folder = tmp_path / f"w{w}"
+        shutil.copytree(SHIPPED, folder)
+        settings = json.loads((SHIPPED / "runtime.json").read_text())
+        (folder / "runtime.json").write_text(json.dumps({**settings, "swing_after": w}))
+        out[w] = Retargeter(V, F, folder, rotation_lag=rotation_lag).run(scans[:12], vertices=False)
+    src = out[0.0]["source_joints"]
+    assert np.allclose(out[1.0]["source_joints"], src)
+    assert np.allclose(out[1.0]["root"], out[0.0]["root"], atol=1e-6)
+
+    def off(o):         # degrees between each bone and the source's
+        J = o["joints"]
+        c = (unit(J[:, kids] - J[:, one]) * unit(src[:, kids] - src[:, one])).sum(-1)
+        return np.degrees(np.arccos(np.clip(c, -1, 1)))
+    a0, a5, a1 = off(out[0.0]), off(out[0.5]), off(out[1.0])
+    assert a0.mean() > 2
+    assert a1.max() < (0.1 if rotation_lag == 0 else 8) and a1.mean() < (0.01 if rotation_lag == 0 else 1.5)
+    assert 0.3 * a0.mean() < a5.mean() < 0.7 * a0.mean()
+    # the twist kept: the global rotation's turn about its bone is SMRM's, whatever the swing
+    q0, q1 = out[0.0]["rotations"], out[1.0]["rotations"]
+    assert quat.angle_between(q1[:, 0], q0[:, 0]).max() < np.radians(20)

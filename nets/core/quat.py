@@ -134,6 +134,12 @@ def power(q, t):
     return np.concatenate([np.cos(half), axis * np.sin(half)], -1)
 
 
+def slerp(a, b, t):
+    """The rotations the fraction t (scalar or (...)) of the way from unit quaternions a to b (..., 4), along the
+    shorter arc: a (a^-1 b)^t (t = 0 a, t = 1 b or -b)."""
+    return normalize(multiply(np.asarray(a, np.float64), power(multiply(conjugate(a), b), t)))
+
+
 def yaw(angle):
     """Rotation about +Z by ``angle`` (...) -> (..., 4)."""
     h = 0.5 * np.asarray(angle)

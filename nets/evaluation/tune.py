@@ -168,14 +168,16 @@ def run_pipeline(r: Retargeter, src, joint_filter, root_filter, latency: int = 0
     return r._smooth_rotations(q[0], root.astype(np.float32), f, flush=True)["joints"]
 
 
-KEPT = ("height_quantile", "height_joints", "swing", "latency_width", "pelvis_height", "height_model", "root_lag",
-        "contact_scale", "contact_weight", "floor_contact", "refine_first")      # runtime.json's keys chosen elsewhere
+KEPT = ("height_quantile", "height_joints", "swing", "swing_after", "swing_after_width", "latency_width",
+        "pelvis_height", "height_model", "root_lag", "contact_scale", "contact_weight", "floor_contact",
+        "refine_first")      # runtime.json's keys chosen elsewhere
 
 
 def write_settings(f: Path, settings: dict) -> None:
     """runtime.json with the tuner's settings; the target's reading (``target_points``, ``target_samples``,
     chosen by ``nets.evaluation.skr_check --targets``), the root rule's ``height_quantile``, ``height_joints``,
-    ``pelvis_height`` and ``height_model`` (``nets.training.height``), the rotations' ``swing`` correction, the
+    ``pelvis_height`` and ``height_model`` (``nets.training.height``), the rotations' ``swing`` correction and
+    the one after their smoother (``swing_after``, ``swing_after_width``), the
     lag smoother's ``latency_width``, the root's smoothing ``root_lag``, its ``contact_scale``,
     ``contact_weight`` and ``floor_contact`` (chosen by ``nets.evaluation.evaluate --valset``) are not the
     tuner's to choose and are kept as they were."""

@@ -264,6 +264,17 @@ class Retargeter:
         # the fraction of the way SMRM's rotations are turned to the source's bone directions (nets.core.ik.
         # correct_swing: 1 puts the joints where the analytic rule does, keeping SMRM's twist and leaves)
         self.swing = ranged("swing", 0.0, 1, "a fraction from 0 to 1")
+        # after the rotation smoother, each joint's local rotation turned this fraction of the way (a slerp) to
+        # the one that puts the bones on the source joints (correct_swing with weight 1, keeping the twist and
+        # the leaves), those joints smoothed over the rotation smoother's frames (a Gaussian of
+        # swing_after_width frames, at most rotation_lag either side: no latency of its own). SMRM's temporal
+        # context smooths its rotations and so cuts the peaks of fast motion short; this gives part of them
+        # back without the jitter of the analytic rule (chosen on the validation cases: README, *Results*)
+        self.swing_after = ranged("swing_after", 0.0, 1, "a fraction from 0 to 1")
+        self.swing_after_width = ranged("swing_after_width", 1.5, 100, "a width in frames from 0.5 to 100")
+        if self.swing_after_width < MIN_WIDTH:
+            raise ValueError(f"{folder / 'runtime.json'}: swing_after_width must be a width in frames from 0.5 to "
+                             f"100, got {self.swing_after_width}")
         # frames of latency: SKR's source joints are smoothed over this many frames on either side
         # (nets.core.filters.LagSmoother); 0 is strictly causal
         self.latency = int(settings.get("latency", 0) if latency is None else latency)
@@ -378,6 +389,8 @@ class Retargeter:
         self.block = FOLLOW_BLOCK        # frames the next block of following frames reads at once
         self.rotation_smoother = LagSmoother(self.rotation_lag, degree=1)
         self.root_smoother = LagSmoother(min(self.root_lag, self.rotation_lag), degree=1)
+        # the source joints that swing_after turns the rotations to, smoothed with the rotations' lag
+        self.swing_smoother = LagSmoother(self.rotation_lag, degree=1, width=self.swing_after_width)
         # roots and source joints of the frames whose rotations are still being smoothed
         self.held_root, self.held_raw = np.empty((0, 3), np.float32), np.empty((0, 22, 3), np.float32)
         self.n_in = 0                   # frames that have entered _retarget (for the contact scale)
@@ -644,6 +657,12 @@ class Retargeter:
         joints src (T, 22, 3) it read (:func:`nets.core.ik.correct_swing`)."""
         return correct_swing(q, src, self.rest_joints, self.swing).astype(np.float32) if self.swing else q
 
+    def settled(self, q, joints):
+        """Rotations (T, 22, 4) out of the rotation smoother turned :attr:`swing_after` of the way, joint by joint,
+        to those that put the bones on the (smoothed) source joints (T, 22, 3)."""
+        full = correct_swing(q, joints, self.rest_joints, 1.0)
+        return quat.slerp(q, full, self.swing_after).astype(np.float32)
+
     def _contact_root(self, q, root, scale, src, low=None) -> tuple[np.ndarray, np.ndarray]:
         """The roots (T, 3) rescaled by the contact scale (``contact_scale``), and the factors (T,) they were
         scaled by, given the frames' rotations (T, 22, 4), their leg-ratio roots and scales (T,), their
@@ -679,14 +698,23 @@ class Retargeter:
                     self.q_last = q[t]
                 self.held_root = np.concatenate([self.held_root, self.root_smoother.push(root)])
                 self.held_raw = np.concatenate([self.held_raw, raw])
+                aim = self.swing_smoother.push(raw) if self.swing_after else None
                 q = self.rotation_smoother.push(q)
+            else:
+                aim = np.empty((0, 22, 3), np.float32) if self.swing_after else None
             if flush:
                 q = np.concatenate([q.reshape(-1, 22, 4), self.rotation_smoother.flush().reshape(-1, 22, 4)])
                 self.held_root = np.concatenate([self.held_root, self.root_smoother.flush().reshape(-1, 3)])
+                if self.swing_after:
+                    aim = np.concatenate([aim.reshape(-1, 22, 3), self.swing_smoother.flush().reshape(-1, 22, 3)])
             q = quat.normalize(q).astype(np.float32)
             n = len(q)
             root, raw = self.held_root[:n], self.held_raw[:n]
             self.held_root, self.held_raw = self.held_root[n:], self.held_raw[n:]
+        else:
+            aim = raw            # no rotation lag: nothing to smooth the joints over without latency of their own
+        if self.swing_after and len(q):
+            q = self.settled(q, aim)
         if not len(q):
             return {**{k: np.empty((0, *s), np.float32) for k, s in PER_FRAME_SHAPES.items()},
                     "_G": np.empty((0, 22, 3, 3), np.float32)}
