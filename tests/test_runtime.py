@@ -1034,7 +1034,8 @@ def test_swing_after_turns_the_bones_to_the_source_joints(tmp_path, demo_inputs,
     """swing_after 1 puts every bone with one child along the source joints' bone (with no rotation lag the
     source joints as they come, else smoothed over the lag's frames: within a few degrees), 0.5 about half
     way there (a slerp of each local rotation, whose parents turn too), 0 (the default) leaves the rotations
-    as they were; the twist about each bone and the root are kept."""
+    as they were; the root's turn is kept, and its position but for the floor contact's share of how much
+    the turned legs raise or lower the lowest vertex."""
     import shutil
     from nets.core.ik import CHILDREN
     from nets.core import quat
@@ -1052,7 +1053,8 @@ def test_swing_after_turns_the_bones_to_the_source_joints(tmp_path, demo_inputs,
         out[w] = Retargeter(V, F, folder, rotation_lag=rotation_lag).run(scans[:12], vertices=False)
     src = out[0.0]["source_joints"]
     assert np.allclose(out[1.0]["source_joints"], src)
-    assert np.allclose(out[1.0]["root"], out[0.0]["root"], atol=1e-6)
+    assert np.allclose(out[1.0]["root"][:, :2], out[0.0]["root"][:, :2], atol=1e-6)   # only the height moves:
+    assert np.abs(out[1.0]["root"][:, 2] - out[0.0]["root"][:, 2]).max() < 0.02      # the floor contact's share
 
     def off(o):         # degrees between each bone and the source's
         J = o["joints"]
@@ -1062,6 +1064,25 @@ def test_swing_after_turns_the_bones_to_the_source_joints(tmp_path, demo_inputs,
     assert a0.mean() > 2
     assert a1.max() < (0.1 if rotation_lag == 0 else 8) and a1.mean() < (0.01 if rotation_lag == 0 else 1.5)
     assert 0.3 * a0.mean() < a5.mean() < 0.7 * a0.mean()
-    # the twist kept: the global rotation's turn about its bone is SMRM's, whatever the swing
     q0, q1 = out[0.0]["rotations"], out[1.0]["rotations"]
     assert quat.angle_between(q1[:, 0], q0[:, 0]).max() < np.radians(20)
+
+
+def test_swing_after_keeps_the_floor_contact(tmp_path, demo_inputs):
+    """With floor_contact 1 the lowest vertex is on the scan's floor whatever the swing after the rotation
+    smoother does to the legs: the same height in every frame with swing_after 1 as with 0, although the legs
+    (and the root's height) differ."""
+    import shutil
+    from nets.runtime import Retargeter
+    V, F, scans = demo_inputs
+    out = {}
+    for w in (0.0, 1.0):
+        folder = tmp_path / f"w{w}"
+        shutil.copytree(SHIPPED, folder)
+        settings = json.loads((SHIPPED / "runtime.json").read_text())
+        (folder / "runtime.json").write_text(json.dumps({**settings, "swing_after": w, "floor_contact": 1.0}))
+        out[w] = Retargeter(V, F, folder).run(scans[:12])
+    low = {w: o["vertices"][..., 2].min(1) for w, o in out.items()}
+    assert np.allclose(low[1.0], low[0.0], atol=1e-4)
+    assert np.abs(out[1.0]["root"][:, 2] - out[0.0]["root"][:, 2]).max() > 1e-3
+    assert np.abs(out[1.0]["joints"] - out[0.0]["joints"]).max() > 0.01

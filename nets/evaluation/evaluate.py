@@ -174,7 +174,8 @@ def evaluate_case(case: Path, preset: str, weights, out_dir: Path) -> dict:
         BUDGET[20]: abs(float(leg_length(p["rest_joints"]) / leg_length(g["rest_joints"])) - 1),
         BUDGET[21]: mpjpe(unrefined_source(r, case, p["source_joints"]), src_true),
     }
-    return {"rows": rows, "budget": budget, "_frames": len(p["joints"]), "_wall_s": wall, "_swing": r.swing}
+    return {"rows": rows, "budget": budget, "_frames": len(p["joints"]), "_wall_s": wall, "_swing": r.swing,
+            "_swing_after": r.swing_after}
 
 
 def table(results: dict, cases: list[dict]) -> str:
@@ -241,6 +242,7 @@ def main(argv=None) -> None:
     frames = sum(r["_frames"] for r in results.values())
     wall = sum(r["_wall_s"] for r in results.values())
     swing = max(r["_swing"] for r in results.values())
+    after = max(r.get("_swing_after", 0.0) for r in results.values())
     cmd = (f"python -m nets.evaluation.evaluate --preset {a.preset}" + (" --valset" if a.valset else "") +
            (f" --weights {a.weights}" if a.weights else "") + (f" --only {a.only}" if a.only is not None else "") +
            (f" --out {a.out}" if a.out else ""))
@@ -249,7 +251,10 @@ def main(argv=None) -> None:
             f"(file reading included). Command: `{cmd}`. The paper's row is its "
             "own Table 4 (SMPL bodies, Mixamo motions): different data, for reference only."
             + (f" The SMRM rows of the error budget include `runtime.json`'s swing correction (weight {swing})."
-               if swing else "") + "\n" + table(results, cases))
+               if swing else "")
+            + (f" The whole pipeline's rows include `runtime.json`'s swing after the rotation smoother (`swing_after`, "
+               f"weight {after}); the SMRM rows of the error budget (SMRM's own rotations) do not." if after else "")
+            + "\n" + table(results, cases))
     out = a.out or Path("docs") / f"eval_{a.preset}.md"
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(text)

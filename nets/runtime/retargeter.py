@@ -714,7 +714,11 @@ class Retargeter:
         else:
             aim = raw            # no rotation lag: nothing to smooth the joints over without latency of their own
         if self.swing_after and len(q):
+            before = self._lowest(q) if self.floor_contact is not None else None
             q = self.settled(q, aim)
+            if before is not None:      # the floor contact kept: the root moved as it would have for these legs
+                root = root.copy()
+                root[:, 2] -= (self.floor_contact * (self._lowest(q) - before)).astype(root.dtype)
         if not len(q):
             return {**{k: np.empty((0, *s), np.float32) for k, s in PER_FRAME_SHAPES.items()},
                     "_G": np.empty((0, 22, 3, 3), np.float32)}
