@@ -159,7 +159,7 @@ def run_pipeline(r: Retargeter, src, joint_filter, root_filter, latency: int = 0
     q = r.corrected(q, f[None])
     scale = r.rest_joints[0, 2] / heights.astype(np.float64)
     root = RootFilter(*root_filter).run(f[:, 0]) * scale[:, None]
-    low = r._lowest(q[0]) if r.floor_contact is not None else None
+    low = r._floor_low(q[0], f)
     if r.contact_scale is not None:     # the root's scale from floor contact too, as the runtime's
         root, factor = r._contact_root(q[0], root, scale, f, low)
         scale = scale * factor

@@ -623,7 +623,7 @@ class Retargeter:
         root = src[:, 0] if self.root_filter is None else self.root_filter.run(src[:, 0])
         scale = self.rest_joints[0, 2] / heights.astype(np.float64)
         root = root * scale[:, None]
-        low = self._lowest(q) if self.floor_contact is not None else None
+        low = self._floor_low(q, src)
         if self.contact_scale is not None:
             root, factor = self._contact_root(q, root, scale, src, low)
             scale = scale * factor
@@ -642,6 +642,14 @@ class Retargeter:
                 b = min(a + CHUNK, n)
                 low[a:b] = self.basis.lowest(G[a:b], J0[a:b], self.rest_joints)
         return low
+
+    def _floor_low(self, q, src) -> np.ndarray | None:
+        """With the floor contact on, the target's lowest vertex below its root (T,) posed as it will come out:
+        by SMRM's rotations q (T, 22, 4), with swing_after turned to the source joints src (T, 22, 3) of the
+        frames in (before the smoothers, which the root then goes through too)."""
+        if self.floor_contact is None:
+            return None
+        return self._lowest(self.settled(q, src) if self.swing_after else q)
 
     def _floor_root(self, root, scale, low) -> np.ndarray:
         """The roots (T, 3) raised or lowered ``floor_contact`` of the way to where the target's lowest vertex
@@ -714,11 +722,7 @@ class Retargeter:
         else:
             aim = raw            # no rotation lag: nothing to smooth the joints over without latency of their own
         if self.swing_after and len(q):
-            before = self._lowest(q) if self.floor_contact is not None else None
             q = self.settled(q, aim)
-            if before is not None:      # the floor contact kept: the root moved as it would have for these legs
-                root = root.copy()
-                root[:, 2] -= (self.floor_contact * (self._lowest(q) - before)).astype(root.dtype)
         if not len(q):
             return {**{k: np.empty((0, *s), np.float32) for k, s in PER_FRAME_SHAPES.items()},
                     "_G": np.empty((0, 22, 3, 3), np.float32)}
