@@ -347,12 +347,12 @@ def demo_inputs():
 def test_retargeter_step_equals_run(weights, demo_inputs, latency, rotation_lag, follow, root_lag, tmp_path):
     from nets.runtime.retargeter import Retargeter
     folder, _ = weights
-    if root_lag:        # and the contact scale and the floor contact on (runtime.json)
+    if root_lag or (latency, rotation_lag) == (3, 0):   # (3, 0): swing_after alone, with no rotation lag
         shutil.copytree(folder, tmp_path / "w")
         folder = tmp_path / "w"
         settings = json.loads((folder / "runtime.json").read_text()) if (folder / "runtime.json").exists() else {}
-        (folder / "runtime.json").write_text(json.dumps({**settings, "contact_scale": 50, "floor_contact": 0.8,
-                                                         "swing_after": 0.4}))
+        extra = {"contact_scale": 50, "floor_contact": 0.8} if root_lag else {}
+        (folder / "runtime.json").write_text(json.dumps({**settings, **extra, "swing_after": 0.4}))
     V, F, scans = demo_inputs
     scans = list(scans[:6])
     scans[2] = scans[2][:900]                       # scans of another point count go through SKR apart
@@ -702,8 +702,8 @@ def test_runtime_settings_file_and_overrides(weights, demo_inputs, tmp_path):
     with pytest.raises(ValueError, match="height_joints"):
         Retargeter(V, F, w)
     for key, good, default, bads in (("height_quantile", 80, 90, (-1, 101)), ("swing", 0.5, 0, (-0.1, 1.5)),
-                                     ("swing_after", 0.3, 0, (-0.1, 1.5)),
-                                     ("swing_after_width", 2.0, 1.5, (0, 0.3, -1, 101)),
+                                     ("swing_after", 0.3, 0, (-0.1, 1.5, None)),
+                                     ("swing_after_width", 2.0, 1.5, (0, 0.3, -1, 101, None)),
                                      ("pelvis_height", 90, None, (-1, 101)),
                                      ("latency_width", 3.0, None, (0, 0.3, -1, 101))):
         (w / "runtime.json").write_text(json.dumps({key: good}))
@@ -1034,8 +1034,9 @@ def test_swing_after_turns_the_bones_to_the_source_joints(tmp_path, demo_inputs,
     """swing_after 1 puts every bone with one child along the source joints' bone (with no rotation lag the
     source joints as they come, else smoothed over the lag's frames: within a few degrees), 0.5 about half
     way there (a slerp of each local rotation, whose parents turn too), 0 (the default) leaves the rotations
-    as they were; the root's turn is kept, and its position but for the floor contact and the contact scale,
-    which pose the target with the turned legs."""
+    as they were (as without the key); the root turns a little (the Kabsch fit of its hips and spine), and its
+    position moves only by the floor contact and the contact scale, which pose the target with the turned
+    legs."""
     import shutil
     from nets.core.ik import CHILDREN
     from nets.core import quat
@@ -1051,6 +1052,12 @@ def test_swing_after_turns_the_bones_to_the_source_joints(tmp_path, demo_inputs,
         settings = json.loads((SHIPPED / "runtime.json").read_text())
         (folder / "runtime.json").write_text(json.dumps({**settings, "swing_after": w}))
         out[w] = Retargeter(V, F, folder, rotation_lag=rotation_lag).run(scans[:12], vertices=False)
+    bare = tmp_path / "bare"
+    shutil.copytree(SHIPPED, bare)
+    (bare / "runtime.json").write_text(json.dumps({k: v for k, v in json.loads((SHIPPED / "runtime.json").read_text()).items()
+                                                   if not k.startswith("swing_after")}))
+    none = Retargeter(V, F, bare, rotation_lag=rotation_lag).run(scans[:12], vertices=False)
+    assert all(np.array_equal(none[k], out[0.0][k]) for k in ("joints", "rotations", "root"))   # 0 is off
     src = out[0.0]["source_joints"]
     assert np.allclose(out[1.0]["source_joints"], src)
     # the root moves only by the floor contact (its height) and the contact scale (a few per cent), which pose
@@ -1090,3 +1097,19 @@ def test_swing_after_keeps_the_floor_contact(tmp_path, demo_inputs):
     assert np.abs(low[1.0] - low[0.0]).mean() < 0.005
     assert np.abs(shift).max() > 1e-3
     assert np.abs(out[1.0]["joints"] - out[0.0]["joints"]).max() > 0.01
+
+
+def test_slerp_hand_cases():
+    """Halfway from the identity to a quarter turn about z is an eighth turn; t = 0 gives a, t = 1 b (or -b);
+    the shorter arc is taken whatever b's sign; the result keeps a's sign; t may be given per element."""
+    from nets.core import quat
+    I = np.array([1.0, 0, 0, 0])
+    qz = lambda deg: np.array([np.cos(np.radians(deg) / 2), 0, 0, np.sin(np.radians(deg) / 2)])
+    assert np.allclose(quat.slerp(I, qz(90), 0.5), qz(45))
+    assert np.allclose(quat.slerp(qz(30), qz(90), 0.0), qz(30))
+    assert np.allclose(np.abs((quat.slerp(qz(30), qz(90), 1.0) * qz(90)).sum()), 1)
+    assert np.allclose(quat.slerp(I, -qz(90), 0.5), qz(45))                  # -b: the same rotation, same arc
+    assert np.allclose(quat.slerp(-I, qz(90), 0.5), -qz(45))                 # a's sign kept
+    out = quat.slerp(np.stack([I, I]), np.stack([qz(90), qz(60)]), np.array([0.5, 1 / 3]))
+    assert np.allclose(out, [qz(45), qz(20)])
+    assert np.allclose(quat.slerp([1, 0, 0, 0], list(qz(90)), 0.5), qz(45))   # plain lists

@@ -137,7 +137,8 @@ def power(q, t):
 def slerp(a, b, t):
     """The rotations the fraction t (scalar or (...)) of the way from unit quaternions a to b (..., 4), along the
     shorter arc: a (a^-1 b)^t (t = 0 a, t = 1 b or -b)."""
-    return normalize(multiply(np.asarray(a, np.float64), power(multiply(conjugate(a), b), t)))
+    a = np.asarray(a, np.float64)
+    return normalize(multiply(a, power(multiply(conjugate(a), np.asarray(b, np.float64)), t)))
 
 
 def yaw(angle):

@@ -5,8 +5,8 @@ weights (SKIN) once, then :meth:`Retargeter.step` takes one scan per frame:
 SKR on the scan (under several hypotheses until the first choice among them is made, then, with
 ``follow``, once a scan, turned to face as the frame before), the source joints smoothed over a fixed lag (``latency``
 frames, :class:`nets.core.filters.LagSmoother`), one SMRM step carrying the GRU
-state, SMRM's rotations smoothed over ``rotation_lag`` more frames, the root by
-SPEC 5's rule, FK, and LBS of the pruned weights. With L = latency + rotation_lag,
+state, SMRM's rotations smoothed over ``rotation_lag`` more frames (and with ``swing_after`` turned part of
+the way to the source joints' bone directions), the root by SPEC 5's rule, FK, and LBS of the pruned weights. With L = latency + rotation_lag,
 ``step`` gives frame t once scan t + L is in, and :meth:`finish` the last L frames. :meth:`run` does a whole sequence in one call
 (frames batched through SKR and FK) with the same result as stepping.
 
@@ -18,8 +18,8 @@ short a given SKR reads bent legs) over the frames seen so far (up to :data:`HEI
 robust to SKR's per-frame errors and to its shortening of bent legs (chosen on
 the validation cases, where the median read low), then frozen. With ``runtime.json``'s ``contact_scale`` (a
 percentile; 50 in the shipped settings) the root's scale is the geometric mean of that rule's and a second
-one from floor contact: the target's pelvis height above its own lowest point, posed by SMRM's rotations,
-over the source's smoothed pelvis height above its scan's lowest point (a running percentile over the same
+one from floor contact: the target's pelvis height above its own lowest point, posed by SMRM's rotations
+(turned as ``swing_after`` turns them), over the source's smoothed pelvis height above its scan's lowest point (a running percentile over the same
 frames; bent legs bend both bodies alike). The target's T-pose reading goes through ``rest_refiner.npz``
 (:mod:`nets.runtime.rest_refine`) when the weights folder has one. With ``runtime.json``'s ``pelvis_height``
 set (a percentile), that estimate is averaged with a second one that does not depend on the body's
@@ -267,12 +267,15 @@ class Retargeter:
         # after the rotation smoother, each joint's local rotation turned this fraction of the way (a slerp) to
         # the one that puts the bones on the source joints (correct_swing with weight 1, keeping the twist and
         # the leaves), those joints smoothed over the rotation smoother's frames (a Gaussian of
-        # swing_after_width frames, at most rotation_lag either side: no latency of its own). SMRM's temporal
+        # swing_after_width frames, a weighted local linear fit over at most rotation_lag either side: no latency
+        # of its own). The floor contact and the contact scale pose the target so turned. SMRM's temporal
         # context smooths its rotations and so cuts the peaks of fast motion short; this gives part of them
         # back without the jitter of the analytic rule (chosen on the validation cases: README, *Results*)
         self.swing_after = ranged("swing_after", 0.0, 1, "a fraction from 0 to 1")
         self.swing_after_width = ranged("swing_after_width", 1.5, 100, "a width in frames from 0.5 to 100")
-        if self.swing_after_width < MIN_WIDTH:
+        if self.swing_after is None:
+            raise ValueError(f"{folder / 'runtime.json'}: swing_after must be a fraction from 0 to 1, got null")
+        if self.swing_after_width is None or self.swing_after_width < MIN_WIDTH:
             raise ValueError(f"{folder / 'runtime.json'}: swing_after_width must be a width in frames from 0.5 to "
                              f"100, got {self.swing_after_width}")
         # frames of latency: SKR's source joints are smoothed over this many frames on either side
@@ -623,9 +626,10 @@ class Retargeter:
         root = src[:, 0] if self.root_filter is None else self.root_filter.run(src[:, 0])
         scale = self.rest_joints[0, 2] / heights.astype(np.float64)
         root = root * scale[:, None]
-        low = self._floor_low(q, src)
+        posed = self._posed(q, raw)
+        low = self._lowest(posed) if self.floor_contact is not None else None
         if self.contact_scale is not None:
-            root, factor = self._contact_root(q, root, scale, src, low)
+            root, factor = self._contact_root(posed, root, scale, src, low)
             scale = scale * factor
         if self.floor_contact is not None:
             root = self._floor_root(root, scale, low)
@@ -643,13 +647,13 @@ class Retargeter:
                 low[a:b] = self.basis.lowest(G[a:b], J0[a:b], self.rest_joints)
         return low
 
-    def _floor_low(self, q, src) -> np.ndarray | None:
-        """With the floor contact on, the target's lowest vertex below its root (T,) posed as it will come out:
-        by SMRM's rotations q (T, 22, 4), with swing_after turned to the source joints src (T, 22, 3) of the
-        frames in (before the smoothers, which the root then goes through too)."""
-        if self.floor_contact is None:
-            return None
-        return self._lowest(self.settled(q, src) if self.swing_after else q)
+    def _posed(self, q, joints) -> np.ndarray:
+        """SMRM's rotations q (T, 22, 4) as the floor contact and the contact scale pose the target: as it will
+        come out, so with swing_after turned to the source joints (T, 22, 3) (here those of the frames in,
+        unsmoothed: the root these set is smoothed afterwards)."""
+        if self.swing_after and (self.floor_contact is not None or self.contact_scale is not None):
+            return self.settled(q, joints)
+        return q
 
     def _floor_root(self, root, scale, low) -> np.ndarray:
         """The roots (T, 3) raised or lowered ``floor_contact`` of the way to where the target's lowest vertex
@@ -666,8 +670,8 @@ class Retargeter:
         return correct_swing(q, src, self.rest_joints, self.swing).astype(np.float32) if self.swing else q
 
     def settled(self, q, joints):
-        """Rotations (T, 22, 4) out of the rotation smoother turned :attr:`swing_after` of the way, joint by joint,
-        to those that put the bones on the (smoothed) source joints (T, 22, 3)."""
+        """Rotations (T, 22, 4) turned :attr:`swing_after` of the way, joint by joint (a slerp of each local
+        rotation), to those that put the bones on the source joints (T, 22, 3) (``correct_swing`` at weight 1)."""
         full = correct_swing(q, joints, self.rest_joints, 1.0)
         return quat.slerp(q, full, self.swing_after).astype(np.float32)
 
@@ -696,7 +700,8 @@ class Retargeter:
 
     def _smooth_rotations(self, q, root, raw, flush: bool = False) -> dict:
         """SMRM's rotations (T, 22, 4) through the rotation smoother (their roots and source joints held
-        until they come out), then FK: the outputs of the frames that are final."""
+        until they come out), with swing_after turned toward the source joints smoothed alike
+        (:meth:`settled`), then FK: the outputs of the frames that are final."""
         if self.rotation_lag:
             if len(q):
                 q = q.copy()

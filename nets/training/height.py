@@ -186,7 +186,9 @@ def cached_readings(path: Path, folder: Path, n: int, seed: int, jobs: int = 1, 
     """The :func:`readings` of ``folder`` (n sequences, ``seed``, ``bent``), from ``path`` if it holds those (the
     same :func:`weights_id`, n, seed and bent, and the arrays named in ``need``), else read and saved there with
     their key, the seconds they took and the processes; and whether they came from the file."""
-    key = f"{weights_id(folder, source_refiner)}_{n}_{seed}" + (f"_bent{BEND[0]:g}-{BEND[1]:g}" if bent else "")
+    from ..engine.dataset import BEND_SMOOTH      # bent readings of another bent_legs smoothing are not these
+    key = f"{weights_id(folder, source_refiner)}_{n}_{seed}" + (
+        f"_bent{BEND[0]:g}-{BEND[1]:g}_smooth{BEND_SMOOTH:g}" if bent else "")
     if path.exists():
         with np.load(path, allow_pickle=False) as f:
             d = {k: f[k] for k in f.files}
