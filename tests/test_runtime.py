@@ -520,8 +520,15 @@ def check_demo_parity(folder, V, F, scans):
             prev = src[i:i + 1]
             qs.append(q[0].numpy())
         q = np.concatenate(qs)
+        raw = out["source_joints"]          # the joints swing_after turns the bones to (before any joint filter)
+
+        def turned(q, aim):                 # swing_after: each local rotation slerped toward correct_swing's
+            from nets.core.ik import correct_swing
+            from nets.core.quat import slerp
+            return slerp(q, correct_swing(q, aim, r.rest_joints, 1.0), r.swing_after).astype(np.float32)
+        posed = turned(q, raw) if r.swing_after else q      # the target as the floor contact poses it
         if r.contact_scale is not None:     # the root's scale and the floor-contact ratio's, geometric mean
-            J0, G0 = tK.forward_kinematics(t(q), t(np.zeros((len(q), 3))), t(r.rest_joints))
+            J0, G0 = tK.forward_kinematics(t(posed), t(np.zeros((len(q), 3))), t(r.rest_joints))
             low = tK.linear_blend_skinning(t(V), t(r.weights), G0, J0, t(r.rest_joints)).numpy()[..., 2].min(1)
             above = src[:, 0, 2] - np.array([s[:, 2].min() for s in scans])
             ok = (above > rt.CONTACT_ABOVE * heights) & (low < 0) & (np.arange(len(q)) < rt.HEIGHT_FRAMES)
@@ -534,7 +541,7 @@ def check_demo_parity(folder, V, F, scans):
             root = root * np.where(np.isnan(f), 1.0, f)[:, None]
             heights = heights / np.where(np.isnan(f), 1.0, f)       # the root's whole scale is now rest / heights
         if r.floor_contact is not None:     # the root's height: the target's lowest point toward the scan's, scaled
-            J0, G0 = tK.forward_kinematics(t(q), t(np.zeros((len(q), 3))), t(r.rest_joints))
+            J0, G0 = tK.forward_kinematics(t(posed), t(np.zeros((len(q), 3))), t(r.rest_joints))
             low = tK.linear_blend_skinning(t(V), t(r.weights), G0, J0, t(r.rest_joints)).numpy()[..., 2].min(1)
             floor = np.array([s[:, 2].min() for s in scans])
             root[:, 2] += r.floor_contact * (r.rest_joints[0, 2] / heights * floor - (root[:, 2] + low))
@@ -546,6 +553,9 @@ def check_demo_parity(folder, V, F, scans):
                 q[i][(q[i] * q[i - 1]).sum(-1) < 0] *= -1
             q = LagSmoother(r.rotation_lag, degree=1).run(q)
             q /= np.linalg.norm(q, axis=-1, keepdims=True)
+        if r.swing_after:   # then turned toward the source joints smoothed alike (over the rotation lag's frames)
+            aim = LagSmoother(r.rotation_lag, degree=1, width=r.swing_after_width).run(raw) if r.rotation_lag else raw
+            q = turned(q, aim)
         same_rotation(out["rotations"], q, TOL, "rotations")
         joints, G = tK.forward_kinematics(t(out["rotations"]), t(out["root"]), t(r.rest_joints))
         assert_close(out["joints"], joints.numpy(), what="joints")
