@@ -275,12 +275,6 @@ class Retargeter:
         self.swing_after_width = ranged("swing_after_width", 1.5, 100, "a width in frames from 0.5 to 100")
         if self.swing_after is None:
             raise ValueError(f"{folder / 'runtime.json'}: swing_after must be a fraction from 0 to 1, got null")
-        # where the turn is made: false, after the rotation smoother (the source joints smoothed as above);
-        # true, on SMRM's rotations before it (toward the source joints as they come), the smoother then
-        # smoothing the turned rotations (one turn a frame instead of two, with the floor contact on)
-        self.swing_before = settings.get("swing_before", False)
-        if not isinstance(self.swing_before, bool):
-            raise ValueError(f"{folder / 'runtime.json'}: swing_before must be true or false, got {self.swing_before!r}")
         if self.swing_after_width is None or self.swing_after_width < MIN_WIDTH:
             raise ValueError(f"{folder / 'runtime.json'}: swing_after_width must be a width in frames from 0.5 to "
                              f"100, got {self.swing_after_width}")
@@ -639,8 +633,6 @@ class Retargeter:
             scale = scale * factor
         if self.floor_contact is not None:
             root = self._floor_root(root, scale, low)
-        if self.swing_before and self.swing_after:   # the turned rotations themselves through the smoother
-            q = posed if posed is not q else self.settled(q, raw)
         return self._smooth_rotations(q, root.astype(np.float32), raw)
 
     def _lowest(self, q, n: int | None = None) -> np.ndarray:
@@ -719,14 +711,14 @@ class Retargeter:
                     self.q_last = q[t]
                 self.held_root = np.concatenate([self.held_root, self.root_smoother.push(root)])
                 self.held_raw = np.concatenate([self.held_raw, raw])
-                aim = self.swing_smoother.push(raw) if self.swing_after and not self.swing_before else None
+                aim = self.swing_smoother.push(raw) if self.swing_after else None
                 q = self.rotation_smoother.push(q)
             else:
                 aim = np.empty((0, 22, 3), np.float32) if self.swing_after else None
             if flush:
                 q = np.concatenate([q.reshape(-1, 22, 4), self.rotation_smoother.flush().reshape(-1, 22, 4)])
                 self.held_root = np.concatenate([self.held_root, self.root_smoother.flush().reshape(-1, 3)])
-                if self.swing_after and not self.swing_before:
+                if self.swing_after:
                     aim = np.concatenate([aim.reshape(-1, 22, 3), self.swing_smoother.flush().reshape(-1, 22, 3)])
             q = quat.normalize(q).astype(np.float32)
             n = len(q)
@@ -734,7 +726,7 @@ class Retargeter:
             self.held_root, self.held_raw = self.held_root[n:], self.held_raw[n:]
         else:
             aim = raw            # no rotation lag: nothing to smooth the joints over without latency of their own
-        if self.swing_after and not self.swing_before and len(q):
+        if self.swing_after and len(q):
             q = self.settled(q, aim)
         if not len(q):
             return {**{k: np.empty((0, *s), np.float32) for k, s in PER_FRAME_SHAPES.items()},
