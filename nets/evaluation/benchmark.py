@@ -213,7 +213,9 @@ def startup() -> tuple[float, bool]:
 
 INTERLEAVED = [("shipped settings (runtime.json)", {}), ("every scan read 4 ways (`--follow 0`)", {"follow": 0}),
                ("one reading a scan from the first (`--hypotheses 1`)", {"hypotheses": 1}),
-               ("shipped settings without the root's height from floor contact (`floor_contact` 0)", {"floor_contact": 0})]
+               ("shipped settings without the root's height from floor contact (`floor_contact` 0)", {"floor_contact": 0}),
+               ("shipped settings without the swing after the rotation smoother (`swing_after` 0)", {"_swing_after": 0.0})]
+# (a key with a leading underscore is runtime.json's, set on the Retargeter after it is built)
 
 
 def interleaved(frames: int, weights: Path | None, out: Path) -> str:
@@ -224,7 +226,13 @@ def interleaved(frames: int, weights: Path | None, out: Path) -> str:
     from ..core.inputs import load_points_file
     from ..runtime import Retargeter
     V, F = load_points_file(DEMO / "target.ply")
-    rs = [Retargeter(V, F, weights, **kw) for _, kw in INTERLEAVED]
+    rs = []
+    for _, kw in INTERLEAVED:
+        r = Retargeter(V, F, weights, **{k: v for k, v in kw.items() if not k.startswith("_")})
+        for k, v in kw.items():
+            if k.startswith("_"):
+                setattr(r, k[1:], v)
+        rs.append(r)
     scans = scans_2048(frames + 20)
     times = [[] for _ in rs]
     for i, s in enumerate(scans):
