@@ -269,8 +269,8 @@ class Retargeter:
         # the leaves), those joints smoothed over the rotation smoother's frames (a Gaussian of
         # swing_after_width frames, a weighted local linear fit over at most rotation_lag either side: no latency
         # of its own). The floor contact and the contact scale pose the target so turned. SMRM's temporal
-        # context smooths its rotations and so cuts the peaks of fast motion short; this gives part of them
-        # back without the jitter of the analytic rule (chosen on the validation cases: README, *Results*)
+        # context smooths its rotations, the analytic rule keeps SKR's jitter: a part of the way between
+        # (chosen on the validation cases: README, *How it works*, step 3)
         self.swing_after = ranged("swing_after", 0.0, 1, "a fraction from 0 to 1")
         self.swing_after_width = ranged("swing_after_width", 1.5, 100, "a width in frames from 0.5 to 100")
         if self.swing_after is None:
