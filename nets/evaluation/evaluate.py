@@ -242,7 +242,7 @@ def main(argv=None) -> None:
     frames = sum(r["_frames"] for r in results.values())
     wall = sum(r["_wall_s"] for r in results.values())
     swing = max(r["_swing"] for r in results.values())
-    after = max(r.get("_swing_after", 0.0) for r in results.values())
+    after = max(r["_swing_after"] for r in results.values())
     cmd = (f"python -m nets.evaluation.evaluate --preset {a.preset}" + (" --valset" if a.valset else "") +
            (f" --weights {a.weights}" if a.weights else "") + (f" --only {a.only}" if a.only is not None else "") +
            (f" --out {a.out}" if a.out else ""))

@@ -232,10 +232,11 @@ class Retargeter:
         self.joint_filter = tuple(settings.get("joint_filter", cfg.get("joint_filter", (1.0, 0.0))))
         self.root_filter_args = tuple(settings.get("root_filter", (ALPHA, BETA)))
         self.close = float(settings.get("close", CLOSE))
-        def ranged(key, default, top, what):
-            """runtime.json's number ``key`` (else ``default``; None stays None), checked to lie in 0 .. top."""
+        def ranged(key, default, top, what, bottom=0.0, null=True):
+            """runtime.json's number ``key`` (else ``default``), checked to lie in bottom .. top; None (null)
+            stays None where ``null`` allows it and is refused otherwise."""
             v = settings.get(key, default)
-            if v is not None and not 0 <= float(v) <= top:
+            if (v is None and not null) or (v is not None and not bottom <= float(v) <= top):
                 raise ValueError(f"{folder / 'runtime.json'}: {key} must be {what}, got {v}")
             return None if v is None else float(v)
         self.height_quantile = ranged("height_quantile", HEIGHT_QUANTILE, 100, "a percentile from 0 to 100")
@@ -271,22 +272,16 @@ class Retargeter:
         # of its own). The floor contact and the contact scale pose the target so turned. SMRM's temporal
         # context smooths its rotations, the analytic rule keeps SKR's jitter: a part of the way between
         # (chosen on the validation cases: README, *How it works*, step 3)
-        self.swing_after = ranged("swing_after", 0.0, 1, "a fraction from 0 to 1")
-        self.swing_after_width = ranged("swing_after_width", 1.5, 100, "a width in frames from 0.5 to 100")
-        if self.swing_after is None:
-            raise ValueError(f"{folder / 'runtime.json'}: swing_after must be a fraction from 0 to 1, got null")
-        if self.swing_after_width is None or self.swing_after_width < MIN_WIDTH:
-            raise ValueError(f"{folder / 'runtime.json'}: swing_after_width must be a width in frames from 0.5 to "
-                             f"100, got {self.swing_after_width}")
+        self.swing_after = ranged("swing_after", 0.0, 1, "a fraction from 0 to 1", null=False)
+        self.swing_after_width = ranged("swing_after_width", 1.5, 100, "a width in frames from 0.5 to 100",
+                                        bottom=MIN_WIDTH, null=False)
         # frames of latency: SKR's source joints are smoothed over this many frames on either side
         # (nets.core.filters.LagSmoother); 0 is strictly causal
         self.latency = int(settings.get("latency", 0) if latency is None else latency)
         # the lag smoother's Gaussian width (frames; None: latency / 2 + 1 / 2, nets.core.filters.LagSmoother). A
         # number of frames, not a share of the latency: a --latency argument keeps runtime.json's width
-        self.latency_width = ranged("latency_width", None, 100, "a width in frames from 0.5 to 100 or null")
-        if self.latency_width is not None and self.latency_width < MIN_WIDTH:
-            raise ValueError(f"{folder / 'runtime.json'}: latency_width must be a width in frames from 0.5 to 100 "
-                             f"or null, got {self.latency_width}")
+        self.latency_width = ranged("latency_width", None, 100, "a width in frames from 0.5 to 100 or null",
+                                    bottom=MIN_WIDTH)
         # and SMRM's rotations over this many more (a local linear fit, nets.core.filters.LagSmoother): frame t
         # is final once scan t + latency + rotation_lag is in
         self.rotation_lag = int(settings.get("rotation_lag", 0) if rotation_lag is None else rotation_lag)
