@@ -114,3 +114,29 @@ def test_corner_phenotypes_favour_the_extremes_and_keep_the_test_bodies_out():
     assert 0.4 < cor.mean() < 0.6 and cor.min() >= 0 and cor.max() <= 1
     held = np.array([[b[k] for k in PHENOTYPES] for b in {**TEST_BODIES, **EXTRA_TEST_BODIES}.values()])
     assert not (np.abs(cor[:, None] - held[None]).max(-1) < HELD_OUT).any()
+
+
+def test_bend_legs_bends_the_knees_as_the_crouched_cases_do(pool, mid_body):
+    """The training scans' bent legs (pool.bend_legs) are the crouched validation cases' (dataset.bent_legs):
+    the same rotations; the knee turned by the angle asked (the thigh-shin angle grows by it), and a scan batch
+    with ``bend`` keeps its joints on the pool's bones while some knees bend more than any unbent scan's."""
+    from nets.engine.dataset import bent_legs
+    from nets.engine.pool import bend_legs
+    q = pool.q[:40]
+    ours = bend_legs(q, torch.full((40,), 35.0)).numpy()
+    theirs, _ = bent_legs(q.numpy(), pool.root[:40].numpy(), mid_body, 35.0)
+    assert np.allclose(ours, theirs, atol=1e-6)
+    angle = lambda J: np.degrees(np.arccos(np.clip((np.asarray(J[:, 1] - J[:, 4]) * np.asarray(J[:, 7] - J[:, 4]))
+                                                   .sum(-1) / np.linalg.norm(J[:, 1] - J[:, 4], axis=-1)
+                                                   / np.linalg.norm(J[:, 7] - J[:, 4], axis=-1), -1, 1)))
+    b, zero, rest = torch.zeros(40, dtype=torch.long), torch.zeros(40, 3), torch.zeros(40, 22, 4)
+    rest[..., 0] = 1
+    straight = angle(pool.pose(b, rest, zero)[1].numpy())
+    bent = angle(pool.pose(b, bend_legs(rest, torch.full((40,), 30.0)), zero)[1].numpy())
+    assert np.allclose(straight - bent, 30.0, atol=0.01)      # the knee's inner angle closes by 30 degrees
+    g = torch.Generator().manual_seed(3)
+    pts, J = pool.skr_batch(64, 256, g, tpose=0.0, bend=1.0)
+    bl, rl = bone_lengths(J.numpy()), bone_lengths(pool.R.numpy())
+    assert (np.abs(bl[:, None] - rl[None]).max(-1).min(1) < 1e-4).all()
+    up = angle(pool.skr_batch(64, 256, torch.Generator().manual_seed(3), tpose=0.0)[1].numpy())
+    assert angle(J.numpy()).min() < up.min() - 5

@@ -17,11 +17,28 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from ..core.skeleton import JOINT_NAMES
 from ..models import rotations as rot
 from .bodies import EXTRA_TEST_BODIES, PHENOTYPES, TEST_BODIES, Body, cache_dir, make_bodies
 from ..models.kinematics import forward_kinematics, linear_blend_skinning
 
 HELD_OUT = 0.08
+BEND_MAX = 60.0     # degrees: the largest extra knee bend of skr_batch's bent-leg scans
+
+
+def bend_legs(q: torch.Tensor, degrees: torch.Tensor) -> torch.Tensor:
+    """Rotations (n, 22, 4) with both knees bent ``degrees`` (n,) more, the thighs half that forward at the
+    hips and the feet half that up at the ankles (the shins lean forward, the soles stay level): the torch
+    form of the rotations of ``nets.engine.dataset.bent_legs`` (a turn about each joint's X axis in its rest
+    frame, R' = R B; a test keeps the two equal). The root is left as it is (SKR reads a centred cloud)."""
+    q = q.clone()
+    x = torch.tensor([1.0, 0, 0], device=q.device).expand(len(q), 3)
+    a = torch.deg2rad(degrees.to(q.dtype))
+    for side in ("left", "right"):
+        for name, k in (("hip", -0.5), ("knee", 1.0), ("ankle", -0.5)):
+            j = JOINT_NAMES.index(f"{side}_{name}")
+            q[:, j] = rot.multiply(q[:, j], rot.from_axis_angle(x, k * a))
+    return q
 
 
 def sample_phenotypes(n: int, rng: np.random.Generator, corners: bool = False) -> list[dict]:
@@ -95,8 +112,11 @@ class Pool:
         return (t * bary[..., None]).sum(2), nrm / nrm.norm(dim=-1, keepdim=True).clamp_min(1e-12), fi, bary
 
     def skr_batch(self, n: int, points: int, g: torch.Generator, tpose: float = 0.15, partial: float = 0.3,
-                  noise: float = 0.008):
-        """n fresh (scan (n, points, 3), joints (n, 22, 3)) pairs."""
+                  noise: float = 0.008, bend: float = 0.0, bend_max: float = BEND_MAX):
+        """n fresh (scan (n, points, 3), joints (n, 22, 3)) pairs. With ``bend`` > 0 that share of the posed
+        scans has both legs bent more, by an angle uniform in 0..``bend_max`` degrees, as a crouched walk bends
+        them (:func:`bend_legs`): the training clips' walks are upright, and SKR read crouched validation
+        walks short in the leg."""
         dev = self.device
         b = torch.randint(0, len(self), (n,), generator=g, device=dev)
         f = torch.randint(0, len(self.q), (n,), generator=g, device=dev)
@@ -105,6 +125,10 @@ class Pool:
         is_t = torch.rand(n, generator=g, device=dev) < tpose
         q[is_t] = rot.identity(22, device=dev)
         root[is_t] = self.R[b[is_t], 0]
+        if bend > 0:
+            bent = ~is_t & (torch.rand(n, generator=g, device=dev) < bend)
+            deg = torch.rand(n, generator=g, device=dev) * bend_max
+            q[bent] = bend_legs(q[bent], deg[bent])
         yaw = self.random_yaw(n, g)
         q[:, 0] = rot.multiply(yaw, q[:, 0])
         root = rot.apply(yaw, root)
