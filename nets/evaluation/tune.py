@@ -144,7 +144,7 @@ def turned_round(J, gt) -> float:
 def run_pipeline(r: Retargeter, src, joint_filter, root_filter, latency: int = 0, rotation_lag: int = 0) -> np.ndarray:
     """Joints of the target for SKR source joints ``src`` with the given latency, rotation lag and (alpha, beta)
     filters (the runtime's own source refiner, contact scale, floor contact, rotation smoothing and swing after it,
-    ``Retargeter._contact_root``, ``_floor_root`` and ``_smooth_rotations``)."""
+    ``Retargeter._placed`` and ``_frames_out``)."""
     # the source refiner where the runtime has it: before the lag smoother (push) or after it (_retarget)
     src = unrefined = LagSmoother(latency, width=r.latency_width).run(r._refined_first(src))
     src = r._refined_after(src)
@@ -159,14 +159,8 @@ def run_pipeline(r: Retargeter, src, joint_filter, root_filter, latency: int = 0
     q = r.corrected(q, f[None])
     scale = r.rest_joints[0, 2] / heights.astype(np.float64)
     root = RootFilter(*root_filter).run(f[:, 0]) * scale[:, None]
-    posed = r._posed(q[0], src)        # the target as it will come out (swing_after), as the runtime poses it
-    low = r._lowest(posed) if r.floor_contact is not None else None
-    if r.contact_scale is not None:     # the root's scale from floor contact too, as the runtime's
-        root, factor = r._contact_root(posed, root, scale, f, low)
-        scale = scale * factor
-    if r.floor_contact is not None:     # and its height
-        root = r._floor_root(root, scale, low)
-    return r._smooth_rotations(q[0], root.astype(np.float32), src, flush=True)["joints"]
+    # the contact scale, the floor contact and the smoothers as the runtime has them
+    return r._frames_out(q[0], src, lambda posed: r._placed(posed, root, scale, f), flush=True)["joints"]
 
 
 KEPT = ("height_quantile", "height_joints", "swing", "swing_after", "swing_after_width", "latency_width",

@@ -605,7 +605,7 @@ class Retargeter:
     def _retarget(self, src: np.ndarray) -> dict:
         """src (T, 22, 3) source joints of the next T frames (smoothed) -> the outputs of those frames."""
         if not len(src):
-            return self._smooth_rotations(np.empty((0, 22, 4), np.float32), np.empty((0, 3), np.float32), src)
+            return self._frames_out(np.empty((0, 22, 4), np.float32), src, None)
         unrefined = src
         src = self._refined_after(src)      # SKR's errors that repeat from frame to frame
         raw = src
@@ -620,15 +620,20 @@ class Retargeter:
         self.prev = src[-1:]
         root = src[:, 0] if self.root_filter is None else self.root_filter.run(src[:, 0])
         scale = self.rest_joints[0, 2] / heights.astype(np.float64)
-        root = root * scale[:, None]
-        posed = self._posed(q, raw)
+        return self._frames_out(q, raw, lambda posed: self._placed(posed, root * scale[:, None], scale, src))
+
+    def _placed(self, posed, root, scale, src) -> np.ndarray:
+        """The roots (T, 3) of the root rule (``root``, by the frames' scales (T,)), rescaled by the contact scale
+        and raised or lowered by the floor contact where runtime.json asks, for the frames' rotations as they
+        pose the target (``posed`` (T, 22, 4): SMRM's, turned as swing_after turns them) and their smoothed
+        source joints (T, 22, 3)."""
         low = self._lowest(posed) if self.floor_contact is not None else None
         if self.contact_scale is not None:
             root, factor = self._contact_root(posed, root, scale, src, low)
             scale = scale * factor
         if self.floor_contact is not None:
             root = self._floor_root(root, scale, low)
-        return self._smooth_rotations(q, root.astype(np.float32), raw)
+        return np.asarray(root, np.float32)
 
     def _lowest(self, q, n: int | None = None) -> np.ndarray:
         """The height of the target's lowest vertex below its root (n,) in the first n (default all) of the
@@ -641,14 +646,6 @@ class Retargeter:
                 b = min(a + CHUNK, n)
                 low[a:b] = self.basis.lowest(G[a:b], J0[a:b], self.rest_joints)
         return low
-
-    def _posed(self, q, joints) -> np.ndarray:
-        """SMRM's rotations q (T, 22, 4) as the floor contact and the contact scale pose the target: as it will
-        come out, so with swing_after turned to the source joints (T, 22, 3) (here those of the frames in,
-        unsmoothed: the root these set is smoothed afterwards)."""
-        if self.swing_after and (self.floor_contact is not None or self.contact_scale is not None):
-            return self.settled(q, joints)
-        return q
 
     def _floor_root(self, root, scale, low) -> np.ndarray:
         """The roots (T, 3) raised or lowered ``floor_contact`` of the way to where the target's lowest vertex
@@ -693,10 +690,17 @@ class Retargeter:
                 factor[t] = np.clip(self.contact / scale[t], 1 / CONTACT_RANGE, CONTACT_RANGE) ** self.contact_weight
         return np.asarray(root, np.float64) * factor[:, None], factor
 
-    def _smooth_rotations(self, q, root, raw, flush: bool = False) -> dict:
-        """SMRM's rotations (T, 22, 4) through the rotation smoother (their roots and source joints held
-        until they come out), with swing_after turned toward the source joints smoothed alike
-        (:meth:`settled`), then FK: the outputs of the frames that are final."""
+    def _frames_out(self, q, raw, place, flush: bool = False) -> dict:
+        """SMRM's rotations (T, 22, 4) of the frames pushed, with their source joints (T, 22, 3), through the
+        rotation smoother, with swing_after turned toward the source joints smoothed alike (:meth:`settled`),
+        their roots (``place``, given the rotations as they pose the target, see below, -> roots (T, 3)) through
+        the root smoother, then FK: the outputs of the frames that are final (``flush``: all that are held).
+
+        The floor contact and the contact scale pose the target as it will come out, so with swing_after
+        turned to the source joints (here those of the frames pushed, unsmoothed: the roots they set are
+        smoothed afterwards); both turns are one :meth:`settled` call, the frames pushed and the frames out
+        stacked (most of a turn's time is per call, in its steps down the tree, not per frame)."""
+        pushed = q
         if self.rotation_lag:
             if len(q):
                 q = q.copy()
@@ -704,7 +708,6 @@ class Retargeter:
                     if self.q_last is not None:
                         q[t][(q[t] * self.q_last).sum(-1) < 0] *= -1
                     self.q_last = q[t]
-                self.held_root = np.concatenate([self.held_root, self.root_smoother.push(root)])
                 self.held_raw = np.concatenate([self.held_raw, raw])
                 aim = self.swing_smoother.push(raw) if self.swing_after else None
                 q = self.rotation_smoother.push(q)
@@ -712,17 +715,32 @@ class Retargeter:
                 aim = np.empty((0, 22, 3), np.float32) if self.swing_after else None
             if flush:
                 q = np.concatenate([q.reshape(-1, 22, 4), self.rotation_smoother.flush().reshape(-1, 22, 4)])
-                self.held_root = np.concatenate([self.held_root, self.root_smoother.flush().reshape(-1, 3)])
                 if self.swing_after:
                     aim = np.concatenate([aim.reshape(-1, 22, 3), self.swing_smoother.flush().reshape(-1, 22, 3)])
             q = quat.normalize(q).astype(np.float32)
+        else:
+            aim = raw            # no rotation lag: nothing to smooth the joints over without latency of their own
+        posed = pushed
+        if self.swing_after:
+            place_turned = len(pushed) and (self.floor_contact is not None or self.contact_scale is not None)
+            if not self.rotation_lag:       # the frames out are the frames pushed: one turn serves both
+                posed = q = self.settled(q, aim) if len(q) else q
+            elif place_turned and len(q):
+                both = self.settled(np.concatenate([pushed, q]), np.concatenate([raw, aim]))
+                posed, q = both[:len(pushed)], both[len(pushed):]
+            elif place_turned:
+                posed = self.settled(pushed, raw)
+            elif len(q):
+                q = self.settled(q, aim)
+        root = place(posed) if len(pushed) else np.empty((0, 3), np.float32)
+        if self.rotation_lag:
+            if len(pushed):
+                self.held_root = np.concatenate([self.held_root, self.root_smoother.push(root)])
+            if flush:
+                self.held_root = np.concatenate([self.held_root, self.root_smoother.flush().reshape(-1, 3)])
             n = len(q)
             root, raw = self.held_root[:n], self.held_raw[:n]
             self.held_root, self.held_raw = self.held_root[n:], self.held_raw[n:]
-        else:
-            aim = raw            # no rotation lag: nothing to smooth the joints over without latency of their own
-        if self.swing_after and len(q):
-            q = self.settled(q, aim)
         if not len(q):
             return {**{k: np.empty((0, *s), np.float32) for k, s in PER_FRAME_SHAPES.items()},
                     "_G": np.empty((0, 22, 3, 3), np.float32)}
@@ -773,8 +791,7 @@ class Retargeter:
         a = self._retarget(np.concatenate([self.smoother.push(self._refined_first(self._scan_joints([], flush=True)))
                                            .reshape(-1, 22, 3),
                                            self.smoother.flush().reshape(-1, 22, 3)]))
-        b = self._smooth_rotations(np.empty((0, 22, 4), np.float32), np.empty((0, 3), np.float32),
-                                   np.empty((0, 22, 3), np.float32), flush=True)
+        b = self._frames_out(np.empty((0, 22, 4), np.float32), np.empty((0, 22, 3), np.float32), None, flush=True)
         out = {k: np.concatenate([a[k], b[k]]) for k in a}
         return self._with_vertices(out) if vertices else out
 
