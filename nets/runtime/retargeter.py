@@ -625,7 +625,8 @@ class Retargeter:
     def _placed(self, posed, root, scale, src) -> np.ndarray:
         """The roots (T, 3) of the root rule (``root``, by the frames' scales (T,)), rescaled by the contact scale
         and raised or lowered by the floor contact where runtime.json asks, for the frames' rotations as they
-        pose the target (``posed`` (T, 22, 4): SMRM's, turned as swing_after turns them) and their smoothed
+        pose the target (``posed`` (T, 22, 4): SMRM's, turned by swing_after toward the source joints of the frames
+        pushed, see :meth:`_frames_out`) and their smoothed
         source joints (T, 22, 3)."""
         low = self._lowest(posed) if self.floor_contact is not None else None
         if self.contact_scale is not None:
@@ -695,6 +696,7 @@ class Retargeter:
         rotation smoother, with swing_after turned toward the source joints smoothed alike (:meth:`settled`),
         their roots (``place``, given the rotations as they pose the target, see below, -> roots (T, 3)) through
         the root smoother, then FK: the outputs of the frames that are final (``flush``: all that are held).
+        ``place`` is called only when frames are pushed (None will do when none are).
 
         The floor contact and the contact scale pose the target as it will come out, so with swing_after
         turned to the source joints (here those of the frames pushed, unsmoothed: the roots they set are
