@@ -140,3 +140,26 @@ def test_bend_legs_bends_the_knees_as_the_crouched_cases_do(pool, mid_body):
     assert (np.abs(bl[:, None] - rl[None]).max(-1).min(1) < 1e-4).all()
     up = angle(pool.skr_batch(64, 256, torch.Generator().manual_seed(3), tpose=0.0)[1].numpy())
     assert angle(J.numpy()).min() < up.min() - 5
+
+
+def test_skr_check_scans_ranks_a_trained_skr_above_an_untrained_one(tmp_path, monkeypatch):
+    """``skr_check --scans`` reads each SKR weight file on the same fresh validation scans, upright and with the
+    legs bent: the shipped SKR within a few centimetres on both, an untrained one of the same config far off."""
+    import json
+    from safetensors import safe_open
+    from nets.core.config import SKRConfig
+    from nets.evaluation import skr_check
+    from nets.models.skr import SKR
+    from nets.training.train import save_weights
+    shipped = skr_check.Path("nets/weights/compact/skr.safetensors")
+    with safe_open(str(shipped), framework="pt") as f:
+        cfg = json.loads(f.metadata()["config"])
+    torch.manual_seed(0)
+    save_weights(SKR(SKRConfig(**cfg)), tmp_path / "untrained.safetensors", "compact")
+    monkeypatch.setattr(skr_check, "SCAN_BATCHES", 1)
+    out = tmp_path / "scans.md"
+    skr_check.main(["--scans", str(shipped), str(tmp_path / "untrained.safetensors"), "--out", str(out)])
+    rows = [l.split("|") for l in out.read_text().splitlines() if l.startswith("| `")]
+    (up, bent), (up0, bent0) = [(float(r[2]), float(r[3])) for r in rows]
+    assert up < 0.05 and bent < 0.07 and up < bent
+    assert up0 > 3 * up and bent0 > 2 * bent
