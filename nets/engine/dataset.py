@@ -161,16 +161,11 @@ def bent_legs(rotations: np.ndarray, root: np.ndarray, body: Body, degrees: floa
     heel) to another, at different frames in the two poses: a pelvis that jolts up and down every few frames
     (its acceleration 2 to 3 times the clip's), which no crouched walk has. Each extra bend turns a joint
     about the body's left-right axis (X, SPEC 2) in its rest frame: R' = R B."""
+    import torch
     from scipy.ndimage import gaussian_filter1d
-    from ..core.quat import multiply
-    from ..core.skeleton import JOINT_NAMES
-    half = np.radians(degrees) / 4          # a quaternion's half angle of half the knee's bend
-    turn = lambda k: np.array([np.cos(k * half), np.sin(k * half), 0, 0], np.float32)   # about +X; -: forward
-    q = np.asarray(rotations, np.float32).copy()
-    for side in ("left", "right"):
-        for name, k in (("hip", -1), ("knee", 2), ("ankle", -1)):
-            j = JOINT_NAMES.index(f"{side}_{name}")
-            q[:, j] = multiply(q[:, j], turn(k))
+    from .pool import bend_legs         # the bend itself, as SKR's bent-leg training scans have it
+    q = torch.from_numpy(np.asarray(rotations, np.float32))
+    q = bend_legs(q, torch.full((len(q),), float(degrees))).numpy()
     placed = retarget_root(root, body)
     low = lambda rots: pose_sequence(body, rots, placed).vertices[..., 2].min(1)
     lowered = np.asarray(root, np.float32).copy()

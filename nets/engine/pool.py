@@ -28,9 +28,10 @@ BEND_MAX = 60.0     # degrees: the largest extra knee bend of skr_batch's bent-l
 
 def bend_legs(q: torch.Tensor, degrees: torch.Tensor) -> torch.Tensor:
     """Rotations (n, 22, 4) with both knees bent ``degrees`` (n,) more, the thighs half that forward at the
-    hips and the feet half that up at the ankles (the shins lean forward, the soles stay level): the torch
-    form of the rotations of ``nets.engine.dataset.bent_legs`` (a turn about each joint's X axis in its rest
-    frame, R' = R B; a test keeps the two equal). The root is left as it is (SKR reads a centred cloud)."""
+    hips and the feet half that up at the ankles (the shins lean forward, the soles stay level): a turn about
+    each joint's X axis (the body's left-right axis, SPEC 2) in its rest frame, R' = R B, the minus sign
+    forward. The root is left as it is (SKR reads a centred cloud; ``nets.engine.dataset.bent_legs``, which
+    bends the crouched validation cases with this, lowers it)."""
     q = q.clone()
     x = torch.tensor([1.0, 0, 0], device=q.device).expand(len(q), 3)
     a = torch.deg2rad(degrees.to(q.dtype))
