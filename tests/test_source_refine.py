@@ -9,7 +9,7 @@ import pytest
 
 from nets.core.skeleton import JOINT_NAMES, MIRROR, PARENTS
 from nets.runtime.rest_refine import skr_key
-from nets.runtime.source_refine import IN, LIMIT, SourceRefiner, canonical, correct
+from nets.runtime.source_refine import IN, LIMIT, SourceRefiner, canonical, correct, past_frames
 
 SHIPPED = Path(__file__).resolve().parent.parent / "nets" / "weights" / "compact"
 WRIST, ANKLE = (JOINT_NAMES.index(n) for n in ("left_wrist", "left_ankle"))
@@ -247,3 +247,112 @@ def test_refine_first_refines_before_the_lag_smoother(tmp_path):
     (w / "runtime.json").write_text(json.dumps({**settings, "refine_first": "yes"}))
     with pytest.raises(ValueError, match="refine_first"):
         Retargeter(V, F, w)
+
+
+def temporal_layers(rng, window, hidden=8, scale=0.3):
+    """Random MLP layers for a temporal refiner reading the frames ``window`` before each frame."""
+    shapes = [(IN + 66 * len(window), hidden), (hidden, hidden), (hidden, IN)]
+    return [(rng.normal(0, scale, s), rng.normal(0, scale, s[1])) for s in shapes]
+
+
+def walking(rng, frames):
+    """A skeleton that walks along +Y and swings its left wrist forward and back, frame by frame."""
+    J = np.repeat(skeleton(rng, 1), frames, 0)
+    t = np.arange(frames)
+    J += np.stack([np.zeros(frames), 0.02 * t, np.zeros(frames)], 1)[:, None]
+    J[:, WRIST, 1] += 0.2 * np.sin(0.3 * t)
+    return J
+
+
+def test_past_frames_repeat_the_first_frame_before_the_sequence():
+    seq = np.arange(6, dtype=float)[:, None, None] * np.ones((1, 22, 3))
+    got = past_frames(seq, (1, 3))[..., 0, 0]
+    assert np.array_equal(got, [[0, 0, 1, 2, 3, 4], [0, 0, 0, 0, 1, 2]])
+    assert np.array_equal(past_frames(seq, (2,), start=4)[..., 0, 0], [[2, 3]])
+
+
+def test_a_temporal_refiner_reads_a_sequence_in_any_chunks_and_reset_starts_anew(tmp_path):
+    """Fed one frame, a few or all at once, a temporal refiner corrects a sequence alike (it keeps the frames it
+    needs); after reset() a sequence is corrected as by a new refiner; a still body reads as still from its
+    first frame; the per-frame refiner is a window of none."""
+    from nets.training.source_refiner import save
+    rng = np.random.default_rng(5)
+    window = (1, 3)
+    save(tmp_path / "t.npz", temporal_layers(rng, window), SHIPPED / "skr.safetensors", window)
+    J = walking(rng, 12)
+    r = SourceRefiner(tmp_path / "t.npz")
+    assert r.window == window
+    whole = r(J)
+    r.reset()
+    parts = np.concatenate([r(J[:5]), r(J[5:6]), r(J[6:])])
+    assert np.allclose(parts, whole, atol=1e-6)
+    r.reset()
+    assert np.allclose(r(J[6:]), SourceRefiner(tmp_path / "t.npz")(J[6:]), atol=1e-6)
+    assert not np.allclose(r(J[:6])[1:], whole[1:6], atol=1e-4)      # without reset, it goes on from frame 11
+    still = np.repeat(J[:1], 4, 0)
+    r.reset()
+    out = r(still)
+    assert np.allclose(out, out[:1], atol=1e-6)                      # no move seen: the same correction each frame
+    past = past_frames(still, window)
+    assert np.allclose(out[0], still[0] + correct(r.layers, still[:1], past[:, :1])[0], atol=1e-5)
+
+
+def test_the_temporal_correction_turns_moves_grows_and_mirrors_with_the_body():
+    from nets.training.source_refiner import mirrored
+    rng = np.random.default_rng(6)
+    window = (1, 2)
+    J = walking(rng, 8)
+    P = past_frames(J, window)
+    layers = temporal_layers(rng, window)
+    d = correct(layers, J, P)
+    assert np.abs(d).max() > 1e-3
+    assert np.allclose(correct(layers, yaw(J, 0.8), yaw(P, 0.8)), yaw(d, 0.8))
+    assert np.allclose(correct(layers, J + [3.0, -1.0, 0.5], P + [3.0, -1.0, 0.5]), d)
+    assert np.allclose(correct(layers, 1.7 * J, 1.7 * P), 1.7 * d)
+    assert not np.allclose(correct(layers, J, P[::-1]), d)               # the earlier frames matter
+    flip = [-1.0, 1.0, 1.0]
+    x, _, _ = canonical(J, P)
+    xm, _, _ = canonical(J[:, list(MIRROR)] * flip, P[:, :, list(MIRROR)] * flip)
+    assert x.shape == (8, IN + 2 * 66)
+    assert np.allclose(xm, mirrored(x)) and np.allclose(mirrored(mirrored(x)), x)
+
+
+def test_a_temporal_refiner_file_is_checked(tmp_path):
+    from nets.training.source_refiner import save
+    rng = np.random.default_rng(7)
+    save(tmp_path / "a.npz", layers_of(), SHIPPED / "skr.safetensors", (1, 4))      # a per-frame MLP's layer 0
+    with pytest.raises(ValueError, match=r"layer 0 must be a \(195, H\) weight"):
+        SourceRefiner(tmp_path / "a.npz")
+    for i, bad in enumerate([np.array([0, 2]), np.array([1.5]), np.array([[1, 2]])]):
+        arrays = {f"{k}{j}": a for j, wb in enumerate(temporal_layers(rng, (1, 2))) for k, a in zip("wb", wb)}
+        np.savez(tmp_path / f"b{i}.npz", **arrays, skr=np.array("x"), window=bad)
+        with pytest.raises(ValueError, match="window must be a list of frame offsets"):
+            SourceRefiner(tmp_path / f"b{i}.npz")
+
+
+def test_a_temporal_fit_learns_what_a_frame_alone_cannot_show(tmp_path):
+    """Readings that lag the truth (the truth is each frame moved on by its last frame's move: what a causal
+    smoother's lag leaves) on bodies walking every way: the per-frame fit cannot see the move and leaves most
+    of the error, the temporal fit (window 1) takes most of it away, and the runtime applies what was fitted."""
+    from nets.training.source_refiner import errors, save, train
+    rng = np.random.default_rng(8)
+    seqs = [yaw(walking(rng, 24) * rng.uniform(0.8, 1.2), a) for a in rng.uniform(-3, 3, 40)]
+    S = np.concatenate(seqs)
+    P = np.concatenate([past_frames(s, (1,)) for s in seqs], 1)
+    T = S + (S - P[0])
+    quiet = dict(seed=0, hidden=64, epochs=80, dropout=0.0, log=lambda *a: None)
+    plain = S + correct(train(S, T, **quiet), S)
+    layers = train(S, T, P=P, **quiet)
+    temporal = S + correct(layers, S, P)
+    group = "elbows, wrists"            # the left wrist's swing is the move here (the walk is taken off with the pelvis)
+    before = errors(S, T)[group]
+    assert before > 0.005
+    assert errors(plain, T)[group] > 0.6 * before
+    assert errors(temporal, T)[group] < 0.3 * before
+    save(tmp_path / "m.npz", layers, SHIPPED / "skr.safetensors", (1,))
+    r = SourceRefiner(tmp_path / "m.npz")
+    got = []
+    for s in seqs:
+        r.reset()
+        got.append(r(s))
+    assert np.allclose(np.concatenate(got), temporal, atol=1e-4)

@@ -146,6 +146,8 @@ def run_pipeline(r: Retargeter, src, joint_filter, root_filter, latency: int = 0
     filters (the runtime's own source refiner, contact scale, floor contact, rotation smoothing and swing after it,
     ``Retargeter._placed`` and ``_frames_out``)."""
     # the source refiner where the runtime has it: before the lag smoother (push) or after it (_retarget)
+    if r.source_refiner is not None:        # a new sequence for a temporal refiner
+        r.source_refiner.reset()
     src = unrefined = LagSmoother(latency, width=r.latency_width).run(r._refined_first(src))
     src = r._refined_after(src)
     f = RootFilter(*joint_filter).run(src) if joint_filter[0] < 1 else src

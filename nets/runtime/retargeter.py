@@ -399,6 +399,8 @@ class Retargeter:
         # (1, 0) passes positions through unchanged: no filter then
         self.root_filter = RootFilter(*self.root_filter_args) if tuple(self.root_filter_args) != (1, 0) else None
         self.source_filter = RootFilter(*self.joint_filter) if self.joint_filter[0] < 1 else None
+        if self.source_refiner is not None:     # a temporal source refiner forgets the frames it kept
+            self.source_refiner.reset()
 
     def _scan_joints(self, scans, flush: bool = False) -> np.ndarray:
         """The chosen SKR joints (T, 22, 3) of the frames whose choice is made: the first choice waits for

@@ -12,6 +12,12 @@ reads off the whole skeleton, in the skeleton's own frame:
 - two hidden layers with ReLU, then the 21 non-pelvis joints' corrections in that
   frame, turned and scaled back.
 
+A temporal refiner (``window`` in the file) also reads the joints of some earlier frames (say 1, 2, 4 and 8
+before), each skeleton's 22 joints less the frame's own, in the frame's own turn and units: how the body moves,
+which a frame alone does not show (the lag smoother rounds a swing's turning points off, and SKR's errors
+depend on the motion too). The frames are already out of the lag smoother, so this adds no latency; the
+refiner keeps the last frames it was given and is reset with the runtime.
+
 So the correction turns with the body about the vertical, moves with it and grows
 with its size (no heading, no unit in it); the pelvis itself is left where it is.
 Each joint is moved at most :data:`LIMIT` of the pelvis's height above the lowest
@@ -39,9 +45,11 @@ LAYERS = 3          # (63, H0), (H0, H1), (H1, 63): the MLP's linear layers, ReL
 IN = 63             # the 21 non-pelvis joints, x y z
 
 
-def canonical(joints: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Source joints (..., 22, 3) -> the MLP's input (..., 63), the turn R (..., 3, 3) that puts the body's
-    left-right axis on +X, and the size (..., 1, 1) (RMS joint distance from the pelvis)."""
+def canonical(joints: np.ndarray, past: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Source joints (..., 22, 3) -> the MLP's input (..., 63 + 66 k), the turn R (..., 3, 3) that puts the body's
+    left-right axis on +X, and the size (..., 1, 1) (RMS joint distance from the pelvis). With ``past`` (k, ..., 22,
+    3), the same frames' joints some frames before (a temporal refiner's :data:`SourceRefiner.window`), each of
+    those skeletons' 22 joints less the frame's own, in the frame's own turn and units, follow the 63."""
     J = np.asarray(joints, np.float64)
     rel = J - J[..., :1, :]
     h = heading(J)
@@ -50,7 +58,20 @@ def canonical(joints: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     R[..., 0, 0], R[..., 0, 1], R[..., 1, 0], R[..., 1, 1], R[..., 2, 2] = c, s, -s, c, 1.0   # a turn by -h
     size = np.maximum(np.sqrt((rel ** 2).sum(-1).mean(-1)), 1e-6)[..., None, None]
     x = np.einsum("...ij,...kj->...ki", R, rel) / size
-    return x[..., 1:, :].reshape(x.shape[:-2] + (IN,)), R, size
+    x = x[..., 1:, :].reshape(x.shape[:-2] + (IN,))
+    if past is None or not len(past):
+        return x, R, size
+    d = np.einsum("...ij,k...lj->k...li", R, np.asarray(past, np.float64) - J) / size    # (k, ..., 22, 3)
+    d = np.moveaxis(d, 0, -3).reshape(x.shape[:-1] + (len(past) * 66,))
+    return np.concatenate([x, d], -1), R, size
+
+
+def past_frames(seq: np.ndarray, window, start: int = 0) -> np.ndarray:
+    """The joints ``window`` frames before each of the frames seq[start:] (seq (T, 22, 3), in time order, its first
+    frame the first of the sequence or far enough back): (k, T - start, 22, 3); before the sequence's first
+    frame, the first frame (so a still body reads as still from the start)."""
+    t = np.arange(start, len(seq))
+    return np.stack([seq[np.maximum(t - int(w), 0)] for w in window]) if len(window) else np.empty((0,) + seq[start:].shape)
 
 
 def mlp(layers: list, x: np.ndarray) -> np.ndarray:
@@ -62,11 +83,11 @@ def mlp(layers: list, x: np.ndarray) -> np.ndarray:
     return x
 
 
-def correct(layers: list, joints: np.ndarray) -> np.ndarray:
+def correct(layers: list, joints: np.ndarray, past: np.ndarray | None = None) -> np.ndarray:
     """Source joints (..., 22, 3) -> the corrections (..., 22, 3) of the MLP ``layers`` (the pelvis's zero),
-    each at most LIMIT times the pelvis's height above the lowest joint."""
+    each at most LIMIT times the pelvis's height above the lowest joint; ``past`` as :func:`canonical` has it."""
     J = np.asarray(joints, np.float64)
-    x, R, size = canonical(J)
+    x, R, size = canonical(J, past)
     d = mlp(layers, x).reshape(x.shape[:-1] + (21, 3)) * size
     d = np.einsum("...ji,...kj->...ki", R, d)                       # turned back: R^T d
     d = np.concatenate([np.zeros_like(d[..., :1, :]), d], -2)
@@ -76,28 +97,35 @@ def correct(layers: list, joints: np.ndarray) -> np.ndarray:
 
 
 class SourceRefiner:
-    """``source_refiner.npz``: w0, b0, w1, b1, w2, b2 (the MLP's layers, (63, H0), (H0, H1), (H1, 63)) and skr (the
-    :func:`skr_key` of the SKR whose joints it corrects). With ``skr_file`` given, a refiner fitted for other SKR
-    weights is refused."""
+    """``source_refiner.npz``: w0, b0, w1, b1, w2, b2 (the MLP's layers, (63 + 66 k, H0), (H0, H1), (H1, 63)), skr
+    (the :func:`skr_key` of the SKR whose joints it corrects) and, for a temporal refiner, ``window``: the k frame
+    offsets (>= 1) of the earlier frames it reads beside each frame (:func:`canonical`); without it, k = 0 and
+    each frame is corrected from itself alone. A temporal refiner keeps the last frames it was given, so it is
+    called on a sequence's frames in order, and :meth:`reset` starts a new sequence. With ``skr_file`` given, a
+    refiner fitted for other SKR weights is refused."""
 
     KEYS = tuple(f"{k}{i}" for i in range(LAYERS) for k in "wb") + ("skr",)
 
     def __init__(self, path: Path, skr_file: Path | None = None):
         try:
             with np.load(path, allow_pickle=False) as d:
-                arrays = {k: d[k] for k in self.KEYS if k in d.files}
+                arrays = {k: d[k] for k in self.KEYS + ("window",) if k in d.files}
         except (OSError, EOFError, zipfile.BadZipFile, TypeError, ValueError) as e:    # not an .npz, cut short, pickles
             raise ValueError(f"{path}: not a readable source refiner ({type(e).__name__})") from None
         missing = [k for k in self.KEYS if k not in arrays]
         if missing:
             raise ValueError(f"{path}: missing {', '.join(missing)} (a source refiner of an older format: fit it "
                              "again, python -m nets.training.source_refiner --weights <this folder> --write)")
+        window = np.asarray(arrays.get("window", np.zeros(0, np.int64)))
+        if window.ndim != 1 or window.dtype.kind not in "iu" or (window < 1).any() or (window > 1000).any():
+            raise ValueError(f"{path}: window must be a list of frame offsets from 1 to 1000, got {window!r}")
+        self.window = tuple(int(w) for w in window)
         try:
             self.layers = [(np.asarray(arrays[f"w{i}"], np.float64), np.asarray(arrays[f"b{i}"], np.float64))
                            for i in range(LAYERS)]
         except (TypeError, ValueError):
             raise ValueError(f"{path}: the layers must be numeric arrays") from None
-        width = IN
+        width = IN + 66 * len(self.window)
         for i, (w, b) in enumerate(self.layers):
             out = IN if i == LAYERS - 1 else (w.shape[1] if w.ndim == 2 else -1)
             if w.shape != (width, out) or b.shape != (out,) or out < 1:
@@ -110,8 +138,18 @@ class SourceRefiner:
         if skr_file is not None and self.skr != skr_key(skr_file):
             raise ValueError("source_refiner.npz was fitted for other SKR weights: fit it again "
                              "(python -m nets.training.source_refiner --weights <this folder> --write) or remove it")
+        self.reset()
+
+    def reset(self) -> None:
+        """Start a new sequence (a temporal refiner forgets the frames it kept)."""
+        self.history = np.empty((0, 22, 3), np.float64)
 
     def __call__(self, joints: np.ndarray) -> np.ndarray:
-        """(T, 22, 3) -> (T, 22, 3) float32, corrected."""
+        """(T, 22, 3), the sequence's next T frames -> (T, 22, 3) float32, corrected."""
         J = np.asarray(joints, np.float64)
-        return (J + correct(self.layers, J)).astype(np.float32)
+        if not self.window:
+            return (J + correct(self.layers, J)).astype(np.float32)
+        seq = np.concatenate([self.history, J])
+        past = past_frames(seq, self.window, len(self.history))
+        self.history = seq[-max(self.window):]
+        return (J + correct(self.layers, J, past)).astype(np.float32)

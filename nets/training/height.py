@@ -130,6 +130,10 @@ class _RefinerInput:
     def __init__(self, inner):
         self.inner, self.seen = inner, []
 
+    def reset(self):
+        if self.inner is not None:
+            self.inner.reset()
+
     def __call__(self, joints):
         self.seen.append(np.array(joints, np.float64))
         return joints if self.inner is None else self.inner(joints)
