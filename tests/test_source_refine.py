@@ -356,3 +356,45 @@ def test_a_temporal_fit_learns_what_a_frame_alone_cannot_show(tmp_path):
         r.reset()
         got.append(r(s))
     assert np.allclose(np.concatenate(got), temporal, atol=1e-4)
+
+
+def test_fit_frames_carry_each_sequences_own_earlier_frames():
+    """frames_of: the NaN padding after a short sequence is dropped, and the earlier frames of a frame are its
+    own sequence's (the first frame repeated before it), never the sequence before."""
+    from nets.training.source_refiner import frames_of
+    S = np.full((2, 5, 22, 3), np.nan)
+    S[0, :3] = np.arange(3)[:, None, None]
+    S[1] = 10 + np.arange(5)[:, None, None]
+    d = {"smoothed": S, "truth": S + 1.0, "clip": np.array([4, 7])}
+    s, t, clip, P, seq = frames_of(d, (1, 2))
+    assert np.array_equal(s[:, 0, 0], [0, 1, 2, 10, 11, 12, 13, 14])
+    assert np.array_equal(clip, [4, 4, 4, 7, 7, 7, 7, 7]) and np.array_equal(seq, [0, 0, 0, 1, 1, 1, 1, 1])
+    assert np.array_equal(P[:, :, 0, 0], [[0, 0, 1, 10, 10, 11, 12, 13], [0, 0, 0, 10, 10, 10, 11, 12]])
+    assert np.allclose(t, s + 1.0) and frames_of(d)[3].shape == (0, 8, 22, 3)
+
+
+def test_the_runtime_carries_a_temporal_refiner_across_steps_and_sequences(tmp_path):
+    """A weights folder with a temporal refiner: the runtime's source joints are the lag smoother's joints so
+    refined in one call; stepped frame by frame they are the same, and a second run of the same scans gives
+    the same (the refiner's kept frames are reset with the runtime)."""
+    from nets.core.inputs import load_points_file, load_source
+    from nets.runtime.retargeter import Retargeter
+    from nets.training.source_refiner import save
+    demo = Path(__file__).resolve().parent.parent / "nets" / "data" / "demo"
+    V, F = load_points_file(demo / "target.ply")
+    scans = load_source(demo / "source")[:16]
+    w = tmp_path / "w"
+    shutil.copytree(SHIPPED, w, ignore=shutil.ignore_patterns("candidates"))
+    save(w / "source_refiner.npz", temporal_layers(np.random.default_rng(9), (1, 4), scale=0.05),
+         w / "skr.safetensors", (1, 4))
+    r = Retargeter(V, F, w)
+    assert r.source_refiner.window == (1, 4)
+    first = r.run(scans, vertices=False)["source_joints"]
+    again = r.run(scans, vertices=False)["source_joints"]
+    assert np.allclose(again, first, atol=1e-6)
+    r.reset()
+    stepped = np.concatenate([r.step(s)["source_joints"] for s in scans] + [r.finish()["source_joints"]])
+    assert np.allclose(stepped, first, atol=1e-5)
+    plain = Retargeter(V, F, w, source_refiner=False).run(scans, vertices=False)["source_joints"]
+    want = SourceRefiner(w / "source_refiner.npz")(plain)
+    assert np.allclose(first, want, atol=1e-4) and not np.allclose(first, plain, atol=1e-3)
