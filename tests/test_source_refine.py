@@ -398,3 +398,31 @@ def test_the_runtime_carries_a_temporal_refiner_across_steps_and_sequences(tmp_p
     plain = Retargeter(V, F, w, source_refiner=False).run(scans, vertices=False)["source_joints"]
     want = SourceRefiner(w / "source_refiner.npz")(plain)
     assert np.allclose(first, want, atol=1e-4) and not np.allclose(first, plain, atol=1e-3)
+
+
+def test_joined_refiners_give_the_mean_of_their_corrections(tmp_path):
+    """--join: a per-frame and a temporal refiner in one file correct a sequence by the mean of what each does
+    alone (in chunks too); a file of other SKR weights is refused; the joined file may overwrite an input."""
+    from nets.training.source_refiner import join, main, save
+    rng = np.random.default_rng(10)
+    skr = SHIPPED / "skr.safetensors"
+    save(tmp_path / "a.npz", layers_of(rng, scale=0.3), skr)
+    save(tmp_path / "b.npz", temporal_layers(rng, (1, 3)), skr, (1, 3))
+    J = walking(rng, 10)
+    want = (SourceRefiner(tmp_path / "a.npz")(J).astype(np.float64) + SourceRefiner(tmp_path / "b.npz")(J)) / 2
+    assert join([tmp_path / "a.npz", tmp_path / "b.npz"], tmp_path / "a.npz", skr) == 2
+    r = SourceRefiner(tmp_path / "a.npz", skr)
+    assert [w for _, w in r.members] == [(), (1, 3)]
+    assert np.allclose(r(J), want, atol=1e-5)
+    r.reset()
+    assert np.allclose(np.concatenate([r(J[:4]), r(J[4:])]), want, atol=1e-5)
+    w = tmp_path / "w"
+    w.mkdir()
+    (w / "skr.safetensors").write_bytes(skr.read_bytes() + b" ")          # another SKR
+    with pytest.raises(ValueError, match="fitted for other SKR weights"):
+        main(["--weights", str(w), "--join", str(tmp_path / "b.npz")])
+    arrays = dict(np.load(tmp_path / "a.npz"))
+    del arrays["m1_b2"]
+    np.savez(tmp_path / "c.npz", **arrays)
+    with pytest.raises(ValueError, match="missing m1_b2"):
+        SourceRefiner(tmp_path / "c.npz")

@@ -100,7 +100,9 @@ class SourceRefiner:
     """``source_refiner.npz``: w0, b0, w1, b1, w2, b2 (the MLP's layers, (63 + 66 k, H0), (H0, H1), (H1, 63)), skr
     (the :func:`skr_key` of the SKR whose joints it corrects) and, for a temporal refiner, ``window``: the k frame
     offsets (>= 1) of the earlier frames it reads beside each frame (:func:`canonical`); without it, k = 0 and
-    each frame is corrected from itself alone. A temporal refiner keeps the last frames it was given, so it is
+    each frame is corrected from itself alone. A file may hold more MLPs fitted for the same SKR, the n-th
+    under the same names prefixed ``m{n}_`` (n = 1, 2, ...; ``python -m nets.training.source_refiner --join``):
+    the correction is then the mean of theirs. A temporal refiner keeps the last frames it was given, so it is
     called on a sequence's frames in order, and :meth:`reset` starts a new sequence. With ``skr_file`` given, a
     refiner fitted for other SKR weights is refused."""
 
@@ -109,36 +111,49 @@ class SourceRefiner:
     def __init__(self, path: Path, skr_file: Path | None = None):
         try:
             with np.load(path, allow_pickle=False) as d:
-                arrays = {k: d[k] for k in self.KEYS + ("window",) if k in d.files}
+                arrays = {k: d[k] for k in d.files}
         except (OSError, EOFError, zipfile.BadZipFile, TypeError, ValueError) as e:    # not an .npz, cut short, pickles
             raise ValueError(f"{path}: not a readable source refiner ({type(e).__name__})") from None
         missing = [k for k in self.KEYS if k not in arrays]
         if missing:
             raise ValueError(f"{path}: missing {', '.join(missing)} (a source refiner of an older format: fit it "
                              "again, python -m nets.training.source_refiner --weights <this folder> --write)")
-        window = np.asarray(arrays.get("window", np.zeros(0, np.int64)))
-        if window.ndim != 1 or window.dtype.kind not in "iu" or (window < 1).any() or (window > 1000).any():
-            raise ValueError(f"{path}: window must be a list of frame offsets from 1 to 1000, got {window!r}")
-        self.window = tuple(int(w) for w in window)
-        try:
-            self.layers = [(np.asarray(arrays[f"w{i}"], np.float64), np.asarray(arrays[f"b{i}"], np.float64))
-                           for i in range(LAYERS)]
-        except (TypeError, ValueError):
-            raise ValueError(f"{path}: the layers must be numeric arrays") from None
-        width = IN + 66 * len(self.window)
-        for i, (w, b) in enumerate(self.layers):
-            out = IN if i == LAYERS - 1 else (w.shape[1] if w.ndim == 2 else -1)
-            if w.shape != (width, out) or b.shape != (out,) or out < 1:
-                raise ValueError(f"{path}: layer {i} must be a ({width}, {out if i == LAYERS - 1 else 'H'}) weight "
-                                 f"and its bias, got {w.shape} and {b.shape}")
-            if not (np.isfinite(w).all() and np.isfinite(b).all()):
-                raise ValueError(f"{path}: layer {i} must be finite")
-            width = out
+        self.members = [self._member(path, arrays, "")]
+        while f"m{len(self.members)}_w0" in arrays:
+            self.members.append(self._member(path, arrays, f"m{len(self.members)}_"))
+        self.layers, self.window = self.members[0]
+        self.keep = max([max(w) for _, w in self.members if w], default=0)    # earlier frames kept
         self.skr = str(arrays["skr"])
         if skr_file is not None and self.skr != skr_key(skr_file):
             raise ValueError("source_refiner.npz was fitted for other SKR weights: fit it again "
                              "(python -m nets.training.source_refiner --weights <this folder> --write) or remove it")
         self.reset()
+
+    @staticmethod
+    def _member(path: Path, arrays: dict, prefix: str) -> tuple[list, tuple]:
+        """One MLP's layers and window, the arrays named ``prefix`` + w0 ... b2 and window, checked."""
+        missing = [f"{prefix}{k}{i}" for i in range(LAYERS) for k in "wb" if f"{prefix}{k}{i}" not in arrays]
+        if missing:
+            raise ValueError(f"{path}: missing {', '.join(missing)}")
+        window = np.asarray(arrays.get(f"{prefix}window", np.zeros(0, np.int64)))
+        if window.ndim != 1 or window.dtype.kind not in "iu" or (window < 1).any() or (window > 1000).any():
+            raise ValueError(f"{path}: {prefix}window must be a list of frame offsets from 1 to 1000, got {window!r}")
+        window = tuple(int(w) for w in window)
+        try:
+            layers = [(np.asarray(arrays[f"{prefix}w{i}"], np.float64), np.asarray(arrays[f"{prefix}b{i}"], np.float64))
+                      for i in range(LAYERS)]
+        except (TypeError, ValueError):
+            raise ValueError(f"{path}: the layers must be numeric arrays") from None
+        width = IN + 66 * len(window)
+        for i, (w, b) in enumerate(layers):
+            out = IN if i == LAYERS - 1 else (w.shape[1] if w.ndim == 2 else -1)
+            if w.shape != (width, out) or b.shape != (out,) or out < 1:
+                raise ValueError(f"{path}: layer {prefix}{i} must be a ({width}, {out if i == LAYERS - 1 else 'H'}) "
+                                 f"weight and its bias, got {w.shape} and {b.shape}")
+            if not (np.isfinite(w).all() and np.isfinite(b).all()):
+                raise ValueError(f"{path}: layer {prefix}{i} must be finite")
+            width = out
+        return layers, window
 
     def reset(self) -> None:
         """Start a new sequence (a temporal refiner forgets the frames it kept)."""
@@ -147,9 +162,10 @@ class SourceRefiner:
     def __call__(self, joints: np.ndarray) -> np.ndarray:
         """(T, 22, 3), the sequence's next T frames -> (T, 22, 3) float32, corrected."""
         J = np.asarray(joints, np.float64)
-        if not self.window:
-            return (J + correct(self.layers, J)).astype(np.float32)
+        if not self.keep:
+            d = sum(correct(layers, J) for layers, _ in self.members)
+            return (J + d / len(self.members)).astype(np.float32)
         seq = np.concatenate([self.history, J])
-        past = past_frames(seq, self.window, len(self.history))
-        self.history = seq[-max(self.window):]
-        return (J + correct(self.layers, J, past)).astype(np.float32)
+        d = sum(correct(layers, J, past_frames(seq, window, len(self.history))) for layers, window in self.members)
+        self.history = seq[-self.keep:]
+        return (J + d / len(self.members)).astype(np.float32)

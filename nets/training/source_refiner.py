@@ -23,6 +23,10 @@ frames 1, 2, 4 and 8 before it (each skeleton's joints less the frame's own, in 
 more latency (the frames are already out of the lag smoother). The table's Acc column is the refined joints'
 acceleration error, measured from the pelvis.
 
+``--join A.npz B.npz`` fits nothing: it writes into the weights folder one refiner whose correction is the
+mean of those files' (all fitted for the folder's SKR), an ensemble of a per-frame and a temporal refiner,
+say; the runtime averages the MLPs' corrections.
+
 ``--bent N`` adds N more sequences whose legs are bent more (``nets.training.height.BEND``; a crouched walk,
 run or jump, which the training clips hardly show and SKR reads with the knees too straight), read into a
 second file (``--data``'s name + ``_bent``, seed ``--seed`` + 1); they are split by clip with the others, and
@@ -141,6 +145,24 @@ def save(path: Path, layers: list, skr_file: Path, window=()) -> None:
              skr=np.array(skr_key(skr_file)), **extra)
 
 
+def join(paths: list, out: Path, skr_file: Path) -> int:
+    """Write to ``out`` one source refiner whose correction is the mean of the MLPs of the refiner files
+    ``paths`` (each fitted for ``skr_file``'s SKR; all read before ``out`` is written, so it may be one of
+    them); the number of MLPs."""
+    arrays, n = {}, 0
+    for path in paths:
+        for layers, window in SourceRefiner(path, skr_file).members:
+            prefix = f"m{n}_" if n else ""
+            for i, (w, b) in enumerate(layers):
+                arrays[f"{prefix}w{i}"], arrays[f"{prefix}b{i}"] = w.astype(np.float32), b.astype(np.float32)
+            if window:
+                arrays[f"{prefix}window"] = np.asarray(window, np.int64)
+            n += 1
+    np.savez(out, skr=np.array(skr_key(skr_file)), **arrays)
+    SourceRefiner(out, skr_file)            # it loads
+    return n
+
+
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(prog="python -m nets.training.source_refiner", description=__doc__.splitlines()[0])
     ap.add_argument("--weights", type=Path, default=WEIGHTS_DIR / "compact")
@@ -158,6 +180,9 @@ def main(argv=None) -> None:
     ap.add_argument("--window", type=int, nargs="*", default=[],
                     help="a temporal refiner: the offsets (frames, >= 1) of the earlier smoothed frames it reads "
                          "beside each frame (none: each frame alone)")
+    ap.add_argument("--join", type=Path, nargs="+", default=None, metavar="NPZ",
+                    help="fit nothing: write into the weights folder one refiner whose correction is the mean of "
+                         "these refiner files' (each fitted for the folder's SKR)")
     ap.add_argument("--write", action="store_true", help="write source_refiner.npz into the weights folder")
     ap.add_argument("--out", type=Path, default=None, help="the report (markdown); default: print only")
     a = ap.parse_args(argv)
@@ -172,6 +197,11 @@ def main(argv=None) -> None:
     if any(not 1 <= w <= 1000 for w in a.window) or len(set(a.window)) < len(a.window):
         ap.error("--window offsets must be distinct, from 1 to 1000")
     window = sorted(a.window)
+    if a.join:
+        path = a.weights / "source_refiner.npz"
+        n = join(a.join, path, a.weights / "skr.safetensors")
+        print(f"wrote {path}: the mean of {n} MLPs ({', '.join(map(str, a.join))})")
+        return
     import torch
     torch.set_num_threads(1)
     t0 = time.time()
