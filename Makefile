@@ -78,12 +78,18 @@ benchmark: $(STAMP)
 # ship the trained compact run (weights, loss logs, TRAINING.md with the evaluation table), then fit the
 # T-pose refiner for the shipped SKR (about 10 minutes: 1,600 fresh bodies read by it) and, with it, the
 # source refiner (1,440 fresh sequences and 480 more with the legs bent, read by the runtime in two processes,
-# then its MLP fitted twice: about 55 minutes)
+# then a per-frame MLP fitted twice, a temporal one (--window 1 2 4 8) twice on the same readings, and the two
+# joined, the correction their mean: about 80 minutes)
 ship: $(STAMP)
 	$(PY) -m nets.training.train ship
 	$(PY) -m nets.training.rest_refiner --weights nets/weights/compact --write
 	$(PY) -m nets.training.source_refiner --weights nets/weights/compact --sequences 1440 --bent 480 --jobs 2 --write \
 	  --out docs/source_refiner.md
+	cp nets/weights/compact/source_refiner.npz cache/source_refiner_frame.npz
+	$(PY) -m nets.training.source_refiner --weights nets/weights/compact --sequences 1440 --bent 480 --jobs 2 --write \
+	  --window 1 2 4 8 --out docs/source_refiner_window.md
+	$(PY) -m nets.training.source_refiner --weights nets/weights/compact --join cache/source_refiner_frame.npz \
+	  nets/weights/compact/source_refiner.npz
 
 # CI's version matrix: `make test` runs the Blender tests on the bpy module of Blender 5.0 (requirements.txt);
 # this runs them again on the bpy module of Blender 4.2 LTS, in its own virtual environment (the headless
