@@ -232,8 +232,12 @@ def test_refine_first_refines_before_the_lag_smoother(tmp_path):
     r = Retargeter(V, F, w)                     # the readings themselves, before any smoothing
     raw = r._scan_joints(scans, flush=True)
     smooth = lambda J: LagSmoother(r.latency, width=r.latency_width).run(J)
-    assert np.allclose(out[True]["source_joints"], smooth(r.source_refiner(raw)), atol=1e-4)
-    assert np.allclose(out[False]["source_joints"], r.source_refiner(smooth(raw)), atol=1e-4)
+
+    def refined(J):                             # each a sequence of its own (the shipped refiner has a temporal MLP)
+        r.source_refiner.reset()
+        return r.source_refiner(J)
+    assert np.allclose(out[True]["source_joints"], smooth(refined(raw)), atol=1e-4)
+    assert np.allclose(out[False]["source_joints"], refined(smooth(raw)), atol=1e-4)
     assert not np.allclose(out[True]["source_joints"], out[False]["source_joints"], atol=1e-4)
     # frame by frame (step, then finish) as in one call
     (w / "runtime.json").write_text(json.dumps({**settings, "refine_first": True}))
@@ -426,3 +430,16 @@ def test_joined_refiners_give_the_mean_of_their_corrections(tmp_path):
     np.savez(tmp_path / "c.npz", **arrays)
     with pytest.raises(ValueError, match="missing m1_b2"):
         SourceRefiner(tmp_path / "c.npz")
+
+
+def test_a_joined_file_with_a_stray_member_is_refused(tmp_path):
+    """A member numbered out of turn (m2_ without m1_) or a stray part of one is refused, not dropped."""
+    rng = np.random.default_rng(11)
+    base = {f"{k}{i}": a for i, wb in enumerate(layers_of()) for k, a in zip("wb", wb)}
+    m2 = {f"m2_{k}{i}": a for i, wb in enumerate(temporal_layers(rng, (1,))) for k, a in zip("wb", wb)}
+    np.savez(tmp_path / "a.npz", **base, **m2, m2_window=np.array([1]), skr=np.array("x"))
+    with pytest.raises(ValueError, match="m2_b0.*belong to no source refiner MLP"):
+        SourceRefiner(tmp_path / "a.npz")
+    np.savez(tmp_path / "b.npz", **base, m1_window=np.array([1]), skr=np.array("x"))
+    with pytest.raises(ValueError, match="m1_window belong to no"):
+        SourceRefiner(tmp_path / "b.npz")

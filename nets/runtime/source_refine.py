@@ -121,6 +121,12 @@ class SourceRefiner:
         self.members = [self._member(path, arrays, "")]
         while f"m{len(self.members)}_w0" in arrays:
             self.members.append(self._member(path, arrays, f"m{len(self.members)}_"))
+        names = [f"{k}{i}" for i in range(LAYERS) for k in "wb"] + ["window"]
+        known = {"skr"} | {(f"m{n}_" if n else "") + k for n in range(len(self.members)) for k in names}
+        stray = sorted(set(arrays) - known)
+        if stray:       # a member numbered out of turn, or a part of one whose layers are not all there
+            raise ValueError(f"{path}: {', '.join(stray)} belong to no source refiner MLP of the file (its MLPs: "
+                             f"the unprefixed one and m1_ to m{len(self.members) - 1}_, numbered without a gap)")
         self.layers, self.window = self.members[0]
         self.keep = max([max(w) for _, w in self.members if w], default=0)    # earlier frames kept
         self.skr = str(arrays["skr"])

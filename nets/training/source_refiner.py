@@ -35,6 +35,7 @@ the table shows the held-out clips' upright and bent sequences apart.
 from __future__ import annotations
 
 import argparse
+import os
 import time
 from pathlib import Path
 
@@ -82,6 +83,8 @@ def mirrored(a: np.ndarray) -> np.ndarray:
     joints' moves (:func:`canonical`) -> their mirror image (x -> -x, left and right swapped); the mirrored
     skeleton's left-right axis is +X again."""
     flip = [-1.0, 1.0, 1.0]
+    if not len(a):
+        return a.copy()
     j = np.concatenate([np.zeros((len(a), 1, 3)), a[:, :IN].reshape(-1, 21, 3)], 1)[:, list(MIRROR)] * flip
     moves = a[:, IN:].reshape(len(a), -1, 22, 3)[:, :, list(MIRROR)] * flip
     return np.concatenate([j[:, 1:].reshape(len(a), IN), moves.reshape(len(a), -1)], 1)
@@ -158,8 +161,14 @@ def join(paths: list, out: Path, skr_file: Path) -> int:
             if window:
                 arrays[f"{prefix}window"] = np.asarray(window, np.int64)
             n += 1
-    np.savez(out, skr=np.array(skr_key(skr_file)), **arrays)
-    SourceRefiner(out, skr_file)            # it loads
+    out = Path(out)
+    part = out.with_name(out.stem + ".part.npz")       # written and checked beside it, then moved over it, so
+    try:                                                # a failure leaves the refiner that was there
+        np.savez(part, skr=np.array(skr_key(skr_file)), **arrays)
+        SourceRefiner(part, skr_file)           # it loads
+        os.replace(part, out)
+    finally:
+        part.unlink(missing_ok=True)
     return n
 
 
