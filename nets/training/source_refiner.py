@@ -142,10 +142,16 @@ def errors(S: np.ndarray, T: np.ndarray, seq: np.ndarray | None = None) -> dict:
     return out
 
 
+def member_arrays(layers: list, window=(), prefix: str = "") -> dict:
+    """One MLP's arrays as a refiner file names them (``prefix`` + w0 ... b2, and window for a temporal one)."""
+    out = {f"{prefix}{k}{i}": a.astype(np.float32) for i, wb in enumerate(layers) for k, a in zip("wb", wb)}
+    if len(window):
+        out[f"{prefix}window"] = np.asarray(window, np.int64)
+    return out
+
+
 def save(path: Path, layers: list, skr_file: Path, window=()) -> None:
-    extra = {"window": np.asarray(window, np.int64)} if len(window) else {}
-    np.savez(path, **{f"{k}{i}": a.astype(np.float32) for i, wb in enumerate(layers) for k, a in zip("wb", wb)},
-             skr=np.array(skr_key(skr_file)), **extra)
+    np.savez(path, skr=np.array(skr_key(skr_file)), **member_arrays(layers, window))
 
 
 def join(paths: list, out: Path, skr_file: Path) -> int:
@@ -155,11 +161,7 @@ def join(paths: list, out: Path, skr_file: Path) -> int:
     arrays, n = {}, 0
     for path in paths:
         for layers, window in SourceRefiner(path, skr_file).members:
-            prefix = f"m{n}_" if n else ""
-            for i, (w, b) in enumerate(layers):
-                arrays[f"{prefix}w{i}"], arrays[f"{prefix}b{i}"] = w.astype(np.float32), b.astype(np.float32)
-            if window:
-                arrays[f"{prefix}window"] = np.asarray(window, np.int64)
+            arrays.update(member_arrays(layers, window, f"m{n}_" if n else ""))
             n += 1
     out = Path(out)
     part = out.with_name(out.stem + ".part.npz")       # written and checked beside it, then moved over it, so
