@@ -432,6 +432,29 @@ def test_joined_refiners_give_the_mean_of_their_corrections(tmp_path):
         SourceRefiner(tmp_path / "c.npz")
 
 
+def test_members_of_other_windows_read_their_own_frames(tmp_path):
+    """The runtime reads the members' earlier frames once, for all their windows together: three members of
+    windows (), (1, 3) and (2,) (neither a part of another) still correct a sequence, in any chunks, by the mean
+    of what each does in a file of its own."""
+    from nets.training.source_refiner import join, save
+    rng = np.random.default_rng(11)
+    skr = SHIPPED / "skr.safetensors"
+    files = [tmp_path / f"{n}.npz" for n in "abc"]
+    save(files[0], layers_of(rng, scale=0.3), skr)
+    save(files[1], temporal_layers(rng, (1, 3)), skr, (1, 3))
+    save(files[2], temporal_layers(rng, (2,)), skr, (2,))
+    J = walking(rng, 12)
+    alone = [SourceRefiner(f)(J).astype(np.float64) - J for f in files]
+    assert min(np.abs(a - b).max() for a in alone for b in alone if a is not b) > 1e-3     # members differ
+    assert join(files, tmp_path / "j.npz", skr) == 3
+    r = SourceRefiner(tmp_path / "j.npz", skr)
+    assert r.frames == (1, 2, 3)
+    want = J + sum(alone) / 3
+    assert np.allclose(r(J), want, atol=1e-5)
+    r.reset()
+    assert np.allclose(np.concatenate([r(J[:1]), r(J[1:5]), r(J[5:])]), want, atol=1e-5)
+
+
 def test_a_joined_file_with_a_stray_member_is_refused(tmp_path):
     """A member numbered out of turn (m2_ without m1_) or a stray part of one is refused, not dropped."""
     rng = np.random.default_rng(11)

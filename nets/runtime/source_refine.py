@@ -57,11 +57,12 @@ def canonical(joints: np.ndarray, past: np.ndarray | None = None) -> tuple[np.nd
     R = np.zeros(h.shape + (3, 3))
     R[..., 0, 0], R[..., 0, 1], R[..., 1, 0], R[..., 1, 1], R[..., 2, 2] = c, s, -s, c, 1.0   # a turn by -h
     size = np.maximum(np.sqrt((rel ** 2).sum(-1).mean(-1)), 1e-6)[..., None, None]
-    x = np.einsum("...ij,...kj->...ki", R, rel) / size
+    Rt = np.swapaxes(R, -1, -2)                 # the turn of row vectors: v R^T (a matmul: einsum is slower here)
+    x = (rel @ Rt) / size
     x = x[..., 1:, :].reshape(x.shape[:-2] + (IN,))
     if past is None or not len(past):
         return x, R, size
-    d = np.einsum("...ij,k...lj->k...li", R, np.asarray(past, np.float64) - J) / size    # (k, ..., 22, 3)
+    d = ((np.asarray(past, np.float64) - J) @ Rt) / size           # (k, ..., 22, 3)
     d = np.moveaxis(d, 0, -3).reshape(x.shape[:-1] + (len(past) * 66,))
     return np.concatenate([x, d], -1), R, size
 
@@ -87,13 +88,21 @@ def correct(layers: list, joints: np.ndarray, past: np.ndarray | None = None) ->
     """Source joints (..., 22, 3) -> the corrections (..., 22, 3) of the MLP ``layers`` (the pelvis's zero),
     each at most LIMIT times the pelvis's height above the lowest joint; ``past`` as :func:`canonical` has it."""
     J = np.asarray(joints, np.float64)
-    x, R, size = canonical(J, past)
-    d = mlp(layers, x).reshape(x.shape[:-1] + (21, 3)) * size
-    d = np.einsum("...ji,...kj->...ki", R, d)                       # turned back: R^T d
+    return _correction(layers, *canonical(J, past), _room(J))
+
+
+def _room(J: np.ndarray) -> np.ndarray:
+    """LIMIT times the pelvis's height above the lowest joint (..., 1, 1): how far a joint may be moved."""
+    return LIMIT * np.maximum(J[..., :1, 2:] - J[..., :, 2:].min(-2, keepdims=True), 1e-3)
+
+
+def _correction(layers: list, x, R, size, room) -> np.ndarray:
+    """:func:`correct` from the MLP's input x, the turn R and the size (:func:`canonical`) and :func:`_room`."""
+    d = mlp(layers, x.astype(layers[0][0].dtype, copy=False)).reshape(x.shape[:-1] + (21, 3)) * size
+    d = d @ R                                                       # turned back: R^T d of each row d
     d = np.concatenate([np.zeros_like(d[..., :1, :]), d], -2)
-    low = np.maximum(J[..., :1, 2:] - J[..., :, 2:].min(-2, keepdims=True), 1e-3)
     n = np.linalg.norm(d, axis=-1, keepdims=True)
-    return d * np.minimum(1.0, LIMIT * low / np.maximum(n, 1e-12))
+    return d * np.minimum(1.0, room / np.maximum(n, 1e-12))
 
 
 class SourceRefiner:
@@ -129,11 +138,22 @@ class SourceRefiner:
                              f"the unprefixed one and m1_ to m{len(self.members) - 1}_, numbered without a gap)")
         self.layers, self.window = self.members[0]
         self.keep = max([max(w) for _, w in self.members if w], default=0)    # earlier frames kept
+        # the earlier frames any member reads, and each member's columns of canonical()'s input over them (None:
+        # all of it)
+        self.frames = tuple(sorted({o for _, w in self.members for o in w}))
+        self.columns = [(layers, self._columns(w)) for layers, w in self.members]
         self.skr = str(arrays["skr"])
         if skr_file is not None and self.skr != skr_key(skr_file):
             raise ValueError("source_refiner.npz was fitted for other SKR weights: fit it again "
                              "(python -m nets.training.source_refiner --weights <this folder> --write) or remove it")
         self.reset()
+
+    def _columns(self, window: tuple):
+        """A member's columns of :func:`canonical`'s input over :attr:`frames`: None (all), a slice or indices."""
+        if window == self.frames:
+            return None
+        cols = np.concatenate([np.arange(IN)] + [IN + 66 * self.frames.index(o) + np.arange(66) for o in window])
+        return slice(0, len(cols)) if (cols == np.arange(len(cols))).all() else cols
 
     @staticmethod
     def _member(path: Path, arrays: dict, prefix: str) -> tuple[list, tuple]:
@@ -146,7 +166,9 @@ class SourceRefiner:
             raise ValueError(f"{path}: {prefix}window must be a list of frame offsets from 1 to 1000, got {window!r}")
         window = tuple(int(w) for w in window)
         try:
-            layers = [(np.asarray(arrays[f"{prefix}w{i}"], np.float64), np.asarray(arrays[f"{prefix}b{i}"], np.float64))
+            # float32, as fitted (torch): the MLP's products read half the memory (a scratch timing, not
+            # recorded: 0.2 ms a frame and member in float64)
+            layers = [(np.asarray(arrays[f"{prefix}w{i}"], np.float32), np.asarray(arrays[f"{prefix}b{i}"], np.float32))
                       for i in range(LAYERS)]
         except (TypeError, ValueError):
             raise ValueError(f"{path}: the layers must be numeric arrays") from None
@@ -166,12 +188,13 @@ class SourceRefiner:
         self.history = np.empty((0, 22, 3), np.float64)
 
     def __call__(self, joints: np.ndarray) -> np.ndarray:
-        """(T, 22, 3), the sequence's next T frames -> (T, 22, 3) float32, corrected."""
+        """(T, 22, 3), the sequence's next T frames -> (T, 22, 3) float32, corrected. The members' inputs are one
+        :func:`canonical` over all their windows' frames, each member reading its own columns of it."""
         J = np.asarray(joints, np.float64)
-        if not self.keep:
-            d = sum(correct(layers, J) for layers, _ in self.members)
-            return (J + d / len(self.members)).astype(np.float32)
-        seq = np.concatenate([self.history, J])
-        d = sum(correct(layers, J, past_frames(seq, window, len(self.history))) for layers, window in self.members)
-        self.history = seq[-self.keep:]
+        seq = np.concatenate([self.history, J]) if self.keep else J
+        x, R, size = canonical(J, past_frames(seq, self.frames, len(seq) - len(J)) if self.frames else None)
+        room = _room(J)
+        d = sum(_correction(layers, x if cols is None else x[..., cols], R, size, room) for layers, cols in self.columns)
+        if self.keep:
+            self.history = seq[-self.keep:]
         return (J + d / len(self.members)).astype(np.float32)
