@@ -32,7 +32,8 @@ from ..runtime.retargeter import FOLLOW_BLOCK
 ROOT = Path(__file__).resolve().parent.parent.parent
 DEMO = ROOT / "nets" / "data" / "demo"
 BEFORE = "18438de"
-SINCE = "e5c73f9"      # the runtime before its readings and skinning were split over threads, and blocks of frames
+SINCE = "e369fc5"      # the runtime before its source refiner read its members' inputs once, in float32
+SINCE_WHAT = " (before the source refiner's inputs were read once for its MLPs, in float32)"
 
 
 def _timeit(fn, n):
@@ -143,6 +144,8 @@ def bench_current(frames: int, weights: Path | None, hypotheses: int | None = No
     r._hypotheses, r._follow, r.smrm = (timed(r, "_hypotheses", "SKR"), timed(r, "_follow", "SKR"),
                                         timed(r, "smrm", "SMRM"))
     r.pose_vertices = timed(r, "pose_vertices", "LBS")
+    r._refined_after = timed(r, "_refined_after", "source refiner")
+    r.settled = timed(r, "settled", "swing after the rotation smoother")
     rt.forward_kinematics = timed(rt, "forward_kinematics", "FK")
     rt.subsample = timed(rt, "subsample", "subsample")
     r.reset()
@@ -151,9 +154,9 @@ def bench_current(frames: int, weights: Path | None, hypotheses: int | None = No
         r.step(scans[i % len(scans)])
     total = time.perf_counter() - t0
     rt.forward_kinematics, rt.subsample, r.smrm = saved
-    del r._hypotheses, r._follow, r.pose_vertices            # the methods again
+    del r._hypotheses, r._follow, r.pose_vertices, r._refined_after, r.settled      # the methods again
     parts = {k: 1000 * v / frames for k, v in parts.items()}
-    parts["the rest (checks, smoothing, choice, root rule, results)"] = 1000 * total / frames - sum(parts.values())
+    parts["the rest (checks, smoothing, choice, root rule, floor contact, results)"] = 1000 * total / frames - sum(parts.values())
     blocks = []                       # (frames asked, frames settled) of each block of following frames
     if hasattr(r, "_follow_block"):   # (a worktree of an earlier commit may not read in blocks)
         block = r._follow_block
@@ -355,7 +358,7 @@ def main(argv=None) -> None:
                     f"{before['fk_lbs']:.2f} | {before['step']:.2f} | {1000 / before['step']:.0f} | "
                     f"{before['e2e_fps']:.0f} | nan |")
     if since:
-        rows.append(f"| this runtime at {a.since} (before the threads and the blocks of following frames), shipped "
+        rows.append(f"| this runtime at {a.since}{SINCE_WHAT if a.since == SINCE else ''}, shipped "
                     f"settings, BLAS 1 thread: {_reading(since)} | {since['skr']:.2f} | {since['smrm']:.2f} | "
                     f"{since['fk_lbs']:.2f} | {since['step']:.2f} | {1000 / since['step']:.0f} | "
                     f"{since['e2e_fps']:.0f} | {since['run_fps']:.0f} |")
