@@ -21,7 +21,8 @@ scores it against ``gt.npz`` (SPEC 8). On the same cases:
   floor error (mean |lowest vertex z - truth| per frame), and where Acc comes
   from: ours with the true root put back, SMRM on the true source joints, the
   SKR source joints SMRM reads (root-relative), and for scale the Acc of the
-  source's own pose held still.
+  source's own pose held still and of the true source joints through the runtime's lag smoother (what the
+  smoothing alone costs).
 """
 from __future__ import annotations
 
@@ -33,6 +34,7 @@ from pathlib import Path
 import numpy as np
 
 from ..core import quat
+from ..core.filters import LagSmoother
 from ..core.ik import analytic_rotations, correct_swing
 from ..core.inputs import load_points_file, load_source
 from ..core.kinematics import forward_kinematics, linear_blend_skinning
@@ -61,6 +63,7 @@ BUDGET = ("rest joints (SKR, then the T-pose refiner): mean (m)",
           "Acc, SMRM on true source joints, true root, rotations not smoothed (m/frame^2)",
           "source joints as smoothed and refined (the runtime's output): Acc, root-relative (m/frame^2)",
           "source joints held still: Acc, root-relative (m/frame^2)",
+          "true source joints through the runtime's lag smoother: Acc, root-relative (m/frame^2)",
           "SKR rest joints without the T-pose refiner (rest_refiner.npz): mean (m)",
           "target leg length (thigh + shin) as the runtime reads it: relative error",
           "SKR source joints without the source refiner (source_refiner.npz): MPJPE (m)")
@@ -169,10 +172,14 @@ def evaluate_case(case: Path, preset: str, weights, out_dir: Path) -> dict:
         BUDGET[17]: acc_error(p["source_joints"] - p["source_joints"][:, :1], src_true - src_true[:, :1]),
         BUDGET[18]: acc_error(np.broadcast_to(src_true[:1] - src_true[:1, :1], src_true.shape),
                               src_true - src_true[:, :1]),
-        BUDGET[19]: float(np.linalg.norm(skeleton_of(r.skr, r._target_clouds(r.vertices, faces)) - g["rest_joints"],
+        # and the Acc error that perfect readings would still have after the runtime's lag smoother (the true
+        # source joints smoothed as the runtime smooths SKR's: what the smoothing alone takes off the motion)
+        BUDGET[19]: acc_error(LagSmoother(r.latency, width=r.latency_width).run(src_true - src_true[:, :1]),
+                              src_true - src_true[:, :1]),
+        BUDGET[20]: float(np.linalg.norm(skeleton_of(r.skr, r._target_clouds(r.vertices, faces)) - g["rest_joints"],
                                          axis=-1).mean()),
-        BUDGET[20]: abs(float(leg_length(p["rest_joints"]) / leg_length(g["rest_joints"])) - 1),
-        BUDGET[21]: mpjpe(unrefined_source(r, case, p["source_joints"]), src_true),
+        BUDGET[21]: abs(float(leg_length(p["rest_joints"]) / leg_length(g["rest_joints"])) - 1),
+        BUDGET[22]: mpjpe(unrefined_source(r, case, p["source_joints"]), src_true),
     }
     return {"rows": rows, "budget": budget, "_frames": len(p["joints"]), "_wall_s": wall, "_swing": r.swing,
             "_swing_after": r.swing_after}
