@@ -137,6 +137,41 @@ def test_runtime_windows_are_the_runtimes_readings(data):
         assert 1e-4 < rest_err < 0.03, rest_err
 
 
+def test_windows_as_smrm_reads_them_are_the_runtimes_source_joints(data, tmp_path):
+    """``skr_windows --runtime --as-smrm-reads``: each window's source joints are those ``Retargeter.run`` hands
+    SMRM for the same scans (after its lag smoother and source refiner: its ``source_joints`` output), smoother
+    from frame to frame than the readings before the smoother; the file says they are smoothed, and ``train
+    smrm`` then leaves them as they are (it smooths only windows read before the smoother)."""
+    from pathlib import Path
+
+    from nets.runtime import Retargeter
+    from nets.training.skr_windows import build_runtime
+    folder = Path(__file__).resolve().parent.parent / "nets" / "weights" / "compact"
+    pool, n, T = data["val"], 2, 12
+    plain = build_runtime(folder, pool, n, T, seed=5)
+    read = build_runtime(folder, pool, n, T, seed=5, as_smrm_reads=True)
+    assert bool(read["smoothed"]) and not bool(plain["smoothed"])
+    g = torch.Generator().manual_seed(5)           # the same scans again, drawn as build_runtime draws them
+    q, root, a, b = pool.windows(n, T, g)
+    acc = lambda J: np.linalg.norm(J[2:] - 2 * J[1:-1] + J[:-2], axis=-1).mean()
+    for i in range(n):
+        with torch.no_grad():
+            verts, _ = pool.pose(a[i].repeat(T + 1), q[i], root[i] * pool.R[a[i], 0, 2])
+            pts = pool.sample_surface(verts, 2048, g)[0].numpy()
+        r = Retargeter(pool.V[int(b[i])].numpy(), pool.faces.numpy(), weights_dir=folder)
+        np.testing.assert_allclose(read["source_skr"][i], r.run(list(pts), vertices=False)["source_joints"], atol=1e-5)
+        assert acc(read["source_skr"][i]) < 0.7 * acc(plain["source_skr"][i])
+    f = tmp_path / "w.npz"
+    np.savez(f, **{k: v for k, v in read.items() if k != "smoothed"}, **{f"val_{k}": v for k, v in read.items()
+                                                                         if k != "smoothed"}, smoothed=read["smoothed"])
+    stage = train.SMRMStage("tiny", data, tmp_path, 0, skr_windows=f, latency=5)
+    assert np.array_equal(stage.skr_windows["source_skr"].numpy(), read["source_skr"])
+    np.savez(f, **{k: v for k, v in plain.items() if k != "smoothed"}, **{f"val_{k}": v for k, v in plain.items()
+                                                                          if k != "smoothed"})
+    stage = train.SMRMStage("tiny", data, tmp_path, 0, skr_windows=f, latency=5)
+    assert not np.allclose(stage.skr_windows["source_skr"].numpy(), plain["source_skr"], atol=1e-4)
+
+
 def test_size_weights_hand_checked():
     """Two skeletons, the second twice the first (every bone twice as long, any pose): with power 1 their
     weights are in the ratio 2 : 1 and average 1 (4/3 and 2/3); power 0 weighs them alike; a posed copy of the

@@ -11,7 +11,11 @@ does). Written to ``cache/skr_windows.npz`` for ``nets.training.train smrm --skr
 With ``--runtime DIR`` the scans are read instead exactly as the numpy runtime reads them with the weights and
 ``runtime.json`` of DIR (``Retargeter``: its point count, the first choice among the hypotheses, then its
 following readings; the target read from its own samples), so that SMRM learns the errors of the readings it
-will really get; the lag smoothing is left to ``train smrm --latency``.
+will really get; the lag smoothing is left to ``train smrm --latency``. With ``--runtime DIR --as-smrm-reads``
+each window's source joints are instead those the runtime hands SMRM: its readings through its lag smoother
+(``runtime.json``'s latency and width) and its source refiner (``source_refiner.npz``), as
+``Retargeter.push`` makes them; the file says so (``smoothed``), and ``train smrm`` then smooths only its
+synthetic windows.
 """
 from __future__ import annotations
 
@@ -70,9 +74,12 @@ def build(skr: SKR, pool, n: int, T: int, seed: int, points: int | None = None) 
             "source_skr": src.numpy(), "rest_skr": rest_by_skr(skr, pool, b, g).numpy()}
 
 
-def build_runtime(folder: Path, pool, n: int, T: int, seed: int, scan_points: int = 2048) -> dict:
+def build_runtime(folder: Path, pool, n: int, T: int, seed: int, scan_points: int = 2048,
+                  as_smrm_reads: bool = False) -> dict:
     """As :func:`build`, the scans (``scan_points`` clean surface samples a frame, as SPEC 6's) and the
-    targets' T-poses read by the numpy runtime of ``folder`` (``nets.runtime.Retargeter``)."""
+    targets' T-poses read by the numpy runtime of ``folder`` (``nets.runtime.Retargeter``): its readings
+    before its lag smoother or, with ``as_smrm_reads``, the source joints its SMRM reads (through the lag
+    smoother and the source refiner)."""
     from ..runtime import Retargeter
     g = torch.Generator().manual_seed(seed)
     q, root, a, b = pool.windows(n, T, g)
@@ -87,11 +94,13 @@ def build_runtime(folder: Path, pool, n: int, T: int, seed: int, scan_points: in
             verts, _ = pool.pose(a[i].repeat(T + 1), q[i], root[i] * h[i])
             pts = pool.sample_surface(verts, scan_points, g)[0].numpy()
         src[i] = r._scan_joints(list(pts), flush=True)     # the runtime's own reading, before its lag smoothing
+        if as_smrm_reads:        # as Retargeter.push and finish pass them on (the whole window at once)
+            src[i] = r._refined_after(r.smoother.run(r._refined_first(src[i])))
         rest[i] = r.rest_joints
         if (i + 1) % 25 == 0:
             print(f"  {i + 1}/{n} windows, {time.time() - t0:.0f} s", flush=True)
     return {"rotations": q.numpy(), "root": root.numpy(), "a": a.numpy(), "b": b.numpy(),
-            "source_skr": src, "rest_skr": rest}
+            "source_skr": src, "rest_skr": rest, "smoothed": np.array(as_smrm_reads)}
 
 
 def main(argv=None) -> None:
@@ -105,22 +114,30 @@ def main(argv=None) -> None:
     ap.add_argument("--points", type=int, default=None,
                     help="points SKR reads per scan (default: as trained); with --runtime, the surface samples of "
                          "each scan (default 2048), which the runtime subsamples as it does any scan")
+    ap.add_argument("--as-smrm-reads", action="store_true",
+                    help="with --runtime: the source joints as the runtime hands them to SMRM (after its lag "
+                         "smoother and source refiner) rather than its readings before them")
     ap.add_argument("--out", type=Path, default=None)
     a = ap.parse_args(argv)
     torch.set_num_threads(a.threads)
     t0 = time.time()
     if (a.skr is None) == (a.runtime is None):
         ap.error("give one of --skr and --runtime")
+    if a.as_smrm_reads and a.runtime is None:
+        ap.error("--as-smrm-reads needs --runtime")
     data = load_data(None)
     out = a.out or cache_dir() / "skr_windows.npz"
     if a.runtime is not None:
-        read = lambda pool, n, seed: build_runtime(a.runtime, pool, n, a.context, seed, a.points or 2048)
+        read = lambda pool, n, seed: build_runtime(a.runtime, pool, n, a.context, seed, a.points or 2048,
+                                                   a.as_smrm_reads)
     else:
         skr = load_skr(a.skr)
         read = lambda pool, n, seed: build(skr, pool, n, a.context, seed, a.points)
     tr = read(data["train"], a.windows, 0)
     va = read(data["val"], max(32, a.windows // 10), 1)
-    np.savez(out, **tr, **{f"val_{k}": v for k, v in va.items()})
+    smoothed = tr.pop("smoothed", None)
+    va.pop("smoothed", None)
+    np.savez(out, **tr, **{f"val_{k}": v for k, v in va.items()}, **({} if smoothed is None else {"smoothed": smoothed}))
     print(f"wrote {out}: {a.windows} windows of {a.context + 1} frames in {time.time() - t0:.0f} s")
 
 

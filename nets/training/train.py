@@ -364,8 +364,10 @@ class SMRMStage(Stage):
         if skr_windows:   # windows whose source joints a trained SKR read (nets.training.skr_windows)
             with np.load(skr_windows, allow_pickle=False) as d:
                 self.skr_windows = {k: torch.from_numpy(d[k]) for k in d.files}
+            # windows read as SMRM reads them at run time (skr_windows --as-smrm-reads) are smoothed already
+            smoothed = bool(self.skr_windows.pop("smoothed", torch.tensor(False)).item())
             for k in ("source_skr", "val_source_skr"):
-                if k in self.skr_windows:
+                if k in self.skr_windows and not smoothed:
                     self.skr_windows[k] = self._smooth(self.skr_windows[k])
         if init:
             from safetensors.torch import load_file
