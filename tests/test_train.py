@@ -172,6 +172,30 @@ def test_windows_as_smrm_reads_them_are_the_runtimes_source_joints(data, tmp_pat
     assert not np.allclose(stage.skr_windows["source_skr"].numpy(), plain["source_skr"], atol=1e-4)
 
 
+def test_bent_windows_crouch_with_the_feet_kept_down(data):
+    """``skr_windows --bent``: each window's knees bent 15 to 45 degrees more (the hip to knee to ankle angle
+    smaller by about that), the pelvis lower, and the body's lowest point where the window had it (to within
+    the smoothing of the lowering over time); the window's clip, bodies and heading unchanged."""
+    from nets.core.skeleton import JOINT_NAMES
+    from nets.training.skr_windows import bent_windows
+    pool = data["val"]
+    g = torch.Generator().manual_seed(3)
+    q, root, a, b = pool.windows(3, 30, g)
+    qb, rb = bent_windows(pool, q, root, a, g)
+    hip, knee, ankle = (JOINT_NAMES.index(f"left_{n}") for n in ("hip", "knee", "ankle"))
+    angle = lambda J: torch.rad2deg(torch.arccos(torch.nn.functional.cosine_similarity(
+        J[:, hip] - J[:, knee], J[:, ankle] - J[:, knee], dim=-1))).mean().item()
+    for i in range(3):
+        h = pool.R[a[i], 0, 2]
+        with torch.no_grad():
+            v0, J0 = pool.pose(a[i].repeat(31), q[i], root[i] * h)
+            v1, J1 = pool.pose(a[i].repeat(31), qb[i], rb[i] * h)
+        assert 10 < angle(J0) - angle(J1) < 50
+        assert (J1[:, 0, 2] < J0[:, 0, 2] - 0.005).all()
+        assert (v1[..., 2].amin(1) - v0[..., 2].amin(1)).abs().mean() < 0.02
+        assert torch.allclose(qb[i][:, 0], q[i][:, 0]) and torch.allclose(rb[i][:, :2], root[i][:, :2])
+
+
 def test_size_weights_hand_checked():
     """Two skeletons, the second twice the first (every bone twice as long, any pose): with power 1 their
     weights are in the ratio 2 : 1 and average 1 (4/3 and 2/3); power 0 weighs them alike; a posed copy of the

@@ -74,15 +74,39 @@ def build(skr: SKR, pool, n: int, T: int, seed: int, points: int | None = None) 
             "source_skr": src.numpy(), "rest_skr": rest_by_skr(skr, pool, b, g).numpy()}
 
 
+def bent_windows(pool, q: torch.Tensor, root: torch.Tensor, a: torch.Tensor, g) -> tuple[torch.Tensor, torch.Tensor]:
+    """Windows (n, T + 1, 22, 4), normalised roots (n, T + 1, 3) of source bodies a (n,) with both legs bent
+    more, each window by an angle drawn from ``nets.training.height.BEND`` (a crouched walk, run or jump: the
+    training clips stand upright), as ``nets.engine.dataset.bent_legs`` bends the crouched validation cases:
+    the root lowered by how much the body's lowest point rose, smoothed over time (``BEND_SMOOTH``)."""
+    from scipy.ndimage import gaussian_filter1d
+
+    from ..engine.dataset import BEND_SMOOTH
+    from ..engine.pool import bend_legs
+    from .height import BEND
+    q, root = q.clone(), root.clone()
+    for i in range(len(q)):
+        deg = BEND[0] + (BEND[1] - BEND[0]) * torch.rand(1, generator=g).item()
+        h = pool.R[a[i], 0, 2]
+        bent = bend_legs(q[i], torch.full((len(q[i]),), deg))
+        with torch.no_grad():
+            low = lambda rots: pool.pose(a[i].repeat(len(rots)), rots, root[i] * h)[0][..., 2].amin(1).numpy()
+            rise = gaussian_filter1d((low(bent) - low(q[i])) / float(h), BEND_SMOOTH, mode="nearest")
+        q[i], root[i, :, 2] = bent, root[i, :, 2] - torch.from_numpy(rise.astype(np.float32))
+    return q, root
+
+
 def build_runtime(folder: Path, pool, n: int, T: int, seed: int, scan_points: int = 2048,
-                  as_smrm_reads: bool = False) -> dict:
+                  as_smrm_reads: bool = False, bent: bool = False) -> dict:
     """As :func:`build`, the scans (``scan_points`` clean surface samples a frame, as SPEC 6's) and the
     targets' T-poses read by the numpy runtime of ``folder`` (``nets.runtime.Retargeter``): its readings
     before its lag smoother or, with ``as_smrm_reads``, the source joints its SMRM reads (through the lag
-    smoother and the source refiner)."""
+    smoother and the source refiner); with ``bent``, every window's legs bent more (:func:`bent_windows`)."""
     from ..runtime import Retargeter
     g = torch.Generator().manual_seed(seed)
     q, root, a, b = pool.windows(n, T, g)
+    if bent:
+        q, root = bent_windows(pool, q, root, a, g)
     h = pool.R[a, 0, 2]
     faces = pool.faces.numpy()
     src = np.empty((n, T + 1, 22, 3), np.float32)
@@ -117,19 +141,28 @@ def main(argv=None) -> None:
     ap.add_argument("--as-smrm-reads", action="store_true",
                     help="with --runtime: the source joints as the runtime hands them to SMRM (after its lag "
                          "smoother and source refiner) rather than its readings before them")
+    ap.add_argument("--bent", type=int, default=0,
+                    help="with --runtime: this many more windows with the legs bent more (a tenth as many more for "
+                         "validation)")
     ap.add_argument("--out", type=Path, default=None)
     a = ap.parse_args(argv)
     torch.set_num_threads(a.threads)
     t0 = time.time()
     if (a.skr is None) == (a.runtime is None):
         ap.error("give one of --skr and --runtime")
-    if a.as_smrm_reads and a.runtime is None:
-        ap.error("--as-smrm-reads needs --runtime")
+    if (a.as_smrm_reads or a.bent) and a.runtime is None:
+        ap.error("--as-smrm-reads and --bent need --runtime")
     data = load_data(None)
     out = a.out or cache_dir() / "skr_windows.npz"
     if a.runtime is not None:
-        read = lambda pool, n, seed: build_runtime(a.runtime, pool, n, a.context, seed, a.points or 2048,
-                                                   a.as_smrm_reads)
+        def read(pool, n, seed):
+            w = build_runtime(a.runtime, pool, n, a.context, seed, a.points or 2048, a.as_smrm_reads)
+            if a.bent:      # the bent windows from a stream of their own (seed + 100), after the upright ones
+                k = a.bent if n == a.windows else max(4, a.bent // 10)
+                more = build_runtime(a.runtime, pool, k, a.context, seed + 100, a.points or 2048, a.as_smrm_reads,
+                                     bent=True)
+                w = {key: v if key == "smoothed" else np.concatenate([v, more[key]]) for key, v in w.items()}
+            return w
     else:
         skr = load_skr(a.skr)
         read = lambda pool, n, seed: build(skr, pool, n, a.context, seed, a.points)
