@@ -166,6 +166,8 @@ def test_windows_as_smrm_reads_them_are_the_runtimes_source_joints(data, tmp_pat
                                                                          if k != "smoothed"}, smoothed=read["smoothed"])
     stage = train.SMRMStage("tiny", data, tmp_path, 0, skr_windows=f, latency=5)
     assert np.array_equal(stage.skr_windows["source_skr"].numpy(), read["source_skr"])
+    assert np.array_equal(stage.skr_windows["val_source_skr"].numpy(), read["source_skr"])
+    assert "smoothed" not in stage.skr_windows          # not a window array (batches index every key)
     np.savez(f, **{k: v for k, v in plain.items() if k != "smoothed"}, **{f"val_{k}": v for k, v in plain.items()
                                                                           if k != "smoothed"})
     stage = train.SMRMStage("tiny", data, tmp_path, 0, skr_windows=f, latency=5)

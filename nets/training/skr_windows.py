@@ -14,7 +14,8 @@ following readings; the target read from its own samples), so that SMRM learns t
 will really get; the lag smoothing is left to ``train smrm --latency``. With ``--runtime DIR --as-smrm-reads``
 each window's source joints are instead those the runtime hands SMRM: its readings through its lag smoother
 (``runtime.json``'s latency and width) and its source refiner (``source_refiner.npz``), as
-``Retargeter.push`` makes them; the file says so (``smoothed``), and ``train smrm`` then smooths only its
+``Retargeter.push`` makes them, before any joint filter (``train smrm --joint-filter`` applies that, and should
+be given ``runtime.json``'s ``joint_filter``); the file says so (``smoothed``), and ``train smrm`` then smooths only its
 synthetic windows.
 """
 from __future__ import annotations
@@ -155,23 +156,23 @@ def main(argv=None) -> None:
     data = load_data(None)
     out = a.out or cache_dir() / "skr_windows.npz"
     if a.runtime is not None:
-        def read(pool, n, seed):
+        def read(pool, n, seed, bent):
             w = build_runtime(a.runtime, pool, n, a.context, seed, a.points or 2048, a.as_smrm_reads)
-            if a.bent:      # the bent windows from a stream of their own (seed + 100), after the upright ones
-                k = a.bent if n == a.windows else max(4, a.bent // 10)
-                more = build_runtime(a.runtime, pool, k, a.context, seed + 100, a.points or 2048, a.as_smrm_reads,
+            if bent:      # the bent windows from a stream of their own (seed + 100), after the upright ones
+                more = build_runtime(a.runtime, pool, bent, a.context, seed + 100, a.points or 2048, a.as_smrm_reads,
                                      bent=True)
                 w = {key: v if key == "smoothed" else np.concatenate([v, more[key]]) for key, v in w.items()}
             return w
     else:
         skr = load_skr(a.skr)
-        read = lambda pool, n, seed: build(skr, pool, n, a.context, seed, a.points)
-    tr = read(data["train"], a.windows, 0)
-    va = read(data["val"], max(32, a.windows // 10), 1)
+        read = lambda pool, n, seed, bent: build(skr, pool, n, a.context, seed, a.points)
+    tr = read(data["train"], a.windows, 0, a.bent)
+    va = read(data["val"], max(32, a.windows // 10), 1, max(4, a.bent // 10) if a.bent else 0)
     smoothed = tr.pop("smoothed", None)
     va.pop("smoothed", None)
     np.savez(out, **tr, **{f"val_{k}": v for k, v in va.items()}, **({} if smoothed is None else {"smoothed": smoothed}))
-    print(f"wrote {out}: {a.windows} windows of {a.context + 1} frames in {time.time() - t0:.0f} s")
+    print(f"wrote {out}: {len(tr['a'])} windows of {a.context + 1} frames ({a.bent} of them bent) and "
+          f"{len(va['a'])} for validation in {time.time() - t0:.0f} s")
 
 
 if __name__ == "__main__":
