@@ -168,9 +168,9 @@ def main(argv=None) -> None:
         read = lambda pool, n, seed, bent: build(skr, pool, n, a.context, seed, a.points)
     tr = read(data["train"], a.windows, 0, a.bent)
     va = read(data["val"], max(32, a.windows // 10), 1, max(4, a.bent // 10) if a.bent else 0)
-    smoothed = tr.pop("smoothed", None)
+    tr.pop("smoothed", None)
     va.pop("smoothed", None)
-    np.savez(out, **tr, **{f"val_{k}": v for k, v in va.items()}, **({} if smoothed is None else {"smoothed": smoothed}))
+    np.savez(out, **tr, **{f"val_{k}": v for k, v in va.items()}, smoothed=np.array(a.as_smrm_reads))
     print(f"wrote {out}: {len(tr['a'])} windows of {a.context + 1} frames ({a.bent} of them bent) and "
           f"{len(va['a'])} for validation in {time.time() - t0:.0f} s")
 
