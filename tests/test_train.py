@@ -174,6 +174,66 @@ def test_windows_as_smrm_reads_them_are_the_runtimes_source_joints(data, tmp_pat
     assert not np.allclose(stage.skr_windows["source_skr"].numpy(), plain["source_skr"], atol=1e-4)
 
 
+def test_windows_with_a_margin_are_the_middle_of_a_longer_read(data, tmp_path):
+    """``skr_windows --margin M``: each window is read with M more frames either side, as inside a sequence, and
+    only its middle T + 1 frames kept (rotations, root and source joints alike); ``--merge`` joins files, keeping
+    their flags apart from each other."""
+    from pathlib import Path
+
+    from nets.runtime import Retargeter
+    from nets.training.skr_windows import build_runtime, merge
+    folder = Path(__file__).resolve().parent.parent / "nets" / "weights" / "compact"
+    pool, n, T, M = data["val"], 2, 10, 4
+    w = build_runtime(folder, pool, n, T, seed=7, as_smrm_reads=True, margin=M)
+    assert w["rotations"].shape[1] == T + 1 and w["source_skr"].shape[1] == T + 1
+    g = torch.Generator().manual_seed(7)
+    q, root, a, b = pool.windows(n, T + 2 * M, g)
+    np.testing.assert_array_equal(w["rotations"], q[:, M:M + T + 1].numpy())
+    np.testing.assert_array_equal(w["root"], root[:, M:M + T + 1].numpy())
+    for i in range(n):
+        with torch.no_grad():
+            verts, _ = pool.pose(a[i].repeat(T + 1 + 2 * M), q[i], root[i] * pool.R[a[i], 0, 2])
+            pts = pool.sample_surface(verts, 2048, g)[0].numpy()
+        r = Retargeter(pool.V[int(b[i])].numpy(), pool.faces.numpy(), weights_dir=folder)
+        whole = r.run(list(pts), vertices=False)["source_joints"]
+        np.testing.assert_allclose(w["source_skr"][i], whole[M:M + T + 1], atol=1e-5)
+    files = []
+    for k, part in enumerate((w, build_runtime(folder, pool, 1, T, seed=8, as_smrm_reads=True))):
+        files.append(tmp_path / f"w{k}.npz")
+        np.savez(files[-1], **{key: v for key, v in part.items() if key != "smoothed"},
+                 **{f"val_{key}": v for key, v in part.items() if key != "smoothed"}, smoothed=part["smoothed"],
+                 margin=np.array(M if k == 0 else 0))
+    joined = merge(files, tmp_path / "both.npz")
+    assert len(joined["a"]) == len(joined["val_a"]) == 3
+    with np.load(tmp_path / "both.npz") as d:
+        assert bool(d["smoothed"]) and list(d["margin"]) == [M, 0]
+    np.savez(files[1], **{key: v for key, v in w.items() if key != "smoothed"},
+             **{f"val_{key}": v for key, v in w.items() if key != "smoothed"}, smoothed=np.array(False))
+    with pytest.raises(ValueError, match="smoothed"):
+        merge(files, tmp_path / "no.npz")
+
+
+def test_a_run_from_given_weights_scores_them_first(data, tmp_path):
+    """``--init``: the log's first row (step 0) is the validation of the weights the run starts from, and those
+    weights are the best file until a check beats them."""
+    from nets.training.train import save_weights
+    (tmp_path / "b").mkdir()
+    start = make("smrm", data, tmp_path, batch=8)
+    save_weights(start.model, tmp_path / "init.safetensors", "tiny", {})
+    with torch.no_grad():
+        start.train_mode(False)
+        want = start.validate()
+    stage = make("smrm", data, tmp_path / "b", batch=8, init=tmp_path / "init.safetensors")
+    stage.run(steps=3, minutes=5, val_every=100)
+    rows = [r.split(",") for r in (tmp_path / "b" / "smrm_log.csv").read_text().splitlines()]
+    assert [r[0] for r in rows] == ["step", "0", "3"]
+    assert float(rows[1][3]) == pytest.approx(want, rel=1e-5)
+    best = min(float(rows[1][3]), float(rows[2][3]))
+    from safetensors import safe_open
+    with safe_open(str(tmp_path / "b" / "smrm_best.safetensors"), framework="pt") as f:
+        assert float(f.metadata()["val_loss"]) == pytest.approx(best, rel=1e-5)
+
+
 def test_bent_windows_crouch_with_the_feet_kept_down(data):
     """``skr_windows --bent``: each window's knees bent 15 to 45 degrees more (the hip to knee to ankle angle
     smaller by about that), the pelvis lower, and the body's lowest point where the window had it (to within

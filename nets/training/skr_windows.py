@@ -98,16 +98,21 @@ def bent_windows(pool, q: torch.Tensor, root: torch.Tensor, a: torch.Tensor, g) 
 
 
 def build_runtime(folder: Path, pool, n: int, T: int, seed: int, scan_points: int = 2048,
-                  as_smrm_reads: bool = False, bent: bool = False) -> dict:
+                  as_smrm_reads: bool = False, bent: bool = False, margin: int = 0) -> dict:
     """As :func:`build`, the scans (``scan_points`` clean surface samples a frame, as SPEC 6's) and the
     targets' T-poses read by the numpy runtime of ``folder`` (``nets.runtime.Retargeter``): its readings
     before its lag smoother or, with ``as_smrm_reads``, the source joints its SMRM reads (through the lag
-    smoother and the source refiner); with ``bent``, every window's legs bent more (:func:`bent_windows`)."""
+    smoother and the source refiner); with ``bent``, every window's legs bent more (:func:`bent_windows`).
+
+    With ``margin`` M, each window is read with M more frames on either side and only its middle T + 1 kept:
+    inside a sequence the runtime's lag smoother sees ``latency`` frames ahead, its source refiner 8 frames
+    back and its first choice among the readings is long made, which a window read alone lacks at its ends."""
     from ..runtime import Retargeter
     g = torch.Generator().manual_seed(seed)
-    q, root, a, b = pool.windows(n, T, g)
+    q, root, a, b = pool.windows(n, T + 2 * margin, g)
     if bent:
         q, root = bent_windows(pool, q, root, a, g)
+    keep = slice(margin, margin + T + 1)
     h = pool.R[a, 0, 2]
     faces = pool.faces.numpy()
     src = np.empty((n, T + 1, 22, 3), np.float32)
@@ -116,16 +121,33 @@ def build_runtime(folder: Path, pool, n: int, T: int, seed: int, scan_points: in
     for i in range(n):
         r = Retargeter(pool.V[int(b[i])].numpy(), faces, weights_dir=folder)
         with torch.no_grad():
-            verts, _ = pool.pose(a[i].repeat(T + 1), q[i], root[i] * h[i])
+            verts, _ = pool.pose(a[i].repeat(len(q[i])), q[i], root[i] * h[i])
             pts = pool.sample_surface(verts, scan_points, g)[0].numpy()
-        src[i] = r._scan_joints(list(pts), flush=True)     # the runtime's own reading, before its lag smoothing
+        J = r._scan_joints(list(pts), flush=True)     # the runtime's own reading, before its lag smoothing
         if as_smrm_reads:        # as Retargeter.push and finish pass them on (the whole window at once)
-            src[i] = r._refined_after(r.smoother.run(r._refined_first(src[i])))
+            J = r._refined_after(r.smoother.run(r._refined_first(J)))
+        src[i] = J[keep]
         rest[i] = r.rest_joints
         if (i + 1) % 25 == 0:
             print(f"  {i + 1}/{n} windows, {time.time() - t0:.0f} s", flush=True)
-    return {"rotations": q.numpy(), "root": root.numpy(), "a": a.numpy(), "b": b.numpy(),
+    return {"rotations": q[:, keep].numpy(), "root": root[:, keep].numpy(), "a": a.numpy(), "b": b.numpy(),
             "source_skr": src, "rest_skr": rest, "smoothed": np.array(as_smrm_reads)}
+
+
+def merge(files: list[Path], out: Path) -> dict:
+    """Windows files with the same keys -> one file holding all their training and validation windows (their
+    ``smoothed`` flags must agree; ``margin`` lists each file's)."""
+    parts = [dict(np.load(f, allow_pickle=False)) for f in files]
+    flags = {bool(p.get("smoothed", False)) for p in parts}
+    if len(flags) > 1:
+        raise ValueError("cannot merge windows smoothed as SMRM reads them with windows that are not")
+    keys = set(parts[0]) - {"smoothed", "margin"}
+    if any(set(p) - {"smoothed", "margin"} != keys for p in parts):
+        raise ValueError("the windows files do not hold the same arrays")
+    w = {k: np.concatenate([p[k] for p in parts]) for k in sorted(keys)}
+    np.savez(out, **w, smoothed=np.array(flags.pop()),
+             margin=np.array([int(p.get("margin", 0)) for p in parts]))
+    return w
 
 
 def main(argv=None) -> None:
@@ -145,32 +167,48 @@ def main(argv=None) -> None:
     ap.add_argument("--bent", type=int, default=0,
                     help="with --runtime: this many more windows with the legs bent more (a tenth as many more for "
                          "validation)")
+    ap.add_argument("--margin", type=int, default=0,
+                    help="with --runtime: read each window with this many more frames on either side and keep its "
+                         "middle (the lag smoother's look-ahead and the source refiner's history as inside a sequence)")
+    ap.add_argument("--seed", type=int, default=0,
+                    help="the windows' random stream (the training windows use this seed, validation seed + 1, the "
+                         "bent ones those + 100): another seed gives other windows to add to a file")
+    ap.add_argument("--merge", type=Path, nargs="+", default=None,
+                    help="write the windows of these files into --out as one file (nothing is read)")
     ap.add_argument("--out", type=Path, default=None)
     a = ap.parse_args(argv)
+    if a.merge:
+        if a.out is None:
+            ap.error("--merge needs --out")
+        w = merge(a.merge, a.out)
+        print(f"wrote {a.out}: {len(w['a'])} windows and {len(w['val_a'])} for validation from {len(a.merge)} files")
+        return
     torch.set_num_threads(a.threads)
     t0 = time.time()
     if (a.skr is None) == (a.runtime is None):
         ap.error("give one of --skr and --runtime")
-    if (a.as_smrm_reads or a.bent) and a.runtime is None:
-        ap.error("--as-smrm-reads and --bent need --runtime")
+    if (a.as_smrm_reads or a.bent or a.margin) and a.runtime is None:
+        ap.error("--as-smrm-reads, --bent and --margin need --runtime")
     data = load_data(None)
     out = a.out or cache_dir() / "skr_windows.npz"
     if a.runtime is not None:
         def read(pool, n, seed, bent):
-            w = build_runtime(a.runtime, pool, n, a.context, seed, a.points or 2048, a.as_smrm_reads)
+            w = build_runtime(a.runtime, pool, n, a.context, seed, a.points or 2048, a.as_smrm_reads,
+                              margin=a.margin)
             if bent:      # the bent windows from a stream of their own (seed + 100), after the upright ones
                 more = build_runtime(a.runtime, pool, bent, a.context, seed + 100, a.points or 2048, a.as_smrm_reads,
-                                     bent=True)
+                                     bent=True, margin=a.margin)
                 w = {key: v if key == "smoothed" else np.concatenate([v, more[key]]) for key, v in w.items()}
             return w
     else:
         skr = load_skr(a.skr)
         read = lambda pool, n, seed, bent: build(skr, pool, n, a.context, seed, a.points)
-    tr = read(data["train"], a.windows, 0, a.bent)
-    va = read(data["val"], max(32, a.windows // 10), 1, max(4, a.bent // 10) if a.bent else 0)
+    tr = read(data["train"], a.windows, a.seed, a.bent)
+    va = read(data["val"], max(32, a.windows // 10), a.seed + 1, max(4, a.bent // 10) if a.bent else 0)
     tr.pop("smoothed", None)
     va.pop("smoothed", None)
-    np.savez(out, **tr, **{f"val_{k}": v for k, v in va.items()}, smoothed=np.array(a.as_smrm_reads))
+    np.savez(out, **tr, **{f"val_{k}": v for k, v in va.items()}, smoothed=np.array(a.as_smrm_reads),
+             margin=np.array(a.margin))
     print(f"wrote {out}: {len(tr['a'])} windows of {a.context + 1} frames ({a.bent} of them bent) and "
           f"{len(va['a'])} for validation in {time.time() - t0:.0f} s")
 

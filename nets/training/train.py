@@ -118,6 +118,16 @@ class Stage:
         best = float(_meta(best_file).get("val_loss", "inf")) if resume and best_file.exists() else float("inf")
         bar = tqdm(total=steps, initial=step, desc=f"train {self.name}", disable=not main_proc)
         train_losses = []
+        if step == 0 and self.init and main_proc:   # the weights it starts from, scored as every check is
+            self.train_mode(False)
+            with torch.no_grad():
+                val = self.validate()
+            w.writerow([0, 0.0, "", f"{val:.6g}"])
+            if val < best:
+                best = val
+                save_weights(self.model, best_file, self.preset,
+                             {"step": 0, "val_loss": val, **getattr(self, "last_val", {}), "best": "1"})
+            log.flush()
         lr0 = [grp["lr"] for opt in self.optimizers() for grp in opt.param_groups]
         while step < steps and time.time() - t0 < minutes * 60:
             # learning rate decays exponentially to 1/20 over the budget (steps or minutes, whichever binds)
@@ -156,6 +166,7 @@ class Stage:
         return last
 
     resumed_s = 0.0
+    init = None        # the weights a stage starts from (--init), validated before the first step
 
     def optimizers(self):
         return [self.opt] + ([self.opt_d] if hasattr(self, "opt_d") else [])
@@ -192,6 +203,7 @@ class SKRStage(Stage):
         cfg = PRESETS[preset][0]
         cfg = dataclasses.replace(cfg, **{k: v for k, v in (("head", head), ("frame", frame)) if v})
         self.model = SKR(cfg)
+        self.init = init
         if init:
             from safetensors.torch import load_file
             self.model.load_state_dict(load_file(str(init)))
@@ -366,9 +378,11 @@ class SMRMStage(Stage):
                 self.skr_windows = {k: torch.from_numpy(d[k]) for k in d.files}
             # windows read as SMRM reads them at run time (skr_windows --as-smrm-reads) are smoothed already
             smoothed = bool(self.skr_windows.pop("smoothed", torch.tensor(False)).item())
+            self.skr_windows.pop("margin", None)
             for k in ("source_skr", "val_source_skr"):
                 if k in self.skr_windows and not smoothed:
                     self.skr_windows[k] = self._smooth(self.skr_windows[k])
+        self.init = init
         if init:
             from safetensors.torch import load_file
             self.model.load_state_dict(load_file(str(init)))
