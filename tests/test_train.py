@@ -207,6 +207,10 @@ def test_windows_with_a_margin_are_the_middle_of_a_longer_read(data, tmp_path):
     assert len(joined["a"]) == len(joined["val_a"]) == 3
     with np.load(tmp_path / "both.npz") as d:
         assert bool(d["smoothed"]) and list(d["margin"]) == [M, 0]
+    again = merge([tmp_path / "both.npz", files[0]], tmp_path / "again.npz")      # a merged file merges again
+    assert len(again["a"]) == 5
+    with np.load(tmp_path / "again.npz") as d:
+        assert list(d["margin"]) == [M, 0, M]
     np.savez(files[1], **{key: v for key, v in w.items() if key != "smoothed"},
              **{f"val_{key}": v for key, v in w.items() if key != "smoothed"}, smoothed=np.array(False))
     with pytest.raises(ValueError, match="smoothed"):
@@ -219,10 +223,16 @@ def test_a_run_from_given_weights_scores_them_first(data, tmp_path):
     from nets.training.train import save_weights
     (tmp_path / "b").mkdir()
     start = make("smrm", data, tmp_path, batch=8)
+    with torch.no_grad():            # weights other than those a new stage starts from
+        for p in start.model.parameters():
+            p.mul_(0.5)
     save_weights(start.model, tmp_path / "init.safetensors", "tiny", {})
     with torch.no_grad():
         start.train_mode(False)
         want = start.validate()
+        fresh = make("smrm", data, tmp_path / "b", batch=8)
+        fresh.train_mode(False)
+        assert abs(fresh.validate() - want) > 1e-4 * want       # so the check below sees the weights loaded
     stage = make("smrm", data, tmp_path / "b", batch=8, init=tmp_path / "init.safetensors")
     stage.run(steps=3, minutes=5, val_every=100)
     rows = [r.split(",") for r in (tmp_path / "b" / "smrm_log.csv").read_text().splitlines()]

@@ -136,7 +136,7 @@ def build_runtime(folder: Path, pool, n: int, T: int, seed: int, scan_points: in
 
 def merge(files: list[Path], out: Path) -> dict:
     """Windows files with the same keys -> one file holding all their training and validation windows (their
-    ``smoothed`` flags must agree; ``margin`` lists each file's)."""
+    ``smoothed`` flags must agree; ``margin`` lists each file's, a merged file's own list in its place)."""
     parts = [dict(np.load(f, allow_pickle=False)) for f in files]
     flags = {bool(p.get("smoothed", False)) for p in parts}
     if len(flags) > 1:
@@ -146,7 +146,7 @@ def merge(files: list[Path], out: Path) -> dict:
         raise ValueError("the windows files do not hold the same arrays")
     w = {k: np.concatenate([p[k] for p in parts]) for k in sorted(keys)}
     np.savez(out, **w, smoothed=np.array(flags.pop()),
-             margin=np.array([int(p.get("margin", 0)) for p in parts]))
+             margin=np.concatenate([np.atleast_1d(p.get("margin", 0)).astype(int) for p in parts]))
     return w
 
 
