@@ -118,16 +118,24 @@ class Stage:
         best = float(_meta(best_file).get("val_loss", "inf")) if resume and best_file.exists() else float("inf")
         bar = tqdm(total=steps, initial=step, desc=f"train {self.name}", disable=not main_proc)
         train_losses = []
-        if step == 0 and self.init and main_proc:   # the weights it starts from, scored as every check is
+
+        def check(row: dict) -> float:
+            """Validate, log the row (step, train_loss) and keep the weights of the best validation so far."""
+            nonlocal best
             self.train_mode(False)
             with torch.no_grad():
                 val = self.validate()
-            w.writerow([0, 0.0, "", f"{val:.6g}"])
-            if val < best:
+            loss = "" if row.get("train_loss") is None else f"{row['train_loss']:.6g}"
+            w.writerow([row["step"], round(time.time() - t0, 1) if row["step"] else 0.0, loss, f"{val:.6g}"])
+            if main_proc and val < best:
                 best = val
                 save_weights(self.model, best_file, self.preset,
-                             {"step": 0, "val_loss": val, **getattr(self, "last_val", {}), "best": "1"})
+                             {**row, "val_loss": val, **getattr(self, "last_val", {}), "best": "1"})
             log.flush()
+            return val
+
+        if step == 0 and self.init and main_proc:   # the weights it starts from, scored as every check is
+            check({"step": 0})
         lr0 = [grp["lr"] for opt in self.optimizers() for grp in opt.param_groups]
         while step < steps and time.time() - t0 < minutes * 60:
             # learning rate decays exponentially to 1/20 over the budget (steps or minutes, whichever binds)
@@ -139,16 +147,8 @@ class Stage:
             step += 1
             bar.update(1)
             if step % val_every == 0 or step == steps:
-                self.train_mode(False)
-                with torch.no_grad():
-                    val = self.validate()
-                last = {"step": step, "train_loss": float(np.mean(train_losses)), "val_loss": val}
-                w.writerow([step, round(time.time() - t0, 1), f"{last['train_loss']:.6g}", f"{val:.6g}"])
-                if main_proc and val < best:   # keep the weights of the best validation so far
-                    best = val
-                    save_weights(self.model, self.out / f"{self.name}_best.safetensors", self.preset,
-                                 {**last, **getattr(self, "last_val", {}), "best": "1"})
-                log.flush()
+                last = {"step": step, "train_loss": float(np.mean(train_losses))}
+                last["val_loss"] = val = check(last)
                 bar.set_postfix(train=f"{last['train_loss']:.4g}", val=f"{val:.4g}")
                 train_losses = []
                 if main_proc:
