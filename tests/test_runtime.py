@@ -340,7 +340,8 @@ def demo_inputs():
 # (8, 1): the sequence ends before the first choice among the readings is made (latency + 1 frames)
 # follow: after the first choice, one (or two) readings a scan turned as the frame before (Retargeter._follow)
 # root_lag: the root smoothed over that many of the rotation lag's frames ((2, 3, 2, 2): fewer than the rotation
-# lag), and with the contact scale, the floor contact and the swing after the rotation smoother on
+# lag), and with the contact scale, the floor contact, the root's scale from 2 frames ahead and the swing after the
+# rotation smoother on
 @pytest.mark.parametrize("latency,rotation_lag,follow,root_lag", [(0, 0, 0, 0), (3, 0, 0, 0), (2, 2, 0, 2), (0, 1, 0, 0),
                                                                   (8, 1, 0, 1), (0, 0, 1, 0), (2, 1, 2, 1), (8, 1, 1, 0),
                                                                   (2, 3, 2, 2)])
@@ -351,7 +352,7 @@ def test_retargeter_step_equals_run(weights, demo_inputs, latency, rotation_lag,
         shutil.copytree(folder, tmp_path / "w")
         folder = tmp_path / "w"
         settings = json.loads((folder / "runtime.json").read_text()) if (folder / "runtime.json").exists() else {}
-        extra = {"contact_scale": 50, "floor_contact": 0.8} if root_lag else {}
+        extra = {"contact_scale": 50, "floor_contact": 0.8, "scale_ahead": 2} if root_lag else {}
         (folder / "runtime.json").write_text(json.dumps({**settings, **extra, "swing_after": 0.4}))
     V, F, scans = demo_inputs
     scans = list(scans[:6])
@@ -540,13 +541,28 @@ def check_demo_parity(folder, V, F, scans):
             f = np.clip(c * heights / r.rest_joints[0, 2], 1 / rt.CONTACT_RANGE, rt.CONTACT_RANGE) ** r.contact_weight
             root = root * np.where(np.isnan(f), 1.0, f)[:, None]
             heights = heights / np.where(np.isnan(f), 1.0, f)       # the root's whole scale is now rest / heights
-        if r.floor_contact is not None:     # the root's height: the target's lowest point toward the scan's, scaled
+        scale = r.rest_joints[0, 2] / heights.astype(np.float64)
+        pelvis = root / scale[:, None]
+
+        def placed(k, s):                   # frame k's root at the root scale s
+            out = s * pelvis[k]
+            if r.floor_contact is not None:     # the root's height: the target's lowest point toward the scan's, scaled
+                out[2] += r.floor_contact * (s * floor[k] - (out[2] + low[k]))
+            return out
+        if r.floor_contact is not None:
             J0, G0 = tK.forward_kinematics(t(posed), t(np.zeros((len(q), 3))), t(r.rest_joints))
             low = tK.linear_blend_skinning(t(V), t(r.weights), G0, J0, t(r.rest_joints)).numpy()[..., 2].min(1)
             floor = np.array([s[:, 2].min() for s in scans])
-            root[:, 2] += r.floor_contact * (r.rest_joints[0, 2] / heights * floor - (root[:, 2] + low))
-        if r.rotation_lag:   # then smoothed over runtime.json's root_lag (at most the rotation lag): a local linear fit
-            root = LagSmoother(min(r.root_lag, r.rotation_lag), degree=1).run(root)
+        root = np.stack([placed(k, scale[k]) for k in range(len(q))])
+        if r.rotation_lag:   # then smoothed over runtime.json's root_lag (at most the rotation lag): a local linear fit,
+            # each frame k of frame i's window at the scale of frame min(k + scale_ahead, i + rotation_lag, last)
+            lag, T = min(r.root_lag, r.rotation_lag), len(q)
+            fit = LagSmoother(lag, degree=1)
+            for i in range(T):
+                a, b = min(i, lag), min(lag, T - 1 - i)
+                ks = range(i - a, i + b + 1)
+                root[i] = sum(c * placed(k, scale[min(k + r.scale_ahead, i + r.rotation_lag, T - 1)])
+                              for c, k in zip(fit.coefficients(a, b), ks))
         assert_close(out["root"], root, what="root")
         if r.rotation_lag:   # then smoothed over the rotation lag: signs made continuous, a local linear fit
             for i in range(1, len(q)):
@@ -833,7 +849,7 @@ def test_root_lag_smooths_the_root_within_the_rotation_lag(tmp_path, demo_inputs
     assert acc[3] < 0.8 * acc[0], acc
     assert np.linalg.norm(out[3]["root"] - out[0]["root"], axis=-1).mean() < 0.01
     assert np.array_equal(out[9]["root"], out[3]["root"])              # above the rotation lag: the rotation lag
-    for i, (key, bad) in enumerate([("root_lag", v) for v in (-1, 31, 2.5, "3", True)] +
+    for i, (key, bad) in enumerate([(k, v) for k in ("root_lag", "scale_ahead") for v in (-1, 31, 2.5, "3", True)] +
                                    [("contact_scale", v) for v in (-1, 101)] + [("contact_weight", v) for v in (-0.1, 1.5)] +
                                    [("floor_contact", v) for v in (-0.5, 2)]):
         w = tmp_path / f"w{i}"
@@ -841,6 +857,34 @@ def test_root_lag_smooths_the_root_within_the_rotation_lag(tmp_path, demo_inputs
         (w / "runtime.json").write_text(json.dumps({**json.loads((SHIPPED / "runtime.json").read_text()), key: bad}))
         with pytest.raises(ValueError, match=key):
             Retargeter(V, F, w)
+
+
+def test_scale_ahead_gives_each_root_the_scale_of_a_later_frame(tmp_path, demo_inputs):
+    """runtime.json's scale_ahead: with the root unsmoothed (root_lag 0) and no contact scale or floor contact, the
+    root of frame t is the scale of frame min(t + scale_ahead, t + rotation_lag, the last) times frame t's pelvis:
+    the scale each frame's own root shows at scale_ahead 0, divided by its pelvis. The rotations do not change;
+    more than the rotation lag is the rotation lag."""
+    import json
+    from nets.runtime.retargeter import Retargeter
+    V, F, scans = demo_inputs
+    w = tmp_path / "w"
+    shutil.copytree(SHIPPED, w)
+    settings = {**json.loads((SHIPPED / "runtime.json").read_text()), "contact_scale": None, "floor_contact": None,
+                "root_lag": 0, "root_filter": [1.0, 0.0], "joint_filter": [1.0, 0.0, 0.0]}
+    out = {}
+    for ahead in (0, 2, 3, 9):
+        (w / "runtime.json").write_text(json.dumps({**settings, "scale_ahead": ahead}))
+        out[ahead] = Retargeter(V, F, w, rotation_lag=3).run(scans, vertices=False)
+    pelvis = out[0]["source_joints"][:, 0].astype(np.float64)      # the root rule's pelvis (no filter)
+    scale = out[0]["root"][:, 0] / pelvis[:, 0]                    # each frame's own scale
+    assert np.allclose(out[0]["root"], scale[:, None] * pelvis, atol=1e-5)   # one scale for all three coordinates
+    assert np.ptp(scale[:10]) > 1e-3           # the running estimate moves over the first frames (else no test)
+    T = len(scans)
+    for ahead in (2, 3):
+        later = scale[np.minimum(np.arange(T) + ahead, T - 1)]
+        assert_close(out[ahead]["root"], later[:, None] * pelvis, 1e-5, what=f"root, scale_ahead {ahead}")
+        assert np.array_equal(out[ahead]["rotations"], out[0]["rotations"])
+    assert np.array_equal(out[9]["root"], out[3]["root"])
 
 
 def test_tuner_keeps_the_target_reading(tmp_path):

@@ -160,9 +160,9 @@ def run_pipeline(r: Retargeter, src, joint_filter, root_filter, latency: int = 0
     q, _, _ = r.smrm(f[None], f[:1], heights[None], r.rest_joints[None])
     q = r.corrected(q, f[None])
     scale = r.rest_joints[0, 2] / heights.astype(np.float64)
-    root = RootFilter(*root_filter).run(f[:, 0]) * scale[:, None]
+    pelvis = RootFilter(*root_filter).run(f[:, 0])
     # the contact scale, the floor contact and the smoothers as the runtime has them
-    return r._frames_out(q[0], src, lambda posed: r._placed(posed, root, scale, f), flush=True)["joints"]
+    return r._frames_out(q[0], src, lambda posed: r._placed(posed, pelvis, scale, f), flush=True)["joints"]
 
 
 KEPT = ("height_quantile", "height_joints", "swing", "swing_after", "swing_after_width", "latency_width",

@@ -294,6 +294,16 @@ class Retargeter:
             raise ValueError(f"root_lag (argument or {folder / 'runtime.json'}) must be a whole number of frames "
                              f"from 0 to 30, got {root_lag!r}")
         self.root_lag = int(root_lag)
+        # the root rule's scale (the leg ratio, turned by the contact scale: a running estimate) that each frame's root
+        # takes: the estimate as it stood scale_ahead frames after the frame entered the root rule, and at most as it
+        # stands when the frame comes out (rotation_lag frames after), so frames read later are used, no latency
+        # added. 0: each frame's own (chosen on the validation cases: README, *Results*)
+        scale_ahead = settings.get("scale_ahead", 0)
+        if not (isinstance(scale_ahead, (int, np.integer)) and not isinstance(scale_ahead, bool) and
+                0 <= scale_ahead <= 30):
+            raise ValueError(f"{folder / 'runtime.json'}: scale_ahead must be a whole number of frames from 0 to 30, "
+                             f"got {scale_ahead!r}")
+        self.scale_ahead = int(scale_ahead)
         # the root rule's scale from floor contact (a percentile, or None: the leg ratio alone): the ratio of the
         # target's pelvis height above its own lowest point, posed as SMRM poses it, to the source's smoothed
         # pelvis height above its scan's lowest point, a running percentile over the first HEIGHT_FRAMES
@@ -390,7 +400,11 @@ class Retargeter:
         # the source joints that swing_after turns the rotations to, smoothed with the rotations' lag
         self.swing_smoother = LagSmoother(self.rotation_lag, degree=1, width=self.swing_after_width)
         # roots and source joints of the frames whose rotations are still being smoothed
-        self.held_root, self.held_raw = np.empty((0, 3), np.float32), np.empty((0, 22, 3), np.float32)
+        self.held_raw = np.empty((0, 22, 3), np.float32)
+        # each frame's root as a function of the root's scale S, S * P - (0, 0, D): rows [P, D, S] (S the frame's
+        # own scale) from frame self.placed_base on, self.n_placed frames placed, self.n_out given out
+        self.held_place = np.empty((0, 5), np.float64)
+        self.placed_base = self.n_placed = self.n_out = 0
         self.n_in = 0                   # frames that have entered _retarget (for the contact scale)
         self.scan_floors: list = []     # with floor_contact, the lowest point of each scan not yet retargeted
         self.contacts: list = []        # the contact ratios of the first HEIGHT_FRAMES frames
@@ -622,21 +636,52 @@ class Retargeter:
         self.prev = src[-1:]
         root = src[:, 0] if self.root_filter is None else self.root_filter.run(src[:, 0])
         scale = self.rest_joints[0, 2] / heights.astype(np.float64)
-        return self._frames_out(q, raw, lambda posed: self._placed(posed, root * scale[:, None], scale, src))
+        return self._frames_out(q, raw, lambda posed: self._placed(posed, root, scale, src))
 
     def _placed(self, posed, root, scale, src) -> np.ndarray:
-        """The roots (T, 3) of the root rule (``root``, by the frames' scales (T,)), rescaled by the contact scale
-        and raised or lowered by the floor contact where runtime.json asks, for the frames' rotations as they
-        pose the target (``posed`` (T, 22, 4): SMRM's, turned by swing_after toward the source joints of the frames
-        pushed, see :meth:`_frames_out`) and their smoothed
-        source joints (T, 22, 3)."""
+        """The frames' roots by the root rule, as functions of the root's scale: rows (T, 5) [P, D, S], the root
+        being S * P - (0, 0, D) and S the frame's own scale (the leg ratio's, ``scale`` (T,), turned by the contact
+        scale where runtime.json asks); the floor contact (where asked) raises or lowers the root toward where the
+        target's lowest vertex is its scan's lowest point times S, which is linear in S. ``root`` (T, 3): the
+        source's (filtered) pelvis, before the scale; ``posed`` (T, 22, 4): the frames' rotations as they pose
+        the target (SMRM's, turned by swing_after toward the source joints of the frames pushed, see
+        :meth:`_frames_out`); ``src``: their smoothed source joints (T, 22, 3)."""
         low = self._lowest(posed) if self.floor_contact is not None else None
+        pelvis, scale = np.asarray(root, np.float64), np.asarray(scale, np.float64)
         if self.contact_scale is not None:
-            root, factor = self._contact_root(posed, root, scale, src, low)
+            _, factor = self._contact_root(posed, pelvis * scale[:, None], scale, src, low)
             scale = scale * factor
+        P, D = pelvis.copy(), np.zeros(len(pelvis))
         if self.floor_contact is not None:
-            root = self._floor_root(root, scale, low)
-        return np.asarray(root, np.float32)
+            # z + fc (S floor - (z + low)) with z = S pelvis_z: S ((1 - fc) pelvis_z + fc floor) - fc low
+            floor = np.asarray(self.scan_floors[:len(pelvis)], np.float64)
+            self.scan_floors = self.scan_floors[len(pelvis):]
+            P[:, 2] = (1 - self.floor_contact) * pelvis[:, 2] + self.floor_contact * floor
+            D = self.floor_contact * low
+        return np.concatenate([P, D[:, None], scale[:, None]], 1)
+
+    def _roots_out(self, n: int) -> np.ndarray:
+        """The roots (n, 3) of the next n frames to come out, from the rows :meth:`_placed` held: each through the
+        root smoother's local linear fit over the frames within its lag (those placed), every frame k of the
+        window taking the scale S of frame min(k + scale_ahead, t + rotation_lag, the last frame placed) (the
+        root is linear in S, so this is the fit of those roots)."""
+        ts = self.n_out + np.arange(n)
+        lag, rows = self.root_smoother.lag, self.held_place
+        last = np.minimum(ts + self.rotation_lag, self.n_placed - 1)
+        past, future = np.minimum(ts, lag), np.minimum(lag, self.n_placed - 1 - ts)
+        out = np.empty((n, 3), np.float64)
+        for a, b in set(zip(past.tolist(), future.tolist())):     # frames with the same window shape at once
+            sel = (past == a) & (future == b)
+            ks = ts[sel, None] + np.arange(-a, b + 1)[None]                            # (m, window)
+            S = rows[np.minimum(ks + self.scale_ahead, last[sel, None]) - self.placed_base, 4]
+            R = rows[ks - self.placed_base]
+            root = S[..., None] * R[..., :3]
+            root[..., 2] -= R[..., 3]
+            out[sel] = np.tensordot(self.root_smoother.coefficients(a, b), root, axes=([0], [1]))
+        self.n_out += n
+        drop = max(0, self.n_out - lag - self.placed_base)       # rows no window will need again
+        self.held_place, self.placed_base = self.held_place[drop:], self.placed_base + drop
+        return out.astype(np.float32)
 
     def _lowest(self, q, n: int | None = None) -> np.ndarray:
         """The height of the target's lowest vertex below its root (n,) in the first n (default all) of the
@@ -649,15 +694,6 @@ class Retargeter:
                 b = min(a + CHUNK, n)
                 low[a:b] = self.basis.lowest(G[a:b], J0[a:b], self.rest_joints)
         return low
-
-    def _floor_root(self, root, scale, low) -> np.ndarray:
-        """The roots (T, 3) raised or lowered ``floor_contact`` of the way to where the target's lowest vertex
-        (low (T,), below the root) is its scan's lowest point times the root's scale (T,)."""
-        floor = np.asarray(self.scan_floors[:len(root)], np.float64)
-        self.scan_floors = self.scan_floors[len(root):]
-        out = np.asarray(root, np.float64).copy()
-        out[:, 2] += self.floor_contact * (scale * floor - (out[:, 2] + low))
-        return out
 
     def corrected(self, q, src):
         """SMRM's rotations (T, 22, 4) turned :attr:`swing` of the way to the bone directions of the source
@@ -736,15 +772,15 @@ class Retargeter:
                 posed = self.settled(pushed, raw)
             elif len(q):
                 q = self.settled(q, aim)
-        root = place(posed) if len(pushed) else np.empty((0, 3), np.float32)
-        if self.rotation_lag:
-            if len(pushed):
-                self.held_root = np.concatenate([self.held_root, self.root_smoother.push(root)])
-            if flush:
-                self.held_root = np.concatenate([self.held_root, self.root_smoother.flush().reshape(-1, 3)])
+        placed = place(posed) if len(pushed) else np.empty((0, 5), np.float64)
+        if self.rotation_lag:       # the roots of the frames out, smoothed, their scales as known now
+            self.held_place = np.concatenate([self.held_place, placed])
+            self.n_placed += len(placed)
             n = len(q)
-            root, raw = self.held_root[:n], self.held_raw[:n]
-            self.held_root, self.held_raw = self.held_root[n:], self.held_raw[n:]
+            root, raw = self._roots_out(n), self.held_raw[:n]
+            self.held_raw = self.held_raw[n:]
+        else:                       # each frame out as it is placed, at its own scale
+            root = (placed[:, 4:] * placed[:, :3] - placed[:, 3:4] * [0, 0, 1]).astype(np.float32)
         if not len(q):
             return {**{k: np.empty((0, *s), np.float32) for k, s in PER_FRAME_SHAPES.items()},
                     "_G": np.empty((0, 22, 3, 3), np.float32)}
