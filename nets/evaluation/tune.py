@@ -167,7 +167,7 @@ def run_pipeline(r: Retargeter, src, joint_filter, root_filter, latency: int = 0
 
 KEPT = ("height_quantile", "height_joints", "swing", "swing_after", "swing_after_width", "latency_width",
         "pelvis_height", "height_model", "root_lag", "contact_scale", "contact_weight", "floor_contact",
-        "refine_first")      # runtime.json's keys chosen elsewhere
+        "refine_first", "scale_ahead")      # runtime.json's keys chosen elsewhere
 
 
 def write_settings(f: Path, settings: dict) -> None:
@@ -176,7 +176,7 @@ def write_settings(f: Path, settings: dict) -> None:
     ``pelvis_height`` and ``height_model`` (``nets.training.height``), the rotations' ``swing`` correction and
     the one after their smoother (``swing_after``, ``swing_after_width``), the
     lag smoother's ``latency_width``, the root's smoothing ``root_lag``, its ``contact_scale``,
-    ``contact_weight`` and ``floor_contact`` (chosen by ``nets.evaluation.evaluate --valset``) are not the
+    ``contact_weight``, ``floor_contact`` and ``scale_ahead`` (chosen by ``nets.evaluation.evaluate --valset``) are not the
     tuner's to choose and are kept as they were."""
     kept = {k: v for k, v in (json.loads(f.read_text()) if f.exists() else {}).items()
             if k.startswith("target_") or k in KEPT}
