@@ -835,13 +835,17 @@ def test_root_lag_smooths_the_root_within_the_rotation_lag(tmp_path, demo_inputs
     """runtime.json's root_lag: the root through the rotation smoother's local linear fit over that many frames
     (at most the rotation lag: no latency of its own). The frames come out as before, the root's acceleration
     falls, and the root stays within a centimetre of the unsmoothed one; more than the rotation lag is the
-    rotation lag; a value that is not a whole number of frames is refused."""
+    rotation lag; a value that is not a whole number of frames is refused. (Each frame at its own root scale,
+    scale_ahead 0: with more, the frames of a window take later scales, test_scale_ahead_....)"""
     import json
     from nets.core.filters import LagSmoother
     from nets.evaluation.metrics import acceleration
     from nets.runtime.retargeter import Retargeter
     V, F, scans = demo_inputs
-    out = {lag: Retargeter(V, F, SHIPPED, rotation_lag=3, root_lag=lag).run(scans, vertices=False) for lag in (0, 3, 9)}
+    own = tmp_path / "own"
+    shutil.copytree(SHIPPED, own)
+    (own / "runtime.json").write_text(json.dumps({**json.loads((SHIPPED / "runtime.json").read_text()), "scale_ahead": 0}))
+    out = {lag: Retargeter(V, F, own, rotation_lag=3, root_lag=lag).run(scans, vertices=False) for lag in (0, 3, 9)}
     assert len(out[3]["root"]) == len(out[0]["root"]) == len(scans)
     assert_close(out[3]["root"], LagSmoother(3, degree=1).run(out[0]["root"]), 1e-5, what="root")
     assert np.array_equal(out[3]["rotations"], out[0]["rotations"])      # the root alone changes
