@@ -396,6 +396,7 @@ class Retargeter:
         self.smoother = LagSmoother(self.latency, width=self.latency_width)
         self.block = FOLLOW_BLOCK        # frames the next block of following frames reads at once
         self.rotation_smoother = LagSmoother(self.rotation_lag, degree=1)
+        # the root's local linear fit over root_lag of those frames (its weights: _roots_out fits the roots with them)
         self.root_smoother = LagSmoother(min(self.root_lag, self.rotation_lag), degree=1)
         # the source joints that swing_after turns the rotations to, smoothed with the rotations' lag
         self.swing_smoother = LagSmoother(self.rotation_lag, degree=1, width=self.swing_after_width)
