@@ -340,19 +340,20 @@ def demo_inputs():
 # (8, 1): the sequence ends before the first choice among the readings is made (latency + 1 frames)
 # follow: after the first choice, one (or two) readings a scan turned as the frame before (Retargeter._follow)
 # root_lag: the root smoothed over that many of the rotation lag's frames ((2, 3, 2, 2): fewer than the rotation
-# lag), and with the contact scale, the floor contact, the root's scale from 2 frames ahead and the swing after the
-# rotation smoother on
+# lag), and with the contact scale, the floor contact and the swing after the rotation smoother on; with a rotation
+# lag, the root's scale from 2 frames ahead (scale_ahead)
 @pytest.mark.parametrize("latency,rotation_lag,follow,root_lag", [(0, 0, 0, 0), (3, 0, 0, 0), (2, 2, 0, 2), (0, 1, 0, 0),
                                                                   (8, 1, 0, 1), (0, 0, 1, 0), (2, 1, 2, 1), (8, 1, 1, 0),
                                                                   (2, 3, 2, 2)])
 def test_retargeter_step_equals_run(weights, demo_inputs, latency, rotation_lag, follow, root_lag, tmp_path):
     from nets.runtime.retargeter import Retargeter
     folder, _ = weights
-    if root_lag or (latency, rotation_lag) == (3, 0):   # (3, 0): swing_after alone, with no rotation lag
+    if root_lag or rotation_lag or (latency, rotation_lag) == (3, 0):   # (3, 0): swing_after alone, no rotation lag
         shutil.copytree(folder, tmp_path / "w")
         folder = tmp_path / "w"
         settings = json.loads((folder / "runtime.json").read_text()) if (folder / "runtime.json").exists() else {}
-        extra = {"contact_scale": 50, "floor_contact": 0.8, "scale_ahead": 2} if root_lag else {}
+        extra = {"contact_scale": 50, "floor_contact": 0.8} if root_lag else {}
+        extra = {**extra, "scale_ahead": 2} if rotation_lag else extra
         (folder / "runtime.json").write_text(json.dumps({**settings, **extra, "swing_after": 0.4}))
     V, F, scans = demo_inputs
     scans = list(scans[:6])
@@ -880,7 +881,7 @@ def test_scale_ahead_gives_each_root_the_scale_of_a_later_frame(tmp_path, demo_i
         (w / "runtime.json").write_text(json.dumps({**settings, "scale_ahead": ahead}))
         out[ahead] = Retargeter(V, F, w, rotation_lag=3).run(scans, vertices=False)
     pelvis = out[0]["source_joints"][:, 0].astype(np.float64)      # the root rule's pelvis (no filter)
-    scale = out[0]["root"][:, 0] / pelvis[:, 0]                    # each frame's own scale
+    scale = (out[0]["root"] * pelvis).sum(1) / (pelvis ** 2).sum(1)     # each frame's own scale
     assert np.allclose(out[0]["root"], scale[:, None] * pelvis, atol=1e-5)   # one scale for all three coordinates
     assert np.ptp(scale[:10]) > 1e-3           # the running estimate moves over the first frames (else no test)
     T = len(scans)

@@ -153,7 +153,7 @@ def run_pipeline(r: Retargeter, src, joint_filter, root_filter, latency: int = 0
     f = RootFilter(*joint_filter).run(src) if joint_filter[0] < 1 else src
     r.rotation_lag = rotation_lag
     floors = r.floors           # the scans' lowest points, which the root rule reads
-    scan_floors = getattr(r, "tune_scan_floors", [])     # every scan's (set by main; _floor_root consumes a copy)
+    scan_floors = getattr(r, "tune_scan_floors", [])     # every scan's (set by main; _placed consumes a copy)
     r.reset()
     r.floors, r.scan_floors = floors, list(scan_floors)
     heights = r._source_heights(unrefined if r.height_joints == "unrefined" else f)

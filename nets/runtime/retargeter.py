@@ -296,8 +296,9 @@ class Retargeter:
         self.root_lag = int(root_lag)
         # the root rule's scale (the leg ratio, turned by the contact scale: a running estimate) that each frame's root
         # takes: the estimate as it stood scale_ahead frames after the frame entered the root rule, and at most as it
-        # stands when the frame comes out (rotation_lag frames after), so frames read later are used, no latency
-        # added. 0: each frame's own (chosen on the validation cases: README, *Results*)
+        # stands when the output frame whose smoothing window holds it comes out (that frame's rotation_lag frames
+        # after it), so frames read later are used, no latency added. 0: each frame's own (chosen on the validation
+        # cases: README, *How it works*, step 4)
         scale_ahead = settings.get("scale_ahead", 0)
         if not (isinstance(scale_ahead, (int, np.integer)) and not isinstance(scale_ahead, bool) and
                 0 <= scale_ahead <= 30):
@@ -400,7 +401,7 @@ class Retargeter:
         self.root_smoother = LagSmoother(min(self.root_lag, self.rotation_lag), degree=1)
         # the source joints that swing_after turns the rotations to, smoothed with the rotations' lag
         self.swing_smoother = LagSmoother(self.rotation_lag, degree=1, width=self.swing_after_width)
-        # roots and source joints of the frames whose rotations are still being smoothed
+        # the source joints of the frames whose rotations are still being smoothed
         self.held_raw = np.empty((0, 22, 3), np.float32)
         # each frame's root as a function of the root's scale S, S * P - (0, 0, D): rows [P, D, S] (S the frame's
         # own scale) from frame self.placed_base on, self.n_placed frames placed, self.n_out given out
@@ -733,8 +734,8 @@ class Retargeter:
     def _frames_out(self, q, raw, place, flush: bool = False) -> dict:
         """SMRM's rotations (T, 22, 4) of the frames pushed, with their source joints (T, 22, 3), through the
         rotation smoother, with swing_after turned toward the source joints smoothed alike (:meth:`settled`),
-        their roots (``place``, given the rotations as they pose the target, see below, -> roots (T, 3)) through
-        the root smoother, then FK: the outputs of the frames that are final (``flush``: all that are held).
+        their roots (``place``, given the rotations as they pose the target, see below, -> rows (T, 5) of
+        :meth:`_placed`) through the root smoother at the scales of :meth:`_roots_out`, then FK: the outputs of the frames that are final (``flush``: all that are held).
         ``place`` is called only when frames are pushed (None will do when none are).
 
         The floor contact and the contact scale pose the target as it will come out, so with swing_after
