@@ -183,6 +183,13 @@ def skeleton_of(skr, clouds: list) -> np.ndarray:
     return np.concatenate([J[:k], Jm]).mean(0).astype(np.float32)
 
 
+def _root_at(rows, S):
+    """Roots (..., 3) from :meth:`Retargeter._placed`'s rows (..., 5) [P, D, S'] at the scales S (...): S P - (0, 0, D)."""
+    root = S[..., None] * rows[..., :3]
+    root[..., 2] -= rows[..., 3]
+    return root
+
+
 def leg_length(j):
     """(..., 22, 3) -> mean of the left/right thigh + shin lengths (...)."""
     n = lambda a, b: np.linalg.norm(j[..., a, :] - j[..., b, :], axis=-1)
@@ -651,8 +658,7 @@ class Retargeter:
         low = self._lowest(posed) if self.floor_contact is not None else None
         pelvis, scale = np.asarray(root, np.float64), np.asarray(scale, np.float64)
         if self.contact_scale is not None:
-            _, factor = self._contact_root(posed, pelvis * scale[:, None], scale, src, low)
-            scale = scale * factor
+            scale = scale * self._contact_factor(posed, scale, src, low)
         P, D = pelvis.copy(), np.zeros(len(pelvis))
         if self.floor_contact is not None:
             # z + fc (S floor - (z + low)) with z = S pelvis_z: S ((1 - fc) pelvis_z + fc floor) - fc low
@@ -676,9 +682,7 @@ class Retargeter:
             sel = (past == a) & (future == b)
             ks = ts[sel, None] + np.arange(-a, b + 1)[None]                            # (m, window)
             S = rows[np.minimum(ks + self.scale_ahead, last[sel, None]) - self.placed_base, 4]
-            R = rows[ks - self.placed_base]
-            root = S[..., None] * R[..., :3]
-            root[..., 2] -= R[..., 3]
+            root = _root_at(rows[ks - self.placed_base], S)
             out[sel] = np.tensordot(self.root_smoother.coefficients(a, b), root, axes=([0], [1]))
         self.n_out += n
         drop = max(0, self.n_out - lag - self.placed_base)       # rows no window will need again
@@ -708,9 +712,9 @@ class Retargeter:
         full = correct_swing(q, joints, self.rest_joints, 1.0)
         return quat.slerp(q, full, self.swing_after).astype(np.float32)
 
-    def _contact_root(self, q, root, scale, src, low=None) -> tuple[np.ndarray, np.ndarray]:
-        """The roots (T, 3) rescaled by the contact scale (``contact_scale``), and the factors (T,) they were
-        scaled by, given the frames' rotations (T, 22, 4), their leg-ratio roots and scales (T,), their
+    def _contact_factor(self, q, scale, src, low=None) -> np.ndarray:
+        """The factors (T,) by which the contact scale (``contact_scale``) turns the frames' leg-ratio scales
+        (T,), given the frames' rotations (T, 22, 4), their
         smoothed source joints (T, 22, 3) and, if already posed, the target's lowest point below the root in
         each frame (T,) (:meth:`_lowest`). A frame
         counts while the source's pelvis is at least CONTACT_ABOVE of its estimated T-pose height above the
@@ -729,7 +733,7 @@ class Retargeter:
                     self.contact = float(np.percentile(self.contacts, self.contact_scale))
             if self.contact is not None:
                 factor[t] = np.clip(self.contact / scale[t], 1 / CONTACT_RANGE, CONTACT_RANGE) ** self.contact_weight
-        return np.asarray(root, np.float64) * factor[:, None], factor
+        return factor
 
     def _frames_out(self, q, raw, place, flush: bool = False) -> dict:
         """SMRM's rotations (T, 22, 4) of the frames pushed, with their source joints (T, 22, 3), through the
@@ -782,7 +786,7 @@ class Retargeter:
             root, raw = self._roots_out(n), self.held_raw[:n]
             self.held_raw = self.held_raw[n:]
         else:                       # each frame out as it is placed, at its own scale
-            root = (placed[:, 4:] * placed[:, :3] - placed[:, 3:4] * [0, 0, 1]).astype(np.float32)
+            root = _root_at(placed, placed[:, 4]).astype(np.float32)
         if not len(q):
             return {**{k: np.empty((0, *s), np.float32) for k, s in PER_FRAME_SHAPES.items()},
                     "_G": np.empty((0, 22, 3, 3), np.float32)}

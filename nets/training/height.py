@@ -46,7 +46,7 @@ def features(src: np.ndarray, quantiles=QUANTILES) -> np.ndarray:
 def with_contact(heights: np.ndarray, contacts: np.ndarray, target_heights: np.ndarray, percentile,
                  weight: float = CONTACT_WEIGHT) -> np.ndarray:
     """Source pelvis-height estimates (n,) as the runtime's contact scale turns them (``Retargeter.
-    _contact_root``, at the end of each sequence's first HEIGHT_FRAMES frames): the root scale s = target
+    _contact_factor``, at the end of each sequence's first HEIGHT_FRAMES frames): the root scale s = target
     height / estimate times clip(c / s, 1 / CONTACT_RANGE, CONTACT_RANGE) ** ``weight``, c the contact ratios'
     ``percentile`` (None: unchanged; a sequence without contact ratios, NaN padded, keeps its estimate)."""
     if percentile is None:
