@@ -494,6 +494,10 @@ def check_demo_parity(folder, V, F, scans):
         if (folder / "source_refiner.npz").exists():    # the source refiner (numpy alone), on the smoothed joints
             from nets.runtime.source_refine import SourceRefiner
             src = SourceRefiner(folder / "source_refiner.npz")(src)
+        if (folder / "point_refiner.npz").exists():     # the point refiner (numpy alone), on the refined joints
+            from nets.runtime.point_refine import POINT_SEED, PointRefiner
+            pr = PointRefiner(folder / "point_refiner.npz")
+            src = pr([subsample(s, pr.points, i + POINT_SEED) for i, s in enumerate(scans)], src)
         assert_close(out["source_joints"], src, what="source joints")
         src = out["source_joints"]
         if r.joint_filter[0] < 1:   # the online filter of the SKR joints, as runtime.json or SMRM's config says

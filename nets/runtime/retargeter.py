@@ -51,6 +51,7 @@ from ..core import quat
 from ..core.kinematics import SkinningBasis, forward_kinematics
 from ..core.skeleton import BONE_GROUPS, MIRROR, bone_group_lengths
 from . import networks
+from .point_refine import POINT_SEED, PointRefiner
 from .rest_refine import RestRefiner
 from .source_refine import SourceRefiner
 from .weights import load
@@ -64,6 +65,8 @@ TARGET_SAMPLES = 4      # SKR on the target: this many point samples, each also 
                         # validation targets, `python -m nets.evaluation.skr_check --targets`)
 HYPOTHESES = 4          # SKR on a scan: the cloud, its mirror image, each read both ways round (see below)
 CLOSE = 0.02            # hypotheses within this of the best one (mean joint distance, m) are averaged
+ANKLE_QUANTILE = 10     # height_rule "bones": the percentile of the lower ankle's height above the scan's lowest
+                        # point that is read as the ankle's height in T-pose (a flat standing foot)
 CONTACT_ABOVE = 0.5     # the contact scale reads frames whose source pelvis is at least this share of its height up
 CONTACT_RANGE = 1.25    # and turns the leg ratio's scale by at most this factor either way
 CONTACT_WEIGHT = 0.5    # the contact ratio's weight in the geometric mean of the two scales (runtime.json's contact_weight)
@@ -203,7 +206,8 @@ class Retargeter:
     def __init__(self, target_points, faces=None, weights_dir: Path | None = None, preset: str = "compact",
                  scan_points: int | None = None, hypotheses: int | None = None, latency: int | None = None,
                  rotation_lag: int | None = None, follow: int | None = None, root_lag: int | None = None,
-                 floor_contact: float | None = None, source_refiner: bool = True):
+                 floor_contact: float | None = None, source_refiner: bool = True,
+                 point_refiner: bool = True):
         if hypotheses is not None and hypotheses not in (1, 2, 4):
             raise ValueError(f"hypotheses must be 1, 2 or 4, got {hypotheses}")
         for name, v in (("latency", latency), ("rotation_lag", rotation_lag)):
@@ -252,6 +256,19 @@ class Retargeter:
         # a model of the source's pelvis height from its bone lengths, in place of the leg ratio (None: the leg
         # ratio; nets.training.height fits it)
         self.height_model = self._height_model(settings.get("height_model"), folder)
+        # what the source's pelvis height in T-pose is read from: "leg_ratio", the target's pelvis height times
+        # the ratio of the leg lengths; "bones", the source's own T-pose column, bottom to top: its lower
+        # ankle's height above the scan's lowest point (ANKLE_QUANTILE: a flat standing foot), its shin and
+        # thigh (height_quantile of thigh + shin, as the leg ratio reads them) and its pelvis above its hips
+        # (the median). SPEC 4's T-pose has the legs straight down, so on exact joints this column is the
+        # pelvis height, whatever the body's proportions, where the leg ratio assumes the target's
+        self.height_rule = settings.get("height_rule", "leg_ratio")
+        if self.height_rule not in ("leg_ratio", "bones"):
+            raise ValueError(f"{folder / 'runtime.json'}: height_rule must be \"leg_ratio\" or \"bones\", "
+                             f"got {self.height_rule!r}")
+        if self.height_rule == "bones" and self.height_model is not None:
+            raise ValueError(f"{folder / 'runtime.json'}: height_rule \"bones\" and height_model are two rules; "
+                             f"set one")
         # which source joints the root rule reads (the leg lengths, height_model's bones, pelvis_height's pelvis):
         # "refined", the ones SMRM reads (after the source refiner and any joint filter), or "unrefined", the lag
         # smoother's (before both; the leg ratio's percentile was first chosen for those). nets.training.height
@@ -339,6 +356,14 @@ class Retargeter:
         # (source_refiner=False: without it, to fit it again for other SKR weights)
         self.source_refiner = SourceRefiner(folder / "source_refiner.npz", folder / "skr.safetensors") \
             if source_refiner and (folder / "source_refiner.npz").exists() else None
+        # and one from the scan points around each joint (a small PointNet, after the source refiner; None: the
+        # joints as that gives them). It reads the source refiner's joints: without that refiner (source_refiner
+        # =False, to fit it again), without this one too
+        src_file = folder / "source_refiner.npz"
+        self.point_refiner = PointRefiner(folder / "point_refiner.npz", folder / "skr.safetensors",
+                                          src_file if src_file.exists() else None) \
+            if point_refiner and (source_refiner or not src_file.exists()) and \
+            (folder / "point_refiner.npz").exists() else None
         V = check_target(target_points)
         self.vertices = V
         clouds = self._target_clouds(V, faces)
@@ -400,6 +425,9 @@ class Retargeter:
         self.bones: list = []           # the source's bone-group lengths, frame by frame (with height_model)
         self.floors: list = []          # the lowest point of each of the first HEIGHT_FRAMES scans
         self.pelvis: list = []          # the smoothed pelvis's height above it, frame by frame
+        self.point_clouds: list = []    # the point refiner's subsamples of the scans not yet retargeted
+        self.ankles: list = []          # height_rule "bones": the lower ankle's height above it, frame by frame
+        self.drops: list = []           # and the pelvis's height above the hips' midpoint
         self.pending = np.empty((0, self.hypotheses, 22, 3), np.float32)    # readings before the first choice
         self.smoother = LagSmoother(self.latency, width=self.latency_width)
         self.block = FOLLOW_BLOCK        # frames the next block of following frames reads at once
@@ -437,6 +465,8 @@ class Retargeter:
         if self.floor_contact is not None:
             self.scan_floors += lows
         pts = [subsample(s, self.scan_points, f0 + i) for i, s in enumerate(full)]
+        if self.point_refiner is not None:      # its own subsample of each scan, held until the frame is retargeted
+            self.point_clouds += [subsample(s, self.point_refiner.points, f0 + i + POINT_SEED) for i, s in enumerate(full)]
         self.frame += len(pts)
         if self.follow and self.chosen is not None:
             return self._follow(pts)
@@ -616,13 +646,20 @@ class Retargeter:
                 if self.pelvis_height is not None:      # the frame's floor: its scan's lowest point
                     self.pelvis.append(float(src[i, 0, 2]) - self.floors[len(self.legs)])
                     self.above = float(np.percentile(self.pelvis, self.pelvis_height))
+                if self.height_rule == "bones":
+                    self.ankles.append(float(min(src[i, 7, 2], src[i, 8, 2])) - self.floors[len(self.legs)])
+                    self.drops.append(float(src[i, 0, 2] - 0.5 * (src[i, 1, 2] + src[i, 2, 2])))
                 self.legs.append(float(leg))
                 self.leg = float(np.percentile(self.legs, self.height_quantile))
+                if self.height_rule == "bones":
+                    self.column = self.leg + float(np.median(self.drops)) + \
+                        float(np.percentile(self.ankles, ANKLE_QUANTILE))
                 if self.height_model is not None:
                     q, w, b = self.height_model
                     self.bones.append(bone_group_lengths(src[i].astype(np.float64)))
                     self.modelled = float(np.exp(height_features(self.bones, q) @ w + b))
-            out[i] = self.rest_joints[0, 2] * self.leg / self.rest_leg if self.height_model is None else self.modelled
+            out[i] = self.modelled if self.height_model is not None else self.column \
+                if self.height_rule == "bones" else self.rest_joints[0, 2] * self.leg / self.rest_leg
             if self.pelvis_height is not None:
                 out[i] = 0.5 * (out[i] + self.above)
         return out
@@ -633,6 +670,9 @@ class Retargeter:
             return self._frames_out(np.empty((0, 22, 4), np.float32), src, None)
         unrefined = src
         src = self._refined_after(src)      # SKR's errors that repeat from frame to frame
+        if self.point_refiner is not None:  # and what the scan's points around each joint show
+            pts, self.point_clouds = self.point_clouds[:len(src)], self.point_clouds[len(src):]
+            src = self.point_refiner(pts, src)
         raw = src
         if self.source_filter is not None:    # SKR's per-frame jitter, causally smoothed as in training
             src = self.source_filter.run(src)

@@ -165,7 +165,9 @@ def _read_chunk(folder: Path, n: int, seed: int, chunk: int, frames: int, source
             rots, root = bent_legs(rots, root, A, float(rng.uniform(*BEND)))
         posed = pose_sequence(A, rots, retarget_root(root, A))
         scans = synthesize_scans(posed.vertices, A.faces, rng)
-        r = Retargeter(B.vertices, B.faces, weights_dir=folder, source_refiner=source_refiner)
+        # (without the source refiner, to fit it again, without the point refiner after it too)
+        r = Retargeter(B.vertices, B.faces, weights_dir=folder, source_refiner=source_refiner,
+                       point_refiner=source_refiner)
         r.height_model = None       # the leg ratio's heights, as the readings' key (weights_id) assumes
         r.source_refiner = _RefinerInput(r.source_refiner)
         # the runtime's source joints come out of its lag smoother and its source refiner; its _retarget then
@@ -207,15 +209,17 @@ def cached_readings(path: Path, folder: Path, n: int, seed: int, jobs: int = 1, 
     return d, False
 
 
-def weights_id(folder: Path, source_refiner: bool = True) -> str:
+def weights_id(folder: Path, source_refiner: bool = True, point_refiner: bool | None = None) -> str:
     """What the readings depend on: the folder's networks and refiners (the source refiner only with
-    ``source_refiner``), and the runtime's settings (a height_model aside)."""
+    ``source_refiner``; the point refiner, which reads the source refiner's joints, only with ``point_refiner``,
+    by default as ``source_refiner``), and the runtime's settings (a height_model aside)."""
+    point_refiner = source_refiner if point_refiner is None else point_refiner
     settings = json.loads((folder / "runtime.json").read_text())
     settings.pop("height_model", None)
     h = hashlib.sha256()
     for f in sorted(list(folder.glob("*.safetensors")) + list(folder.glob("*.npz"))):
-        if f.name == "source_refiner.npz" and not source_refiner:      # the readings are made without it
-            continue
+        if (f.name == "source_refiner.npz" and not source_refiner) or (f.name == "point_refiner.npz" and not point_refiner):
+            continue        # the readings are made without it
         h.update(f.name.encode() + f.read_bytes())
     h.update(json.dumps(settings, sort_keys=True).encode())
     return h.hexdigest()[:16]

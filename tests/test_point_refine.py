@@ -1,0 +1,194 @@
+"""The point refiner (nets.runtime.point_refine) and its fit (nets.training.point_refiner): hand-checkable cases."""
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from nets.core.skeleton import PARENTS
+from nets.runtime.point_refine import LIMIT, POINT_SEED, PointRefiner, inputs, neighbourhoods, source_key
+from nets.runtime.source_refine import canonical
+
+SHIPPED = Path(__file__).resolve().parent.parent / "nets" / "weights" / "compact"
+DEMO = Path(__file__).resolve().parent.parent / "nets" / "data" / "demo"
+
+
+def skeleton(rng, frames=3):
+    """Frames of a skeleton: the pelvis 0.9 m up, every other joint a random step from its parent."""
+    J = np.zeros((frames, 22, 3))
+    J[:, 0] = [0.2, -0.4, 0.9]
+    for j, p in enumerate(PARENTS):
+        if p >= 0:
+            J[:, j] = J[:, p] + rng.normal(0, 0.1, (frames, 3)) - [0, 0, 0.25 if j in (4, 5, 7, 8) else 0]
+    return J
+
+
+def arrays(rng=None, h=(4, 5, 6), c2=(0.0, 0.0, 0.0), k=3, points=64):
+    """A point refiner's arrays: random weights (or zero), the last bias c2."""
+    H1, H2, H3 = h
+    shapes = {"p0": (3, H1), "e0": (22, H1), "p1": (H1, H2), "c1": (H2,), "h0": (H2, H3), "f0": (22, H3),
+              "s0": (63, H3), "h1": (H3, 3), "c2": (3,)}
+    a = {n: (rng.normal(0, 0.5, s) if rng is not None else np.zeros(s)).astype(np.float32) for n, s in shapes.items()}
+    a["c2"] = np.asarray(c2, np.float32)
+    return {**a, "k": np.int64(k), "points": np.int64(points), "skr": np.array(skr_key()),
+            "source": np.array(source_key(SHIPPED / "source_refiner.npz"))}
+
+
+def skr_key():
+    from nets.runtime.rest_refine import skr_key as key
+    return key(SHIPPED / "skr.safetensors")
+
+
+def test_neighbourhoods_are_the_nearest_points_less_the_joint_nearest_first():
+    P = np.stack([np.arange(10.0), np.zeros(10), np.zeros(10)], 1)
+    J = np.zeros((22, 3))
+    J[:, 0] = 2.2
+    J[5, 0] = 8.9
+    N = neighbourhoods(P, J, 3)
+    assert N.shape == (22, 3, 3)
+    assert np.allclose(N[0, :, 0], [-0.2, 0.8, -1.2]) and np.allclose(N[5, :, 0], [0.1, -0.9, -1.9])
+    assert np.allclose(N[..., 1:], 0)
+    # fewer points than k: the nearest repeated
+    N = neighbourhoods(P[:2], J, 4)
+    assert np.allclose(N[0, :, 0], [-1.2, -2.2, -1.2, -1.2])
+
+
+def test_inputs_turn_and_scale_with_the_skeleton():
+    """Turning the body and its points about the vertical, moving and scaling them leaves the inputs as they were."""
+    rng = np.random.default_rng(0)
+    J = skeleton(rng)
+    pts = [J[t] + rng.normal(0, 0.05, (22, 3)) for t in range(len(J))]
+    pts = [np.concatenate([p, J[t, :1] + rng.normal(0, 0.3, (40, 3))]) for t, p in enumerate(pts)]
+    a = 0.7
+    Rz = np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]])
+    move = lambda X: 1.6 * (X @ Rz.T) + [0.3, -2.0, 0.1]
+    N0, x0, _, s0 = inputs(pts, J, 5)
+    N1, x1, _, s1 = inputs([move(p) for p in pts], move(J), 5)
+    assert np.allclose(N0, N1, atol=1e-9) and np.allclose(x0, x1, atol=1e-9) and np.allclose(s1, 1.6 * s0)
+
+
+def test_numpy_forward_pass_equals_the_torch_net_it_was_trained_as():
+    torch = pytest.importorskip("torch")
+    from nets.training.point_refiner import net
+    torch.manual_seed(0)
+    m = net(torch)()
+    for p in m.parameters():            # the head starts at zero: give every weight something
+        torch.nn.init.normal_(p, 0, 0.3)
+    rng = np.random.default_rng(1)
+    N, x = rng.normal(0, 0.3, (4, 22, 32, 3)).astype(np.float32), rng.normal(0, 0.5, (4, 63)).astype(np.float32)
+    r = PointRefiner.__new__(PointRefiner)
+    r.w = m.arrays()
+    want = m(torch.from_numpy(N), torch.from_numpy(x)).detach().numpy()
+    assert np.abs(want).max() > 0.1
+    assert np.allclose(r.moves(N, x), want, atol=1e-4)
+
+
+def test_a_constant_output_moves_every_joint_along_the_bodys_own_axis_within_the_limit(tmp_path):
+    """A network whose output is the constant (0.05, 0, 0) moves each joint 0.05 x the skeleton's RMS size along
+    the body's left-right axis; a constant of 1 is held to LIMIT."""
+    rng = np.random.default_rng(2)
+    J = skeleton(rng)
+    pts = [j + rng.normal(0, 0.05, (22, 3)) for j in J]
+    _, R, size = canonical(J)
+    for c, want in ((0.05, 0.05), (1.0, LIMIT)):
+        np.savez(tmp_path / "p.npz", **arrays(c2=(c, 0, 0)))
+        moved = PointRefiner(tmp_path / "p.npz")(pts, J)
+        axis = R[:, 0, :]           # the body's +X in world coordinates (the first row of the turn)
+        assert np.allclose(moved - J, (want * size[:, 0, 0])[:, None, None] * axis[:, None, :], atol=1e-5)
+
+
+def test_bad_point_refiner_files_are_refused(tmp_path):
+    good = arrays(np.random.default_rng(3))
+    cases = {"missing": {k: v for k, v in good.items() if k != "h1"},
+             "shape": {**good, "e0": np.zeros((21, 4), np.float32)},
+             "inner": {**good, "p1": np.zeros((5, 5), np.float32)},
+             "nan": {**good, "c2": np.array([0, np.nan, 0], np.float32)},
+             "k": {**good, "k": np.int64(0)}}
+    for name, a in cases.items():
+        np.savez(tmp_path / f"{name}.npz", **a)
+        with pytest.raises(ValueError):
+            PointRefiner(tmp_path / f"{name}.npz")
+    (tmp_path / "junk.npz").write_bytes(b"not a zip")
+    with pytest.raises(ValueError, match="not a readable point refiner"):
+        PointRefiner(tmp_path / "junk.npz")
+    np.savez(tmp_path / "ok.npz", **good)
+    PointRefiner(tmp_path / "ok.npz", SHIPPED / "skr.safetensors")
+    other = tmp_path / "other_skr.safetensors"
+    other.write_bytes((SHIPPED / "skr.safetensors").read_bytes() + b" ")
+    with pytest.raises(ValueError, match="fitted for other SKR weights"):
+        PointRefiner(tmp_path / "ok.npz", other)
+    PointRefiner(tmp_path / "ok.npz", SHIPPED / "skr.safetensors", SHIPPED / "source_refiner.npz")
+    for source in (None, other):        # fitted after the shipped source refiner: not after none, nor another
+        with pytest.raises(ValueError, match="another source refiner"):
+            PointRefiner(tmp_path / "ok.npz", SHIPPED / "skr.safetensors", source)
+
+
+def test_retargeter_moves_the_source_joints_by_the_weights_folders_point_refiner(tmp_path):
+    """A point refiner that gives nothing leaves the runtime's outputs as they are without one; one that moves
+    every joint moves the source joints SMRM reads by exactly that (the scan subsamples drawn as the runtime
+    draws them), stepping equals running, and the runtime can be built without it."""
+    from nets.core.inputs import load_points_file, load_source, subsample
+    from nets.runtime.retargeter import Retargeter
+    V, F = load_points_file(DEMO / "target.ply")
+    scans = load_source(DEMO / "source")[:14]
+    w = tmp_path / "w"
+    shutil.copytree(SHIPPED, w)
+    (w / "point_refiner.npz").unlink(missing_ok=True)
+    plain = Retargeter(V, F, w)
+    assert plain.point_refiner is None
+    a = plain.run(scans, vertices=False)
+    np.savez(w / "point_refiner.npz", **arrays(np.random.default_rng(4), c2=(0, 0, 0)) | {"h1": np.zeros((6, 3), np.float32)})
+    z = Retargeter(V, F, w).run(scans, vertices=False)
+    for k in a:
+        assert np.allclose(a[k], z[k], atol=1e-5), k
+    rng = np.random.default_rng(5)
+    np.savez(w / "point_refiner.npz", **arrays(rng, k=8, points=300))
+    r = Retargeter(V, F, w)
+    b = r.run(scans, vertices=False)
+    pts = [subsample(s, 300, t + POINT_SEED) for t, s in enumerate(scans)]
+    want = r.point_refiner(pts, a["source_joints"])
+    assert np.abs(want - a["source_joints"]).max() > 0.01
+    assert np.allclose(b["source_joints"], want, atol=1e-5)
+    assert not np.allclose(b["rotations"], a["rotations"], atol=1e-4)            # SMRM read the moved joints
+    r.reset()
+    stepped = [r.step(s) for s in scans] + [r.finish()]
+    got = np.concatenate([o["source_joints"] for o in stepped])
+    assert np.allclose(got, b["source_joints"], atol=1e-5)
+    assert Retargeter(V, F, w, point_refiner=False).point_refiner is None
+    assert Retargeter(V, F, w, source_refiner=False).point_refiner is None    # it reads the source refiner's joints
+    (w / "source_refiner.npz").unlink()       # fitted after the shipped source refiner, not after none
+    with pytest.raises(ValueError, match="another source refiner"):
+        Retargeter(V, F, w)
+
+
+def test_fit_learns_a_constant_error_and_scores_it():
+    """Readings whose joints are each off by a fixed amount in the skeleton's frame: a short fit takes most of
+    it away on other frames, and ``scored`` reports both errors in metres."""
+    pytest.importorskip("torch")
+    from nets.training.point_refiner import scored, train
+    rng = np.random.default_rng(6)
+    n = 1024
+    off = rng.normal(0, 0.05, (22, 3)).astype(np.float32)
+    d = {"N": rng.normal(0, 0.1, (n, 22, 8, 3)).astype(np.float32), "x": rng.normal(0, 0.5, (n, 63)).astype(np.float32),
+         "target": np.broadcast_to(off, (n, 22, 3)).copy(), "size": np.full(n, 0.5, np.float32)}
+    d["target"] += rng.normal(0, 0.002, d["target"].shape).astype(np.float32)
+    fit = train(d, np.arange(768), 1000, log=lambda *_: None, mirror=False)
+    res = scored(d, np.arange(768, n), fit)
+    before, after = res["all joints"]
+    assert before == pytest.approx(0.5 * np.linalg.norm(off, axis=-1).mean(), rel=0.05)
+    assert after < 0.3 * before
+
+
+def test_readings_key_leaves_the_point_refiner_out_when_asked(tmp_path):
+    """The point refiner's readings are made without it: writing one leaves their key as it was, and so does
+    refitting the source refiner (whose readings are made without both), but not the runtime's own key."""
+    from nets.training.height import weights_id
+    w = tmp_path / "w"
+    shutil.copytree(SHIPPED, w, ignore=shutil.ignore_patterns("candidates"))
+    (w / "point_refiner.npz").unlink(missing_ok=True)
+    a, a_off, a_src = weights_id(w), weights_id(w, point_refiner=False), weights_id(w, source_refiner=False)
+    np.savez(w / "point_refiner.npz", **arrays())
+    assert weights_id(w, point_refiner=False) == a_off and weights_id(w, source_refiner=False) == a_src
+    assert weights_id(w) != a
