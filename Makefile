@@ -79,7 +79,8 @@ benchmark: $(STAMP)
 # T-pose refiner for the shipped SKR (about 10 minutes: 1,600 fresh bodies read by it) and, with it, the
 # source refiner (1,440 fresh sequences and 480 more with the legs bent, read by the runtime in two processes,
 # then a per-frame MLP fitted twice, a temporal one (--window 1 2 4 8) twice on the same readings, and the two
-# joined, the correction their mean: about 80 minutes)
+# joined, the correction their mean: about 80 minutes), then the point refiner after it (500 fresh sequences read
+# in two processes, about 7 minutes, then its network fitted twice, about 6 minutes each)
 ship: $(STAMP)
 	$(PY) -m nets.training.train ship
 	$(PY) -m nets.training.rest_refiner --weights nets/weights/compact --write
@@ -90,6 +91,8 @@ ship: $(STAMP)
 	  --window 1 2 4 8 --out docs/source_refiner_window.md
 	$(PY) -m nets.training.source_refiner --weights nets/weights/compact --join cache/source_refiner_frame.npz \
 	  nets/weights/compact/source_refiner.npz
+	$(PY) -m nets.training.point_refiner --weights nets/weights/compact --sequences 400 --bent 100 --jobs 2 --write \
+	  --out docs/point_refiner.md
 
 # CI's version matrix: `make test` runs the Blender tests on the bpy module of Blender 5.0 (requirements.txt);
 # this runs them again on the bpy module of Blender 4.2 LTS, in its own virtual environment (the headless

@@ -1054,16 +1054,15 @@ def test_tuner_pipeline_repeats_with_the_floor_contact(tmp_path, demo_inputs):
     """The tuner runs its pipeline many times on one Retargeter: with runtime.json's floor_contact on, each
     run reads every scan's lowest point afresh (a second run equals the first) and equals the runtime's own
     run with the same settings."""
-    from nets.evaluation.tune import run_pipeline
-    from nets.runtime.retargeter import HEIGHT_FRAMES, Retargeter
+    from nets.evaluation.tune import run_pipeline, scan_inputs
+    from nets.runtime.retargeter import Retargeter
     V, F, scans = demo_inputs
     w = tmp_path / "w"
     shutil.copytree(SHIPPED, w)
     settings = json.loads((w / "runtime.json").read_text())
     (w / "runtime.json").write_text(json.dumps({**settings, "floor_contact": 1.0}))
     r = Retargeter(V, F, w, latency=0, rotation_lag=0)
-    r.floors = [float(s[:, 2].min()) for s in scans[:HEIGHT_FRAMES]]
-    r.tune_scan_floors = [float(s[:, 2].min()) for s in scans]
+    scan_inputs(r, scans)
     raw = r._scan_joints(scans, flush=True)
     first = run_pipeline(r, raw, (1.0, 0.0), (1.0, 0.0))
     second = run_pipeline(r, raw, (1.0, 0.0), (1.0, 0.0))
@@ -1076,16 +1075,15 @@ def test_tuner_pipeline_repeats_with_the_floor_contact(tmp_path, demo_inputs):
 def test_tuner_pipeline_refines_where_the_runtime_does(tmp_path, demo_inputs, first):
     """runtime.json's refine_first (the source refiner before the lag smoother, or after it): the tuner's
     pipeline on SKR's readings equals the runtime's own run, with a latency (so that the order matters)."""
-    from nets.evaluation.tune import run_pipeline
-    from nets.runtime.retargeter import HEIGHT_FRAMES, Retargeter
+    from nets.evaluation.tune import run_pipeline, scan_inputs
+    from nets.runtime.retargeter import Retargeter
     V, F, scans = demo_inputs
     w = tmp_path / "w"
     shutil.copytree(SHIPPED, w)
     settings = json.loads((w / "runtime.json").read_text())
     (w / "runtime.json").write_text(json.dumps({**settings, "refine_first": first}))
     r = Retargeter(V, F, w, latency=3, rotation_lag=0)
-    r.floors = [float(s[:, 2].min()) for s in scans[:HEIGHT_FRAMES]]
-    r.tune_scan_floors = [float(s[:, 2].min()) for s in scans]
+    scan_inputs(r, scans)
     raw = r._scan_joints(scans, flush=True)
     tuned = run_pipeline(r, raw, (1.0, 0.0), (1.0, 0.0), latency=3)
     whole = Retargeter(V, F, w, latency=3, rotation_lag=0).run(scans, vertices=False)
@@ -1095,7 +1093,7 @@ def test_tuner_pipeline_refines_where_the_runtime_does(tmp_path, demo_inputs, fi
 @pytest.mark.parametrize("rotation_lag", [0, 3])
 def test_swing_after_turns_the_bones_to_the_source_joints(tmp_path, demo_inputs, rotation_lag):
     """swing_after 1 puts every bone with one child along the source joints' bone (with no rotation lag the
-    source joints as they come, else smoothed over the lag's frames: within a few degrees), 0.5 about half
+    source joints as they come, else smoothed over the lag's frames, which moves them a little), 0.5 about half
     way there (a slerp of each local rotation, whose parents turn too), 0 (the default) leaves the rotations
     as they were (as without the key); the root turns a little (the Kabsch fit of its hips and spine), and its
     position moves only by the floor contact and the contact scale, which pose the target with the turned
@@ -1129,13 +1127,21 @@ def test_swing_after_turns_the_bones_to_the_source_joints(tmp_path, demo_inputs,
     assert np.abs(ratio - 1).max() < 0.03
     assert np.abs(out[1.0]["root"][:, 2] - out[0.0]["root"][:, 2]).max() < 0.05
 
-    def off(o):         # degrees between each bone and the source's
+    # the joints the bones are turned to: as they come without a rotation lag, else smoothed over its frames
+    from nets.core.filters import LagSmoother
+    r = Retargeter(V, F, tmp_path / "w1.0", rotation_lag=rotation_lag)
+    aim = src if not rotation_lag else LagSmoother(rotation_lag, degree=1, width=r.swing_after_width).run(src)
+
+    def off(o):         # degrees between each bone and the aim's
         J = o["joints"]
-        c = (unit(J[:, kids] - J[:, one]) * unit(src[:, kids] - src[:, one])).sum(-1)
+        c = (unit(J[:, kids] - J[:, one]) * unit(aim[:, kids] - aim[:, one])).sum(-1)
         return np.degrees(np.arccos(np.clip(c, -1, 1)))
     a0, a5, a1 = off(out[0.0]), off(out[0.5]), off(out[1.0])
     assert a0.mean() > 2
-    assert a1.max() < (0.1 if rotation_lag == 0 else 8) and a1.mean() < (0.01 if rotation_lag == 0 else 1.5)
+    assert a1.max() < 0.1 and a1.mean() < 0.01
+    # and the smoothing moves the aim only a little off the joints as they come
+    assert rotation_lag == 0 or 0.1 < np.degrees(np.arccos(np.clip((unit(aim[:, kids] - aim[:, one]) * unit(
+        src[:, kids] - src[:, one])).sum(-1), -1, 1))).mean() < 3
     assert 0.3 * a0.mean() < a5.mean() < 0.7 * a0.mean()
     q0, q1 = out[0.0]["rotations"], out[1.0]["rotations"]
     assert quat.angle_between(q1[:, 0], q0[:, 0]).max() < np.radians(20)

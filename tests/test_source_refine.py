@@ -160,6 +160,7 @@ def test_retargeter_reads_the_source_through_the_weights_folders_refiner(tmp_pat
     scans = load_source(demo / "source")[:14]
     w = tmp_path / "w"
     shutil.copytree(SHIPPED, w)
+    (w / "point_refiner.npz").unlink(missing_ok=True)      # fitted after the shipped source refiner
     (w / "source_refiner.npz").unlink(missing_ok=True)
     plain = Retargeter(V, F, w)
     assert plain.source_refiner is None
@@ -201,6 +202,7 @@ def test_readings_key_ignores_the_source_refiner_only_when_asked(tmp_path):
     from nets.training.height import weights_id
     w = tmp_path / "w"
     shutil.copytree(SHIPPED, w, ignore=shutil.ignore_patterns("candidates"))
+    (w / "point_refiner.npz").unlink(missing_ok=True)      # fitted after the shipped source refiner
     (w / "source_refiner.npz").unlink(missing_ok=True)
     a, a_off = weights_id(w), weights_id(w, source_refiner=False)
     write_model(w / "source_refiner.npz")
@@ -222,6 +224,7 @@ def test_refine_first_refines_before_the_lag_smoother(tmp_path):
     scans = load_source(demo / "source")[:20]
     w = tmp_path / "w"
     shutil.copytree(SHIPPED, w)
+    (w / "point_refiner.npz").unlink(missing_ok=True)      # fitted after the shipped source refiner
     settings = json.loads((w / "runtime.json").read_text())
     out = {}
     for first in (False, True):
@@ -389,6 +392,7 @@ def test_the_runtime_carries_a_temporal_refiner_across_steps_and_sequences(tmp_p
     scans = load_source(demo / "source")[:16]
     w = tmp_path / "w"
     shutil.copytree(SHIPPED, w, ignore=shutil.ignore_patterns("candidates"))
+    (w / "point_refiner.npz").unlink(missing_ok=True)      # fitted after the shipped source refiner
     save(w / "source_refiner.npz", temporal_layers(np.random.default_rng(9), (1, 4), scale=0.05),
          w / "skr.safetensors", (1, 4))
     r = Retargeter(V, F, w)

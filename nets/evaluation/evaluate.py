@@ -15,7 +15,7 @@ scores it against ``gt.npz`` (SPEC 8). On the same cases:
   what a non-learned tool would do with the same inputs as SMRM;
 - *ground-truth skeleton + our SKIN* (isolates the skinning) and *our SKR + SMRM
   + ground-truth weights* (isolates the skeleton path);
-- the error budget: SKR rest joints, the source joints (SKR, then the source refiner, and without it), SMRM and the analytic
+- the error budget: SKR rest joints, the source joints (SKR, then the source and point refiners, and without them), SMRM and the analytic
   rule on the true source joints (true target skeleton), SKIN on the predicted
   skeleton (true rotations and root), the bones that got weights, the
   floor error (mean |lowest vertex z - truth| per frame), and where Acc comes
@@ -52,8 +52,8 @@ ROWS = ("still T-pose (root by SPEC 5 on the true source pelvis)", "analytic rot
         "ours (SKR + SMRM + SKIN)", "ground-truth skeleton + our SKIN", "our SKR + SMRM + ground-truth weights")
 BUDGET = ("rest joints (SKR, then the T-pose refiner): mean (m)",
           "rest joints (SKR, then the T-pose refiner): worst joint (m)",
-          "source joints (SKR, then the source refiner): MPJPE (m)",
-          "source joints (SKR, then the source refiner): PA-MPJPE (m)", "SMRM on true source joints: MPJPE (m)",
+          "source joints (SKR, then the refiners): MPJPE (m)",
+          "source joints (SKR, then the refiners): PA-MPJPE (m)", "SMRM on true source joints: MPJPE (m)",
           "SMRM on true source joints: rotation error (rad)", "analytic on true source joints: MPJPE (m)",
           "analytic on true source joints: rotation error (rad)", "SKIN on the predicted skeleton: vertex error (m)",
           "bones with weights (of 22, fewest over cases)", "floor error, ours (m)", "floor error, still T-pose (m)",
@@ -66,7 +66,8 @@ BUDGET = ("rest joints (SKR, then the T-pose refiner): mean (m)",
           "true source joints through the runtime's lag smoother: Acc, root-relative (m/frame^2)",
           "SKR rest joints without the T-pose refiner (rest_refiner.npz): mean (m)",
           "target leg length (thigh + shin) as the runtime reads it: relative error",
-          "SKR source joints without the source refiner (source_refiner.npz): MPJPE (m)")
+          "SKR source joints without the refiners (source_refiner.npz, point_refiner.npz): MPJPE (m)",
+          "SKR source joints without the point refiner (point_refiner.npz): MPJPE (m)")
 
 
 def rule_scale(root: np.ndarray, pelvis: np.ndarray, frames: int = 10) -> float:
@@ -100,16 +101,23 @@ def smrm_rotations(r: Retargeter, src, rest, height):
     return correct_swing(q[0], src, rest, r.swing).astype(np.float32) if r.swing else q[0]
 
 
-def unrefined_source(r: Retargeter, case: Path, refined: np.ndarray) -> np.ndarray:
-    """The case's source joints as the runtime reads them without its source refiner (SKR's, smoothed): the
-    runtime's own (``refined``) when it has none, else a second run of it with the refiner taken out."""
-    if r.source_refiner is None:
+def unrefined_source(r: Retargeter, case: Path, refined: np.ndarray, drop=("source_refiner", "point_refiner")) -> np.ndarray:
+    """The case's source joints as the runtime reads them without the refiners named in ``drop`` (by default
+    both: SKR's, smoothed; the point refiner reads the source refiner's joints, so without the source refiner
+    it goes too): the runtime's own (``refined``) when it has none of them, else a second run of it with them
+    taken out."""
+    if "source_refiner" in drop:
+        drop = tuple(drop) + ("point_refiner",)
+    if all(getattr(r, d) is None for d in drop):
         return refined
-    keep, r.source_refiner = r.source_refiner, None
+    keep = {d: getattr(r, d) for d in drop}
     try:
+        for d in drop:
+            setattr(r, d, None)
         return r.run(load_source(case / "source"), vertices=False)["source_joints"]
     finally:
-        r.source_refiner = keep
+        for d, v in keep.items():
+            setattr(r, d, v)
         r.reset()
 
 
@@ -180,6 +188,7 @@ def evaluate_case(case: Path, preset: str, weights, out_dir: Path) -> dict:
                                          axis=-1).mean()),
         BUDGET[21]: abs(float(leg_length(p["rest_joints"]) / leg_length(g["rest_joints"])) - 1),
         BUDGET[22]: mpjpe(unrefined_source(r, case, p["source_joints"]), src_true),
+        BUDGET[23]: mpjpe(unrefined_source(r, case, p["source_joints"], ("point_refiner",)), src_true),
     }
     return {"rows": rows, "budget": budget, "_frames": len(p["joints"]), "_wall_s": wall, "_swing": r.swing,
             "_swing_after": r.swing_after}

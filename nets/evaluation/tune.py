@@ -30,6 +30,7 @@ from ..engine.bodies import cache_dir, get_bodies
 from ..engine.dataset import BEND_SMOOTH, build_test_case, splits
 from ..engine.pool import sample_phenotypes
 from ..runtime import Retargeter
+from ..runtime.point_refine import POINT_SEED
 from ..runtime.retargeter import HEIGHT_FRAMES
 from .metrics import acc_error, mpjpe
 
@@ -141,15 +142,27 @@ def turned_round(J, gt) -> float:
     return float((np.abs(d) > np.pi / 2).mean())
 
 
+def scan_inputs(r: Retargeter, scans) -> None:
+    """What :func:`run_pipeline` reads of a case's scans besides SKR's joints, set on ``r``: the lowest points
+    the root rule reads, every scan's for the floor contact, and the point refiner's subsamples (drawn as the
+    runtime draws them)."""
+    r.floors = [float(s[:, 2].min()) for s in scans[:HEIGHT_FRAMES]]
+    r.tune_scan_floors = [float(s[:, 2].min()) for s in scans] if r.floor_contact is not None else []
+    r.tune_points = [subsample(s, r.point_refiner.points, i + POINT_SEED) for i, s in enumerate(scans)] \
+        if r.point_refiner is not None else []
+
+
 def run_pipeline(r: Retargeter, src, joint_filter, root_filter, latency: int = 0, rotation_lag: int = 0) -> np.ndarray:
     """Joints of the target for SKR source joints ``src`` with the given latency, rotation lag and (alpha, beta)
-    filters (the runtime's own source refiner, contact scale, floor contact, rotation smoothing and swing after it,
+    filters (the runtime's own source and point refiners, contact scale, floor contact, rotation smoothing and swing after it,
     ``Retargeter._placed`` and ``_frames_out``)."""
     # the source refiner where the runtime has it: before the lag smoother (push) or after it (_retarget)
     if r.source_refiner is not None:        # a new sequence for a temporal refiner
         r.source_refiner.reset()
     src = unrefined = LagSmoother(latency, width=r.latency_width).run(r._refined_first(src))
     src = r._refined_after(src)
+    if r.point_refiner is not None:         # then the point refiner, on the scans' points around the joints
+        src = r.point_refiner(r.tune_points, src)
     f = RootFilter(*joint_filter).run(src) if joint_filter[0] < 1 else src
     r.rotation_lag = rotation_lag
     floors = r.floors           # the scans' lowest points, which the root rule reads
@@ -206,8 +219,7 @@ def main(argv=None) -> None:
         data = []
         for V, F, scans, gj in cases:
             r = Retargeter(V, F, a.weights, scan_points=points, hypotheses=hyps, follow=follow)
-            r.floors = [float(s[:, 2].min()) for s in scans[:HEIGHT_FRAMES]]
-            r.tune_scan_floors = [float(s[:, 2].min()) for s in scans] if r.floor_contact is not None else []
+            scan_inputs(r, scans)
             H = None if follow else r._hypotheses(np.stack([subsample(s, r.scan_points, i) for i, s in enumerate(scans)]))
             data.append((r, H, gj, scans))
         for close in (GRID_CLOSE if hyps > 1 else GRID_CLOSE[:1]):

@@ -17,18 +17,19 @@ SKR). The readings are cached (``--data``). The table is printed and written to 
 from __future__ import annotations
 
 import argparse
-import json
+import threading
 import time
 from pathlib import Path
 
 import numpy as np
 
-from ..core.skeleton import JOINT_NAMES
+from ..core.skeleton import JOINT_NAMES, MIRROR
 from ..runtime.point_refine import LIMIT, POINT_SEED, inputs, source_key
 from ..runtime.rest_refine import skr_key
 from ..runtime.retargeter import WEIGHTS_DIR
 from .height import BEND, CHUNK, weights_id
 
+_INIT = threading.Lock()
 K, POINTS = 32, 1024     # the readings: the 32 nearest of 1,024 points; the network reads the nearest --k of them
 H1, H2, H3 = 32, 64, 128
 GROUPS = {"all joints": list(range(22)),
@@ -88,11 +89,11 @@ def readings(folder: Path, n: int, seed: int, jobs: int, bent: bool, frames: int
             it = ex.map(_read_chunk, *zip(*chunks))
             for part in it:
                 parts.append(part)
-                print(f"  {len(parts) * CHUNK}/{n} sequences, {time.time() - t0:.0f} s", flush=True)
+                print(f"  {min(len(parts) * CHUNK, n)}/{n} sequences, {time.time() - t0:.0f} s", flush=True)
     else:
         for c in chunks:
             parts.append(_read_chunk(*c))
-            print(f"  {len(parts) * CHUNK}/{n} sequences, {time.time() - t0:.0f} s", flush=True)
+            print(f"  {min(len(parts) * CHUNK, n)}/{n} sequences, {time.time() - t0:.0f} s", flush=True)
     for i, p in enumerate(parts):       # sequence numbers unique over the chunks
         p["seq"] = p["seq"] + i * CHUNK + (10 ** 6 if bent else 0)
     return {k_: np.concatenate([p[k_] for p in parts]) for k_ in parts[0]}
@@ -149,9 +150,10 @@ def train(d: dict, sel: np.ndarray, steps: int, seed: int = 0, batch: int = 128,
     """The network trained on the frames ``sel`` of the readings ``d`` for ``steps`` steps (half the batches
     mirrored left to right with ``mirror``: the refiner should not prefer a side); its arrays."""
     import torch
-    torch.manual_seed(seed)
     torch.set_num_threads(1)
-    model = net(torch)()
+    with _INIT:                     # the global seed and the first weights together (two fits may run in threads)
+        torch.manual_seed(seed)
+        model = net(torch)()
     N, x, y = (torch.from_numpy(d[k_][sel]) for k_ in ("N", "x", "target"))
     opt = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=1e-4)
     sched = torch.optim.lr_scheduler.OneCycleLR(opt, lr, total_steps=steps, pct_start=0.05)
@@ -161,7 +163,6 @@ def train(d: dict, sel: np.ndarray, steps: int, seed: int = 0, batch: int = 128,
         i = torch.randint(len(N), (batch,), generator=g)
         Ni, xi, yi = N[i], x[i], y[i]
         if mirror and torch.rand((), generator=g) < 0.5:       # mirrored left to right: x -> -x, the sides swapped
-            from ..core.skeleton import MIRROR
             m = torch.tensor([-1.0, 1.0, 1.0])
             perm = torch.as_tensor(MIRROR)
             Ni, yi = Ni[:, perm] * m, yi[:, perm] * m
@@ -198,7 +199,7 @@ def main(argv=None) -> None:
     ap.add_argument("--seed", type=int, default=31)
     ap.add_argument("--jobs", type=int, default=1)
     ap.add_argument("--steps", type=int, default=6000)
-    ap.add_argument("--k", type=int, default=16, help="neighbours the network reads (at most 32)")
+    ap.add_argument("--k", type=int, default=32, help="neighbours the network reads (at most 32)")
     ap.add_argument("--data", type=Path, default=Path("cache/point_readings.npz"))
     ap.add_argument("--out", type=Path, default=Path("docs/point_refiner.md"))
     ap.add_argument("--write", action="store_true")
@@ -215,16 +216,25 @@ def main(argv=None) -> None:
     test = np.isin(d["clip"], held)
     print(f"{len(d['N'])} frames ({test.sum()} of held-out clips), read in {read_s:.0f} s")
     t1 = time.time()
-    fit = train(d, np.flatnonzero(~test), a.steps)
+    full = None
+    if a.write and a.jobs > 1:      # the held-out fit and the one written side by side (torch leaves the GIL)
+        from concurrent.futures import ThreadPoolExecutor
+        with ThreadPoolExecutor(2) as ex:
+            held_fit = ex.submit(train, d, np.flatnonzero(~test), a.steps)
+            all_fit = ex.submit(train, d, np.arange(len(d["N"])), a.steps, log=lambda *_: None)
+            fit, full = held_fit.result(), all_fit.result()
+    else:
+        fit = train(d, np.flatnonzero(~test), a.steps)
     fit_s = time.time() - t1
     res = scored(d, np.flatnonzero(test), fit)
     lines = [f"## The point refiner on fresh sequences of held-out clips",
              "",
              f"Command: `python -m nets.training.point_refiner --weights {a.weights} --sequences {a.sequences} "
-             f"--bent {a.bent} --seed {a.seed} --steps {a.steps} --k {a.k}`; {len(d['N'])} frames of "
+             f"--bent {a.bent} --seed {a.seed} --steps {a.steps} --k {a.k} --jobs {a.jobs}" + (" --write" if a.write else "") + f"`; {len(d['N'])} frames of "
              f"{len(np.unique(d['seq']))} sequences read by the runtime (its source joints, after the source "
              f"refiner), {test.sum()} of them of {len(held)} held-out clips; read in {read_s:.0f} s, fitted in "
-             f"{fit_s:.0f} s (one thread). Mean joint error (m) of the held-out frames.",
+             f"{fit_s:.0f} s (one thread" + (", beside the fit on all of them" if full is not None else "") +
+             "). Mean joint error (m) of the held-out frames.",
              "", "| joints | the runtime's source joints | moved by the point refiner |", "|---|---:|---:|"]
     lines += [f"| {g} | {b:.4f} | {f:.4f} |" for g, (b, f) in res.items()]
     text = "\n".join(lines) + "\n"
@@ -232,7 +242,7 @@ def main(argv=None) -> None:
     a.out.parent.mkdir(parents=True, exist_ok=True)
     a.out.write_text(text)
     if a.write:
-        full = train(d, np.arange(len(d["N"])), a.steps)
+        full = train(d, np.arange(len(d["N"])), a.steps) if full is None else full
         np.savez(a.weights / "point_refiner.npz", **full, k=np.int64(a.k), points=np.int64(POINTS),
                  skr=np.array(skr_key(a.weights / "skr.safetensors")),
                  source=np.array(source_key(src if (src := a.weights / "source_refiner.npz").exists() else None)))
