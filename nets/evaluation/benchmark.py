@@ -85,6 +85,7 @@ def bench_current(frames: int, weights: Path | None, hypotheses: int | None = No
     GRUs), FK + LBS, the whole online ``step`` and where its time goes; a whole sequence in one ``run``."""
     import functools
     from ..core.inputs import load_points_file, subsample
+    from ..runtime.point_refine import POINT_SEED
     from ..core import kinematics as K
     from ..runtime import Retargeter
     from ..runtime import retargeter as rt
@@ -101,6 +102,7 @@ def bench_current(frames: int, weights: Path | None, hypotheses: int | None = No
         t_skr = _timeit(lambda: r._choose(r._hypotheses(pts)), frames)
     src = r.skr(pts)
     r.scan_floors = [float(scans[0][:, 2].min())] if r.floor_contact is not None else []   # as _scan_joints keeps
+    r.point_clouds = [subsample(scans[0], r.point_refiner.points, POINT_SEED)] if r.point_refiner is not None else []
     r._retarget(src)
     h = np.array([r.rest_joints[0, 2]], np.float32)
     t_smrm = _timeit(lambda: r.smrm(src[None], src, h, r.rest_joints[None], r.state), frames)
@@ -145,6 +147,7 @@ def bench_current(frames: int, weights: Path | None, hypotheses: int | None = No
                                         timed(r, "smrm", "SMRM"))
     r.pose_vertices = timed(r, "pose_vertices", "LBS")
     r._refined_after = timed(r, "_refined_after", "source refiner")
+    r._point_refined = timed(r, "_point_refined", "point refiner")
     r.settled = timed(r, "settled", "swing after the rotation smoother")
     rt.forward_kinematics = timed(rt, "forward_kinematics", "FK")
     rt.subsample = timed(rt, "subsample", "subsample")
@@ -154,7 +157,7 @@ def bench_current(frames: int, weights: Path | None, hypotheses: int | None = No
         r.step(scans[i % len(scans)])
     total = time.perf_counter() - t0
     rt.forward_kinematics, rt.subsample, r.smrm = saved
-    del r._hypotheses, r._follow, r.pose_vertices, r._refined_after, r.settled      # the methods again
+    del r._hypotheses, r._follow, r.pose_vertices, r._refined_after, r._point_refined, r.settled   # the methods again
     parts = {k: 1000 * v / frames for k, v in parts.items()}
     parts["the rest (checks, smoothing, choice, root rule, floor contact, results)"] = 1000 * total / frames - sum(parts.values())
     blocks = []                       # (frames asked, frames settled) of each block of following frames

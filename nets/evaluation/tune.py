@@ -161,8 +161,8 @@ def run_pipeline(r: Retargeter, src, joint_filter, root_filter, latency: int = 0
         r.source_refiner.reset()
     src = unrefined = LagSmoother(latency, width=r.latency_width).run(r._refined_first(src))
     src = r._refined_after(src)
-    if r.point_refiner is not None:         # then the point refiner, on the scans' points around the joints
-        src = r.point_refiner(r.tune_points, src)
+    r.point_clouds = list(r.tune_points)    # then the point refiner, on the scans' points around the joints
+    src = r._point_refined(src)
     f = RootFilter(*joint_filter).run(src) if joint_filter[0] < 1 else src
     r.rotation_lag = rotation_lag
     floors = r.floors           # the scans' lowest points, which the root rule reads

@@ -43,26 +43,29 @@ def source_key(source_file: Path | None) -> str:
     return "none" if source_file is None else skr_key(source_file)
 
 
-def neighbourhoods(points: np.ndarray, joints: np.ndarray, k: int) -> np.ndarray:
+def neighbourhoods(points: np.ndarray, joints: np.ndarray, k: int, nearest_first: bool = True) -> np.ndarray:
     """The k points (k, 3) of points (M, 3) nearest to each joint (22, 3), less the joint: (22, k, 3), nearest
-    first (fewer than k points: the nearest ones repeated to k)."""
-    P = np.asarray(points, np.float64)
-    J = np.asarray(joints, np.float64)
-    d = ((J[:, None, :] - P[None]) ** 2).sum(-1)                     # (22, M)
+    first (``nearest_first``; else in no order, which the network's max over them does not see), fewer than k
+    points: the nearest ones repeated to k. Distances in float32, as one (22, 3) x (3, M) product."""
+    P = np.asarray(points, np.float32)
+    J = np.asarray(joints, np.float32)
+    d = (J * J).sum(1)[:, None] - 2 * (J @ P.T) + (P * P).sum(1)[None]       # (22, M)
     m = min(k, len(P))
     idx = np.argpartition(d, m - 1, axis=1)[:, :m] if m < len(P) else np.broadcast_to(np.arange(len(P)), d.shape)
-    idx = np.take_along_axis(idx, np.argsort(np.take_along_axis(d, idx, 1), 1), 1)
+    if nearest_first or m < k:
+        idx = np.take_along_axis(idx, np.argsort(np.take_along_axis(d, idx, 1), 1), 1)
     if m < k:
         idx = np.concatenate([idx, np.repeat(idx[:, :1], k - m, 1)], 1)
     return P[idx] - J[:, None, :]
 
 
-def inputs(points: list, joints: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def inputs(points: list, joints: np.ndarray, k: int, nearest_first: bool = True
+           ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Frames' subsampled scans (T of (M_t, 3)) and joints (T, 22, 3) -> the refiner's inputs: the neighbourhoods
-    in the skeleton's frame (T, 22, k, 3), the skeletons (T, 63), and the turn R (T, 3, 3) and size (T, 1, 1) of
-    :func:`nets.runtime.source_refine.canonical`."""
+    in the skeleton's frame (T, 22, k, 3; :func:`neighbourhoods`), the skeletons (T, 63), and the turn R
+    (T, 3, 3) and size (T, 1, 1) of :func:`nets.runtime.source_refine.canonical`."""
     x, R, size = canonical(joints)
-    N = np.stack([neighbourhoods(p, j, k) for p, j in zip(points, joints)]) if len(points) else \
+    N = np.stack([neighbourhoods(p, j, k, nearest_first) for p, j in zip(points, joints)]) if len(points) else \
         np.empty((0, 22, k, 3))
     N = (N @ np.swapaxes(R, -1, -2)[:, None]) / size[:, None]        # each point turned (v R^T) and scaled
     return N, x, R, size
@@ -126,7 +129,7 @@ class PointRefiner:
         J = np.asarray(joints, np.float64)
         if not len(J):
             return J.astype(np.float32)
-        N, x, R, size = inputs(points, J, self.k)
+        N, x, R, size = inputs(points, J, self.k, nearest_first=False)
         d = self.moves(N, x).astype(np.float64)
         n = np.linalg.norm(d, axis=-1, keepdims=True)
         d = d * np.minimum(1.0, LIMIT / np.maximum(n, 1e-12))

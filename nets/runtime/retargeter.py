@@ -648,9 +648,7 @@ class Retargeter:
             return self._frames_out(np.empty((0, 22, 4), np.float32), src, None)
         unrefined = src
         src = self._refined_after(src)      # SKR's errors that repeat from frame to frame
-        if self.point_refiner is not None:  # and what the scan's points around each joint show
-            pts, self.point_clouds = self.point_clouds[:len(src)], self.point_clouds[len(src):]
-            src = self.point_refiner(pts, src)
+        src = self._point_refined(src)     # and what the scan's points around each joint show
         raw = src
         if self.source_filter is not None:    # SKR's per-frame jitter, causally smoothed as in training
             src = self.source_filter.run(src)
@@ -848,6 +846,16 @@ class Retargeter:
         if self.source_refiner is None or self.refine_first:
             return joints
         return self.source_refiner(joints)
+
+    def _point_refined(self, joints: np.ndarray) -> np.ndarray:
+        """The next frames' refined joints (T, 22, 3) through the point refiner, with their scans' subsamples
+        (held since :meth:`_scan_joints` read them), if the weights folder has one."""
+        if self.point_refiner is None:
+            return joints
+        if len(self.point_clouds) < len(joints):
+            raise RuntimeError(f"the point refiner holds {len(self.point_clouds)} scans for {len(joints)} frames")
+        pts, self.point_clouds = self.point_clouds[:len(joints)], self.point_clouds[len(joints):]
+        return self.point_refiner(pts, joints)
 
     @_one_blas
     def finish(self, vertices: bool = True) -> dict:

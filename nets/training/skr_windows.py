@@ -13,7 +13,8 @@ With ``--runtime DIR`` the scans are read instead exactly as the numpy runtime r
 following readings; the target read from its own samples), so that SMRM learns the errors of the readings it
 will really get; the lag smoothing is left to ``train smrm --latency``. With ``--runtime DIR --as-smrm-reads``
 each window's source joints are instead those the runtime hands SMRM: its readings through its lag smoother
-(``runtime.json``'s latency and width) and its source refiner (``source_refiner.npz``), as
+(``runtime.json``'s latency and width), its source refiner (``source_refiner.npz``) and its point refiner
+(``point_refiner.npz``), as
 ``Retargeter.push`` makes them, before any joint filter (``train smrm --joint-filter`` applies that, and should
 be given ``runtime.json``'s ``joint_filter``); the file says so (``smoothed``), and ``train smrm`` then smooths only its
 synthetic windows.
@@ -102,7 +103,7 @@ def build_runtime(folder: Path, pool, n: int, T: int, seed: int, scan_points: in
     """As :func:`build`, the scans (``scan_points`` clean surface samples a frame, as SPEC 6's) and the
     targets' T-poses read by the numpy runtime of ``folder`` (``nets.runtime.Retargeter``): its readings
     before its lag smoother or, with ``as_smrm_reads``, the source joints its SMRM reads (through the lag
-    smoother and the source refiner); with ``bent``, every window's legs bent more (:func:`bent_windows`).
+    smoother, the source refiner and the point refiner); with ``bent``, every window's legs bent more (:func:`bent_windows`).
 
     With ``margin`` M, each window is read with M more frames on either side and only its middle T + 1 kept:
     inside a sequence the runtime's lag smoother sees ``latency`` frames ahead, its source refiner 8 frames
@@ -125,7 +126,7 @@ def build_runtime(folder: Path, pool, n: int, T: int, seed: int, scan_points: in
             pts = pool.sample_surface(verts, scan_points, g)[0].numpy()
         J = r._scan_joints(list(pts), flush=True)     # the runtime's own reading, before its lag smoothing
         if as_smrm_reads:        # as Retargeter.push and finish pass them on (the whole window at once)
-            J = r._refined_after(r.smoother.run(r._refined_first(J)))
+            J = r._point_refined(r._refined_after(r.smoother.run(r._refined_first(J))))
         src[i] = J[keep]
         rest[i] = r.rest_joints
         if (i + 1) % 25 == 0:
