@@ -66,7 +66,7 @@ def test_inputs_turn_and_scale_with_the_skeleton():
     move = lambda X: 1.6 * (X @ Rz.T) + [0.3, -2.0, 0.1]
     N0, x0, _, s0 = inputs(pts, J, 5)
     N1, x1, _, s1 = inputs([move(p) for p in pts], move(J), 5)
-    assert np.allclose(N0, N1, atol=1e-9) and np.allclose(x0, x1, atol=1e-9) and np.allclose(s1, 1.6 * s0)
+    assert np.allclose(N0, N1, atol=1e-5) and np.allclose(x0, x1, atol=1e-9) and np.allclose(s1, 1.6 * s0)   # float32 search
 
 
 def test_numpy_forward_pass_equals_the_torch_net_it_was_trained_as():
@@ -192,3 +192,16 @@ def test_readings_key_leaves_the_point_refiner_out_when_asked(tmp_path):
     np.savez(w / "point_refiner.npz", **arrays())
     assert weights_id(w, point_refiner=False) == a_off and weights_id(w, source_refiner=False) == a_src
     assert weights_id(w) != a
+
+
+def test_many_frames_at_once_equal_frame_by_frame(tmp_path):
+    """A call on more frames than a chunk gives what one call a frame gives."""
+    from nets.runtime.point_refine import CHUNK
+    rng = np.random.default_rng(7)
+    J = skeleton(rng, CHUNK + 6)
+    pts = [j[rng.integers(0, 22, 80)] + rng.normal(0, 0.05, (80, 3)) for j in J]
+    np.savez(tmp_path / "p.npz", **arrays(rng, k=5))
+    r = PointRefiner(tmp_path / "p.npz")
+    whole = r(pts, J)
+    assert np.abs(whole - J).max() > 1e-3
+    assert np.allclose(whole, np.concatenate([r([p], j[None]) for p, j in zip(pts, J)]), atol=1e-6)

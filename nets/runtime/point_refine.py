@@ -35,6 +35,7 @@ from .rest_refine import skr_key
 from .source_refine import IN, canonical
 
 LIMIT = 0.15        # no joint is moved by more than this share of the skeleton's size (RMS joint distance from the pelvis)
+CHUNK = 64          # frames through the network at once (memory)
 POINT_SEED = 7919   # the refiner's subsample of scan t is drawn with seed t + POINT_SEED (SKR's with seed t)
 
 
@@ -127,10 +128,12 @@ class PointRefiner:
         """The frames' subsampled scans (T of (M_t, 3)) and joints (T, 22, 3) -> the joints moved (T, 22, 3)
         float32."""
         J = np.asarray(joints, np.float64)
-        if not len(J):
-            return J.astype(np.float32)
-        N, x, R, size = inputs(points, J, self.k, nearest_first=False)
-        d = self.moves(N, x).astype(np.float64)
-        n = np.linalg.norm(d, axis=-1, keepdims=True)
-        d = d * np.minimum(1.0, LIMIT / np.maximum(n, 1e-12))
-        return (J + (d @ R) * size).astype(np.float32)            # turned back: R^T d of each row d
+        out = np.empty(J.shape, np.float32)
+        for a in range(0, len(J), CHUNK):       # a chunk at a time: the point MLP's activations are ~180 kB a frame
+            b = min(a + CHUNK, len(J))
+            N, x, R, size = inputs(points[a:b], J[a:b], self.k, nearest_first=False)
+            d = self.moves(N, x).astype(np.float64)
+            n = np.linalg.norm(d, axis=-1, keepdims=True)
+            d = d * np.minimum(1.0, LIMIT / np.maximum(n, 1e-12))
+            out[a:b] = J[a:b] + (d @ R) * size          # turned back: R^T d of each row d
+        return out
