@@ -205,3 +205,37 @@ def test_many_frames_at_once_equal_frame_by_frame(tmp_path):
     whole = r(pts, J)
     assert np.abs(whole - J).max() > 1e-3
     assert np.allclose(whole, np.concatenate([r([p], j[None]) for p, j in zip(pts, J)]), atol=1e-6)
+
+
+def test_the_fits_mirror_image_is_the_inputs_of_the_mirrored_scan_and_joints():
+    """train()'s mirrored batches are what the mirror image (x -> -x, left and right joints swapped) of the scans
+    and the joints would read: the neighbourhoods, the skeleton and the target."""
+    torch = pytest.importorskip("torch")
+    from nets.core.skeleton import MIRROR
+    from nets.training.point_refiner import mirrored
+    rng = np.random.default_rng(8)
+    J, T = skeleton(rng, 2), skeleton(rng, 2)           # the joints as read and the truth
+    pts = [j[rng.integers(0, 22, 200)] + rng.normal(0, 0.04, (200, 3)) for j in J]
+    flip = np.array([-1.0, 1.0, 1.0])
+
+    def readings(pts, J, T):
+        N, x, R, size = inputs(pts, J, 6)
+        return N, x, ((T - J) @ np.swapaxes(R, -1, -2)) / size
+    a = readings(pts, J, T)
+    b = readings([p * flip for p in pts], J[:, MIRROR] * flip, T[:, MIRROR] * flip)
+    got = mirrored(torch, *(torch.from_numpy(np.ascontiguousarray(v)) for v in a))
+    assert np.abs(b[0] - a[0]).max() > 0.01
+    for want, g in zip(b, got):
+        assert np.allclose(g.numpy(), want, atol=1e-5)
+
+
+def test_writing_a_source_refiner_removes_the_point_refiner_read_after_the_old_one(tmp_path, capsys):
+    from nets.training.source_refiner import join, save
+    w = tmp_path / "w"
+    shutil.copytree(SHIPPED, w, ignore=shutil.ignore_patterns("candidates"))
+    layers = [(np.zeros((63, 4)), np.zeros(4)), (np.zeros((4, 4)), np.zeros(4)), (np.zeros((4, 63)), np.zeros(63))]
+    save(w / "source_refiner.npz", layers, w / "skr.safetensors")
+    assert not (w / "point_refiner.npz").exists() and "point_refiner" in capsys.readouterr().out
+    np.savez(w / "point_refiner.npz", **arrays())
+    join([w / "source_refiner.npz"], w / "source_refiner.npz", w / "skr.safetensors")
+    assert not (w / "point_refiner.npz").exists()

@@ -202,7 +202,7 @@ def test_readings_key_ignores_the_source_refiner_only_when_asked(tmp_path):
     from nets.training.height import weights_id
     w = tmp_path / "w"
     shutil.copytree(SHIPPED, w, ignore=shutil.ignore_patterns("candidates"))
-    (w / "point_refiner.npz").unlink(missing_ok=True)      # fitted after the shipped source refiner
+    (w / "point_refiner.npz").unlink(missing_ok=True)      # the key is checked without it
     (w / "source_refiner.npz").unlink(missing_ok=True)
     a, a_off = weights_id(w), weights_id(w, source_refiner=False)
     write_model(w / "source_refiner.npz")
@@ -224,7 +224,7 @@ def test_refine_first_refines_before_the_lag_smoother(tmp_path):
     scans = load_source(demo / "source")[:20]
     w = tmp_path / "w"
     shutil.copytree(SHIPPED, w)
-    (w / "point_refiner.npz").unlink(missing_ok=True)      # fitted after the shipped source refiner
+    (w / "point_refiner.npz").unlink(missing_ok=True)      # the source refiner alone is compared
     settings = json.loads((w / "runtime.json").read_text())
     out = {}
     for first in (False, True):

@@ -161,7 +161,9 @@ def run_pipeline(r: Retargeter, src, joint_filter, root_filter, latency: int = 0
         r.source_refiner.reset()
     src = unrefined = LagSmoother(latency, width=r.latency_width).run(r._refined_first(src))
     src = r._refined_after(src)
-    r.point_clouds = list(r.tune_points)    # then the point refiner, on the scans' points around the joints
+    if r.point_refiner is not None and not hasattr(r, "tune_points"):
+        raise ValueError("run_pipeline with a point refiner needs scan_inputs(r, scans) first")
+    r.point_clouds = list(getattr(r, "tune_points", []))    # then the point refiner, on the scans' points
     src = r._point_refined(src)
     f = RootFilter(*joint_filter).run(src) if joint_filter[0] < 1 else src
     r.rotation_lag = rotation_lag

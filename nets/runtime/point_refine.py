@@ -46,10 +46,12 @@ def source_key(source_file: Path | None) -> str:
 
 def neighbourhoods(points: np.ndarray, joints: np.ndarray, k: int, nearest_first: bool = True) -> np.ndarray:
     """The k points (k, 3) of points (M, 3) nearest to each joint (22, 3), less the joint: (22, k, 3), nearest
-    first (``nearest_first``; else in no order, which the network's max over them does not see), fewer than k
-    points: the nearest ones repeated to k. Distances in float32, as one (22, 3) x (3, M) product."""
-    P = np.asarray(points, np.float32)
-    J = np.asarray(joints, np.float32)
+    first (``nearest_first``; else in no order, which the network's max over them does not see); fewer than k
+    points: all of them, then the nearest one repeated to k. Distances in float32, as one (22, 3) x (3, M)
+    product, measured from the joints' mean (so that the precision does not depend on where the body is)."""
+    c = np.asarray(joints, np.float64).mean(0)
+    P = (np.asarray(points, np.float64) - c).astype(np.float32)
+    J = (np.asarray(joints, np.float64) - c).astype(np.float32)
     d = (J * J).sum(1)[:, None] - 2 * (J @ P.T) + (P * P).sum(1)[None]       # (22, M)
     m = min(k, len(P))
     idx = np.argpartition(d, m - 1, axis=1)[:, :m] if m < len(P) else np.broadcast_to(np.arange(len(P)), d.shape)
@@ -103,6 +105,8 @@ class PointRefiner:
                 if dim != want or dim < 1:
                     raise ValueError(f"{path}: {name} must have shape {shape} ({sizes}), got {a.shape}")
         self.w = {n: np.asarray(arrays[n], np.float32) for n in self.SHAPES}
+        if any(arrays[n].ndim or arrays[n].dtype.kind not in "iu" for n in ("k", "points")):
+            raise ValueError(f"{path}: k and points must be whole numbers")
         self.k, self.points = int(arrays["k"]), int(arrays["points"])
         if not (1 <= self.k <= 256 and 64 <= self.points <= 100_000 and self.k <= self.points):
             raise ValueError(f"{path}: k must be 1 to 256 and points 64 to 100000 (at least k), got {self.k}, {self.points}")

@@ -864,6 +864,8 @@ class Retargeter:
                                            .reshape(-1, 22, 3),
                                            self.smoother.flush().reshape(-1, 22, 3)]))
         b = self._frames_out(np.empty((0, 22, 4), np.float32), np.empty((0, 22, 3), np.float32), None, flush=True)
+        if self.point_clouds:       # every frame retargeted has taken its scan's subsample
+            raise RuntimeError(f"the point refiner still holds {len(self.point_clouds)} scans at the end")
         out = {k: np.concatenate([a[k], b[k]]) for k in a}
         return self._with_vertices(out) if vertices else out
 

@@ -1,14 +1,14 @@
 """Fit the point refiner (``point_refiner.npz``, :mod:`nets.runtime.point_refine`) on fresh sequences.
 
     python -m nets.training.point_refiner --weights nets/weights/compact [--sequences 480] [--bent 120]
-        [--jobs 2] [--minutes 20] [--write]
+        [--jobs 2] [--steps 6000] [--k 32] [--write]
 
 The sequences are drawn as ``nets.training.height`` draws them (the training clips played on fresh bodies
 of the whole phenotype space, the test bodies' boxes held out, scanned as SPEC 6 scans are; ``--bent`` more
 with the legs bent) and read by the numpy runtime of the weights folder, without a point refiner: each
 frame's source joints as SMRM would read them (after the lag smoother and the source refiner) are paired
 with the true ones and with the scan's points around them (:func:`nets.runtime.point_refine.inputs`). The
-network (:class:`Net`, the numpy forward pass's twin) is trained (AdamW, a cosine schedule) on the
+network (:func:`net`, the numpy forward pass's twin) is trained (AdamW, a one-cycle schedule) on the
 sequences of four fifths of the training clips to give each joint's error in the skeleton's frame, scored
 on the others (every sequence of a clip on one side) against the joints as they were, then trained again
 on all of them for the same number of steps, which is the one written (``--write``, tied to the folder's
@@ -145,6 +145,15 @@ def net(torch):
     return Net
 
 
+def mirrored(torch, N, x, y):
+    """A batch of the readings' inputs and targets (torch tensors N (B, 22, k, 3), x (B, 63), y (B, 22, 3)) as the
+    mirror image of its scans and joints would give them: x -> -x in the skeleton's frame, the sides swapped."""
+    m = torch.tensor([-1.0, 1.0, 1.0], dtype=N.dtype)
+    perm = torch.as_tensor(MIRROR)
+    skel = torch.cat([torch.zeros(len(x), 1, 3, dtype=x.dtype), x.reshape(-1, 21, 3)], 1)[:, perm] * m
+    return N[:, perm] * m, skel[:, 1:].reshape(-1, 63), y[:, perm] * m
+
+
 def train(d: dict, sel: np.ndarray, steps: int, seed: int = 0, batch: int = 128, lr: float = 1e-3,
           log=print, mirror: bool = True):
     """The network trained on the frames ``sel`` of the readings ``d`` for ``steps`` steps (half the batches
@@ -162,11 +171,8 @@ def train(d: dict, sel: np.ndarray, steps: int, seed: int = 0, batch: int = 128,
     for step in range(steps):
         i = torch.randint(len(N), (batch,), generator=g)
         Ni, xi, yi = N[i], x[i], y[i]
-        if mirror and torch.rand((), generator=g) < 0.5:       # mirrored left to right: x -> -x, the sides swapped
-            m = torch.tensor([-1.0, 1.0, 1.0])
-            perm = torch.as_tensor(MIRROR)
-            Ni, yi = Ni[:, perm] * m, yi[:, perm] * m
-            xi = (torch.cat([torch.zeros(len(xi), 1, 3), xi.view(-1, 21, 3)], 1)[:, perm] * m)[:, 1:].reshape(-1, 63)
+        if mirror and torch.rand((), generator=g) < 0.5:       # mirrored left to right
+            Ni, xi, yi = mirrored(torch, Ni, xi, yi)
         loss = (model(Ni, xi) - yi).norm(dim=-1).mean()
         opt.zero_grad()
         loss.backward()
@@ -204,6 +210,10 @@ def main(argv=None) -> None:
     ap.add_argument("--out", type=Path, default=Path("docs/point_refiner.md"))
     ap.add_argument("--write", action="store_true")
     a = ap.parse_args(argv)
+    if not 1 <= a.k <= K:
+        ap.error(f"--k must be 1 to {K} (the readings hold the {K} nearest points)")
+    if a.steps < 1 or a.sequences < 1 or a.bent < 0:
+        ap.error("--steps and --sequences must be at least 1, --bent 0 or more")
     t0 = time.time()
     parts = [cached(a.data, a.weights, a.sequences, a.seed, a.jobs, False)]
     if a.bent:

@@ -152,6 +152,17 @@ def member_arrays(layers: list, window=(), prefix: str = "") -> dict:
 
 def save(path: Path, layers: list, skr_file: Path, window=()) -> None:
     np.savez(path, skr=np.array(skr_key(skr_file)), **member_arrays(layers, window))
+    drop_point_refiner(Path(path).parent)
+
+
+def drop_point_refiner(folder: Path) -> None:
+    """A new source refiner in ``folder``: the point refiner there read the one before (the runtime would refuse
+    it), so it is removed, with a word on fitting it again."""
+    pr = folder / "point_refiner.npz"
+    if pr.exists():
+        pr.unlink()
+        print(f"removed {pr} (fitted after the source refiner replaced): python -m nets.training.point_refiner "
+              f"--weights {folder} --write fits it again")
 
 
 def join(paths: list, out: Path, skr_file: Path) -> int:
@@ -169,6 +180,7 @@ def join(paths: list, out: Path, skr_file: Path) -> int:
         np.savez(part, skr=np.array(skr_key(skr_file)), **arrays)
         SourceRefiner(part, skr_file)           # it loads
         os.replace(part, out)
+        drop_point_refiner(out.parent)
     finally:
         part.unlink(missing_ok=True)
     return n
