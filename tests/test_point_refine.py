@@ -10,19 +10,10 @@ import pytest
 from nets.core.skeleton import PARENTS
 from nets.runtime.point_refine import LIMIT, POINT_SEED, PointRefiner, inputs, neighbourhoods, source_key
 from nets.runtime.source_refine import canonical
+from test_source_refine import skeleton      # frames of a random skeleton, the pelvis 0.9 m up
 
 SHIPPED = Path(__file__).resolve().parent.parent / "nets" / "weights" / "compact"
 DEMO = Path(__file__).resolve().parent.parent / "nets" / "data" / "demo"
-
-
-def skeleton(rng, frames=3):
-    """Frames of a skeleton: the pelvis 0.9 m up, every other joint a random step from its parent."""
-    J = np.zeros((frames, 22, 3))
-    J[:, 0] = [0.2, -0.4, 0.9]
-    for j, p in enumerate(PARENTS):
-        if p >= 0:
-            J[:, j] = J[:, p] + rng.normal(0, 0.1, (frames, 3)) - [0, 0, 0.25 if j in (4, 5, 7, 8) else 0]
-    return J
 
 
 def arrays(rng=None, h=(4, 5, 6), c2=(0.0, 0.0, 0.0), k=3, points=64):

@@ -106,21 +106,28 @@ def readings(folder: Path, n: int, seed: int, frames: int = HEIGHT_FRAMES, jobs:
     angle drawn from :data:`BEND` (a crouched walk, run or jump: the training clips stand upright)."""
     chunks = [(folder, min(CHUNK, n - s), seed, c, frames, source_refiner, bent)
               for c, s in enumerate(range(0, n, CHUNK))]
-    t0 = time.time()
-    parts = []
-    if jobs > 1:
-        from concurrent.futures import ProcessPoolExecutor
-        with ProcessPoolExecutor(jobs) as ex:
-            for part in ex.map(_read_chunk, *zip(*chunks)):
-                parts.append(part)
-                print(f"  {sum(len(p['height']) for p in parts)}/{n} sequences, {time.time() - t0:.0f} s", flush=True)
-    else:
-        for c in chunks:
-            parts.append(_read_chunk(*c))
-            print(f"  {sum(len(p['height']) for p in parts)}/{n} sequences, {time.time() - t0:.0f} s", flush=True)
+    parts = map_chunks(_read_chunk, chunks, jobs, lambda parts: sum(len(p["height"]) for p in parts), n)
     d = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
     d["runtime"] = np.array(weights_id(folder))
     return d
+
+
+def map_chunks(fn, chunks: list, jobs: int, count, n: int) -> list:
+    """``fn`` over the argument tuples ``chunks`` in order (in ``jobs`` processes when more than one), printing
+    after each the sequences read so far (``count`` of the parts) of ``n``; the parts."""
+    t0, parts = time.time(), []
+    if jobs > 1:
+        from concurrent.futures import ProcessPoolExecutor
+        with ProcessPoolExecutor(jobs) as ex:
+            done = ex.map(fn, *zip(*chunks))
+            for part in done:
+                parts.append(part)
+                print(f"  {count(parts)}/{n} sequences, {time.time() - t0:.0f} s", flush=True)
+        return parts
+    for c in chunks:
+        parts.append(fn(*c))
+        print(f"  {count(parts)}/{n} sequences, {time.time() - t0:.0f} s", flush=True)
+    return parts
 
 
 class _RefinerInput:
@@ -139,21 +146,19 @@ class _RefinerInput:
         return joints if self.inner is None else self.inner(joints)
 
 
-def _read_chunk(folder: Path, n: int, seed: int, chunk: int, frames: int, source_refiner: bool = True,
-                bent: bool = False) -> dict:
-    """``n`` sequences of :func:`readings` from the random stream (seed, chunk)."""
+def fresh_sequences(n: int, seed: int, chunk: int, frames: int, bent: bool = False):
+    """The ``n`` sequences of the random stream (seed, chunk) that :func:`readings` (and
+    ``nets.training.point_refiner``'s) are read from: for each, the source body A, the target body B (both fresh,
+    the arcsine law over the whole phenotype space), the clip's index in the training split, A posed
+    (``nets.engine.synth.pose_sequence``; with ``bent``, the legs bent more) and its scans; up to ``frames``
+    frames of the clip from a random start, all drawn from the one stream in this order."""
     from ..engine.bodies import make_bodies
     from ..engine.dataset import bent_legs, motion, splits
     from ..engine.pool import sample_phenotypes
     from ..engine.synth import pose_sequence, retarget_root, synthesize_scans
-    from ..runtime import Retargeter
     rng = np.random.default_rng([seed, chunk])
     clips = splits()["train"]
-    ph = sample_phenotypes(2 * n, rng, corners=True)
-    settings = json.loads((folder / "runtime.json").read_text())
-    jf = tuple(settings.get("joint_filter", (1.0, 0.0)))
-    out = {k: [] for k in ("source", "smoothed", "truth", "clip", "contacts", "leg_rule", "height", "target_height")}
-    bodies = make_bodies(ph)
+    bodies = make_bodies(sample_phenotypes(2 * n, rng, corners=True))
     for A, B in zip(bodies[0::2], bodies[1::2]):
         ci = int(rng.integers(len(clips)))
         m = motion(clips[ci])
@@ -164,7 +169,17 @@ def _read_chunk(folder: Path, n: int, seed: int, chunk: int, frames: int, source
         if bent:
             rots, root = bent_legs(rots, root, A, float(rng.uniform(*BEND)))
         posed = pose_sequence(A, rots, retarget_root(root, A))
-        scans = synthesize_scans(posed.vertices, A.faces, rng)
+        yield A, B, ci, posed, synthesize_scans(posed.vertices, A.faces, rng)
+
+
+def _read_chunk(folder: Path, n: int, seed: int, chunk: int, frames: int, source_refiner: bool = True,
+                bent: bool = False) -> dict:
+    """``n`` sequences of :func:`readings` from the random stream (seed, chunk) (:func:`fresh_sequences`)."""
+    from ..runtime import Retargeter
+    settings = json.loads((folder / "runtime.json").read_text())
+    jf = tuple(settings.get("joint_filter", (1.0, 0.0)))
+    out = {k: [] for k in ("source", "smoothed", "truth", "clip", "contacts", "leg_rule", "height", "target_height")}
+    for A, B, ci, posed, scans in fresh_sequences(n, seed, chunk, frames, bent):
         # (without the source refiner, to fit it again, without the point refiner after it too)
         r = Retargeter(B.vertices, B.faces, weights_dir=folder, source_refiner=source_refiner,
                        point_refiner=source_refiner)

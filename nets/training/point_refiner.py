@@ -27,7 +27,7 @@ from ..core.skeleton import JOINT_NAMES, MIRROR
 from ..runtime.point_refine import LIMIT, POINT_SEED, inputs, source_key
 from ..runtime.rest_refine import skr_key
 from ..runtime.retargeter import WEIGHTS_DIR
-from .height import BEND, CHUNK, weights_id
+from .height import BEND, CHUNK, fresh_sequences, map_chunks, weights_id
 
 _INIT = threading.Lock()
 K, POINTS = 32, 1024     # the readings: the 32 nearest of 1,024 points; the network reads the nearest --k of them
@@ -38,30 +38,13 @@ GROUPS = {"all joints": list(range(22)),
 
 
 def _read_chunk(folder: Path, n: int, seed: int, chunk: int, frames: int, bent: bool, k: int, points: int) -> dict:
-    """``n`` sequences from the random stream (seed, chunk): per frame the refiner's inputs, its target (the
-    true joints less the runtime's, in the skeleton's frame and units), the runtime's and the true joints."""
+    """``n`` sequences from the random stream (seed, chunk) (``nets.training.height.fresh_sequences``): per frame
+    the refiner's inputs, its target (the true joints less the runtime's, in the skeleton's frame and units), the
+    runtime's and the true joints."""
     from ..core.inputs import subsample
-    from ..engine.bodies import make_bodies
-    from ..engine.dataset import bent_legs, motion, splits
-    from ..engine.pool import sample_phenotypes
-    from ..engine.synth import pose_sequence, retarget_root, synthesize_scans
     from ..runtime import Retargeter
-    rng = np.random.default_rng([seed, chunk])
-    clips = splits()["train"]
-    ph = sample_phenotypes(2 * n, rng, corners=True)
     out = {k_: [] for k_ in ("N", "x", "target", "joints", "truth", "size", "clip", "seq")}
-    bodies = make_bodies(ph)
-    for s, (A, B) in enumerate(zip(bodies[0::2], bodies[1::2])):
-        ci = int(rng.integers(len(clips)))
-        m = motion(clips[ci])
-        start = int(np.argmax(np.abs(m["root"]).sum(1) > 0))     # as nets.engine.dataset.build_test_case
-        T = min(frames, len(m["rotations"]) - start)
-        start += int(rng.integers(len(m["rotations"]) - start - T + 1))
-        rots, root = m["rotations"][start:start + T], m["root"][start:start + T]
-        if bent:
-            rots, root = bent_legs(rots, root, A, float(rng.uniform(*BEND)))
-        posed = pose_sequence(A, rots, retarget_root(root, A))
-        scans = synthesize_scans(posed.vertices, A.faces, rng)
+    for s, (A, B, ci, posed, scans) in enumerate(fresh_sequences(n, seed, chunk, frames, bent)):
         r = Retargeter(B.vertices, B.faces, weights_dir=folder, point_refiner=False)
         src = r.run(scans, vertices=False)["source_joints"].astype(np.float64)
         pts = [subsample(p, points, t + POINT_SEED) for t, p in enumerate(scans)]
@@ -82,18 +65,7 @@ def readings(folder: Path, n: int, seed: int, jobs: int, bent: bool, frames: int
              points: int = POINTS) -> dict:
     """n sequences of :func:`_read_chunk`, :data:`CHUNK` to a random stream, in ``jobs`` processes."""
     chunks = [(folder, min(CHUNK, n - s), seed, c, frames, bent, k, points) for c, s in enumerate(range(0, n, CHUNK))]
-    t0, parts = time.time(), []
-    if jobs > 1:
-        from concurrent.futures import ProcessPoolExecutor
-        with ProcessPoolExecutor(jobs) as ex:
-            it = ex.map(_read_chunk, *zip(*chunks))
-            for part in it:
-                parts.append(part)
-                print(f"  {min(len(parts) * CHUNK, n)}/{n} sequences, {time.time() - t0:.0f} s", flush=True)
-    else:
-        for c in chunks:
-            parts.append(_read_chunk(*c))
-            print(f"  {min(len(parts) * CHUNK, n)}/{n} sequences, {time.time() - t0:.0f} s", flush=True)
+    parts = map_chunks(_read_chunk, chunks, jobs, lambda parts: sum(len(np.unique(p["seq"])) for p in parts), n)
     for i, p in enumerate(parts):       # sequence numbers unique over the chunks
         p["seq"] = p["seq"] + i * CHUNK + (10 ** 6 if bent else 0)
     return {k_: np.concatenate([p[k_] for p in parts]) for k_ in parts[0]}
