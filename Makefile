@@ -80,7 +80,7 @@ benchmark: $(STAMP)
 # source refiner (1,440 fresh sequences and 480 more with the legs bent, read by the runtime in two processes,
 # then a per-frame MLP fitted twice, a temporal one (--window 1 2 4 8) twice on the same readings, and the two
 # joined, the correction their mean: about 80 minutes), then the point refiner after it (500 fresh sequences read
-# in two processes, about 7 minutes, then its network fitted twice side by side, about 10 minutes)
+# in two processes, about 7 minutes, then its network fitted twice side by side, about 9 minutes)
 ship: $(STAMP)
 	$(PY) -m nets.training.train ship
 	$(PY) -m nets.training.rest_refiner --weights nets/weights/compact --write
