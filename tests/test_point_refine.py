@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from nets.core.skeleton import PARENTS
-from nets.runtime.point_refine import LIMIT, POINT_SEED, PointRefiner, inputs, neighbourhoods, source_key
+from nets.runtime.point_refine import LIMIT, POINT_SEED, PointRefiner, inputs, neighbourhoods, network, source_key
 from nets.runtime.source_refine import canonical
 from test_source_refine import skeleton      # frames of a random skeleton, the pelvis 0.9 m up
 
@@ -69,11 +69,9 @@ def test_numpy_forward_pass_equals_the_torch_net_it_was_trained_as():
         torch.nn.init.normal_(p, 0, 0.3)
     rng = np.random.default_rng(1)
     N, x = rng.normal(0, 0.3, (4, 22, 32, 3)).astype(np.float32), rng.normal(0, 0.5, (4, 63)).astype(np.float32)
-    r = PointRefiner.__new__(PointRefiner)
-    r.w = m.arrays()
     want = m(torch.from_numpy(N), torch.from_numpy(x)).detach().numpy()
     assert np.abs(want).max() > 0.1
-    assert np.allclose(r.moves(N, x), want, atol=1e-4)
+    assert np.allclose(network(m.arrays(), N, x), want, atol=1e-4)
 
 
 def test_a_constant_output_moves_every_joint_along_the_bodys_own_axis_within_the_limit(tmp_path):

@@ -74,6 +74,21 @@ def inputs(points: list, joints: np.ndarray, k: int, nearest_first: bool = True
     return N, x, R, size
 
 
+def network(w: dict, N: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """The network of the arrays ``w`` (:class:`PointRefiner`'s) on :func:`inputs`' neighbourhoods N (T, 22, k, 3)
+    and skeletons x (T, 63) -> each joint's move (T, 22, 3) in the skeleton's frame (float64), before
+    :func:`limited`."""
+    h = np.maximum(N.astype(np.float32) @ w["p0"] + w["e0"][:, None], 0)       # (T, 22, k, H1)
+    h = np.maximum(h @ w["p1"] + w["c1"], 0).max(-2)                          # (T, 22, H2)
+    g = h @ w["h0"] + w["f0"] + (x.astype(np.float32) @ w["s0"])[:, None]       # (T, 22, H3)
+    return (np.maximum(g, 0) @ w["h1"] + w["c2"]).astype(np.float64)
+
+
+def limited(d: np.ndarray) -> np.ndarray:
+    """Moves (..., 3) in the skeleton's frame, each shortened to at most :data:`LIMIT`."""
+    return d * np.minimum(1.0, LIMIT / np.maximum(np.linalg.norm(d, axis=-1, keepdims=True), 1e-12))
+
+
 class PointRefiner:
     """``point_refiner.npz``: the point MLP's p0 (3, H1), e0 (22, H1) (each joint's bias), p1 (H1, H2), c1 (H2,);
     the head's h0 (H2, H3), f0 (22, H3) (each joint's bias), s0 (63, H3) (the skeleton), h1 (H3, 3), c2 (3,);
@@ -119,15 +134,6 @@ class PointRefiner:
             raise ValueError("point_refiner.npz was fitted after another source refiner (or none): fit it again "
                              "(python -m nets.training.point_refiner --weights <this folder> --write) or remove it")
 
-    def moves(self, N: np.ndarray, x: np.ndarray) -> np.ndarray:
-        """The network on :func:`inputs`' neighbourhoods N (T, 22, k, 3) and skeletons x (T, 63) -> each joint's
-        move (T, 22, 3) in the skeleton's frame, before the limit."""
-        w = self.w
-        h = np.maximum(N.astype(np.float32) @ w["p0"] + w["e0"][:, None], 0)       # (T, 22, k, H1)
-        h = np.maximum(h @ w["p1"] + w["c1"], 0).max(-2)                          # (T, 22, H2)
-        g = h @ w["h0"] + w["f0"] + (x.astype(np.float32) @ w["s0"])[:, None]       # (T, 22, H3)
-        return np.maximum(g, 0) @ w["h1"] + w["c2"]
-
     def __call__(self, points: list, joints: np.ndarray) -> np.ndarray:
         """The frames' subsampled scans (T of (M_t, 3)) and joints (T, 22, 3) -> the joints moved (T, 22, 3)
         float32."""
@@ -136,8 +142,6 @@ class PointRefiner:
         for a in range(0, len(J), CHUNK):       # a chunk at a time: the point MLP's activations are ~180 kB a frame
             b = min(a + CHUNK, len(J))
             N, x, R, size = inputs(points[a:b], J[a:b], self.k, nearest_first=False)
-            d = self.moves(N, x).astype(np.float64)
-            n = np.linalg.norm(d, axis=-1, keepdims=True)
-            d = d * np.minimum(1.0, LIMIT / np.maximum(n, 1e-12))
+            d = limited(network(self.w, N, x))
             out[a:b] = J[a:b] + (d @ R) * size          # turned back: R^T d of each row d
         return out

@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from ..core.skeleton import JOINT_NAMES, MIRROR
-from ..runtime.point_refine import LIMIT, POINT_SEED, inputs, source_key
+from ..runtime.point_refine import POINT_SEED, inputs, limited, network, source_key
 from ..runtime.rest_refine import skr_key
 from ..runtime.retargeter import WEIGHTS_DIR
 from .height import BEND, CHUNK, fresh_sequences, map_chunks, weights_id
@@ -89,7 +89,7 @@ def cached(path: Path, folder: Path, n: int, seed: int, jobs: int, bent: bool) -
 
 
 def net(torch):
-    """The torch twin of :meth:`nets.runtime.point_refine.PointRefiner.moves`."""
+    """The torch twin of :func:`nets.runtime.point_refine.network`."""
     nn = torch.nn
 
     class Net(nn.Module):
@@ -159,11 +159,7 @@ def train(d: dict, sel: np.ndarray, steps: int, seed: int = 0, batch: int = 128,
 def scored(d: dict, sel: np.ndarray, arrays: dict) -> dict:
     """Joint errors (m) of the frames ``sel``: as the runtime had them and moved by the refiner ``arrays``."""
     from ..runtime.point_refine import PointRefiner
-    r = PointRefiner.__new__(PointRefiner)
-    r.w = {k_: np.asarray(v, np.float32) for k_, v in arrays.items()}
-    mv = r.moves(d["N"][sel], d["x"][sel]).astype(np.float64)
-    n = np.linalg.norm(mv, axis=-1, keepdims=True)
-    mv = mv * np.minimum(1.0, LIMIT / np.maximum(n, 1e-12))
+    mv = limited(network({k_: np.asarray(v, np.float32) for k_, v in arrays.items()}, d["N"][sel], d["x"][sel]))
     before = np.linalg.norm(d["target"][sel], axis=-1) * d["size"][sel, None]
     after = np.linalg.norm(d["target"][sel] - mv, axis=-1) * d["size"][sel, None]
     return {g: (float(before[:, j].mean()), float(after[:, j].mean())) for g, j in GROUPS.items()}
