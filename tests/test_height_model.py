@@ -67,3 +67,33 @@ def test_the_contact_scale_turns_an_estimate_as_the_runtime_does():
     assert np.array_equal(with_contact(est, c, tgt, None), est)
     assert np.isclose(with_contact(est, c, tgt, 50, weight=1.0)[0], 1 / 1.3)      # the contact ratio alone
     assert np.array_equal(with_contact(est, c, tgt, 50, weight=0.0), est)       # the estimate alone
+
+
+def test_the_bones_columns_factor_is_fitted_on_the_other_folds():
+    """Columns that read every body 5 % short: the factor fitted on the other folds gives each body's height
+    exactly. If fold 0's bodies alone read 10 % short, fold 0 is predicted with the others' factor (1.05: 1.05 /
+    1.10 of its heights) and fold 1 with a factor from folds 0, 2, 3 and 4 (the geometric mean of 1.10 once
+    and 1.05 three times)."""
+    from nets.training.height import bias_cross_validated
+    rng = np.random.default_rng(1)
+    h = rng.uniform(0.4, 1.1, 50)
+    assert np.allclose(bias_cross_validated(h / 1.05, h), h)
+    fold = np.arange(50) % 5
+    col = np.where(fold == 0, h / 1.10, h / 1.05)
+    pred = bias_cross_validated(col, h)
+    assert np.allclose(pred[fold == 0], h[fold == 0] * 1.05 / 1.10)
+    assert np.allclose(pred[fold == 1], h[fold == 1] / 1.05 * (1.10 * 1.05 ** 3) ** 0.25)
+
+
+def test_the_bones_column_leaves_padded_frames_out():
+    """A sequence padded with NaN frames (and NaN floors) reads only its frames: the same column as unpadded."""
+    from nets.training.height import bones_column
+    J = np.zeros((22, 3))
+    for c, p in BONES:
+        J[c] = J[p] + [0.05, 0, -0.1 if c in (1, 2, 4, 5, 7, 8) else 0.1]
+    src = np.stack([J + [0, 0, 1.0], J + [0, 0, 1.1]])[None]
+    floors = np.array([[0.0, 0.05]])
+    padded = np.concatenate([src, np.full((1, 3, 22, 3), np.nan)], 1)
+    pf = np.concatenate([floors, np.full((1, 3), np.nan)], 1)
+    assert np.isfinite(bones_column(src, floors, 50)).all()
+    assert np.allclose(bones_column(padded, pf, 50), bones_column(src, floors, 50))

@@ -68,6 +68,14 @@ def test_pelvis_height_estimates_and_the_runtime_mark():
     out = estimates(src, scans, rest, 1.0, {}, runtime_q=85, height_model=([50], w, float(np.log(2))))
     assert np.isclose(out["bone-length model (runtime.json's height_model) (the runtime)"], 2 * 0.1 * scale)
     assert [k for k in out if k.endswith("(the runtime)")] == ["bone-length model (runtime.json's height_model) (the runtime)"]
+    # the bones column: ankle above the scans' lowest point + thigh + shin (0.3) + the pelvis above the hips;
+    # with height_rule "bones" it is the runtime's, times height_bias
+    J = src[0]
+    column = (J[7, 2] - 0.2) + 0.3 + (J[0, 2] - 0.5 * (J[1, 2] + J[2, 2]))
+    out = estimates(src, scans, rest, 1.0, {}, runtime_q=85, height_rule="bones", height_bias=1.1)
+    assert np.isclose(out["bones column, as read"], column)
+    assert [k for k in out if k.endswith("(the runtime)")] == ["bones column times 1.1 (runtime.json's height_bias) (the runtime)"]
+    assert np.isclose(out["bones column times 1.1 (runtime.json's height_bias) (the runtime)"], 1.1 * column)
 
 
 def test_the_budgets_scale_row_reads_the_horizontal_root():

@@ -819,6 +819,49 @@ def test_source_height_from_the_bone_length_model(weights, demo_inputs, tmp_path
             rt.Retargeter(V, F, w)
 
 
+def test_source_height_from_the_bones_column(weights, demo_inputs, tmp_path):
+    """runtime.json's height_rule "bones" on hand-made source joints: the pelvis 0.1 m above the hips, thighs
+    and shins 0.4 m straight down, so the ankles 0.1 m above the origin, and the scans' lowest points at 0.02,
+    0.04 and 0 m: the ankle stands 0.08, 0.06 and 0.10 m above them. The column is thigh + shin (0.8) + the
+    drop (0.1) + the running ANKLE_QUANTILE percentile of those heights, times height_bias; frozen after
+    HEIGHT_FRAMES frames. nets.training.height's bones_column gives the frozen value; bad settings are refused."""
+    import json
+    import shutil
+    from nets.runtime import retargeter as rt
+    from nets.training.height import bones_column
+    folder, _ = weights
+    V, F, _ = demo_inputs
+    w = tmp_path / "w"
+    shutil.copytree(folder, w)
+    (w / "runtime.json").write_text(json.dumps({"height_rule": "bones", "height_bias": 1.1}))
+    r = rt.Retargeter(V, F, w)
+    src = np.repeat(r.rest_joints[None], 3, 0).astype(np.float32)
+    src[:, 0] = [0, 0, 1.0]
+    for hip, knee, ankle, x in ((1, 4, 7, 0.1), (2, 5, 8, -0.1)):
+        src[:, hip], src[:, knee], src[:, ankle] = [x, 0, 0.9], [x, 0, 0.5], [x, 0, 0.1]
+    r.floors = [0.02, 0.04, 0.0]
+    above = [0.08, 0.06, 0.10]
+    want = [1.1 * (0.9 + np.percentile(above[:i + 1], rt.ANKLE_QUANTILE)) for i in range(3)]
+    np.testing.assert_allclose(r._source_heights(src), want, atol=1e-5)
+    assert want[0] > want[2] > want[1]          # the running percentile moves with each frame's ankle
+    assert np.isclose(bones_column(src[None], np.array([r.floors]), r.height_quantile)[0] * 1.1, want[2], atol=1e-5)
+    # frozen after HEIGHT_FRAMES frames; reset() starts afresh
+    r.reset()
+    r.floors = [0.02] * rt.HEIGHT_FRAMES
+    first = r._source_heights(np.repeat(src[:1], rt.HEIGHT_FRAMES, 0))
+    np.testing.assert_allclose(first, 1.1 * 0.98, atol=1e-5)
+    np.testing.assert_allclose(r._source_heights(src[1:] + np.float32([0, 0, 0.3])), 1.1 * 0.98, atol=1e-5)
+    # the leg ratio stays the default; the two rules together and biases out of range are refused
+    (w / "runtime.json").write_text(json.dumps({}))
+    assert rt.Retargeter(V, F, w).height_rule == "leg_ratio"
+    model = {"quantiles": [50], "weights": [0.0] * len(BONE_GROUPS), "bias": 0.0}
+    for bad, key in (({"height_rule": "stature"}, "height_rule"), ({"height_rule": "bones", "height_model": model},
+                     "two rules"), ({"height_bias": 1.5}, "height_bias"), ({"height_bias": None}, "height_bias")):
+        (w / "runtime.json").write_text(json.dumps(bad))
+        with pytest.raises(ValueError, match=key):
+            rt.Retargeter(V, F, w)
+
+
 def test_rotation_lag_smooths_the_output(demo_inputs):
     """The shipped networks on the bundled demo: smoothing SMRM's rotations over a few frames lowers the
     joints' mean acceleration (the jitter) and keeps them within a few centimetres (the size of the

@@ -33,6 +33,7 @@ from ..core.inputs import load_points_file, load_source
 from ..core.skeleton import BONES, bone_group_lengths, bone_lengths
 from ..runtime import Retargeter
 from ..runtime.retargeter import HEIGHT_FRAMES, HEIGHT_QUANTILE, height_features, leg_length
+from ..training.height import bones_column
 from .tune import valset
 
 LEGS = [BONES.index(b) for b in ((4, 1), (5, 2), (7, 4), (8, 5))]     # thighs and shins
@@ -50,18 +51,25 @@ def bone_regression(rest_joints: np.ndarray, bones: list | None = None) -> np.nd
 
 
 def estimates(src: np.ndarray, scans: list, rest: np.ndarray, target_height: float, ws: dict,
-              runtime_q: float = HEIGHT_QUANTILE, runtime_pelvis: float | None = None, height_model=None) -> dict:
+              runtime_q: float = HEIGHT_QUANTILE, runtime_pelvis: float | None = None, height_model=None,
+              height_rule: str = "leg_ratio", height_bias: float = 1.0) -> dict:
     """The source pelvis-height estimates from source joints (T, 22, 3), the scans and the target's rest
     joints and stature, each over the first HEIGHT_FRAMES frames as the runtime's rule (the one the runtime
     uses, with the leg percentile ``runtime_q`` and the pelvis-height percentile ``runtime_pelvis``, is
-    marked; with ``height_model`` (the runtime's, :meth:`Retargeter._height_model`) that model too)."""
+    marked; with ``height_model`` (the runtime's, :meth:`Retargeter._height_model`) that model too; the bones
+    column (``height_rule`` "bones") raw and times ``height_bias``)."""
     J = src[:HEIGHT_FRAMES].astype(np.float64)
     legs = leg_length(J)
     mark = lambda on: " (the runtime)" if on else ""
     ratio = {q: rest[0, 2] * np.percentile(legs, q) / leg_length(rest)
              for q in sorted({50, 75, 85, 90, 95, runtime_q})}
-    out = {f"leg ratio, {q:g}th percentile{mark(q == runtime_q and runtime_pelvis is None and height_model is None)}": v
-           for q, v in ratio.items()}
+    legs_rule = runtime_pelvis is None and height_model is None and height_rule == "leg_ratio"
+    out = {f"leg ratio, {q:g}th percentile{mark(q == runtime_q and legs_rule)}": v for q, v in ratio.items()}
+    # the source's own T-pose column: ankle above the floor + thigh + shin + pelvis above the hips
+    column = float(bones_column(J[None], np.array([[s[:, 2].min() for s in scans[:HEIGHT_FRAMES]]]), runtime_q)[0])
+    out["bones column, as read"] = column
+    out[f"bones column times {height_bias:g} (runtime.json's height_bias)"
+        f"{mark(height_rule == 'bones' and runtime_pelvis is None)}"] = height_bias * column
     stature = np.array([s[:, 2].max() - s[:, 2].min() for s in scans[:HEIGHT_FRAMES]])
     for q in (90, 100):
         out[f"stature ratio, {q}th percentile"] = rest[0, 2] * np.percentile(stature, q) / target_height
@@ -111,7 +119,7 @@ def main(argv=None) -> None:
         height = float(V[:, 2].max() - V[:, 2].min())
         for kind, J, rest in (("SKR", src, r.rest_joints), ("true", g["source_joints"], g["rest_joints"])):
             for k, v in estimates(J, scans, rest.astype(np.float64), height, ws, r.height_quantile,
-                                  r.pelvis_height, r.height_model).items():
+                                  r.pelvis_height, r.height_model, r.height_rule, r.height_bias).items():
                 errs.setdefault(k, {}).setdefault(kind, []).append(abs(v / truth - 1))
     lines = [f"## The source's pelvis height (the root rule's scale) on the validation cases\n",
              f"Command: `python -m nets.evaluation.root_scale{' --weights ' + str(a.weights) if a.weights else ''}`; "

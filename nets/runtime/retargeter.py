@@ -67,6 +67,8 @@ TARGET_SAMPLES = 4      # SKR on the target: this many point samples, each also 
                         # validation targets, `python -m nets.evaluation.skr_check --targets`)
 HYPOTHESES = 4          # SKR on a scan: the cloud, its mirror image, each read both ways round (see below)
 CLOSE = 0.02            # hypotheses within this of the best one (mean joint distance, m) are averaged
+ANKLE_QUANTILE = 10     # height_rule "bones": the percentile of the lower ankle's height above the scan's lowest
+                        # point that is read as the ankle's height in T-pose (a flat standing foot)
 CONTACT_ABOVE = 0.5     # the contact scale reads frames whose source pelvis is at least this share of its height up
 CONTACT_RANGE = 1.25    # and turns the leg ratio's scale by at most this factor either way
 CONTACT_WEIGHT = 0.5    # the contact ratio's weight in the geometric mean of the two scales (runtime.json's contact_weight)
@@ -256,6 +258,22 @@ class Retargeter:
         # a model of the source's pelvis height from its bone lengths, in place of the leg ratio (None: the leg
         # ratio; nets.training.height fits it)
         self.height_model = self._height_model(settings.get("height_model"), folder)
+        # what the source's pelvis height in T-pose is read from: "leg_ratio", the target's pelvis height times
+        # the ratio of the leg lengths; "bones", the source's own T-pose column, bottom to top: its lower
+        # ankle's height above the scan's lowest point (ANKLE_QUANTILE: a flat standing foot), its shin and
+        # thigh (height_quantile of thigh + shin, as the leg ratio reads them) and its pelvis above its hips
+        # (the median), times height_bias (what the runtime's joints read short or long, fitted on fresh
+        # sequences by nets.training.height). SPEC 4's T-pose has the legs straight down, so on exact joints
+        # this column is the pelvis height, whatever the body's proportions, where the leg ratio assumes the
+        # target's
+        self.height_rule = settings.get("height_rule", "leg_ratio")
+        if self.height_rule not in ("leg_ratio", "bones"):
+            raise ValueError(f"{folder / 'runtime.json'}: height_rule must be \"leg_ratio\" or \"bones\", "
+                             f"got {self.height_rule!r}")
+        if self.height_rule == "bones" and self.height_model is not None:
+            raise ValueError(f"{folder / 'runtime.json'}: height_rule \"bones\" and height_model are two rules; "
+                             f"set one")
+        self.height_bias = ranged("height_bias", 1.0, 1.25, "a factor from 0.8 to 1.25", bottom=0.8, null=False)
         # which source joints the root rule reads (the leg lengths, height_model's bones, pelvis_height's pelvis):
         # "refined", the ones SMRM reads (after the source refiner and any joint filter), or "unrefined", the lag
         # smoother's (before both; the leg ratio's percentile was first chosen for those). nets.training.height
@@ -413,6 +431,8 @@ class Retargeter:
         self.floors: list = []          # the lowest point of each of the first HEIGHT_FRAMES scans
         self.pelvis: list = []          # the smoothed pelvis's height above it, frame by frame
         self.point_clouds: list = []    # the point refiner's subsamples of the scans not yet retargeted
+        self.ankles: list = []          # height_rule "bones": the lower ankle's height above it, frame by frame
+        self.drops: list = []           # and the pelvis's height above the hips' midpoint
         self.pending = np.empty((0, self.hypotheses, 22, 3), np.float32)    # readings before the first choice
         self.smoother = LagSmoother(self.latency, width=self.latency_width)
         self.block = FOLLOW_BLOCK        # frames the next block of following frames reads at once
@@ -631,13 +651,20 @@ class Retargeter:
                 if self.pelvis_height is not None:      # the frame's floor: its scan's lowest point
                     self.pelvis.append(float(src[i, 0, 2]) - self.floors[len(self.legs)])
                     self.above = float(np.percentile(self.pelvis, self.pelvis_height))
+                if self.height_rule == "bones":
+                    self.ankles.append(float(min(src[i, 7, 2], src[i, 8, 2])) - self.floors[len(self.legs)])
+                    self.drops.append(float(src[i, 0, 2] - 0.5 * (src[i, 1, 2] + src[i, 2, 2])))
                 self.legs.append(float(leg))
                 self.leg = float(np.percentile(self.legs, self.height_quantile))
+                if self.height_rule == "bones":
+                    self.column = self.height_bias * (self.leg + float(np.median(self.drops)) +
+                                                      float(np.percentile(self.ankles, ANKLE_QUANTILE)))
                 if self.height_model is not None:
                     q, w, b = self.height_model
                     self.bones.append(bone_group_lengths(src[i].astype(np.float64)))
                     self.modelled = float(np.exp(height_features(self.bones, q) @ w + b))
-            out[i] = self.rest_joints[0, 2] * self.leg / self.rest_leg if self.height_model is None else self.modelled
+            out[i] = self.modelled if self.height_model is not None else self.column \
+                if self.height_rule == "bones" else self.rest_joints[0, 2] * self.leg / self.rest_leg
             if self.pelvis_height is not None:
                 out[i] = 0.5 * (out[i] + self.above)
         return out

@@ -1,22 +1,31 @@
-"""Fit the source pelvis-height model of the root rule on fresh sequences read by the runtime.
+"""Fit the source pelvis-height estimate of the root rule on fresh sequences read by the runtime.
 
     python -m nets.training.height --runtime nets/weights/compact [--sequences 600] [--write]
 
 SPEC 5's root rule scales the source's root by the ratio of T-pose pelvis heights, and a posed scan
 sequence never shows the source's. The runtime's default reads it from the leg ratio (the target's pelvis
-height times the source's thigh + shin over the target's). This fits a second estimate: a ridge regression
-of the log pelvis height on the logs of the source's bone lengths as the runtime reads them (13 bones, the
-left/right pairs averaged; two running percentiles over the frames, as the leg ratio's), on sequences of the
-training clips played on fresh bodies of the whole phenotype space, scanned as SPEC 6 scans are and read by
-the numpy runtime with its weights and settings (:func:`readings`). Bone lengths read the body, not the
-motion, so the estimate does not need the source to stand up (the pelvis's height above the floor did,
-``docs/root_scale.md``).
+height times the source's thigh + shin over the target's), which assumes the source has the target's
+proportions. Two estimates that read the source's own body are fitted here, on sequences of the training clips
+played on fresh bodies of the whole phenotype space, scanned as SPEC 6 scans are and read by the numpy runtime
+with its weights and settings (:func:`readings`):
 
-The runtime's contact scale (``runtime.json``'s ``contact_scale``) then turns whichever estimate is used
-toward the floor-contact ratio; the table shows each estimate alone and so turned (the runtime's whole rule,
-at its final values; the contact ratios are those read with the leg ratio's heights, which SMRM's input and
-the contact rule's threshold depend on a little), and the ridge weight is chosen on the whole rule. The model is written to ``runtime.json``
-(``height_model``) with ``--write``; the table is printed and written to ``--out``.
+- the bones column (``runtime.json``'s ``height_rule`` "bones"): the source's T-pose column bottom to top, its
+  lower ankle's height above the scan's lowest point, thigh + shin and the pelvis above the hips (running
+  percentiles over the first frames, :func:`bones_column`), times one factor (``height_bias``) for what the
+  runtime's joints read short or long;
+- a ridge regression of the log pelvis height on the logs of the source's bone lengths as the runtime reads
+  them (13 bones, the left/right pairs averaged; two running percentiles over the frames, as the leg ratio's;
+  ``height_model``).
+
+Bone lengths read the body, not the motion, so neither needs the source to stand up (the pelvis's height above
+the floor did, ``docs/root_scale.md``).
+
+The runtime's contact scale (``runtime.json``'s ``contact_scale``, where set) then turns whichever estimate is
+used toward the floor-contact ratio; the table shows each estimate alone and so turned (the runtime's whole
+rule, at its final values; the contact ratios are those read with the leg ratio's heights, which SMRM's input
+and the contact rule's threshold depend on a little), and the estimate is chosen on the whole rule. With
+``--write`` the chosen one goes to ``runtime.json`` (``height_rule`` and ``height_bias``, or ``height_model``);
+the table is printed and written to ``--out``.
 """
 from __future__ import annotations
 
@@ -31,7 +40,8 @@ import hashlib
 
 from ..core.filters import RootFilter
 from ..core.skeleton import BONE_GROUPS, bone_group_lengths
-from ..runtime.retargeter import CONTACT_RANGE, CONTACT_WEIGHT, HEIGHT_FRAMES, HEIGHT_QUANTILE, height_features
+from ..runtime.retargeter import (ANKLE_QUANTILE, CONTACT_RANGE, CONTACT_WEIGHT, HEIGHT_FRAMES, HEIGHT_QUANTILE,
+                                  height_features, leg_length)
 
 QUANTILES = (85, 50)
 
@@ -41,6 +51,32 @@ def features(src: np.ndarray, quantiles=QUANTILES) -> np.ndarray:
     over each sequence's frames (frames that are NaN, after a short sequence's end, left out)."""
     src = np.asarray(src, np.float64)
     return np.stack([height_features(bone_group_lengths(s[np.isfinite(s).all((1, 2))]), quantiles) for s in src])
+
+
+def bones_column(src: np.ndarray, floors: np.ndarray, quantile: float, frames: int = HEIGHT_FRAMES) -> np.ndarray:
+    """Source joints (n, T, 22, 3) and each scan's lowest point (n, T) -> (n,) the runtime's ``height_rule``
+    "bones" column (before ``height_bias``) as it stands once the first ``frames`` frames are read
+    (``Retargeter._source_heights``): the ``quantile`` percentile of thigh + shin, the median of the pelvis's
+    height above the hips' midpoint and the ANKLE_QUANTILE percentile of the lower ankle's height above the
+    scan's lowest point, over those frames (NaN frames, after a short sequence's end, left out)."""
+    out = np.empty(len(src))
+    for i, (s, f) in enumerate(zip(np.asarray(src, np.float64), np.asarray(floors, np.float64))):
+        ok = np.isfinite(s).all((1, 2)) & np.isfinite(f)
+        s, f = s[ok][:frames], f[ok][:frames]
+        drop = s[:, 0, 2] - 0.5 * (s[:, 1, 2] + s[:, 2, 2])
+        ankle = np.minimum(s[:, 7, 2], s[:, 8, 2]) - f
+        out[i] = np.percentile(leg_length(s), quantile) + np.median(drop) + np.percentile(ankle, ANKLE_QUANTILE)
+    return out
+
+
+def bias_cross_validated(column: np.ndarray, h: np.ndarray, folds: int = 5) -> np.ndarray:
+    """Each sequence's column times the factor exp(mean log(h / column)) fitted on the other folds (one
+    sequence a body, so no body is both fitted and predicted)."""
+    out = np.empty(len(h))
+    fold = np.arange(len(h)) % folds
+    for f in range(folds):
+        out[fold == f] = column[fold == f] * np.exp(np.mean(np.log(h[fold != f] / column[fold != f])))
+    return out
 
 
 def with_contact(heights: np.ndarray, contacts: np.ndarray, target_heights: np.ndarray, percentile,
@@ -178,12 +214,14 @@ def _read_chunk(folder: Path, n: int, seed: int, chunk: int, frames: int, source
     from ..runtime import Retargeter
     settings = json.loads((folder / "runtime.json").read_text())
     jf = tuple(settings.get("joint_filter", (1.0, 0.0)))
-    out = {k: [] for k in ("source", "smoothed", "truth", "clip", "contacts", "leg_rule", "height", "target_height")}
+    out = {k: [] for k in ("source", "smoothed", "truth", "clip", "contacts", "leg_rule", "height", "target_height",
+                           "floors")}
     for A, B, ci, posed, scans in fresh_sequences(n, seed, chunk, frames, bent):
         # (without the source refiner, to fit it again, without the point refiner after it too)
         r = Retargeter(B.vertices, B.faces, weights_dir=folder, source_refiner=source_refiner,
                        point_refiner=source_refiner)
-        r.height_model = None       # the leg ratio's heights, as the readings' key (weights_id) assumes
+        r.height_model, r.height_rule = None, "leg_ratio"   # the leg ratio's heights, as the readings' key
+                                                           # (weights_id) assumes
         r.source_refiner = _RefinerInput(r.source_refiner)
         # the runtime's source joints come out of its lag smoother and its source refiner; its _retarget then
         # applies the joint filter if one is set
@@ -196,6 +234,7 @@ def _read_chunk(folder: Path, n: int, seed: int, chunk: int, frames: int, source
         out["truth"].append(pad(posed.joints.astype(np.float64)))
         out["clip"].append(ci)
         out["contacts"].append(pad(np.asarray(r.contacts, np.float64)[:frames]))
+        out["floors"].append(pad(np.array([float(s[:, 2].min()) for s in scans])))     # each scan's lowest point
         out["leg_rule"].append(r.rest_joints[0, 2] * r.leg / r.rest_leg)
         out["height"].append(A.rest_joints[0, 2])
         out["target_height"].append(r.rest_joints[0, 2])
@@ -227,10 +266,12 @@ def cached_readings(path: Path, folder: Path, n: int, seed: int, jobs: int = 1, 
 def weights_id(folder: Path, source_refiner: bool = True, point_refiner: bool | None = None) -> str:
     """What the readings depend on: the folder's networks and refiners (the source refiner only with
     ``source_refiner``; the point refiner, which reads the source refiner's joints, only with ``point_refiner``,
-    by default as ``source_refiner``), and the runtime's settings (a height_model aside)."""
+    by default as ``source_refiner``), and the runtime's settings (the height rule's aside: the readings use the
+    leg ratio's heights)."""
     point_refiner = source_refiner if point_refiner is None else point_refiner
     settings = json.loads((folder / "runtime.json").read_text())
-    settings.pop("height_model", None)
+    for k in ("height_model", "height_rule", "height_bias"):     # the readings are made with the leg ratio
+        settings.pop(k, None)
     h = hashlib.sha256()
     for f in sorted(list(folder.glob("*.safetensors")) + list(folder.glob("*.npz"))):
         if (f.name == "source_refiner.npz" and not source_refiner) or (f.name == "point_refiner.npz" and not point_refiner):
@@ -270,14 +311,22 @@ def main(argv=None) -> None:
     if contact is not None:
         rows.append((f"the leg ratio, then the contact scale ({contact:g}th percentile): the runtime without a model",
                      rel(turned(rule)), None))
+
+    def add(name, est, choice):
+        """A row of the estimate alone and, with a contact scale in the settings, one of it so turned; the
+        ``choice`` goes with the row of the runtime's whole rule."""
+        rows.append((name, rel(est), None if contact is not None else choice))
+        if contact is not None:
+            rows.append((f"{name}, then the contact scale", rel(turned(est)), choice))
+    if "floors" in d:       # (readings of an earlier version lack the scans' lowest points)
+        column = bones_column(d["source"], d["floors"], q)
+        rows.append(("bones column: ankle above the floor + thigh + shin + pelvis above the hips, as read",
+                     rel(column), None))
+        add("bones column, times a factor fitted on the other folds (5-fold cross-validated)",
+            bias_cross_validated(column, h), ("bones", None))
     for lam in a.lam:
         cv = np.exp(cross_validated(X, y, lam))      # one sequence a body: folds by body
-        rows.append((f"bone-length model, ridge {lam:g} (5-fold cross-validated)", rel(cv), None))
-        if contact is not None:
-            rows.append((f"bone-length model, ridge {lam:g}, then the contact scale (5-fold cross-validated)",
-                         rel(turned(cv)), lam))
-        else:
-            rows[-1] = (*rows[-1][:2], lam)
+        add(f"bone-length model, ridge {lam:g} (5-fold cross-validated)", cv, ("ridge", lam))
     best = min((r for r in rows if r[2] is not None), key=lambda r: r[1].mean())
     lines = ["## The source pelvis-height model (root rule scale) on fresh sequences\n",
              f"Command: `python -m nets.training.height --runtime {a.runtime} --sequences {len(h)} --seed {a.seed}`; "
@@ -289,21 +338,36 @@ def main(argv=None) -> None:
              "| estimate | mean | 95th percentile | worst |", "|---|---:|---:|---:|"]
     for name, e, _ in rows:
         lines.append(f"| {name} | {e.mean():.4f} | {np.percentile(e, 95):.4f} | {e.max():.4f} |")
-    w, b = fit(X, y, best[2])
-    model = {"quantiles": list(QUANTILES), "weights": [round(float(v), 6) for v in w], "bias": round(b, 6)}
-    lines.append(f"\nChosen: ridge {best[2]:g} (the lowest mean of the runtime's whole rule), fitted on all "
+    kind, lam = best[2]
+    if kind == "bones":
+        bias = float(np.exp(np.mean(np.log(h / column))))
+        chosen = {"height_rule": "bones", "height_bias": round(bias, 5)}
+        what = f"the bones column times {bias:.4f}"
+    else:
+        w, b = fit(X, y, lam)
+        chosen = {"height_model": {"quantiles": list(QUANTILES), "weights": [round(float(v), 6) for v in w],
+                                   "bias": round(b, 6)}}
+        what = f"ridge {lam:g}"
+    lines.append(f"\nChosen: {what} (the lowest mean of the runtime's whole rule), fitted on all "
                  f"{len(h)} sequences (the readings, `{a.data}`, took {float(d.get('build_s', np.nan)):.0f} s to build in "
                  f"{int(d.get('jobs', 1))} processes, `--jobs`).")
+    now = ("the bones column" if settings.get("height_rule") == "bones" else "the bone-length model"
+           if "height_model" in settings else "the leg ratio")
+    lines.append(f"{'Written to' if a.write else 'Not written to (no `--write`)'} `{a.runtime / 'runtime.json'}`, "
+                 f"which {'now reads' if a.write else 'reads'} the source's pelvis height by "
+                 f"{what if a.write else now}.")
     text = "\n".join(lines) + "\n"
     print(text)
     a.out.parent.mkdir(parents=True, exist_ok=True)
     a.out.write_text(text)
     if a.write:
-        settings["height_model"] = model
+        for k in ("height_model", "height_rule", "height_bias"):
+            settings.pop(k, None)
+        settings.update(chosen)
         (a.runtime / "runtime.json").write_text(json.dumps(settings) + "\n")
-        print(f"wrote height_model to {a.runtime / 'runtime.json'}")
+        print(f"wrote {', '.join(chosen)} to {a.runtime / 'runtime.json'}")
     else:
-        print(json.dumps(model))
+        print(json.dumps(chosen))
 
 
 if __name__ == "__main__":
