@@ -31,7 +31,9 @@ foot; an upright walk's highest pelvis is near its standing height). 90 read the
 in the shipped settings (README, *Results*). ``runtime.json``'s ``height_model`` replaces the leg ratio by a
 ridge regression of the log pelvis height on the logs of the source's bone lengths (running percentiles over
 the same frames), fitted on fresh sequences the runtime read (``python -m nets.training.height``); also off in
-the shipped settings (README, *Results*).
+the shipped settings (README, *Results*). Its ``height_rule`` "bones" reads instead the source's own T-pose
+column (the lower ankle's height above the scan's lowest point, thigh + shin and the pelvis above the hips,
+running percentiles over the same frames, times ``height_bias``, which ``nets.training.height`` fits); off too.
 """
 from __future__ import annotations
 
