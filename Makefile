@@ -80,7 +80,8 @@ benchmark: $(STAMP)
 # source refiner (1,440 fresh sequences and 480 more with the legs bent, read by the runtime in two processes,
 # then a per-frame MLP fitted twice, a temporal one (--window 1 2 4 8) twice on the same readings, and the two
 # joined, the correction their mean: about 80 minutes), then the point refiner after it (500 fresh sequences read
-# in two processes, about 7 minutes, then its network fitted twice side by side, about 9 minutes)
+# in two processes, about 7 minutes, then its network fitted twice side by side, about 9 minutes) and the second
+# point refiner after that (500 other fresh sequences read with the first, about 7 minutes, fitted about 11)
 ship: $(STAMP)
 	$(PY) -m nets.training.train ship
 	$(PY) -m nets.training.rest_refiner --weights nets/weights/compact --write
@@ -93,6 +94,8 @@ ship: $(STAMP)
 	  nets/weights/compact/source_refiner.npz
 	$(PY) -m nets.training.point_refiner --weights nets/weights/compact --sequences 400 --bent 100 --jobs 2 --write \
 	  --out docs/point_refiner.md
+	$(PY) -m nets.training.point_refiner --weights nets/weights/compact --sequences 400 --bent 100 --jobs 2 --write \
+	  --stage 2 --out docs/point_refiner_2.md
 
 # CI's version matrix: `make test` runs the Blender tests on the bpy module of Blender 5.0 (requirements.txt);
 # this runs them again on the bpy module of Blender 4.2 LTS, in its own virtual environment (the headless

@@ -228,3 +228,93 @@ def test_writing_a_source_refiner_removes_the_point_refiner_read_after_the_old_o
     np.savez(w / "point_refiner.npz", **arrays())
     join([w / "source_refiner.npz"], w / "source_refiner.npz", w / "skr.safetensors")
     assert not (w / "point_refiner.npz").exists()
+
+
+def test_a_second_point_refiner_moves_the_joints_the_first_gave_on_the_same_subsamples(tmp_path):
+    """point_refiner_2.npz after point_refiner.npz: the runtime's source joints are the second's move of the
+    first's joints, both on the subsamples the runtime draws; a second that gives nothing changes nothing; the
+    runtime can be built without it (second_point_refiner=False) and, without the first, has neither; a second
+    fitted after another first refiner, or reading another subsample size, is refused."""
+    from nets.core.inputs import load_points_file, load_source, subsample
+    from nets.runtime.point_refine import FIRST, SECOND
+    from nets.runtime.retargeter import Retargeter
+    V, F = load_points_file(DEMO / "target.ply")
+    scans = load_source(DEMO / "source")[:14]
+    w = tmp_path / "w"
+    shutil.copytree(SHIPPED, w, ignore=shutil.ignore_patterns("candidates"))
+    np.savez(w / FIRST, **arrays(np.random.default_rng(9), k=8, points=300))
+    one = Retargeter(V, F, w)
+    assert one.point_refiner_2 is None
+    a = one.run(scans, vertices=False)
+    after = np.array(source_key(w / FIRST))
+    np.savez(w / SECOND, **arrays(np.random.default_rng(10), k=8, points=300) | {"h1": np.zeros((6, 3), np.float32),
+                                                                                  "after": after})
+    z = Retargeter(V, F, w).run(scans, vertices=False)
+    for k in a:
+        assert np.allclose(a[k], z[k], atol=1e-5), k
+    np.savez(w / SECOND, **arrays(np.random.default_rng(11), k=6, points=300), after=after)
+    r = Retargeter(V, F, w)
+    assert r.point_refiner_2 is not None
+    b = r.run(scans, vertices=False)
+    pts = [subsample(s, 300, t + POINT_SEED) for t, s in enumerate(scans)]
+    want = r.point_refiner_2(pts, a["source_joints"])
+    assert np.abs(want - a["source_joints"]).max() > 0.01
+    assert np.allclose(b["source_joints"], want, atol=1e-5)
+    r.reset()
+    stepped = np.concatenate([o["source_joints"] for o in [r.step(s) for s in scans] + [r.finish()]])
+    assert np.allclose(stepped, b["source_joints"], atol=1e-5)
+    assert Retargeter(V, F, w, second_point_refiner=False).point_refiner_2 is None
+    assert Retargeter(V, F, w, point_refiner=False).point_refiner_2 is None
+    np.savez(w / SECOND, **arrays(np.random.default_rng(11), k=6, points=200), after=after)
+    with pytest.raises(ValueError, match="subsample of 200 points"):
+        Retargeter(V, F, w)
+    np.savez(w / SECOND, **arrays(np.random.default_rng(11), k=6, points=300), after=after)
+    np.savez(w / FIRST, **arrays(np.random.default_rng(12), k=8, points=300))      # another first refiner
+    with pytest.raises(ValueError, match="another first point refiner"):
+        Retargeter(V, F, w)
+    np.savez(w / SECOND, **arrays(np.random.default_rng(11), k=6, points=300))      # no "after": fitted after none
+    with pytest.raises(ValueError, match="another first point refiner"):
+        Retargeter(V, F, w)
+
+
+def test_the_second_refiners_readings_key_reads_the_first_and_not_the_second(tmp_path):
+    """The second refiner's readings are made with the first and without the second: writing a second leaves
+    their key as it was; writing another first changes it."""
+    from nets.runtime.point_refine import FIRST, SECOND
+    from nets.training.height import weights_id
+    w = tmp_path / "w"
+    shutil.copytree(SHIPPED, w, ignore=shutil.ignore_patterns("candidates"))
+    np.savez(w / FIRST, **arrays())
+    key = weights_id(w, point_refiner=True, second_point_refiner=False)
+    np.savez(w / SECOND, **arrays(), after=np.array(source_key(w / FIRST)))
+    assert weights_id(w, point_refiner=True, second_point_refiner=False) == key
+    assert weights_id(w) != key
+    np.savez(w / FIRST, **arrays(np.random.default_rng(13)))
+    assert weights_id(w, point_refiner=True, second_point_refiner=False) != key
+
+
+def test_writing_a_source_refiner_or_a_first_point_refiner_removes_a_second(tmp_path, capsys):
+    """A new source refiner removes both point refiners; the fit of a first one (nets.training.point_refiner
+    --write) removes a second fitted after the one before, and --stage 2 needs a first."""
+    from nets.runtime.point_refine import FIRST, SECOND
+    from nets.training.source_refiner import save
+    w = tmp_path / "w"
+    shutil.copytree(SHIPPED, w, ignore=shutil.ignore_patterns("candidates"))
+    np.savez(w / SECOND, **arrays(), after=np.array(source_key(w / FIRST)))
+    layers = [(np.zeros((63, 4)), np.zeros(4)), (np.zeros((4, 4)), np.zeros(4)), (np.zeros((4, 63)), np.zeros(63))]
+    save(w / "source_refiner.npz", layers, w / "skr.safetensors")
+    assert not (w / FIRST).exists() and not (w / SECOND).exists() and "--stage 2" in capsys.readouterr().out
+    from nets.training.point_refiner import main
+    with pytest.raises(SystemExit):
+        main(["--weights", str(w), "--stage", "2", "--sequences", "1", "--bent", "0"])
+    assert "is missing" in capsys.readouterr().err
+    # a first refiner fitted and written (a short fit on five fresh sequences) removes the second
+    pytest.importorskip("torch")
+    shutil.copy(SHIPPED / "source_refiner.npz", w / "source_refiner.npz")
+    np.savez(w / SECOND, **arrays(), after=np.array("a first refiner before"))
+    main(["--weights", str(w), "--sequences", "5", "--bent", "0", "--steps", "2", "--write",
+          "--data", str(tmp_path / "readings.npz"), "--out", str(tmp_path / "table.md")])
+    assert (w / FIRST).exists() and not (w / SECOND).exists()
+    assert "--stage 2 --write fits it again" in capsys.readouterr().out
+    from nets.runtime.point_refine import PointRefiner as PR
+    assert PR(w / FIRST, w / "skr.safetensors", w / "source_refiner.npz").after == "none"

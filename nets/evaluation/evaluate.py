@@ -66,8 +66,9 @@ BUDGET = ("rest joints (SKR, then the T-pose refiner): mean (m)",
           "true source joints through the runtime's lag smoother: Acc, root-relative (m/frame^2)",
           "SKR rest joints without the T-pose refiner (rest_refiner.npz): mean (m)",
           "target leg length (thigh + shin) as the runtime reads it: relative error",
-          "SKR source joints without the refiners (source_refiner.npz, point_refiner.npz): MPJPE (m)",
-          "SKR source joints without the point refiner (point_refiner.npz): MPJPE (m)")
+          "SKR source joints without the refiners (source_refiner.npz, point_refiner.npz, point_refiner_2.npz): MPJPE (m)",
+          "SKR source joints without the point refiners (point_refiner.npz, point_refiner_2.npz): MPJPE (m)",
+          "SKR source joints without the second point refiner (point_refiner_2.npz): MPJPE (m)")
 
 
 def rule_scale(root: np.ndarray, pelvis: np.ndarray, frames: int = 10) -> float:
@@ -103,11 +104,13 @@ def smrm_rotations(r: Retargeter, src, rest, height):
 
 def unrefined_source(r: Retargeter, case: Path, refined: np.ndarray, drop=("source_refiner", "point_refiner")) -> np.ndarray:
     """The case's source joints as the runtime reads them without the refiners named in ``drop`` (by default
-    both: SKR's, smoothed; the point refiner reads the source refiner's joints, so without the source refiner
-    it goes too): the runtime's own (``refined``) when it has none of them, else a second run of it with them
-    taken out."""
+    all: SKR's, smoothed; the point refiners read the source refiner's joints, so without the source refiner
+    they go too, and without the first point refiner the second): the runtime's own (``refined``) when it has
+    none of them, else a second run of it with them taken out."""
     if "source_refiner" in drop:
         drop = tuple(drop) + ("point_refiner",)
+    if "point_refiner" in drop:
+        drop = tuple(drop) + ("point_refiner_2",)
     if all(getattr(r, d) is None for d in drop):
         return refined
     keep = {d: getattr(r, d) for d in drop}
@@ -189,6 +192,7 @@ def evaluate_case(case: Path, preset: str, weights, out_dir: Path) -> dict:
         BUDGET[21]: abs(float(leg_length(p["rest_joints"]) / leg_length(g["rest_joints"])) - 1),
         BUDGET[22]: mpjpe(unrefined_source(r, case, p["source_joints"]), src_true),
         BUDGET[23]: mpjpe(unrefined_source(r, case, p["source_joints"], ("point_refiner",)), src_true),
+        BUDGET[24]: mpjpe(unrefined_source(r, case, p["source_joints"], ("point_refiner_2",)), src_true),
     }
     return {"rows": rows, "budget": budget, "_frames": len(p["joints"]), "_wall_s": wall, "_swing": r.swing,
             "_swing_after": r.swing_after}

@@ -23,6 +23,11 @@ nets.training.point_refiner``, torch), stored beside the networks as
 weights folder without one keeps the joints as the source refiner gives them. It reads the source
 refiner's joints, so it is tied to that refiner's file too (or to its absence): fitting the source refiner
 again calls for fitting this one again.
+
+A second refiner (``point_refiner_2.npz``, :data:`SECOND`, the same network) may follow the first: fitted on the
+first one's joints (``python -m nets.training.point_refiner --stage 2``), it reads the same subsample around
+the joints the first has moved, and is tied to the first one's file (its ``after``) as the first is to the
+source refiner's.
 """
 from __future__ import annotations
 
@@ -37,6 +42,7 @@ from .source_refine import IN, canonical
 LIMIT = 0.15        # no joint is moved by more than this share of the skeleton's size (RMS joint distance from the pelvis)
 CHUNK = 64          # frames through the network at once (memory)
 POINT_SEED = 7919   # the refiner's subsample of scan t is drawn with seed t + POINT_SEED (SKR's with seed t)
+FIRST, SECOND = "point_refiner.npz", "point_refiner_2.npz"      # the refiners' files in a weights folder
 
 
 def source_key(source_file: Path | None) -> str:
@@ -93,14 +99,16 @@ class PointRefiner:
     """``point_refiner.npz``: the point MLP's p0 (3, H1), e0 (22, H1) (each joint's bias), p1 (H1, H2), c1 (H2,);
     the head's h0 (H2, H3), f0 (22, H3) (each joint's bias), s0 (63, H3) (the skeleton), h1 (H3, 3), c2 (3,);
     ``k`` and ``points`` (neighbours and subsample size), ``skr`` (the :func:`skr_key` of the SKR whose joints
-    it corrects) and ``source`` (:func:`source_key`: the source refiner it was fitted after). With ``skr_file``
-    given, a refiner fitted for other SKR weights is refused; with ``source_file`` (a path, or None for no
-    source refiner), one fitted after another source refiner."""
+    it corrects) and ``source`` (:func:`source_key`: the source refiner it was fitted after); a second refiner
+    also ``after`` (:func:`source_key` of the first one's file; a first one has none, or "none"). With
+    ``skr_file`` given, a refiner fitted for other SKR weights is refused; with ``source_file`` (a path, or None
+    for no source refiner), one fitted after another source refiner; with ``after_file`` (the first refiner's
+    path, or None), one fitted after another first refiner."""
 
     SHAPES = {"p0": (3, "H1"), "e0": (22, "H1"), "p1": ("H1", "H2"), "c1": ("H2",), "h0": ("H2", "H3"),
               "f0": (22, "H3"), "s0": (IN, "H3"), "h1": ("H3", 3), "c2": (3,)}
 
-    def __init__(self, path: Path, skr_file: Path | None = None, source_file=False):
+    def __init__(self, path: Path, skr_file: Path | None = None, source_file=False, after_file=False):
         try:
             with np.load(path, allow_pickle=False) as d:
                 arrays = {k: d[k] for k in d.files}
@@ -127,12 +135,17 @@ class PointRefiner:
             raise ValueError(f"{path}: k must be 1 to 256 and points 64 to 100000 (at least k), got {self.k}, {self.points}")
         self.skr = str(arrays["skr"])
         if skr_file is not None and self.skr != skr_key(skr_file):
-            raise ValueError("point_refiner.npz was fitted for other SKR weights: fit it again "
+            raise ValueError(f"{Path(path).name} was fitted for other SKR weights: fit it again "
                              "(python -m nets.training.point_refiner --weights <this folder> --write) or remove it")
         self.source = str(arrays["source"])
         if source_file is not False and self.source != source_key(source_file):
-            raise ValueError("point_refiner.npz was fitted after another source refiner (or none): fit it again "
+            raise ValueError(f"{Path(path).name} was fitted after another source refiner (or none): fit it again "
                              "(python -m nets.training.point_refiner --weights <this folder> --write) or remove it")
+        self.after = str(arrays["after"]) if "after" in arrays else "none"
+        if after_file is not False and self.after != source_key(after_file):
+            raise ValueError(f"{Path(path).name} was fitted after another first point refiner (or none): fit it "
+                             "again (python -m nets.training.point_refiner --weights <this folder> --stage 2 --write) "
+                             "or remove it")
 
     def __call__(self, points: list, joints: np.ndarray) -> np.ndarray:
         """The frames' subsampled scans (T of (M_t, 3)) and joints (T, 22, 3) -> the joints moved (T, 22, 3)

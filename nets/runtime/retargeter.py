@@ -55,7 +55,7 @@ from ..core import quat
 from ..core.kinematics import SkinningBasis, forward_kinematics
 from ..core.skeleton import BONE_GROUPS, MIRROR, bone_group_lengths
 from . import networks
-from .point_refine import POINT_SEED, PointRefiner
+from .point_refine import FIRST, POINT_SEED, SECOND, PointRefiner
 from .rest_refine import RestRefiner
 from .source_refine import SourceRefiner
 from .weights import load
@@ -211,7 +211,7 @@ class Retargeter:
                  scan_points: int | None = None, hypotheses: int | None = None, latency: int | None = None,
                  rotation_lag: int | None = None, follow: int | None = None, root_lag: int | None = None,
                  floor_contact: float | None = None, source_refiner: bool = True,
-                 point_refiner: bool = True):
+                 point_refiner: bool = True, second_point_refiner: bool = True):
         if hypotheses is not None and hypotheses not in (1, 2, 4):
             raise ValueError(f"hypotheses must be 1, 2 or 4, got {hypotheses}")
         for name, v in (("latency", latency), ("rotation_lag", rotation_lag)):
@@ -367,10 +367,18 @@ class Retargeter:
         # joints as that gives them). It reads the source refiner's joints: without that refiner (source_refiner
         # =False, to fit it again), without this one too
         src_file = folder / "source_refiner.npz"
-        self.point_refiner = PointRefiner(folder / "point_refiner.npz", folder / "skr.safetensors",
+        self.point_refiner = PointRefiner(folder / FIRST, folder / "skr.safetensors",
                                           src_file if src_file.exists() else None) \
             if point_refiner and (source_refiner or not src_file.exists()) and \
-            (folder / "point_refiner.npz").exists() else None
+            (folder / FIRST).exists() else None
+        # and a second one fitted after it, on the same subsample (second_point_refiner=False: without it, to fit
+        # it again; without the first, without it too)
+        self.point_refiner_2 = PointRefiner(folder / SECOND, folder / "skr.safetensors",
+                                            src_file if src_file.exists() else None, folder / FIRST) \
+            if self.point_refiner is not None and second_point_refiner and (folder / SECOND).exists() else None
+        if self.point_refiner_2 is not None and self.point_refiner_2.points != self.point_refiner.points:
+            raise ValueError(f"{folder / SECOND} reads a subsample of {self.point_refiner_2.points} points, the first "
+                             f"point refiner one of {self.point_refiner.points}: fit it again")
         V = check_target(target_points)
         self.vertices = V
         clouds = self._target_clouds(V, faces)
@@ -878,13 +886,15 @@ class Retargeter:
 
     def _point_refined(self, joints: np.ndarray) -> np.ndarray:
         """The next frames' refined joints (T, 22, 3) through the point refiner, with their scans' subsamples
-        (held since :meth:`_scan_joints` read them), if the weights folder has one."""
+        (held since :meth:`_scan_joints` read them), if the weights folder has one, then through the second one
+        (``point_refiner_2.npz``) on the same subsamples if it has that too."""
         if self.point_refiner is None:
             return joints
         if len(self.point_clouds) < len(joints):
             raise RuntimeError(f"the point refiner holds {len(self.point_clouds)} scans for {len(joints)} frames")
         pts, self.point_clouds = self.point_clouds[:len(joints)], self.point_clouds[len(joints):]
-        return self.point_refiner(pts, joints)
+        joints = self.point_refiner(pts, joints)
+        return joints if self.point_refiner_2 is None else self.point_refiner_2(pts, joints)
 
     @_one_blas
     def finish(self, vertices: bool = True) -> dict:

@@ -263,18 +263,22 @@ def cached_readings(path: Path, folder: Path, n: int, seed: int, jobs: int = 1, 
     return d, False
 
 
-def weights_id(folder: Path, source_refiner: bool = True, point_refiner: bool | None = None) -> str:
+def weights_id(folder: Path, source_refiner: bool = True, point_refiner: bool | None = None,
+               second_point_refiner: bool | None = None) -> str:
     """What the readings depend on: the folder's networks and refiners (the source refiner only with
     ``source_refiner``; the point refiner, which reads the source refiner's joints, only with ``point_refiner``,
-    by default as ``source_refiner``), and the runtime's settings (the height rule's aside: the readings use the
+    by default as ``source_refiner``; the second point refiner only with ``second_point_refiner``, by default as
+    ``point_refiner``), and the runtime's settings (the height rule's aside: the readings use the
     leg ratio's heights)."""
     point_refiner = source_refiner if point_refiner is None else point_refiner
+    second_point_refiner = point_refiner if second_point_refiner is None else second_point_refiner
     settings = json.loads((folder / "runtime.json").read_text())
     for k in ("height_model", "height_rule", "height_bias"):     # the readings are made with the leg ratio
         settings.pop(k, None)
     h = hashlib.sha256()
     for f in sorted(list(folder.glob("*.safetensors")) + list(folder.glob("*.npz"))):
-        if (f.name == "source_refiner.npz" and not source_refiner) or (f.name == "point_refiner.npz" and not point_refiner):
+        if (f.name == "source_refiner.npz" and not source_refiner) or (f.name == "point_refiner.npz" and not point_refiner) \
+                or (f.name == "point_refiner_2.npz" and not second_point_refiner):
             continue        # the readings are made without it
         h.update(f.name.encode() + f.read_bytes())
     h.update(json.dumps(settings, sort_keys=True).encode())

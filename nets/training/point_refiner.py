@@ -1,7 +1,7 @@
 """Fit the point refiner (``point_refiner.npz``, :mod:`nets.runtime.point_refine`) on fresh sequences.
 
     python -m nets.training.point_refiner --weights nets/weights/compact [--sequences 480] [--bent 120]
-        [--jobs 2] [--steps 6000] [--k 32] [--write]
+        [--jobs 2] [--steps 6000] [--k 32] [--stage 1|2] [--write]
 
 The sequences are drawn as ``nets.training.height`` draws them (the training clips played on fresh bodies
 of the whole phenotype space, the test bodies' boxes held out, scanned as SPEC 6 scans are; ``--bent`` more
@@ -13,6 +13,10 @@ sequences of four fifths of the training clips to give each joint's error in the
 on the others (every sequence of a clip on one side) against the joints as they were, then trained again
 on all of them for the same number of steps, which is the one written (``--write``, tied to the folder's
 SKR). The readings are cached (``--data``). The table is printed and written to ``--out``.
+
+``--stage 2`` fits the second refiner (``point_refiner_2.npz``) the same way on the joints the folder's first
+one gives (other sequences: seed 41 by default), tied to that first one's file; writing a first one removes a
+second fitted after the one before.
 """
 from __future__ import annotations
 
@@ -24,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from ..core.skeleton import JOINT_NAMES, MIRROR
-from ..runtime.point_refine import POINT_SEED, inputs, limited, network, source_key
+from ..runtime.point_refine import FIRST, POINT_SEED, SECOND, inputs, limited, network, source_key
 from ..runtime.rest_refine import skr_key
 from ..runtime.retargeter import WEIGHTS_DIR
 from .height import BEND, CHUNK, fresh_sequences, map_chunks, weights_id
@@ -37,15 +41,17 @@ GROUPS = {"all joints": list(range(22)),
           "elbows, wrists": [JOINT_NAMES.index(f"{s}_{p}") for p in ("elbow", "wrist") for s in ("left", "right")]}
 
 
-def _read_chunk(folder: Path, n: int, seed: int, chunk: int, frames: int, bent: bool, k: int, points: int) -> dict:
+def _read_chunk(folder: Path, n: int, seed: int, chunk: int, frames: int, bent: bool, k: int, points: int,
+                stage: int = 1) -> dict:
     """``n`` sequences from the random stream (seed, chunk) (``nets.training.height.fresh_sequences``): per frame
     the refiner's inputs, its target (the true joints less the runtime's, in the skeleton's frame and units), the
-    runtime's and the true joints."""
+    runtime's and the true joints. The runtime reads them without a point refiner (``stage`` 1) or with the
+    folder's first one and without a second (``stage`` 2)."""
     from ..core.inputs import subsample
     from ..runtime import Retargeter
     out = {k_: [] for k_ in ("N", "x", "target", "joints", "truth", "size", "clip", "seq")}
     for s, (A, B, ci, posed, scans) in enumerate(fresh_sequences(n, seed, chunk, frames, bent)):
-        r = Retargeter(B.vertices, B.faces, weights_dir=folder, point_refiner=False)
+        r = Retargeter(B.vertices, B.faces, weights_dir=folder, point_refiner=stage == 2, second_point_refiner=False)
         src = r.run(scans, vertices=False)["source_joints"].astype(np.float64)
         pts = [subsample(p, points, t + POINT_SEED) for t, p in enumerate(scans)]
         N, x, R, size = inputs(pts, src, k)
@@ -62,26 +68,28 @@ def _read_chunk(folder: Path, n: int, seed: int, chunk: int, frames: int, bent: 
 
 
 def readings(folder: Path, n: int, seed: int, jobs: int, bent: bool, frames: int = 90, k: int = K,
-             points: int = POINTS) -> dict:
+             points: int = POINTS, stage: int = 1) -> dict:
     """n sequences of :func:`_read_chunk`, :data:`CHUNK` to a random stream, in ``jobs`` processes."""
-    chunks = [(folder, min(CHUNK, n - s), seed, c, frames, bent, k, points) for c, s in enumerate(range(0, n, CHUNK))]
+    chunks = [(folder, min(CHUNK, n - s), seed, c, frames, bent, k, points, stage)
+              for c, s in enumerate(range(0, n, CHUNK))]
     parts = map_chunks(_read_chunk, chunks, jobs, lambda parts: sum(len(np.unique(p["seq"])) for p in parts), n)
     for i, p in enumerate(parts):       # sequence numbers unique over the chunks
         p["seq"] = p["seq"] + i * CHUNK + (10 ** 6 if bent else 0)
     return {k_: np.concatenate([p[k_] for p in parts]) for k_ in parts[0]}
 
 
-def cached(path: Path, folder: Path, n: int, seed: int, jobs: int, bent: bool) -> dict:
-    """:func:`readings`, from ``path`` if it holds these (the same weights, settings, n, seed, bent), else read
-    and saved there."""
-    key = f"{weights_id(folder, point_refiner=False)}_{n}_{seed}_k{K}_p{POINTS}" + (f"_bent{BEND[0]:g}-{BEND[1]:g}" if bent else "")
+def cached(path: Path, folder: Path, n: int, seed: int, jobs: int, bent: bool, stage: int = 1) -> dict:
+    """:func:`readings`, from ``path`` if it holds these (the same weights, settings, n, seed, bent, stage),
+    else read and saved there."""
+    key = f"{weights_id(folder, point_refiner=stage == 2, second_point_refiner=False)}_{n}_{seed}_k{K}_p{POINTS}" + \
+        (f"_bent{BEND[0]:g}-{BEND[1]:g}" if bent else "") + (f"_stage{stage}" if stage != 1 else "")
     if path.exists():
         with np.load(path, allow_pickle=False) as f:
             if str(f["key"]) == key:
                 return {k_: f[k_] for k_ in f.files}
         print(f"{path} holds other readings: reading again ({key})")
     t0 = time.time()
-    d = readings(folder, n, seed, jobs, bent)
+    d = readings(folder, n, seed, jobs, bent, stage=stage)
     d["key"], d["build_s"] = np.array(key), np.float64(time.time() - t0)
     path.parent.mkdir(parents=True, exist_ok=True)
     np.savez(path, **d)
@@ -170,22 +178,34 @@ def main(argv=None) -> None:
     ap.add_argument("--weights", type=Path, default=WEIGHTS_DIR / "compact")
     ap.add_argument("--sequences", type=int, default=480)
     ap.add_argument("--bent", type=int, default=120)
-    ap.add_argument("--seed", type=int, default=31)
+    ap.add_argument("--seed", type=int, default=None, help="the sequences' random stream (31 for the first "
+                    "refiner, 41 for the second: other sequences)")
     ap.add_argument("--jobs", type=int, default=1)
     ap.add_argument("--steps", type=int, default=6000)
     ap.add_argument("--k", type=int, default=32, help="neighbours the network reads (at most 32)")
-    ap.add_argument("--data", type=Path, default=Path("cache/point_readings.npz"))
-    ap.add_argument("--out", type=Path, default=Path("docs/point_refiner.md"))
+    ap.add_argument("--stage", type=int, choices=(1, 2), default=1,
+                    help="1: the point refiner (point_refiner.npz); 2: the second, after the folder's first")
+    ap.add_argument("--data", type=Path, default=None,
+                    help="the readings (default cache/point_readings.npz, cache/point_readings_2.npz for --stage 2)")
+    ap.add_argument("--out", type=Path, default=None,
+                    help="the table (default docs/point_refiner.md, docs/point_refiner_2.md for --stage 2)")
     ap.add_argument("--write", action="store_true")
     a = ap.parse_args(argv)
     if not 1 <= a.k <= K:
         ap.error(f"--k must be 1 to {K} (the readings hold the {K} nearest points)")
     if a.steps < 1 or a.sequences < 1 or a.bent < 0:
         ap.error("--steps and --sequences must be at least 1, --bent 0 or more")
+    second = a.stage == 2
+    if second and not (a.weights / FIRST).exists():
+        ap.error(f"--stage 2 fits the refiner after the first: {a.weights / FIRST} is missing")
+    a.seed = (41 if second else 31) if a.seed is None else a.seed
+    a.data = Path(f"cache/point_readings{'_2' if second else ''}.npz") if a.data is None else a.data
+    a.out = Path(f"docs/point_refiner{'_2' if second else ''}.md") if a.out is None else a.out
     t0 = time.time()
-    parts = [cached(a.data, a.weights, a.sequences, a.seed, a.jobs, False)]
+    parts = [cached(a.data, a.weights, a.sequences, a.seed, a.jobs, False, a.stage)]
     if a.bent:
-        parts.append(cached(a.data.with_name(a.data.stem + "_bent.npz"), a.weights, a.bent, a.seed + 1, a.jobs, True))
+        parts.append(cached(a.data.with_name(a.data.stem + "_bent.npz"), a.weights, a.bent, a.seed + 1, a.jobs, True,
+                            a.stage))
     read_s = sum(float(p["build_s"]) for p in parts)
     d = {k_: np.concatenate([p[k_] for p in parts]) for k_ in ("N", "x", "target", "size", "clip", "seq")}
     d["N"] = np.ascontiguousarray(d["N"][:, :, :a.k])          # nearest first: the nearest k
@@ -205,15 +225,19 @@ def main(argv=None) -> None:
         fit = train(d, np.flatnonzero(~test), a.steps)
     fit_s = time.time() - t1
     res = scored(d, np.flatnonzero(test), fit)
-    lines = [f"## The point refiner on fresh sequences of held-out clips",
+    which = "the second point refiner" if second else "the point refiner"
+    lines = [f"## {which[0].upper() + which[1:]} on fresh sequences of held-out clips",
              "",
              f"Command: `python -m nets.training.point_refiner --weights {a.weights} --sequences {a.sequences} "
-             f"--bent {a.bent} --seed {a.seed} --steps {a.steps} --k {a.k} --jobs {a.jobs}" + (" --write" if a.write else "") + f"`; {len(d['N'])} frames of "
+             f"--bent {a.bent} --seed {a.seed} --steps {a.steps} --k {a.k} --jobs {a.jobs}" + (" --stage 2" if second else "")
+             + (" --write" if a.write else "") + f"`; {len(d['N'])} frames of "
              f"{len(np.unique(d['seq']))} sequences read by the runtime (its source joints, after the source "
-             f"refiner), {test.sum()} of them of {len(held)} held-out clips; read in {read_s:.0f} s, fitted in "
+             f"refiner{' and the first point refiner' if second else ''}), {test.sum()} of them of {len(held)} "
+             f"held-out clips; read in {read_s:.0f} s, fitted in "
              f"{fit_s:.0f} s (one thread" + (", beside the fit on all of them" if full is not None else "") +
              "). Mean joint error (m) of the held-out frames.",
-             "", "| joints | the runtime's source joints | moved by the point refiner |", "|---|---:|---:|"]
+             "", f"| joints | the runtime's source joints{' (after the first point refiner)' if second else ''} | "
+             f"moved by {which} |", "|---|---:|---:|"]
     lines += [f"| {g} | {b:.4f} | {f:.4f} |" for g, (b, f) in res.items()]
     text = "\n".join(lines) + "\n"
     print(text)
@@ -221,10 +245,16 @@ def main(argv=None) -> None:
     a.out.write_text(text)
     if a.write:
         full = train(d, np.arange(len(d["N"])), a.steps) if full is None else full
-        np.savez(a.weights / "point_refiner.npz", **full, k=np.int64(a.k), points=np.int64(POINTS),
+        out = a.weights / (SECOND if second else FIRST)
+        np.savez(out, **full, k=np.int64(a.k), points=np.int64(POINTS),
                  skr=np.array(skr_key(a.weights / "skr.safetensors")),
-                 source=np.array(source_key(src if (src := a.weights / "source_refiner.npz").exists() else None)))
-        print(f"wrote {a.weights / 'point_refiner.npz'} ({time.time() - t0:.0f} s in all)")
+                 source=np.array(source_key(src if (src := a.weights / "source_refiner.npz").exists() else None)),
+                 **({"after": np.array(source_key(a.weights / FIRST))} if second else {}))
+        print(f"wrote {out} ({time.time() - t0:.0f} s in all)")
+        if not second and (a.weights / SECOND).exists():      # fitted after the first one replaced
+            (a.weights / SECOND).unlink()
+            print(f"removed {a.weights / SECOND} (fitted after the first point refiner replaced): "
+                  f"python -m nets.training.point_refiner --weights {a.weights} --stage 2 --write fits it again")
 
 
 if __name__ == "__main__":

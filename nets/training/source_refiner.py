@@ -158,11 +158,11 @@ def save(path: Path, layers: list, skr_file: Path, window=()) -> None:
 def drop_point_refiner(folder: Path) -> None:
     """A new source refiner in ``folder``: the point refiner there read the one before (the runtime would refuse
     it), so it is removed, with a word on fitting it again."""
-    pr = folder / "point_refiner.npz"
-    if pr.exists():
-        pr.unlink()
-        print(f"removed {pr} (fitted after the source refiner replaced): python -m nets.training.point_refiner "
-              f"--weights {folder} --write fits it again")
+    for pr, stage in ((folder / "point_refiner.npz", ""), (folder / "point_refiner_2.npz", " --stage 2")):
+        if pr.exists():
+            pr.unlink()
+            print(f"removed {pr} (fitted after the source refiner replaced): python -m nets.training.point_refiner "
+                  f"--weights {folder}{stage} --write fits it again")
 
 
 def join(paths: list, out: Path, skr_file: Path) -> int:
