@@ -125,6 +125,7 @@ def test_retargeter_moves_the_source_joints_by_the_weights_folders_point_refiner
     w = tmp_path / "w"
     shutil.copytree(SHIPPED, w)
     (w / "point_refiner.npz").unlink(missing_ok=True)
+    (w / "point_refiner_2.npz").unlink(missing_ok=True)      # fitted after the shipped first one
     plain = Retargeter(V, F, w)
     assert plain.point_refiner is None
     a = plain.run(scans, vertices=False)
@@ -241,7 +242,7 @@ def test_a_second_point_refiner_moves_the_joints_the_first_gave_on_the_same_subs
     V, F = load_points_file(DEMO / "target.ply")
     scans = load_source(DEMO / "source")[:14]
     w = tmp_path / "w"
-    shutil.copytree(SHIPPED, w, ignore=shutil.ignore_patterns("candidates"))
+    shutil.copytree(SHIPPED, w, ignore=shutil.ignore_patterns("candidates", SECOND))
     np.savez(w / FIRST, **arrays(np.random.default_rng(9), k=8, points=300))
     one = Retargeter(V, F, w)
     assert one.point_refiner_2 is None

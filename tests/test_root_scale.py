@@ -70,12 +70,17 @@ def test_pelvis_height_estimates_and_the_runtime_mark():
     assert [k for k in out if k.endswith("(the runtime)")] == ["bone-length model (runtime.json's height_model) (the runtime)"]
     # the bones column: ankle above the scans' lowest point + thigh + shin (0.3) + the pelvis above the hips;
     # with height_rule "bones" it is the runtime's, times height_bias
+    src[:, 8] += [0, 0, 0.04]               # the right ankle raised (its shin shorter): the lower, left one is read
     J = src[0]
-    column = (J[7, 2] - 0.2) + 0.3 + (J[0, 2] - 0.5 * (J[1, 2] + J[2, 2]))
+    column = (J[7, 2] - 0.2) + 0.5 * (0.3 + 0.26) + (J[0, 2] - 0.5 * (J[1, 2] + J[2, 2]))
     out = estimates(src, scans, rest, 1.0, {}, runtime_q=85, height_rule="bones", height_bias=1.1)
     assert np.isclose(out["bones column, as read"], column)
     assert [k for k in out if k.endswith("(the runtime)")] == ["bones column times 1.1 (runtime.json's height_bias) (the runtime)"]
     assert np.isclose(out["bones column times 1.1 (runtime.json's height_bias) (the runtime)"], 1.1 * column)
+    # with the pelvis estimate too, the runtime's is their mean (and the leg ratio's mean with it is not marked)
+    out = estimates(src, scans, rest, 1.0, {}, runtime_q=85, runtime_pelvis=90, height_rule="bones", height_bias=1.1)
+    assert [k for k in out if k.endswith("(the runtime)")] == ["mean of the bones column and the pelvis height (90th) (the runtime)"]
+    assert np.isclose(out["mean of the bones column and the pelvis height (90th) (the runtime)"], 0.5 * (1.1 * column + 1.1))
 
 
 def test_the_budgets_scale_row_reads_the_horizontal_root():

@@ -497,7 +497,18 @@ def check_demo_parity(folder, V, F, scans):
         if (folder / "point_refiner.npz").exists():     # the point refiner (numpy alone), on the refined joints
             from nets.runtime.point_refine import POINT_SEED, PointRefiner
             pr = PointRefiner(folder / "point_refiner.npz")
-            src = pr([subsample(s, pr.points, i + POINT_SEED) for i, s in enumerate(scans)], src)
+            pts = [subsample(s, pr.points, i + POINT_SEED) for i, s in enumerate(scans)]
+            src = pr(pts, src)
+            if (folder / "point_refiner_2.npz").exists():
+                # the second, on the same subsamples: checked on the runtime's own first-stage joints, since its
+                # neighbour sets are discrete (a rounding difference between the torch and numpy SKR, a few
+                # micrometres, can move a point into or out of a joint's nearest, here 0.45 mm in one joint of
+                # one frame), and those joints checked against the first stage above
+                first = rt.Retargeter(V, F, folder, hypotheses=1, second_point_refiner=False)
+                assert first.point_refiner_2 is None and r.point_refiner_2 is not None
+                one = first.run(scans, vertices=False)["source_joints"]
+                assert_close(one, src, what="source joints after the first point refiner")
+                src = PointRefiner(folder / "point_refiner_2.npz")(pts, one)
         assert_close(out["source_joints"], src, what="source joints")
         src = out["source_joints"]
         if r.joint_filter[0] < 1:   # the online filter of the SKR joints, as runtime.json or SMRM's config says
@@ -820,11 +831,13 @@ def test_source_height_from_the_bone_length_model(weights, demo_inputs, tmp_path
 
 
 def test_source_height_from_the_bones_column(weights, demo_inputs, tmp_path):
-    """runtime.json's height_rule "bones" on hand-made source joints: the pelvis 0.1 m above the hips, thighs
-    and shins 0.4 m straight down, so the ankles 0.1 m above the origin, and the scans' lowest points at 0.02,
-    0.04 and 0 m: the ankle stands 0.08, 0.06 and 0.10 m above them. The column is thigh + shin (0.8) + the
-    drop (0.1) + the running ANKLE_QUANTILE percentile of those heights, times height_bias; frozen after
-    HEIGHT_FRAMES frames. nets.training.height's bones_column gives the frozen value; bad settings are refused."""
+    """runtime.json's height_rule "bones" on hand-made source joints: thighs and shins 0.4 m straight down from
+    hips at 0.9 m, so the left ankle 0.1 m above the origin; the right ankle is raised 0.05 m more (its shin
+    shortened by as much, the mean leg 0.775 m), so the lower, left one is read. The pelvis is 0.1, 0.12 and
+    0.08 m above the hips (running median 0.1, 0.11, 0.1) and the scans' lowest points at 0.02, 0.04 and 0 m, so the
+    ankle stands 0.08, 0.06 and 0.10 m above them. The column is thigh + shin + the drop + the running
+    ANKLE_QUANTILE percentile of those heights, times height_bias; frozen after HEIGHT_FRAMES frames, where
+    nets.training.height's bones_column gives the same value; bad settings are refused."""
     import json
     import shutil
     from nets.runtime import retargeter as rt
@@ -833,24 +846,27 @@ def test_source_height_from_the_bones_column(weights, demo_inputs, tmp_path):
     V, F, _ = demo_inputs
     w = tmp_path / "w"
     shutil.copytree(folder, w)
-    (w / "runtime.json").write_text(json.dumps({"height_rule": "bones", "height_bias": 1.1}))
+    (w / "runtime.json").write_text(json.dumps({"height_rule": "bones", "height_bias": 1.1, "height_quantile": 50}))
     r = rt.Retargeter(V, F, w)
     src = np.repeat(r.rest_joints[None], 3, 0).astype(np.float32)
-    src[:, 0] = [0, 0, 1.0]
-    for hip, knee, ankle, x in ((1, 4, 7, 0.1), (2, 5, 8, -0.1)):
-        src[:, hip], src[:, knee], src[:, ankle] = [x, 0, 0.9], [x, 0, 0.5], [x, 0, 0.1]
+    for hip, knee, ankle, x, lift in ((1, 4, 7, 0.1, 0.0), (2, 5, 8, -0.1, 0.05)):
+        src[:, hip], src[:, knee], src[:, ankle] = [x, 0, 0.9], [x, 0, 0.5], [x, 0, 0.1 + lift]
+    src[:, 0] = [[0, 0, 1.0], [0, 0, 1.02], [0, 0, 0.98]]
     r.floors = [0.02, 0.04, 0.0]
-    above = [0.08, 0.06, 0.10]
-    want = [1.1 * (0.9 + np.percentile(above[:i + 1], rt.ANKLE_QUANTILE)) for i in range(3)]
+    above, drop = [0.08, 0.06, 0.10], [0.1, 0.11, 0.1]
+    want = [1.1 * (0.775 + drop[i] + np.percentile(above[:i + 1], rt.ANKLE_QUANTILE)) for i in range(3)]
     np.testing.assert_allclose(r._source_heights(src), want, atol=1e-5)
-    assert want[0] > want[2] > want[1]          # the running percentile moves with each frame's ankle
     assert np.isclose(bones_column(src[None], np.array([r.floors]), r.height_quantile)[0] * 1.1, want[2], atol=1e-5)
-    # frozen after HEIGHT_FRAMES frames; reset() starts afresh
+    # over more frames than HEIGHT_FRAMES: frozen at the value bones_column reads from the first HEIGHT_FRAMES
+    rng = np.random.default_rng(0)
+    n = rt.HEIGHT_FRAMES + 20
+    long = np.repeat(src[:1], n, 0) + rng.normal(0, 0.01, (n, 22, 3)).astype(np.float32)
+    floors = rng.uniform(0, 0.03, n)
     r.reset()
-    r.floors = [0.02] * rt.HEIGHT_FRAMES
-    first = r._source_heights(np.repeat(src[:1], rt.HEIGHT_FRAMES, 0))
-    np.testing.assert_allclose(first, 1.1 * 0.98, atol=1e-5)
-    np.testing.assert_allclose(r._source_heights(src[1:] + np.float32([0, 0, 0.3])), 1.1 * 0.98, atol=1e-5)
+    r.floors = list(floors[:rt.HEIGHT_FRAMES])
+    got = r._source_heights(long)
+    assert np.ptp(got[:rt.HEIGHT_FRAMES]) > 1e-3 and np.allclose(got[rt.HEIGHT_FRAMES - 1:], got[-1])
+    assert np.isclose(1.1 * bones_column(long[None], floors[None], r.height_quantile)[0], got[-1], atol=1e-5)
     # the leg ratio stays the default; the two rules together and biases out of range are refused
     (w / "runtime.json").write_text(json.dumps({}))
     assert rt.Retargeter(V, F, w).height_rule == "leg_ratio"

@@ -313,7 +313,7 @@ def test_average_of_weight_files(tmp_path):
 
 
 def test_ship_removes_refiners_fitted_for_the_skr_shipped_before(tmp_path):
-    """Shipping a new SKR removes the T-pose, source and point refiners fitted for another SKR (the runtime would
+    """Shipping a new SKR removes the T-pose, source and (both) point refiners fitted for another SKR (the runtime would
     refuse them) and keeps one fitted for the new SKR."""
     from safetensors.numpy import save_file
     from nets.runtime.rest_refine import skr_key
@@ -324,9 +324,10 @@ def test_ship_removes_refiners_fitted_for_the_skr_shipped_before(tmp_path):
     np.savez(dest / "rest_refiner.npz", skr=np.array("another SKR"))
     np.savez(dest / "source_refiner.npz", skr=np.array("another SKR"))
     np.savez(dest / "point_refiner.npz", skr=np.array("another SKR"))
+    np.savez(dest / "point_refiner_2.npz", skr=np.array("another SKR"))
     train.ship({"skr": [run]}, dest)
     assert not (dest / "rest_refiner.npz").exists() and not (dest / "source_refiner.npz").exists()
-    assert not (dest / "point_refiner.npz").exists()
+    assert not (dest / "point_refiner.npz").exists() and not (dest / "point_refiner_2.npz").exists()
     np.savez(dest / "source_refiner.npz", skr=np.array(skr_key(dest / "skr.safetensors")))
     train.ship({"skr": [run]}, dest)
     assert (dest / "source_refiner.npz").exists()

@@ -70,6 +70,11 @@ def estimates(src: np.ndarray, scans: list, rest: np.ndarray, target_height: flo
     out["bones column, as read"] = column
     out[f"bones column times {height_bias:g} (runtime.json's height_bias)"
         f"{mark(height_rule == 'bones' and runtime_pelvis is None)}"] = height_bias * column
+    if height_rule == "bones" and runtime_pelvis is not None:      # the runtime averages it with the pelvis's height
+        above_q = float(np.percentile(J[:, 0, 2] - np.array([s[:, 2].min() for s in scans[:HEIGHT_FRAMES]]),
+                                      runtime_pelvis))
+        out[f"mean of the bones column and the pelvis height ({runtime_pelvis:g}th) (the runtime)"] = \
+            0.5 * (height_bias * column + above_q)
     stature = np.array([s[:, 2].max() - s[:, 2].min() for s in scans[:HEIGHT_FRAMES]])
     for q in (90, 100):
         out[f"stature ratio, {q}th percentile"] = rest[0, 2] * np.percentile(stature, q) / target_height
@@ -84,7 +89,7 @@ def estimates(src: np.ndarray, scans: list, rest: np.ndarray, target_height: flo
             max(ratio[runtime_q], float(np.percentile(above, q)))
     for q in sorted({90, 95} | ({runtime_pelvis} if runtime_pelvis is not None else set())):
         name = (f"mean of the leg ratio ({runtime_q:g}th) and the pelvis height ({q:g}th)"
-                f"{mark(q == runtime_pelvis and height_model is None)}")
+                f"{mark(q == runtime_pelvis and height_model is None and height_rule == 'leg_ratio')}")
         out[name] = 0.5 * (ratio[runtime_q] + np.percentile(above, q))
     if height_model is not None:       # runtime.json's bone-length model (nets.training.height)
         qs, w, b = height_model

@@ -134,13 +134,14 @@ class PointRefiner:
         if not (1 <= self.k <= 256 and 64 <= self.points <= 100_000 and self.k <= self.points):
             raise ValueError(f"{path}: k must be 1 to 256 and points 64 to 100000 (at least k), got {self.k}, {self.points}")
         self.skr = str(arrays["skr"])
+        stage = " --stage 2" if Path(path).name == SECOND else ""
         if skr_file is not None and self.skr != skr_key(skr_file):
             raise ValueError(f"{Path(path).name} was fitted for other SKR weights: fit it again "
-                             "(python -m nets.training.point_refiner --weights <this folder> --write) or remove it")
+                             f"(python -m nets.training.point_refiner --weights <this folder>{stage} --write) or remove it")
         self.source = str(arrays["source"])
         if source_file is not False and self.source != source_key(source_file):
             raise ValueError(f"{Path(path).name} was fitted after another source refiner (or none): fit it again "
-                             "(python -m nets.training.point_refiner --weights <this folder> --write) or remove it")
+                             f"(python -m nets.training.point_refiner --weights <this folder>{stage} --write) or remove it")
         self.after = str(arrays["after"]) if "after" in arrays else "none"
         if after_file is not False and self.after != source_key(after_file):
             raise ValueError(f"{Path(path).name} was fitted after another first point refiner (or none): fit it "

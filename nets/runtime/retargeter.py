@@ -368,7 +368,7 @@ class Retargeter:
         # =False, to fit it again), without this one too
         src_file = folder / "source_refiner.npz"
         self.point_refiner = PointRefiner(folder / FIRST, folder / "skr.safetensors",
-                                          src_file if src_file.exists() else None) \
+                                          src_file if src_file.exists() else None, None) \
             if point_refiner and (source_refiner or not src_file.exists()) and \
             (folder / FIRST).exists() else None
         # and a second one fitted after it, on the same subsample (second_point_refiner=False: without it, to fit

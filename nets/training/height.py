@@ -302,7 +302,7 @@ def main(argv=None) -> None:
         ap.error("--data must name an .npz file")
     if a.sequences < 10:
         ap.error("--sequences must be at least 10 (five folds of cross-validation)")
-    d, _ = cached_readings(a.data, a.runtime, a.sequences, a.seed, a.jobs)
+    d, _ = cached_readings(a.data, a.runtime, a.sequences, a.seed, a.jobs, need=("floors",))
     h, hb = d["height"].astype(np.float64), d["target_height"].astype(np.float64)
     settings = json.loads((a.runtime / "runtime.json").read_text())
     q = settings.get("height_quantile", HEIGHT_QUANTILE)
@@ -345,6 +345,8 @@ def main(argv=None) -> None:
     kind, lam = best[2]
     if kind == "bones":
         bias = float(np.exp(np.mean(np.log(h / column))))
+        if not 0.8 <= bias <= 1.25:         # the runtime's range for height_bias
+            raise SystemExit(f"the bones column's factor {bias:.4f} is outside 0.8 to 1.25: the runtime would refuse it")
         chosen = {"height_rule": "bones", "height_bias": round(bias, 5)}
         what = f"the bones column times {bias:.4f}"
     else:

@@ -563,7 +563,8 @@ def ship(runs: dict[str, list[Path]], dest: Path, eval_md: Path | None = None) -
             f = run / f"{name}.safetensors"
         shutil.copy(f, dest / f"{name}.safetensors")
         for refiner, module in ((dest / "rest_refiner.npz", "rest_refiner"), (dest / "source_refiner.npz", "source_refiner"),
-                                (dest / "point_refiner.npz", "point_refiner"), (dest / "point_refiner_2.npz", "point_refiner")):
+                                (dest / "point_refiner.npz", "point_refiner"),
+                                (dest / "point_refiner_2.npz", "point_refiner --stage 2")):
             if name != "skr" or not refiner.exists():
                 continue
             from ..runtime.rest_refine import skr_key
