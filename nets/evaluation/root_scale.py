@@ -65,14 +65,14 @@ def estimates(src: np.ndarray, scans: list, rest: np.ndarray, target_height: flo
              for q in sorted({50, 75, 85, 90, 95, runtime_q})}
     legs_rule = runtime_pelvis is None and height_model is None and height_rule == "leg_ratio"
     out = {f"leg ratio, {q:g}th percentile{mark(q == runtime_q and legs_rule)}": v for q, v in ratio.items()}
+    lows = np.array([s[:, 2].min() for s in scans[:HEIGHT_FRAMES]])     # each scan's lowest point (the floor)
     # the source's own T-pose column: ankle above the floor + thigh + shin + pelvis above the hips
-    column = float(bones_column(J[None], np.array([[s[:, 2].min() for s in scans[:HEIGHT_FRAMES]]]), runtime_q)[0])
+    column = float(bones_column(J[None], lows[None], runtime_q)[0])
     out["bones column, as read"] = column
     out[f"bones column times {height_bias:g} (runtime.json's height_bias)"
         f"{mark(height_rule == 'bones' and runtime_pelvis is None)}"] = height_bias * column
     if height_rule == "bones" and runtime_pelvis is not None:      # the runtime averages it with the pelvis's height
-        above_q = float(np.percentile(J[:, 0, 2] - np.array([s[:, 2].min() for s in scans[:HEIGHT_FRAMES]]),
-                                      runtime_pelvis))
+        above_q = float(np.percentile(J[:, 0, 2] - lows, runtime_pelvis))
         out[f"mean of the bones column and the pelvis height ({runtime_pelvis:g}th) (the runtime)"] = \
             0.5 * (height_bias * column + above_q)
     stature = np.array([s[:, 2].max() - s[:, 2].min() for s in scans[:HEIGHT_FRAMES]])
@@ -80,7 +80,7 @@ def estimates(src: np.ndarray, scans: list, rest: np.ndarray, target_height: flo
         out[f"stature ratio, {q}th percentile"] = rest[0, 2] * np.percentile(stature, q) / target_height
     # the pelvis's own height over the floor (the scan's lowest point, the standing foot): a walk's highest
     # pelvis is near its standing height, whatever the body's proportions
-    above = J[:, 0, 2] - np.array([s[:, 2].min() for s in scans[:HEIGHT_FRAMES]])
+    above = J[:, 0, 2] - lows
     for q in (75, 90, 95, 100):
         out[f"pelvis above the scan's lowest point, {q}th percentile"] = float(np.percentile(above, q))
     # the pelvis's height is a lower bound of its standing height in any pose but a jump: the larger of the two

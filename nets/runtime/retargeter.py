@@ -203,6 +203,12 @@ def leg_length(j):
     return 0.5 * (n(1, 4) + n(4, 7) + n(2, 5) + n(5, 8))
 
 
+def column_ends(j, floor):
+    """height_rule "bones"'s two terms besides the legs, of source joints (..., 22, 3) over their scans' lowest
+    points (...): the pelvis's height above the hips' midpoint and the lower ankle's height above the floor."""
+    return j[..., 0, 2] - 0.5 * (j[..., 1, 2] + j[..., 2, 2]), np.minimum(j[..., 7, 2], j[..., 8, 2]) - floor
+
+
 class Retargeter:
     """step(scan) -> per-frame outputs; run(scans); reset(); static_outputs() (SPEC 7 keys)."""
 
@@ -662,8 +668,9 @@ class Retargeter:
                     self.pelvis.append(float(src[i, 0, 2]) - self.floors[len(self.legs)])
                     self.above = float(np.percentile(self.pelvis, self.pelvis_height))
                 if self.height_rule == "bones":
-                    self.ankles.append(float(min(src[i, 7, 2], src[i, 8, 2])) - self.floors[len(self.legs)])
-                    self.drops.append(float(src[i, 0, 2] - 0.5 * (src[i, 1, 2] + src[i, 2, 2])))
+                    drop, ankle = column_ends(src[i].astype(np.float64), self.floors[len(self.legs)])
+                    self.drops.append(float(drop))
+                    self.ankles.append(float(ankle))
                 self.legs.append(float(leg))
                 self.leg = float(np.percentile(self.legs, self.height_quantile))
                 if self.height_rule == "bones":
@@ -934,4 +941,4 @@ class Retargeter:
         return {"rest_joints": self.rest_joints.astype(np.float32), "weights": self.weights.astype(np.float32)}
 
 
-__all__ = ["Retargeter", "InputError", "WEIGHTS_DIR", "leg_length"]
+__all__ = ["Retargeter", "InputError", "WEIGHTS_DIR", "leg_length", "column_ends"]

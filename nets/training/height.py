@@ -41,7 +41,7 @@ import hashlib
 from ..core.filters import RootFilter
 from ..core.skeleton import BONE_GROUPS, bone_group_lengths
 from ..runtime.retargeter import (ANKLE_QUANTILE, CONTACT_RANGE, CONTACT_WEIGHT, HEIGHT_FRAMES, HEIGHT_QUANTILE,
-                                  height_features, leg_length)
+                                  column_ends, height_features, leg_length)
 
 QUANTILES = (85, 50)
 
@@ -63,8 +63,7 @@ def bones_column(src: np.ndarray, floors: np.ndarray, quantile: float, frames: i
     for i, (s, f) in enumerate(zip(np.asarray(src, np.float64), np.asarray(floors, np.float64))):
         ok = np.isfinite(s).all((1, 2)) & np.isfinite(f)
         s, f = s[ok][:frames], f[ok][:frames]
-        drop = s[:, 0, 2] - 0.5 * (s[:, 1, 2] + s[:, 2, 2])
-        ankle = np.minimum(s[:, 7, 2], s[:, 8, 2]) - f
+        drop, ankle = column_ends(s, f)
         out[i] = np.percentile(leg_length(s), quantile) + np.median(drop) + np.percentile(ankle, ANKLE_QUANTILE)
     return out
 
