@@ -319,3 +319,45 @@ def test_writing_a_source_refiner_or_a_first_point_refiner_removes_a_second(tmp_
     assert "--stage 2 --write fits it again" in capsys.readouterr().out
     from nets.runtime.point_refine import PointRefiner as PR
     assert PR(w / FIRST, w / "skr.safetensors", w / "source_refiner.npz").after == "none"
+
+
+def test_point_smoothing_averages_the_point_refiners_correction_over_the_frames(tmp_path):
+    """runtime.json's point_smoothing a: the source joints SMRM reads are the joints the point refiners read plus
+    the running average c_t = c_(t-1) + a (d_t - c_(t-1)) of their corrections d_t (c_0 = d_0), checked against
+    the runtime without the refiners and with them unsmoothed; stepping equals running, a second run starts the
+    average again, and a weight outside 0.05 .. 1 is refused."""
+    import json
+    from nets.core.inputs import load_points_file, load_source
+    from nets.runtime.retargeter import Retargeter
+    V, F = load_points_file(DEMO / "target.ply")
+    scans = load_source(DEMO / "source")[:14]
+    w = tmp_path / "w"
+    shutil.copytree(SHIPPED, w, ignore=shutil.ignore_patterns("candidates"))
+    settings = json.loads((w / "runtime.json").read_text())
+
+    def write(**kw):
+        (w / "runtime.json").write_text(json.dumps({**settings, **kw}))
+
+    write(point_smoothing=1.0)
+    plain = Retargeter(V, F, w, point_refiner=False).run(scans, vertices=False)["source_joints"]
+    full = Retargeter(V, F, w).run(scans, vertices=False)["source_joints"]
+    d = full.astype(np.float64) - plain
+    assert np.abs(d[1:] - d[:-1]).max() > 1e-3          # the correction changes from frame to frame
+    write(point_smoothing=0.5)
+    r = Retargeter(V, F, w)
+    got = r.run(scans, vertices=False)
+    c, want = d[0], [plain[0] + d[0]]
+    for t in range(1, len(d)):
+        c = c + 0.5 * (d[t] - c)
+        want.append(plain[t] + c)
+    assert np.allclose(got["source_joints"], np.array(want), atol=2e-5)
+    assert np.allclose(got["source_joints"][1], plain[1] + (d[0] + d[1]) / 2, atol=2e-5)    # by hand
+    assert np.allclose(r.run(scans, vertices=False)["source_joints"], got["source_joints"], atol=1e-6)
+    r.reset()
+    stepped = [r.step(s) for s in scans] + [r.finish(vertices=False)]
+    for k in ("source_joints", "joints", "rotations", "root"):
+        assert np.allclose(np.concatenate([o[k] for o in stepped]), got[k], atol=1e-5), k
+    for bad in (0.0, 1.5):
+        write(point_smoothing=bad)
+        with pytest.raises(ValueError, match="point_smoothing must be a fraction from 0.05 to 1"):
+            Retargeter(V, F, w)

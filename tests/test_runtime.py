@@ -498,6 +498,7 @@ def check_demo_parity(folder, V, F, scans):
             from nets.runtime.point_refine import POINT_SEED, PointRefiner
             pr = PointRefiner(folder / "point_refiner.npz")
             pts = [subsample(s, pr.points, i + POINT_SEED) for i, s in enumerate(scans)]
+            point_input = src.astype(np.float64)      # the joints the point refiners read
             src = pr(pts, src)
             if (folder / "point_refiner_2.npz").exists():
                 # the second, on the same subsamples: checked on the runtime's own first-stage joints, since its
@@ -506,9 +507,17 @@ def check_demo_parity(folder, V, F, scans):
                 # one frame), and those joints checked against the first stage above
                 first = rt.Retargeter(V, F, folder, hypotheses=1, second_point_refiner=False)
                 assert first.point_refiner_2 is None and r.point_refiner_2 is not None
+                first.point_smoothing = 1.0       # the first one's joints as it gives them
                 one = first.run(scans, vertices=False)["source_joints"]
                 assert_close(one, src, what="source joints after the first point refiner")
                 src = PointRefiner(folder / "point_refiner_2.npz")(pts, one)
+            if r.point_smoothing < 1:     # their correction, a running average over the frames
+                smoothed, c = src.copy(), None
+                for i in range(len(src)):
+                    d = src[i].astype(np.float64) - point_input[i]
+                    c = d if c is None else c + r.point_smoothing * (d - c)
+                    smoothed[i] = point_input[i] + c
+                src = smoothed
         assert_close(out["source_joints"], src, what="source joints")
         src = out["source_joints"]
         if r.joint_filter[0] < 1:   # the online filter of the SKR joints, as runtime.json or SMRM's config says

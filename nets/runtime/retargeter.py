@@ -382,6 +382,12 @@ class Retargeter:
         self.point_refiner_2 = PointRefiner(folder / SECOND, folder / "skr.safetensors",
                                             src_file if src_file.exists() else None, folder / FIRST) \
             if self.point_refiner is not None and second_point_refiner and (folder / SECOND).exists() else None
+        # the point refiners' correction (their joints less the ones they read), frame by frame, as an exponential
+        # moving average with this weight on the frame's own (1: off). Their corrections are per frame, from a
+        # fresh subsample of each scan, and jitter from frame to frame more than the joints they correct; what SKR
+        # gets wrong changes slowly with the pose. Causal: no latency of its own (chosen on the validation cases:
+        # README, *How it works*, step 2)
+        self.point_smoothing = ranged("point_smoothing", 1.0, 1, "a fraction from 0.05 to 1", bottom=0.05, null=False)
         if self.point_refiner_2 is not None and self.point_refiner_2.points != self.point_refiner.points:
             raise ValueError(f"{folder / SECOND} reads a subsample of {self.point_refiner_2.points} points, the first "
                              f"point refiner one of {self.point_refiner.points}: fit it again")
@@ -447,6 +453,7 @@ class Retargeter:
         self.floors: list = []          # the lowest point of each of the first HEIGHT_FRAMES scans
         self.pelvis: list = []          # the smoothed pelvis's height above it, frame by frame
         self.point_clouds: list = []    # the point refiner's subsamples of the scans not yet retargeted
+        self.point_correction = None    # point_smoothing's running correction (22, 3)
         self.ankles: list = []          # height_rule "bones": the lower ankle's height above it, frame by frame
         self.drops: list = []           # and the pelvis's height above the hips' midpoint
         self.pending = np.empty((0, self.hypotheses, 22, 3), np.float32)    # readings before the first choice
@@ -894,14 +901,25 @@ class Retargeter:
     def _point_refined(self, joints: np.ndarray) -> np.ndarray:
         """The next frames' refined joints (T, 22, 3) through the point refiner, with their scans' subsamples
         (held since :meth:`_scan_joints` read them), if the weights folder has one, then through the second one
-        (``point_refiner_2.npz``) on the same subsamples if it has that too."""
+        (``point_refiner_2.npz``) on the same subsamples if it has that too; their correction smoothed over the
+        frames by ``point_smoothing`` where that is below 1."""
         if self.point_refiner is None:
             return joints
         if len(self.point_clouds) < len(joints):
             raise RuntimeError(f"the point refiner holds {len(self.point_clouds)} scans for {len(joints)} frames")
         pts, self.point_clouds = self.point_clouds[:len(joints)], self.point_clouds[len(joints):]
-        joints = self.point_refiner(pts, joints)
-        return joints if self.point_refiner_2 is None else self.point_refiner_2(pts, joints)
+        out = self.point_refiner(pts, joints)
+        out = out if self.point_refiner_2 is None else self.point_refiner_2(pts, out)
+        return out if self.point_smoothing >= 1 else self._smoothed_correction(joints, out)
+
+    def _smoothed_correction(self, joints: np.ndarray, refined: np.ndarray) -> np.ndarray:
+        """The joints (T, 22, 3) moved by the point refiners' corrections (refined - joints) averaged over the
+        frames so far (``point_smoothing``: the weight of each frame's own), continuing from the frames before."""
+        a, out = self.point_smoothing, np.empty_like(refined)
+        for t, d in enumerate((refined - joints).astype(np.float64)):
+            self.point_correction = d if self.point_correction is None else self.point_correction + a * (d - self.point_correction)
+            out[t] = joints[t] + self.point_correction
+        return out
 
     @_one_blas
     def finish(self, vertices: bool = True) -> dict:

@@ -52,6 +52,7 @@ def _read_chunk(folder: Path, n: int, seed: int, chunk: int, frames: int, bent: 
     out = {k_: [] for k_ in ("N", "x", "target", "joints", "truth", "size", "clip", "seq")}
     for s, (A, B, ci, posed, scans) in enumerate(fresh_sequences(n, seed, chunk, frames, bent)):
         r = Retargeter(B.vertices, B.faces, weights_dir=folder, point_refiner=stage == 2, second_point_refiner=False)
+        r.point_smoothing = 1.0     # the second refiner reads the first one's joints, its correction unsmoothed
         src = r.run(scans, vertices=False)["source_joints"].astype(np.float64)
         pts = [subsample(p, points, t + POINT_SEED) for t, p in enumerate(scans)]
         N, x, R, size = inputs(pts, src, k)
