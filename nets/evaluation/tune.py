@@ -164,7 +164,7 @@ def run_pipeline(r: Retargeter, src, joint_filter, root_filter, latency: int = 0
     if r.point_refiner is not None and not hasattr(r, "tune_points"):
         raise ValueError("run_pipeline with a point refiner needs scan_inputs(r, scans) first")
     r.point_clouds = list(getattr(r, "tune_points", []))    # then the point refiner, on the scans' points
-    r.point_correction = None                               # (a new sequence for point_smoothing)
+    r.point_filter = r.new_point_filter()                   # (a new sequence for point_smoothing)
     src = r._point_refined(src)
     f = RootFilter(*joint_filter).run(src) if joint_filter[0] < 1 else src
     r.rotation_lag = rotation_lag

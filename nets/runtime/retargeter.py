@@ -453,7 +453,7 @@ class Retargeter:
         self.floors: list = []          # the lowest point of each of the first HEIGHT_FRAMES scans
         self.pelvis: list = []          # the smoothed pelvis's height above it, frame by frame
         self.point_clouds: list = []    # the point refiner's subsamples of the scans not yet retargeted
-        self.point_correction = None    # point_smoothing's running correction (22, 3)
+        self.point_filter = self.new_point_filter()     # point_smoothing's running correction
         self.ankles: list = []          # height_rule "bones": the lower ankle's height above it, frame by frame
         self.drops: list = []           # and the pelvis's height above the hips' midpoint
         self.pending = np.empty((0, self.hypotheses, 22, 3), np.float32)    # readings before the first choice
@@ -910,16 +910,14 @@ class Retargeter:
         pts, self.point_clouds = self.point_clouds[:len(joints)], self.point_clouds[len(joints):]
         out = self.point_refiner(pts, joints)
         out = out if self.point_refiner_2 is None else self.point_refiner_2(pts, out)
-        return out if self.point_smoothing >= 1 else self._smoothed_correction(joints, out)
+        if self.point_filter is None:
+            return out
+        return (joints + self.point_filter.run(out.astype(np.float64) - joints)).astype(np.float32)
 
-    def _smoothed_correction(self, joints: np.ndarray, refined: np.ndarray) -> np.ndarray:
-        """The joints (T, 22, 3) moved by the point refiners' corrections (refined - joints) averaged over the
-        frames so far (``point_smoothing``: the weight of each frame's own), continuing from the frames before."""
-        a, out = self.point_smoothing, np.empty_like(refined)
-        for t, d in enumerate((refined - joints).astype(np.float64)):
-            self.point_correction = d if self.point_correction is None else self.point_correction + a * (d - self.point_correction)
-            out[t] = joints[t] + self.point_correction
-        return out
+    def new_point_filter(self) -> RootFilter | None:
+        """A fresh running average of the point refiners' corrections (``point_smoothing`` < 1; else None): the
+        alpha-beta filter with beta 0, c_t = c_(t-1) + point_smoothing (d_t - c_(t-1)), c_0 = d_0."""
+        return RootFilter(self.point_smoothing, 0.0) if self.point_smoothing < 1 else None
 
     @_one_blas
     def finish(self, vertices: bool = True) -> dict:
