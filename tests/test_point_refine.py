@@ -343,20 +343,27 @@ def test_point_smoothing_averages_the_point_refiners_correction_over_the_frames(
     full = Retargeter(V, F, w).run(scans, vertices=False)["source_joints"]
     d = full.astype(np.float64) - plain
     assert np.abs(d[1:] - d[:-1]).max() > 1e-3          # the correction changes from frame to frame
-    write(point_smoothing=0.5)
+    assert np.abs(d[1] - d[0]).max() > 1e-3
+    write(point_smoothing=0.3)
     r = Retargeter(V, F, w)
     got = r.run(scans, vertices=False)
     c, want = d[0], [plain[0] + d[0]]
     for t in range(1, len(d)):
-        c = c + 0.5 * (d[t] - c)
+        c = c + 0.3 * (d[t] - c)
         want.append(plain[t] + c)
     assert np.allclose(got["source_joints"], np.array(want), atol=2e-5)
-    assert np.allclose(got["source_joints"][1], plain[1] + (d[0] + d[1]) / 2, atol=2e-5)    # by hand
+    assert np.allclose(got["source_joints"][1], plain[1] + 0.7 * d[0] + 0.3 * d[1], atol=2e-5)    # by hand
+    assert not np.allclose(got["source_joints"][1], plain[1] + 0.3 * d[0] + 0.7 * d[1], atol=2e-5)
     assert np.allclose(r.run(scans, vertices=False)["source_joints"], got["source_joints"], atol=1e-6)
     r.reset()
     stepped = [r.step(s) for s in scans] + [r.finish(vertices=False)]
     for k in ("source_joints", "joints", "rotations", "root"):
         assert np.allclose(np.concatenate([o[k] for o in stepped]), got[k], atol=1e-5), k
+    r.point_smoothing = 1.0         # set on the runtime: the average is off from the next frame on
+    r.reset()
+    assert np.allclose(r.run(scans, vertices=False)["source_joints"], full, atol=1e-6)
+    r.point_smoothing = 0.3
+    assert np.allclose(r._point_refined(np.empty((0, 22, 3), np.float32)), np.empty((0, 22, 3)))   # no frames
     for bad in (0.0, 1.5):
         write(point_smoothing=bad)
         with pytest.raises(ValueError, match="point_smoothing must be a fraction from 0.05 to 1"):

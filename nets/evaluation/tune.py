@@ -192,7 +192,7 @@ def write_settings(f: Path, settings: dict) -> None:
     ``pelvis_height`` and ``height_model`` (``nets.training.height``), the rotations' ``swing`` correction and
     the one after their smoother (``swing_after``, ``swing_after_width``), the
     lag smoother's ``latency_width``, the root's smoothing ``root_lag``, its ``contact_scale``,
-    ``contact_weight``, ``floor_contact`` and ``scale_ahead`` (chosen by ``nets.evaluation.evaluate --valset``) are not the
+    ``contact_weight``, ``floor_contact``, ``scale_ahead`` and the point refiners' ``point_smoothing`` (chosen by ``nets.evaluation.evaluate --valset``) are not the
     tuner's to choose and are kept as they were."""
     kept = {k: v for k, v in (json.loads(f.read_text()) if f.exists() else {}).items()
             if k.startswith("target_") or k in KEPT}

@@ -903,7 +903,7 @@ class Retargeter:
         (held since :meth:`_scan_joints` read them), if the weights folder has one, then through the second one
         (``point_refiner_2.npz``) on the same subsamples if it has that too; their correction smoothed over the
         frames by ``point_smoothing`` where that is below 1."""
-        if self.point_refiner is None:
+        if self.point_refiner is None or not len(joints):
             return joints
         if len(self.point_clouds) < len(joints):
             raise RuntimeError(f"the point refiner holds {len(self.point_clouds)} scans for {len(joints)} frames")
@@ -912,12 +912,24 @@ class Retargeter:
         out = out if self.point_refiner_2 is None else self.point_refiner_2(pts, out)
         if self.point_filter is None:
             return out
-        return (joints + self.point_filter.run(out.astype(np.float64) - joints)).astype(np.float32)
+        d = out.astype(np.float64) - joints
+        return (joints + np.stack([self.point_filter(c) for c in d])).astype(np.float32)     # the average in float64
+
+    @property
+    def point_smoothing(self) -> float:
+        """The weight of each frame's own correction in the point refiners' running average (1: off); setting it
+        starts the average again."""
+        return self._point_smoothing
+
+    @point_smoothing.setter
+    def point_smoothing(self, a: float) -> None:
+        self._point_smoothing = float(a)
+        self.point_filter = self.new_point_filter()
 
     def new_point_filter(self) -> RootFilter | None:
         """A fresh running average of the point refiners' corrections (``point_smoothing`` < 1; else None): the
         alpha-beta filter with beta 0, c_t = c_(t-1) + point_smoothing (d_t - c_(t-1)), c_0 = d_0."""
-        return RootFilter(self.point_smoothing, 0.0) if self.point_smoothing < 1 else None
+        return RootFilter(self._point_smoothing, 0.0) if self._point_smoothing < 1 else None
 
     @_one_blas
     def finish(self, vertices: bool = True) -> dict:
