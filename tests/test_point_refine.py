@@ -292,6 +292,15 @@ def test_the_second_refiners_readings_key_reads_the_first_and_not_the_second(tmp
     assert weights_id(w) != key
     np.savez(w / FIRST, **arrays(np.random.default_rng(13)))
     assert weights_id(w, point_refiner=True, second_point_refiner=False) != key
+    # point_smoothing: no part of those readings (the first refiner's joints are read unsmoothed), nor of the first
+    # one's (no point refiner), but of readings with both
+    import json
+    key2, key1, both = (weights_id(w, point_refiner=True, second_point_refiner=False),
+                        weights_id(w, point_refiner=False), weights_id(w))
+    settings = json.loads((w / "runtime.json").read_text())
+    (w / "runtime.json").write_text(json.dumps({**settings, "point_smoothing": 0.45}))
+    assert weights_id(w, point_refiner=True, second_point_refiner=False) == key2
+    assert weights_id(w, point_refiner=False) == key1 and weights_id(w) != both
 
 
 def test_writing_a_source_refiner_or_a_first_point_refiner_removes_a_second(tmp_path, capsys):

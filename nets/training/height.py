@@ -268,12 +268,15 @@ def weights_id(folder: Path, source_refiner: bool = True, point_refiner: bool | 
     ``source_refiner``; the point refiner, which reads the source refiner's joints, only with ``point_refiner``,
     by default as ``source_refiner``; the second point refiner only with ``second_point_refiner``, by default as
     ``point_refiner``), and the runtime's settings (the height rule's aside: the readings use the
-    leg ratio's heights)."""
+    leg ratio's heights; ``point_smoothing`` only with both point refiners: without them it does nothing, and the
+    second one's fit reads the first unsmoothed)."""
     point_refiner = source_refiner if point_refiner is None else point_refiner
     second_point_refiner = point_refiner if second_point_refiner is None else second_point_refiner
     settings = json.loads((folder / "runtime.json").read_text())
     for k in ("height_model", "height_rule", "height_bias"):     # the readings are made with the leg ratio
         settings.pop(k, None)
+    if not (point_refiner and second_point_refiner):
+        settings.pop("point_smoothing", None)
     h = hashlib.sha256()
     for f in sorted(list(folder.glob("*.safetensors")) + list(folder.glob("*.npz"))):
         if (f.name == "source_refiner.npz" and not source_refiner) or (f.name == "point_refiner.npz" and not point_refiner) \
