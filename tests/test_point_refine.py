@@ -27,6 +27,13 @@ def arrays(rng=None, h=(4, 5, 6), c2=(0.0, 0.0, 0.0), k=3, points=64):
             "source": np.array(source_key(SHIPPED / "source_refiner.npz"))}
 
 
+def unsmoothed(folder: Path) -> None:
+    """The folder's runtime.json without point_smoothing's running average (the refiners' own moves, frame by frame)."""
+    import json
+    f = folder / "runtime.json"
+    f.write_text(json.dumps({**json.loads(f.read_text()), "point_smoothing": 1.0}))
+
+
 def skr_key():
     from nets.runtime.rest_refine import skr_key as key
     return key(SHIPPED / "skr.safetensors")
@@ -126,6 +133,7 @@ def test_retargeter_moves_the_source_joints_by_the_weights_folders_point_refiner
     shutil.copytree(SHIPPED, w)
     (w / "point_refiner.npz").unlink(missing_ok=True)
     (w / "point_refiner_2.npz").unlink(missing_ok=True)      # fitted after the shipped first one
+    unsmoothed(w)
     plain = Retargeter(V, F, w)
     assert plain.point_refiner is None
     a = plain.run(scans, vertices=False)
@@ -243,6 +251,7 @@ def test_a_second_point_refiner_moves_the_joints_the_first_gave_on_the_same_subs
     scans = load_source(DEMO / "source")[:14]
     w = tmp_path / "w"
     shutil.copytree(SHIPPED, w, ignore=shutil.ignore_patterns("candidates", SECOND))
+    unsmoothed(w)
     np.savez(w / FIRST, **arrays(np.random.default_rng(9), k=8, points=300))
     one = Retargeter(V, F, w)
     assert one.point_refiner_2 is None
