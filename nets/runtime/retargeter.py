@@ -382,15 +382,15 @@ class Retargeter:
         self.point_refiner_2 = PointRefiner(folder / SECOND, folder / "skr.safetensors",
                                             src_file if src_file.exists() else None, folder / FIRST) \
             if self.point_refiner is not None and second_point_refiner and (folder / SECOND).exists() else None
+        if self.point_refiner_2 is not None and self.point_refiner_2.points != self.point_refiner.points:
+            raise ValueError(f"{folder / SECOND} reads a subsample of {self.point_refiner_2.points} points, the first "
+                             f"point refiner one of {self.point_refiner.points}: fit it again")
         # the point refiners' correction (their joints less the ones they read), frame by frame, as an exponential
         # moving average with this weight on the frame's own (1: off). Their corrections are per frame, from a
         # fresh subsample of each scan, and jitter from frame to frame more than the joints they correct; what SKR
         # gets wrong changes slowly with the pose. Causal: no latency of its own (chosen on the validation cases:
         # README, *How it works*, step 2)
         self.point_smoothing = ranged("point_smoothing", 1.0, 1, "a fraction from 0.05 to 1", bottom=0.05, null=False)
-        if self.point_refiner_2 is not None and self.point_refiner_2.points != self.point_refiner.points:
-            raise ValueError(f"{folder / SECOND} reads a subsample of {self.point_refiner_2.points} points, the first "
-                             f"point refiner one of {self.point_refiner.points}: fit it again")
         V = check_target(target_points)
         self.vertices = V
         clouds = self._target_clouds(V, faces)

@@ -42,6 +42,7 @@ from pathlib import Path
 import numpy as np
 
 from ..core.skeleton import JOINT_NAMES, MIRROR
+from ..runtime.point_refine import FIRST, SECOND
 from ..runtime.rest_refine import skr_key
 from ..runtime.retargeter import WEIGHTS_DIR
 from ..runtime.source_refine import IN, SourceRefiner, canonical, correct, past_frames
@@ -158,7 +159,7 @@ def save(path: Path, layers: list, skr_file: Path, window=()) -> None:
 def drop_point_refiner(folder: Path) -> None:
     """A new source refiner in ``folder``: the point refiner there read the one before (the runtime would refuse
     it), so it is removed, with a word on fitting it again."""
-    for pr, stage in ((folder / "point_refiner.npz", ""), (folder / "point_refiner_2.npz", " --stage 2")):
+    for pr, stage in ((folder / FIRST, ""), (folder / SECOND, " --stage 2")):
         if pr.exists():
             pr.unlink()
             print(f"removed {pr} (fitted after the source refiner replaced): python -m nets.training.point_refiner "

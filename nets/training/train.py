@@ -554,6 +554,7 @@ def ship(runs: dict[str, list[Path]], dest: Path, eval_md: Path | None = None) -
     write ``TRAINING.md`` from their metadata. ``runs``: stage -> runs in training order."""
     import platform
     import shutil
+    from ..runtime.point_refine import FIRST, SECOND
     dest.mkdir(parents=True, exist_ok=True)
     rows, total, per_stage = [], 0.0, {}
     for name, folders in runs.items():
@@ -563,8 +564,7 @@ def ship(runs: dict[str, list[Path]], dest: Path, eval_md: Path | None = None) -
             f = run / f"{name}.safetensors"
         shutil.copy(f, dest / f"{name}.safetensors")
         for refiner, module in ((dest / "rest_refiner.npz", "rest_refiner"), (dest / "source_refiner.npz", "source_refiner"),
-                                (dest / "point_refiner.npz", "point_refiner"),
-                                (dest / "point_refiner_2.npz", "point_refiner --stage 2")):
+                                (dest / FIRST, "point_refiner"), (dest / SECOND, "point_refiner --stage 2")):
             if name != "skr" or not refiner.exists():
                 continue
             from ..runtime.rest_refine import skr_key
