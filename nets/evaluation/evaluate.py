@@ -68,7 +68,10 @@ BUDGET = ("rest joints (SKR, then the T-pose refiner): mean (m)",
           "target leg length (thigh + shin) as the runtime reads it: relative error",
           "SKR source joints without the refiners (source_refiner.npz, point_refiner.npz, point_refiner_2.npz): MPJPE (m)",
           "SKR source joints without the point refiners (point_refiner.npz, point_refiner_2.npz): MPJPE (m)",
-          "SKR source joints without the second point refiner (point_refiner_2.npz): MPJPE (m)")
+          "SKR source joints without the second point refiner (point_refiner_2.npz): MPJPE (m)",
+          "SMRM on true source joints as the runtime passes its rotations on (rotation smoother, swing_after): MPJPE (m)",
+          "SMRM on true source joints as the runtime passes its rotations on (rotation smoother, swing_after): "
+          "rotation error (rad)")
 
 
 def rule_scale(root: np.ndarray, pelvis: np.ndarray, frames: int = 10) -> float:
@@ -100,6 +103,21 @@ def smrm_rotations(r: Retargeter, src, rest, height):
     """SMRM's rotations for source joints src on the skeleton rest, with the runtime's swing correction."""
     q, _, _ = r.smrm(src[None], src[:1], np.array([height], np.float32), rest[None])
     return correct_swing(q[0], src, rest, r.swing).astype(np.float32) if r.swing else q[0]
+
+
+def rotation_stage(r: Retargeter, q, src, rest):
+    """SMRM's rotations q (T, 22, 4) of a whole sequence of source joints src (T, 22, 3) on the skeleton rest
+    (22, 3) as the runtime's
+    rotation stage passes them on (``Retargeter._frames_out``): each joint's sign kept continuous, through the
+    rotation smoother (``rotation_lag``), then turned ``swing_after`` of the way toward the source joints
+    smoothed alike (``Retargeter.settled``). The runtime's own filters, run on the whole sequence at once."""
+    q = np.array(q, np.float32)
+    if r.rotation_lag:
+        for t in range(1, len(q)):
+            q[t][(q[t] * q[t - 1]).sum(-1) < 0] *= -1
+        q = quat.normalize(LagSmoother(r.rotation_lag, degree=1).run(q)).astype(np.float32)
+        src = LagSmoother(r.rotation_lag, degree=1, width=r.swing_after_width).run(src)
+    return r.settled(q, src, rest) if r.swing_after else q
 
 
 def unrefined_source(r: Retargeter, case: Path, refined: np.ndarray, drop=("source_refiner", "point_refiner")) -> np.ndarray:
@@ -159,6 +177,8 @@ def evaluate_case(case: Path, preset: str, weights, out_dir: Path) -> dict:
     h_src = float(np.median(src_true[ok, 0, 2] / g["root"][ok, 2])) * g["rest_joints"][0, 2]
     q_smrm = smrm_rotations(r, src_true, g["rest_joints"], h_src)
     _, j_smrm = lbs(V[:1], g["weights"][:1], g["rest_joints"], q_smrm, g["root"])
+    q_stage = rotation_stage(r, q_smrm, src_true, g["rest_joints"])
+    _, j_stage = lbs(V[:1], g["weights"][:1], g["rest_joints"], q_stage, g["root"])
     q_an = analytic_rotations(src_true, g["rest_joints"])
     _, j_an = lbs(V[:1], g["weights"][:1], g["rest_joints"], q_an, g["root"])
     v_skin, _ = lbs(V, r.weights, p["rest_joints"], g["rotations"], g["root"])
@@ -193,6 +213,7 @@ def evaluate_case(case: Path, preset: str, weights, out_dir: Path) -> dict:
         BUDGET[22]: mpjpe(unrefined_source(r, case, p["source_joints"]), src_true),
         BUDGET[23]: mpjpe(unrefined_source(r, case, p["source_joints"], ("point_refiner",)), src_true),
         BUDGET[24]: mpjpe(unrefined_source(r, case, p["source_joints"], ("point_refiner_2",)), src_true),
+        BUDGET[25]: mpjpe(j_stage, g["joints"]), BUDGET[26]: float(quat.angle_between(q_stage, g["rotations"]).mean()),
     }
     return {"rows": rows, "budget": budget, "_frames": len(p["joints"]), "_wall_s": wall, "_swing": r.swing,
             "_swing_after": r.swing_after}
@@ -273,7 +294,8 @@ def main(argv=None) -> None:
             + (f" The SMRM rows of the error budget include `runtime.json`'s swing correction (weight {swing})."
                if swing else "")
             + (f" The whole pipeline's rows include `runtime.json`'s swing after the rotation smoother (`swing_after`, "
-               f"weight {after}); the SMRM rows of the error budget (SMRM's own rotations) do not." if after else "")
+               f"weight {after}); of the SMRM rows of the error budget only the two that say so do (the others are "
+               "SMRM's own rotations)." if after else "")
             + "\n" + table(results, cases))
     out = a.out or Path("docs") / f"eval_{a.preset}.md"
     out.parent.mkdir(parents=True, exist_ok=True)

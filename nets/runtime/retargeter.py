@@ -773,10 +773,11 @@ class Retargeter:
         joints src (T, 22, 3) it read (:func:`nets.core.ik.correct_swing`)."""
         return correct_swing(q, src, self.rest_joints, self.swing).astype(np.float32) if self.swing else q
 
-    def settled(self, q, joints):
+    def settled(self, q, joints, rest=None):
         """Rotations (T, 22, 4) turned :attr:`swing_after` of the way, joint by joint (a slerp of each local
-        rotation), to those that put the bones on the source joints (T, 22, 3) (``correct_swing`` at weight 1)."""
-        full = correct_swing(q, joints, self.rest_joints, 1.0)
+        rotation), to those that put the bones on the source joints (T, 22, 3) (``correct_swing`` at weight 1)
+        of the target's skeleton (``rest``, by default its rest joints as the runtime read them)."""
+        full = correct_swing(q, joints, self.rest_joints if rest is None else rest, 1.0)
         return quat.slerp(q, full, self.swing_after).astype(np.float32)
 
     def _contact_factor(self, q, scale, src, low=None) -> np.ndarray:

@@ -348,9 +348,9 @@ class SMRMStage(Stage):
 
     def __init__(self, preset, data, out, seed, batch=32, w_adv=1.0, w_rot=0.01, w_smooth=0.001, context=None,
                  losses="paired", noise=0.015, skr_windows=None, init=None, joint_filter=None, latency=0,
-                 w_acc=0.0, **_):
+                 w_acc=0.0, w_geodesic=1.0, **_):
         super().__init__(preset, data, out, seed)
-        self.w_acc = w_acc
+        self.w_acc, self.w_geodesic = w_acc, w_geodesic
         cfg = PRESETS[preset][1]
         if context:   # the context length (the paper's Table 3)
             import dataclasses
@@ -449,7 +449,7 @@ class SMRMStage(Stage):
             JB_true, _ = forward_kinematics(qB, JB_gt[:, :, 0], Rb[:, None])   # predicted rotations, true skeleton
             l_rot = rot.angle_between(qB, q_gt).mean()
             l_pos = ((JB_true - JB_gt).norm(dim=-1) / hb[:, None, None]).mean()
-            loss = l_rot + 10 * l_pos + w_smooth * l_smooth
+            loss = self.w_geodesic * l_rot + 10 * l_pos + w_smooth * l_smooth
             if self.w_acc:   # the acceleration error of SPEC 8 (joints of the predicted rotations, true root)
                 acc = lambda x: x[:, 2:] - 2 * x[:, 1:-1] + x[:, :-2]
                 loss = loss + self.w_acc * ((acc(JB_true) - acc(JB_gt)).norm(dim=-1) / hb[:, None, None]).mean()
@@ -647,6 +647,8 @@ def main(argv=None) -> None:
     ap.add_argument("--noise", type=float, default=0.015, help="SMRM: joint noise of a predicted skeleton (m)")
     ap.add_argument("--w-acc", type=float, default=0.0, help="SMRM (paired): weight of the acceleration error "
                     "of the joints (SPEC 8's Acc, in source pelvis heights)")
+    ap.add_argument("--w-geodesic", type=float, default=1.0, help="SMRM (paired): weight of the rotation "
+                    "geodesic against the true local rotations (the joint positions' term has weight 10)")
     ap.add_argument("--latency", type=int, default=0, help="SMRM: the runtime latency (frames) whose fixed-lag "
                     "smoothing the source joints of every window get")
     ap.add_argument("--corners", action="store_true", help="training bodies from the arcsine law over the "
@@ -692,7 +694,7 @@ def main(argv=None) -> None:
         extra = {"w_rot": a.w_rot, "context": a.context or None, "losses": a.losses, "noise": a.noise,
                  "head": a.head, "skr_windows": a.skr_windows, "init": a.init,
                  "joint_filter": a.joint_filter, "partial": a.partial, "scan_noise": a.scan_noise,
-                 "latency": a.latency, "w_acc": a.w_acc, "w_dense": a.w_dense, "points_range": a.points_range,
+                 "latency": a.latency, "w_acc": a.w_acc, "w_geodesic": a.w_geodesic, "w_dense": a.w_dense, "points_range": a.points_range,
                  "frame": a.frame, "size_weight": a.size_weight, "bend": a.bend}
         stage = STAGES[name](a.preset, data, out, a.seed, **extra).to(device)
         for opt in (stage.opt, getattr(stage, "opt_d", None)):

@@ -1,0 +1,90 @@
+"""The evaluation's replay of the runtime's rotation stage (``nets.evaluation.evaluate.rotation_stage``), used by
+the error budget's rows of SMRM as the runtime passes its rotations on: hand-checkable cases."""
+from types import SimpleNamespace
+
+import numpy as np
+
+from nets.core import quat
+from nets.core.kinematics import forward_kinematics
+from nets.core.skeleton import PARENTS
+from nets.evaluation.evaluate import rotation_stage
+from nets.runtime import Retargeter
+
+
+def stage(lag, after, width=1.5):
+    """The three settings rotation_stage reads, with the runtime's own :meth:`Retargeter.settled`."""
+    r = SimpleNamespace(rotation_lag=lag, swing_after=after, swing_after_width=width)
+    r.settled = lambda q, joints, rest: Retargeter.settled(r, q, joints, rest)
+    return r
+
+
+def skeleton():
+    """A rest skeleton with every bone of non-zero length; the left forearm (elbow 18 -> wrist 20) along +x."""
+    rng = np.random.default_rng(0)
+    rest = np.zeros((22, 3))
+    for j, p in enumerate(PARENTS):
+        if p >= 0:
+            rest[j] = rest[p] + rng.normal(0, 0.1, 3) + [0, 0, 0.05]
+    rest[20] = rest[18] + [0.25, 0, 0]
+    return rest
+
+
+def test_nothing_to_do_returns_the_rotations():
+    q = quat.normalize(np.random.default_rng(1).normal(size=(7, 22, 4))).astype(np.float32)
+    assert np.array_equal(rotation_stage(stage(0, 0.0), q, np.zeros((7, 22, 3)), skeleton()), q)
+
+
+def test_smoother_follows_a_steady_turn_whatever_the_signs():
+    """Every joint turning steadily about z (3 degrees a frame), each frame's sign flipped on every other frame
+    (q and -q are one rotation): through the rotation smoother (a local linear fit) the turn comes back
+    within a tenth of a degree on every frame (float32), instead of q being averaged with -q of its neighbours."""
+    angles = np.radians(3.0) * np.arange(12)
+    truth = np.repeat(quat.yaw(angles)[:, None], 22, 1).astype(np.float32)
+    q = truth.copy()
+    q[1::2] *= -1
+    out = rotation_stage(stage(3, 0.0), q, np.zeros((12, 22, 3)), skeleton())
+    assert np.degrees(quat.angle_between(out, truth)).max() < 0.1
+
+
+def test_swing_after_turns_its_fraction_of_the_way_to_the_joints():
+    """The source's left elbow bent 60 degrees about z (the forearm along +x, so the smallest swing is that
+    turn): from identity rotations, swing_after 1 puts the bones on the joints and 0.5 turns the elbow 30
+    degrees, the other joints staying as they were."""
+    rest = skeleton()
+    bent = quat.identity(1, 22, dtype=np.float64)
+    bent[0, 18] = quat.yaw(np.pi / 3)
+    src, _ = forward_kinematics(bent, rest[None, 0], rest)
+    src = np.repeat(src, 5, 0)
+    q = quat.identity(5, 22)
+    full = rotation_stage(stage(0, 1.0), q, src, rest)
+    joints, _ = forward_kinematics(full, np.repeat(rest[None, 0], 5, 0).astype(np.float32), rest.astype(np.float32))
+    assert np.allclose(joints, src, atol=1e-5)
+    half = rotation_stage(stage(0, 0.5), q, src, rest)
+    angles = quat.angle_between(half, q)
+    assert np.allclose(angles[:, 18], np.pi / 6, atol=1e-5)
+    assert np.allclose(np.delete(angles, 18, axis=1), 0, atol=1e-5)
+    # with the rotation smoother too: a held pose stays held
+    assert np.allclose(rotation_stage(stage(3, 0.5), q, src, rest), half, atol=1e-5)
+
+
+def test_replays_the_runtime_on_the_demo():
+    """On the bundled demo with the shipped weights and settings: SMRM's rotations and the source joints the
+    runtime handed on, recorded as it ran, replayed through rotation_stage, give the rotations it output."""
+    from pathlib import Path
+
+    from nets.core.inputs import load_points_file, load_source
+    demo = Path(__file__).resolve().parents[1] / "nets" / "data" / "demo"
+    V, F = load_points_file(demo / "target.ply")
+    r = Retargeter(V, F)
+    assert r.rotation_lag and r.swing_after       # the shipped settings have both: the replay has work to do
+    qs, raws = [], []
+    corrected, refined = r.corrected, r._point_refined
+    r.corrected = lambda q, src: qs.append(corrected(q, src)) or qs[-1]
+    r._point_refined = lambda j: raws.append(refined(j)) or raws[-1]
+    out = r.run(load_source(demo / "source"), vertices=False)
+    q, raw = np.concatenate(qs), np.concatenate(raws)
+    assert len(q) == len(out["rotations"]) == 40 and np.array_equal(raw, out["source_joints"])
+    replay = rotation_stage(r, q, raw, r.rest_joints)
+    assert np.degrees(quat.angle_between(replay, out["rotations"])).max() < 0.1
+    # and the replay is not the rotations unchanged: the smoother and the swing moved them
+    assert np.degrees(quat.angle_between(q, out["rotations"])).mean() > 0.5
