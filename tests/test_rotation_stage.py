@@ -11,9 +11,9 @@ from nets.evaluation.evaluate import rotation_stage
 from nets.runtime import Retargeter
 
 
-def stage(lag, after, width=1.5):
-    """The three settings rotation_stage reads, with the runtime's own :meth:`Retargeter.settled`."""
-    r = SimpleNamespace(rotation_lag=lag, swing_after=after, swing_after_width=width)
+def stage(lag, after, width=1.5, rotation_width=None):
+    """The settings rotation_stage reads, with the runtime's own :meth:`Retargeter.settled`."""
+    r = SimpleNamespace(rotation_lag=lag, rotation_width=rotation_width, swing_after=after, swing_after_width=width)
     r.settled = lambda q, joints, rest: Retargeter.settled(r, q, joints, rest)
     return r
 

@@ -592,7 +592,7 @@ def check_demo_parity(folder, V, F, scans):
         if r.rotation_lag:   # then smoothed over the rotation lag: signs made continuous, a local linear fit
             for i in range(1, len(q)):
                 q[i][(q[i] * q[i - 1]).sum(-1) < 0] *= -1
-            q = LagSmoother(r.rotation_lag, degree=1).run(q)
+            q = LagSmoother(r.rotation_lag, degree=1, width=r.rotation_width).run(q)     # runtime.json's width
             q /= np.linalg.norm(q, axis=-1, keepdims=True)
         if r.swing_after:   # then turned toward the source joints smoothed alike (over the rotation lag's frames)
             aim = LagSmoother(r.rotation_lag, degree=1, width=r.swing_after_width).run(raw) if r.rotation_lag else raw
@@ -744,7 +744,7 @@ def test_runtime_settings_file_and_overrides(weights, demo_inputs, tmp_path):
             Retargeter(V, F, w)
     # runtime.json's numbers in a range, else their defaults; checked: the root rule's percentile of the
     # source's leg length, the swing correction of SMRM's rotations, the pelvis-height estimate's percentile,
-    # the lag smoother's width (above 0)
+    # the lag smoother's width and the rotation smoother's (above 0)
     (w / "runtime.json").write_text(json.dumps({"height_joints": "unrefined"}))
     assert Retargeter(V, F, w).height_joints == "unrefined"
     (w / "runtime.json").write_text(json.dumps({}))
@@ -756,7 +756,8 @@ def test_runtime_settings_file_and_overrides(weights, demo_inputs, tmp_path):
                                      ("swing_after", 0.3, 0, (-0.1, 1.5, None)),
                                      ("swing_after_width", 2.0, 1.5, (0, 0.3, -1, 101, None)),
                                      ("pelvis_height", 90, None, (-1, 101)),
-                                     ("latency_width", 3.0, None, (0, 0.3, -1, 101))):
+                                     ("latency_width", 3.0, None, (0, 0.3, -1, 101)),
+                                     ("rotation_width", 2.5, None, (0, 0.3, -1, 101))):
         (w / "runtime.json").write_text(json.dumps({key: good}))
         assert getattr(Retargeter(V, F, w), key) == good
         (w / "runtime.json").write_text(json.dumps({}))

@@ -115,7 +115,7 @@ def rotation_stage(r: Retargeter, q, src, rest):
     if r.rotation_lag:
         for t in range(1, len(q)):
             q[t][(q[t] * q[t - 1]).sum(-1) < 0] *= -1
-        q = quat.normalize(LagSmoother(r.rotation_lag, degree=1).run(q)).astype(np.float32)
+        q = quat.normalize(LagSmoother(r.rotation_lag, degree=1, width=r.rotation_width).run(q)).astype(np.float32)
         src = LagSmoother(r.rotation_lag, degree=1, width=r.swing_after_width).run(src)
     return r.settled(q, src, rest) if r.swing_after else q
 

@@ -182,6 +182,7 @@ def run_pipeline(r: Retargeter, src, joint_filter, root_filter, latency: int = 0
 
 
 KEPT = ("height_quantile", "height_joints", "swing", "swing_after", "swing_after_width", "latency_width",
+        "rotation_width",
         "pelvis_height", "height_model", "height_rule", "height_bias", "root_lag", "contact_scale", "contact_weight", "floor_contact",
         "refine_first", "scale_ahead", "point_smoothing")      # runtime.json's keys chosen elsewhere
 
@@ -191,7 +192,7 @@ def write_settings(f: Path, settings: dict) -> None:
     chosen by ``nets.evaluation.skr_check --targets``), the root rule's ``height_quantile``, ``height_joints``,
     ``pelvis_height`` and ``height_model`` (``nets.training.height``), the rotations' ``swing`` correction and
     the one after their smoother (``swing_after``, ``swing_after_width``), the
-    lag smoother's ``latency_width``, the root's smoothing ``root_lag``, its ``contact_scale``,
+    lag smoother's ``latency_width``, the rotation smoother's ``rotation_width``, the root's smoothing ``root_lag``, its ``contact_scale``,
     ``contact_weight``, ``floor_contact``, ``scale_ahead`` and the point refiners' ``point_smoothing`` (chosen by ``nets.evaluation.evaluate --valset``) are not the
     tuner's to choose and are kept as they were."""
     kept = {k: v for k, v in (json.loads(f.read_text()) if f.exists() else {}).items()

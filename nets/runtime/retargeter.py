@@ -322,6 +322,10 @@ class Retargeter:
         # and SMRM's rotations over this many more (a local linear fit, nets.core.filters.LagSmoother): frame t
         # is final once scan t + latency + rotation_lag is in
         self.rotation_lag = int(settings.get("rotation_lag", 0) if rotation_lag is None else rotation_lag)
+        # that fit's Gaussian width (frames; None: rotation_lag / 2 + 1 / 2, nets.core.filters.LagSmoother), kept
+        # as a number of frames as latency_width is (chosen on the validation cases: README, *How it works*, step 2)
+        self.rotation_width = ranged("rotation_width", None, 100, "a width in frames from 0.5 to 100 or null",
+                                     bottom=MIN_WIDTH)
         # and the root over this many of those frames (the same local linear fit; at most rotation_lag, so no
         # latency of its own: the root is held until its frame's rotations come out). Its scale, the running
         # estimate of the source's pelvis height, changes over the first frames, and the root with it; this
@@ -459,7 +463,7 @@ class Retargeter:
         self.pending = np.empty((0, self.hypotheses, 22, 3), np.float32)    # readings before the first choice
         self.smoother = LagSmoother(self.latency, width=self.latency_width)
         self.block = FOLLOW_BLOCK        # frames the next block of following frames reads at once
-        self.rotation_smoother = LagSmoother(self.rotation_lag, degree=1)
+        self.rotation_smoother = LagSmoother(self.rotation_lag, degree=1, width=self.rotation_width)
         # the root's local linear fit over root_lag of those frames (its weights: _roots_out fits the roots with them)
         self.root_smoother = LagSmoother(min(self.root_lag, self.rotation_lag), degree=1)
         # the source joints that swing_after turns the rotations to, smoothed with the rotations' lag
