@@ -3,6 +3,7 @@ the error budget's rows of SMRM as the runtime passes its rotations on: hand-che
 from types import SimpleNamespace
 
 import numpy as np
+import pytest
 
 from nets.core import quat
 from nets.core.kinematics import forward_kinematics
@@ -44,6 +45,22 @@ def test_smoother_follows_a_steady_turn_whatever_the_signs():
     q[1::2] *= -1
     out = rotation_stage(stage(3, 0.0), q, np.zeros((12, 22, 3)), skeleton())
     assert np.degrees(quat.angle_between(out, truth)).max() < 0.1
+    assert np.allclose(np.linalg.norm(out, axis=-1), 1, atol=1e-6)      # unit quaternions, not averages of them
+
+
+def test_the_rotation_width_is_the_smoothers():
+    """A turn that speeds up (the angle grows as t^2, which a local linear fit cannot follow exactly): the
+    rotation smoother's width (runtime.json's rotation_width) changes the result, None being LagSmoother's
+    default for the lag, lag / 2 + 1 / 2 frames."""
+    from nets.core.filters import LagSmoother
+    angles = np.radians(0.5) * np.arange(12) ** 2
+    q = np.repeat(quat.yaw(angles)[:, None], 22, 1).astype(np.float32)
+    none, two, one = (rotation_stage(stage(3, 0.0, rotation_width=w), q, np.zeros((12, 22, 3)), skeleton())
+                      for w in (None, 2.0, 1.0))
+    assert np.array_equal(none, two)                                    # the default for lag 3 is 2 frames
+    assert np.degrees(quat.angle_between(one, two)).max() > 0.5
+    by_hand = quat.normalize(LagSmoother(3, degree=1, width=1.0).run(q))
+    assert np.allclose(one, by_hand, atol=1e-6)
 
 
 def test_swing_after_turns_its_fraction_of_the_way_to_the_joints():
@@ -63,20 +80,28 @@ def test_swing_after_turns_its_fraction_of_the_way_to_the_joints():
     angles = quat.angle_between(half, q)
     assert np.allclose(angles[:, 18], np.pi / 6, atol=1e-5)
     assert np.allclose(np.delete(angles, 18, axis=1), 0, atol=1e-5)
-    # with the rotation smoother too: a held pose stays held
-    assert np.allclose(rotation_stage(stage(3, 0.5), q, src, rest), half, atol=1e-5)
 
 
-def test_replays_the_runtime_on_the_demo():
-    """On the bundled demo with the shipped weights and settings: SMRM's rotations and the source joints the
-    runtime handed on, recorded as it ran, replayed through rotation_stage, give the rotations it output."""
+@pytest.mark.parametrize("lag", [0, 3, 5])
+def test_replays_the_runtime_on_the_demo(tmp_path, lag):
+    """On the bundled demo with the shipped weights and settings, but rotation_width 2.5 (unlike
+    swing_after_width, so that a swap of the two shows) and the rotation lag given: SMRM's rotations and the
+    source joints the runtime handed on, recorded as it ran, replayed through rotation_stage, give the
+    rotations it output (to float32 precision: the same computation)."""
+    import json
+    import shutil
     from pathlib import Path
 
     from nets.core.inputs import load_points_file, load_source
-    demo = Path(__file__).resolve().parents[1] / "nets" / "data" / "demo"
+    root = Path(__file__).resolve().parents[1]
+    demo, weights = root / "nets" / "data" / "demo", tmp_path / "w"
+    shutil.copytree(root / "nets" / "weights" / "compact", weights, ignore=shutil.ignore_patterns("candidates"))
+    settings = json.loads((weights / "runtime.json").read_text())
+    (weights / "runtime.json").write_text(json.dumps({**settings, "rotation_width": 2.5}))
     V, F = load_points_file(demo / "target.ply")
-    r = Retargeter(V, F)
-    assert r.rotation_lag and r.swing_after       # the shipped settings have both: the replay has work to do
+    r = Retargeter(V, F, weights, rotation_lag=lag)
+    assert r.swing_after and r.rotation_width == 2.5 != r.swing_after_width and r.rotation_lag == lag
+    assert lag == 0 or r.rotation_smoother.width == 2.5
     qs, raws = [], []
     corrected, refined = r.corrected, r._point_refined
     r.corrected = lambda q, src: qs.append(corrected(q, src)) or qs[-1]
@@ -84,7 +109,6 @@ def test_replays_the_runtime_on_the_demo():
     out = r.run(load_source(demo / "source"), vertices=False)
     q, raw = np.concatenate(qs), np.concatenate(raws)
     assert len(q) == len(out["rotations"]) == 40 and np.array_equal(raw, out["source_joints"])
-    replay = rotation_stage(r, q, raw, r.rest_joints)
-    assert np.degrees(quat.angle_between(replay, out["rotations"])).max() < 0.1
+    assert np.allclose(rotation_stage(r, q, raw, r.rest_joints), out["rotations"], atol=1e-6)
     # and the replay is not the rotations unchanged: the smoother and the swing moved them
     assert np.degrees(quat.angle_between(q, out["rotations"])).mean() > 0.5

@@ -744,7 +744,7 @@ def test_runtime_settings_file_and_overrides(weights, demo_inputs, tmp_path):
             Retargeter(V, F, w)
     # runtime.json's numbers in a range, else their defaults; checked: the root rule's percentile of the
     # source's leg length, the swing correction of SMRM's rotations, the pelvis-height estimate's percentile,
-    # the lag smoother's width and the rotation smoother's (above 0)
+    # the lag smoother's width and the rotation smoother's (from MIN_WIDTH, 0.5 frames)
     (w / "runtime.json").write_text(json.dumps({"height_joints": "unrefined"}))
     assert Retargeter(V, F, w).height_joints == "unrefined"
     (w / "runtime.json").write_text(json.dumps({}))
@@ -760,6 +760,8 @@ def test_runtime_settings_file_and_overrides(weights, demo_inputs, tmp_path):
                                      ("rotation_width", 2.5, None, (0, 0.3, -1, 101))):
         (w / "runtime.json").write_text(json.dumps({key: good}))
         assert getattr(Retargeter(V, F, w), key) == good
+        if key == "rotation_width":             # and it is the width the rotation smoother gets
+            assert Retargeter(V, F, w, rotation_lag=3).rotation_smoother.width == good
         (w / "runtime.json").write_text(json.dumps({}))
         assert getattr(Retargeter(V, F, w), key) == default
         for bad in bads:
@@ -906,7 +908,8 @@ def test_rotation_lag_smooths_the_output(demo_inputs):
 
 
 def test_root_lag_smooths_the_root_within_the_rotation_lag(tmp_path, demo_inputs):
-    """runtime.json's root_lag: the root through the rotation smoother's local linear fit over that many frames
+    """runtime.json's root_lag: the root through a local linear fit like the rotation smoother's (at the default
+    width for its lag, whatever rotation_width is) over that many frames
     (at most the rotation lag: no latency of its own). The frames come out as before, the root's acceleration
     falls, and the root stays within a centimetre of the unsmoothed one; more than the rotation lag is the
     rotation lag; a value that is not a whole number of frames is refused. (Each frame at its own root scale,

@@ -88,6 +88,18 @@ def test_smrm_paper_losses_train(data, tmp_path):
         train.SMRMStage("tiny", data, tmp_path, 0, losses="other")
 
 
+def test_smrm_geodesic_weight_scales_the_rotation_term(data, tmp_path, monkeypatch):
+    """--w-geodesic weighs the paired loss's rotation geodesic alone: on one fixed batch from the same weights the
+    objective is linear in it (W = 2 adds to W = 1 what W = 1 adds to W = 0, the geodesic, which is positive);
+    a negative weight, or one with the paper's recipe (which has no such term), is refused."""
+    L = [fixed_loss(make("smrm", data, tmp_path / str(w), w_geodesic=w), monkeypatch) for w in (0.0, 1.0, 2.0)]
+    assert L[1] - L[0] > 1e-3
+    assert abs((L[2] - L[1]) - (L[1] - L[0])) < 1e-4 * L[2]
+    for bad in ({"w_geodesic": -1.0}, {"w_geodesic": 2.0, "losses": "paper"}):
+        with pytest.raises(ValueError, match="w_geodesic"):
+            train.SMRMStage("tiny", data, tmp_path, 0, **bad)
+
+
 def test_dense_vote_loss_hand_checked():
     """Two points, one joint, identity frame: the target weights are the softmax of -d^2 / (2 (0.08 s)^2);
     the cross-entropy term is 0.01 (-sum t log w); the vote term is sum t |point + offset - joint|."""

@@ -22,7 +22,8 @@ scores it against ``gt.npz`` (SPEC 8). On the same cases:
   from: ours with the true root put back, SMRM on the true source joints, the
   SKR source joints SMRM reads (root-relative), and for scale the Acc of the
   source's own pose held still and of the true source joints through the runtime's lag smoother (what the
-  smoothing alone costs).
+  smoothing alone costs), and SMRM on the true source joints as the runtime passes its rotations on
+  (:func:`rotation_stage`: its rotation smoother, then ``swing_after``).
 """
 from __future__ import annotations
 
@@ -294,8 +295,9 @@ def main(argv=None) -> None:
             + (f" The SMRM rows of the error budget include `runtime.json`'s swing correction (weight {swing})."
                if swing else "")
             + (f" The whole pipeline's rows include `runtime.json`'s swing after the rotation smoother (`swing_after`, "
-               f"weight {after}); of the SMRM rows of the error budget only the two that say so do (the others are "
-               "SMRM's own rotations)." if after else "")
+               f"weight {after})." if after else "")
+            + " Of the SMRM rows of the error budget, the two that say *as the runtime passes its rotations on* "
+              "include the rotation smoother and the swing after it; the others are SMRM's own rotations."
             + "\n" + table(results, cases))
     out = a.out or Path("docs") / f"eval_{a.preset}.md"
     out.parent.mkdir(parents=True, exist_ok=True)

@@ -155,7 +155,9 @@ def scan_inputs(r: Retargeter, scans) -> None:
 def run_pipeline(r: Retargeter, src, joint_filter, root_filter, latency: int = 0, rotation_lag: int = 0) -> np.ndarray:
     """Joints of the target for SKR source joints ``src`` with the given latency, rotation lag and (alpha, beta)
     filters (the runtime's own source and point refiners, contact scale, floor contact, rotation smoothing and swing after it,
-    ``Retargeter._placed`` and ``_frames_out``)."""
+    ``Retargeter._placed`` and ``_frames_out``). The smoothers keep runtime.json's widths in frames
+    (``latency_width``, ``rotation_width``) whatever latency and rotation lag are tried, as the runtime does with
+    ``--latency`` and ``--rotation-lag``."""
     # the source refiner where the runtime has it: before the lag smoother (push) or after it (_retarget)
     if r.source_refiner is not None:        # a new sequence for a temporal refiner
         r.source_refiner.reset()

@@ -326,7 +326,8 @@ class Retargeter:
         # as a number of frames as latency_width is (chosen on the validation cases: README, *How it works*, step 2)
         self.rotation_width = ranged("rotation_width", None, 100, "a width in frames from 0.5 to 100 or null",
                                      bottom=MIN_WIDTH)
-        # and the root over this many of those frames (the same local linear fit; at most rotation_lag, so no
+        # and the root over this many of those frames (a local linear fit too, at LagSmoother's default width for
+        # its lag: rotation_width is the rotations' alone; at most rotation_lag, so no
         # latency of its own: the root is held until its frame's rotations come out). Its scale, the running
         # estimate of the source's pelvis height, changes over the first frames, and the root with it; this
         # takes out the pelvis's remaining jitter and the steps of that scale (chosen on the validation cases: README, *Results*)

@@ -366,6 +366,9 @@ class SMRMStage(Stage):
         self.losses, self.noise = losses, noise
         if losses not in ("paired", "paper"):
             raise ValueError(f"losses must be 'paired' or 'paper', got {losses!r}")
+        if w_geodesic < 0 or (losses == "paper" and w_geodesic != 1):
+            raise ValueError(f"w_geodesic weights the paired loss's rotation geodesic: a number from 0, with "
+                             f"losses 'paired' (got {w_geodesic} with losses {losses!r})")
         self.scale = torch.full((22, 3), 0.1)
         self.filt = cfg.joint_filter
         # the runtime's fixed-lag smoothing of the source joints (nets.core.filters.LagSmoother), applied to
