@@ -71,3 +71,16 @@ def test_multiply_equals_roma():
     b = R.normalize(torch.randn(30, 4, generator=g, dtype=torch.float64))
     ref = R.xyzw_to_wxyz(roma.quat_product(R.wxyz_to_xyzw(a), R.wxyz_to_xyzw(b)))
     assert torch.allclose(R.multiply(a, b), ref, atol=1e-12)
+
+
+def test_numpy_continuous_signs_hand_checked():
+    """quat.continuous: each quaternion on the side of the one before (and of ``prev`` before the first), joint
+    by joint; the input is left as it was."""
+    import numpy as np
+    from nets.core import quat
+    a, b = np.array([1.0, 0, 0, 0]), np.array([0.6, 0.8, 0, 0])
+    q = np.stack([np.stack([a, b]), np.stack([-a, b]), np.stack([-a, -b])])     # (3 frames, 2 joints, 4)
+    out = quat.continuous(q)
+    assert np.array_equal(out, np.stack([np.stack([a, b])] * 3))
+    assert np.array_equal(q[1, 0], -a)                                            # a copy
+    assert np.array_equal(quat.continuous(q, prev=np.stack([-a, -b])), -out)     # the side of prev

@@ -35,6 +35,18 @@ def canonical(q):
     return np.where(q[..., :1] < 0, -q, q)
 
 
+def continuous(q, prev=None):
+    """A copy of quaternions q (T, ..., 4) along a sequence, each turned to -q where it is more than half a turn
+    (in 4D) from the one before it (``prev`` (..., 4) before the first, if given): q and -q are one rotation,
+    and an average over frames needs them on one side."""
+    q = np.array(q)
+    for t in range(len(q)):
+        before = prev if t == 0 else q[t - 1]
+        if before is not None:
+            q[t][(q[t] * before).sum(-1) < 0] *= -1
+    return q
+
+
 def cross(a, b):
     ax, ay, az = a[..., 0], a[..., 1], a[..., 2]
     bx, by, bz = b[..., 0], b[..., 1], b[..., 2]

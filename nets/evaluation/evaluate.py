@@ -112,10 +112,9 @@ def rotation_stage(r: Retargeter, q, src, rest):
     rotation stage passes them on (``Retargeter._frames_out``): each joint's sign kept continuous, through the
     rotation smoother (``rotation_lag``), then turned ``swing_after`` of the way toward the source joints
     smoothed alike (``Retargeter.settled``). The runtime's own filters, run on the whole sequence at once."""
-    q = np.array(q, np.float32)
+    q = np.asarray(q, np.float32)
     if r.rotation_lag:
-        for t in range(1, len(q)):
-            q[t][(q[t] * q[t - 1]).sum(-1) < 0] *= -1
+        q = quat.continuous(q)
         q = quat.normalize(LagSmoother(r.rotation_lag, degree=1, width=r.rotation_width).run(q)).astype(np.float32)
         src = LagSmoother(r.rotation_lag, degree=1, width=r.swing_after_width).run(src)
     return r.settled(q, src, rest) if r.swing_after else q

@@ -822,11 +822,8 @@ class Retargeter:
         pushed = q
         if self.rotation_lag:
             if len(q):
-                q = q.copy()
-                for t in range(len(q)):        # q and -q are one rotation: keep each joint's sign continuous
-                    if self.q_last is not None:
-                        q[t][(q[t] * self.q_last).sum(-1) < 0] *= -1
-                    self.q_last = q[t]
+                q = quat.continuous(q, self.q_last)     # each joint's sign continuous, for the smoother
+                self.q_last = q[-1]
                 self.held_raw = np.concatenate([self.held_raw, raw])
                 aim = self.swing_smoother.push(raw) if self.swing_after else None
                 q = self.rotation_smoother.push(q)
