@@ -190,6 +190,28 @@ def test_quat_round_trips_and_hand_checked_turns():
     assert quat.angle_between(b[2], quat.identity()) == pytest.approx(np.pi)
     assert quat.angle_between(b[3], quat.identity()) == pytest.approx(np.arccos(0.8))
     assert np.allclose(quat.canonical(-q), q)
+    # from_matrix keeps any leading shape, an empty batch included, and picks each of Shepperd's four pivots:
+    # the identity (w), and the half turns about X, Y and Z (x, y, z)
+    pivots = np.stack([np.eye(3), np.diag([1.0, -1, -1]), np.diag([-1.0, 1, -1]), np.diag([-1.0, -1, 1])])
+    assert np.allclose(quat.from_matrix(pivots), np.eye(4))
+    assert quat.from_matrix(M.reshape(10, 20, 3, 3)).shape == (10, 20, 4)
+    assert np.allclose(quat.from_matrix(M.reshape(10, 20, 3, 3)), q.reshape(10, 20, 4), atol=1e-6)
+    assert quat.from_matrix(np.zeros((0, 22, 3, 3))).shape == (0, 22, 4)
+
+
+def test_kabsch_hand_cases():
+    """The rotation that best takes directions a onto b: exact for b = R a; for b a mirror image of a (no
+    rotation does it) still a rotation, det +1, not the reflection; batched over leading axes."""
+    from nets.core.ik import kabsch
+    a = np.array([[1.0, 0, 0], [0, 1.0, 0], [0, 0, 1.0]])
+    Rz = quat.to_matrix(quat.yaw(0.7))
+    assert np.allclose(kabsch(a, a @ Rz.T), Rz, atol=1e-12)
+    M = kabsch(a, a * [1.0, 1.0, -1.0])              # z mirrored
+    assert np.isclose(np.linalg.det(M), 1.0) and np.allclose(M @ M.T, np.eye(3), atol=1e-12)
+    g = np.random.default_rng(5)
+    R = quat.to_matrix(quat.normalize(g.normal(size=(4, 2, 4))))
+    pts = g.normal(size=(4, 2, 3, 3))
+    assert np.allclose(kabsch(pts, pts @ np.swapaxes(R, -1, -2)), R, atol=1e-9)
 
 
 def test_quat_equals_torch_rotations():

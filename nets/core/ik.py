@@ -16,20 +16,22 @@ from .skeleton import PARENTS
 CHILDREN = [[c for c, p in enumerate(PARENTS) if p == j] for j in range(len(PARENTS))]
 
 
+_EYE = np.eye(3)
+
+
 def kabsch(a, b):
     """Rotation matrices (..., 3, 3) M minimising sum_k |M a_k - b_k|^2 for directions a, b (..., K, 3)."""
     H = np.swapaxes(a, -1, -2) @ b
     U, _, Vh = np.linalg.svd(H)
     V, Ut = np.swapaxes(Vh, -1, -2), np.swapaxes(U, -1, -2)
-    d = np.sign(np.linalg.det(V @ Ut))
-    D = np.zeros(H.shape)
-    D[..., 0, 0] = D[..., 1, 1] = 1
-    D[..., 2, 2] = d
-    return V @ D @ Ut
+    # V diag(1, 1, d) U^T, d = sign det(V U^T): V's last column times d (no diagonal matrix built)
+    V = V * np.concatenate([np.ones(H.shape[:-2] + (2,)), np.sign(np.linalg.det(V @ Ut))[..., None]], -1)[..., None, :]
+    return V @ Ut
 
 
 def _unit(v):
-    return v / np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), 1e-9)
+    # the norm as a plain sum (np.linalg.norm's checks cost more than the sum at these sizes; this runs per frame)
+    return v / np.maximum(np.sqrt((v * v).sum(-1, keepdims=True)), 1e-9)
 
 
 def _levels():
@@ -63,16 +65,16 @@ def swing(u, v):
 
 
 def _swing_unit(u, v):
-    c = (u * v).sum(-1)[..., None, None]
+    c1 = 1 + (u * v).sum(-1)
     w = u + v
     R = 2 * v[..., :, None] * u[..., None, :]
-    R -= w[..., :, None] * w[..., None, :] / np.maximum(1 + c, 1e-12)
-    R += np.eye(3)
-    anti = (1 + c)[..., 0, 0] < 1e-7
+    R -= w[..., :, None] * (w / np.maximum(c1, 1e-12)[..., None])[..., None, :]
+    R += _EYE
+    anti = c1 < 1e-7
     if anti.any():
         alt = np.where(np.abs(u[anti][..., :1]) < 0.9, [1.0, 0, 0], [0, 1.0, 0])
         n = _unit(np.cross(u[anti], alt))
-        R[anti] = 2 * n[..., :, None] * n[..., None, :] - np.eye(3)
+        R[anti] = 2 * n[..., :, None] * n[..., None, :] - _EYE
     return R
 
 
@@ -85,11 +87,12 @@ def analytic_rotations(joints, rest_joints):
     few array operations a depth; converted to quaternions once at the end).
     """
     joints = np.asarray(joints, np.float64)
-    rest = np.broadcast_to(np.asarray(rest_joints, np.float64), joints.shape)
-    # every joint's bone from its parent, as a unit direction: observed and in the template
+    rest = np.asarray(rest_joints, np.float64)
+    # every joint's bone from its parent, as a unit direction: observed and in the template (its own shape,
+    # (22, 3) or batched as joints: the products below broadcast)
     obs = _unit(joints - joints[..., PARENT_INDEX, :])
     tpl = _unit(rest - rest[..., PARENT_INDEX, :])
-    G = np.broadcast_to(np.eye(3), joints.shape[:-1] + (3, 3)).copy()          # (..., 22, 3, 3)
+    G = np.broadcast_to(_EYE, joints.shape[:-1] + (3, 3)).copy()          # (..., 22, 3, 3)
     G[..., MULTI, :, :] = kabsch(tpl[..., KIDS, :], obs[..., KIDS, :])
     for one, par, child, leaf, lpar in LEVELS:
         if len(one):
@@ -104,8 +107,9 @@ def analytic_rotations(joints, rest_joints):
 
 
 def _depths():
-    """Per depth of the tree (root first): all its joints, its one-child joints and their children, and its
-    joints of several children."""
+    """Per depth of the tree (root first), as index arrays (built once: a list index is converted on every
+    use): all its joints and their parents, its one-child joints and their children, and its joints of
+    several children, each with its children."""
     depth = [0] * len(PARENTS)
     for j, p in enumerate(PARENTS):
         depth[j] = depth[p] + 1 if p >= 0 else 0
@@ -113,7 +117,8 @@ def _depths():
     for d in range(max(depth) + 1):
         js = [j for j in range(len(PARENTS)) if depth[j] == d]
         one = [j for j in js if len(CHILDREN[j]) == 1]
-        out.append((js, one, [CHILDREN[j][0] for j in one], [j for j in js if len(CHILDREN[j]) > 1]))
+        out.append((np.array(js, int), PARENT_INDEX[js], np.array(one, int), np.array([CHILDREN[j][0] for j in one], int),
+                    [(j, np.array(CHILDREN[j], int)) for j in js if len(CHILDREN[j]) > 1]))
     return out
 
 
@@ -134,21 +139,20 @@ def correct_swing(q, joints, rest_joints, weight: float):
         return q
     L = quat.to_matrix(np.asarray(q, np.float64))
     joints = np.asarray(joints, np.float64)
-    rest = np.broadcast_to(np.asarray(rest_joints, np.float64), joints.shape)
+    rest = np.asarray(rest_joints, np.float64)
     obs = _unit(joints - joints[..., PARENT_INDEX, :])
-    tpl = _unit(rest - rest[..., PARENT_INDEX, :])
+    tpl = _unit(rest - rest[..., PARENT_INDEX, :])      # (22, 3) or batched as joints: matmul broadcasts
     G = L.copy()
-    for d, (js, one, child, multi) in enumerate(DEPTHS):
+    for d, (js, par, one, child, multi) in enumerate(DEPTHS):
         if d:
-            G[..., js, :, :] = G[..., PARENT_INDEX[js], :, :] @ L[..., js, :, :]
+            G[..., js, :, :] = G[..., par, :, :] @ L[..., js, :, :]
         fits = []
-        if one:
+        if len(one):     # u: a unit bone direction turned by a rotation, so already of unit length
             u = (G[..., one, :, :] @ tpl[..., child, :, None])[..., 0]
-            fits.append((one, _swing_unit(_unit(u), obs[..., child, :])))
-        for j in multi:
-            kids = CHILDREN[j]
+            fits.append((one, _swing_unit(u, obs[..., child, :])))
+        for j, kids in multi:
             pred = (G[..., j, None, :, :] @ tpl[..., kids, :, None])[..., 0]
-            fits.append(([j], kabsch(pred, obs[..., kids, :])[..., None, :, :]))
+            fits.append((j, kabsch(pred, obs[..., kids, :])))
         for sel, M in fits:
             if weight != 1:
                 M = quat.to_matrix(quat.power(quat.from_matrix(M), weight))

@@ -27,7 +27,8 @@ def conjugate(q):
 
 
 def normalize(q, eps=1e-8):
-    return q / np.maximum(np.linalg.norm(q, axis=-1, keepdims=True), eps)
+    # the norm as a plain sum: np.linalg.norm's checks cost more than the sum on a frame's 22 rotations
+    return q / np.maximum(np.sqrt((q * q).sum(-1, keepdims=True)), eps)
 
 
 def canonical(q):
@@ -115,11 +116,11 @@ def from_matrix(m):
     """Rotation matrices (..., 3, 3) -> unit quaternions (..., 4) with w >= 0 (Shepperd's method: of the four
     formulas, the one whose pivot is largest; all four and the pivots come from one linear map)."""
     m = np.asarray(m, np.float64)
-    v = np.concatenate([m.reshape(m.shape[:-2] + (9,)), np.ones(m.shape[:-2] + (1,))], -1)
-    out = v @ _FROM_MATRIX                                   # (..., 20)
-    cands, diag = out[..., :16].reshape(m.shape[:-2] + (4, 4)), out[..., 16:]
-    best = np.take_along_axis(cands, diag.argmax(-1)[..., None, None], -2)[..., 0, :]
-    return canonical(normalize(best)).astype(np.float32)
+    lead = m.shape[:-2]
+    out = m.reshape(-1, 9) @ _FROM_MATRIX[:9] + _FROM_MATRIX[9]      # (n, 20): the map of (m, 1)
+    cands = out[:, :16].reshape(-1, 4, 4)
+    best = cands[np.arange(len(cands)), out[:, 16:].argmax(-1)]       # each row's candidate of largest pivot
+    return canonical(normalize(best)).astype(np.float32).reshape(lead + (4,))
 
 
 def between(u, v, eps=1e-9):

@@ -148,8 +148,8 @@ class GRU:
             hl = h[l]
             for t in range(T):
                 gh = hl @ whT + bh
-                r = _sigmoid(gi[:, t, :H] + gh[:, :H])
-                z = _sigmoid(gi[:, t, H:2 * H] + gh[:, H:2 * H])
+                rz = _sigmoid(gi[:, t, :2 * H] + gh[:, :2 * H])      # both gates in one pass (this runs per frame)
+                r, z = rz[:, :H], rz[:, H:]
                 n = np.tanh(gi[:, t, 2 * H:] + r * gh[:, 2 * H:])
                 hl = (1 - z) * n + z * hl
                 outs[:, t] = hl

@@ -911,8 +911,12 @@ class Retargeter:
         if len(self.point_clouds) < len(joints):
             raise RuntimeError(f"the point refiner holds {len(self.point_clouds)} scans for {len(joints)} frames")
         pts, self.point_clouds = self.point_clouds[:len(joints)], self.point_clouds[len(joints):]
-        out = self.point_refiner(pts, joints)
-        out = out if self.point_refiner_2 is None else self.point_refiner_2(pts, out)
+
+        def refined(sl):        # each frame on its own (no state), so a long call's frames go over the threads
+            out = self.point_refiner(pts[sl], joints[sl])
+            return out if self.point_refiner_2 is None else self.point_refiner_2(pts[sl], out)
+        parts = _split(len(joints), WORKERS) if len(joints) >= 2 * CHUNK else [slice(None)]
+        out = np.concatenate(_map(refined, parts))
         if self.point_filter is None:
             return out
         d = out.astype(np.float64) - joints
