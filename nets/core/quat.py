@@ -141,7 +141,7 @@ def power(q, t):
     """q^t: the rotation of unit quaternions q (..., 4) scaled to the fraction t (..., or a scalar) of its
     angle about the same axis (the slerp from the identity to q; t = 0 the identity, t = 1 q itself)."""
     q = canonical(np.asarray(q, np.float64))
-    s = np.linalg.norm(q[..., 1:], axis=-1, keepdims=True)
+    s = np.sqrt((q[..., 1:] * q[..., 1:]).sum(-1, keepdims=True))
     half = np.arctan2(s, q[..., :1]) * np.asarray(t, np.float64)[..., None]
     axis = q[..., 1:] / np.maximum(s, 1e-12)
     return np.concatenate([np.cos(half), axis * np.sin(half)], -1)

@@ -3,9 +3,8 @@
     python -m nets.evaluation.benchmark [--frames 200] [--out docs/benchmark.md] [--before COMMIT] [--since COMMIT]
 
 Rows: the numpy runtime as it was at ``--before`` (run from a git worktree of that commit, its own
-benchmark command and weights), this runtime at ``--since`` (a worktree of that commit running this
-benchmark's first row: the shipped settings before the readings and skinning were split over threads and
-following frames read in blocks), then the current one (``nets.runtime``, shipped weights) with the shipped
+benchmark command and weights), this runtime at ``--since`` (a worktree of that commit, before the latest
+speed work, running this benchmark's first row with its own shipped weights and settings), then the current one (``nets.runtime``, shipped weights) with the shipped
 settings under one and two BLAS threads, with one SKR reading a scan, and with the settings before (1024
 points x 4 readings); each row in a fresh process (BLAS threads are fixed when numpy loads). Per frame on
 a 13,718-vertex target and 2048-point scans: SKR, one SMRM step, FK + LBS, the whole online step and where
@@ -32,8 +31,8 @@ from ..runtime.retargeter import FOLLOW_BLOCK
 ROOT = Path(__file__).resolve().parent.parent.parent
 DEMO = ROOT / "nets" / "data" / "demo"
 BEFORE = "18438de"
-SINCE = "e369fc5"      # the runtime before its source refiner read its members' inputs once, in float32
-SINCE_WHAT = " (before the source refiner's inputs were read once for its MLPs, in float32)"
+SINCE = "9aec070"      # the runtime before its per-frame rotation math was made cheaper (a4a9f4b)
+SINCE_WHAT = " (before the rotation math of the swing and the analytic rotations was made cheaper and the point refiners ran in threads)"
 
 
 def _timeit(fn, n):
