@@ -212,3 +212,28 @@ def test_swing_correction_puts_joints_on_the_observed_and_keeps_twist():
         err[w] = np.linalg.norm(Jc - J, axis=-1).mean()
     assert err[1.0] < 1e-5 and err[0.0] > 0.05 and err[1.0] < err[0.5] < err[0.0], err
     assert correct_swing(bad, J, Rj, 0.0) is bad
+
+
+def test_swing_correction_of_float32_rotations_equals_float64():
+    """The runtime hands correct_swing SMRM's float32 rotations, whose matrices are rotations only to ~1e-7; the
+    swing divides by 1 + u.v, which near an opposite bone amplifies a direction u that is not of unit length.
+    Over 2,000 random frames (many bones far from their observed direction) the result must match that of the
+    same rotations normalised in float64 (it did not, up to 0.2 rad, with the turned direction left
+    unnormalised)."""
+    from nets.core import quat
+    from nets.core.ik import PARENTS, correct_swing
+    g = np.random.default_rng(0)
+
+    def skeleton(*shape):
+        J = np.zeros(shape + (22, 3))
+        for j, p in enumerate(PARENTS):
+            if p >= 0:
+                J[..., j, :] = J[..., p, :] + g.normal(size=shape + (3,)) * 0.2
+        return J
+    q32 = quat.normalize(g.normal(size=(2000, 22, 4))).astype(np.float32)
+    J, R = skeleton(2000), skeleton()
+    q64 = quat.normalize(q32.astype(np.float64))
+    for w in (1.0, 0.2):
+        a, b = correct_swing(q32, J, R, w), correct_swing(q64, J, R, w)
+        angle = 2 * np.arccos(np.clip(np.abs((a.astype(np.float64) * b).sum(-1)), 0, 1))
+        assert angle.max() < 2e-3, (w, angle.max())

@@ -147,9 +147,10 @@ def correct_swing(q, joints, rest_joints, weight: float):
         if d:
             G[..., js, :, :] = G[..., par, :, :] @ L[..., js, :, :]
         fits = []
-        if len(one):     # u: a unit bone direction turned by a rotation, so already of unit length
+        if len(one):     # u normalised again: float32 q makes L (and the chain G) rotations only to ~1e-7, and
+            # the swing divides by 1 + u.v, which amplifies that near an opposite bone
             u = (G[..., one, :, :] @ tpl[..., child, :, None])[..., 0]
-            fits.append((one, _swing_unit(u, obs[..., child, :])))
+            fits.append((one, _swing_unit(_unit(u), obs[..., child, :])))
         for j, kids in multi:
             pred = (G[..., j, None, :, :] @ tpl[..., kids, :, None])[..., 0]
             fits.append((j, kabsch(pred, obs[..., kids, :])))
