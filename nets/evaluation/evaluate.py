@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import time
 from pathlib import Path
 
@@ -258,15 +259,20 @@ def main(argv=None) -> None:
     a = ap.parse_args(argv)
     if a.valset:
         from .tune import valset
-        testset = cache_dir() / "valset"
-        (testset / "cases.json").write_text(json.dumps([{"name": c.name, "group": "val"} for c in valset()], indent=1))
         if a.out is None:
             raise SystemExit("--valset needs --out (docs/eval_*.md is the test set's)")
+        testset = cache_dir() / "valset"
+        cases = [{"name": c.name, "group": "val"} for c in valset()]
+        # the list, for reference, written whole under another name and then renamed: two candidate evaluations
+        # started together must not read each other's half-written file (one did)
+        tmp = testset / f"cases.json.{os.getpid()}"
+        tmp.write_text(json.dumps(cases, indent=1))
+        os.replace(tmp, testset / "cases.json")
     else:
         testset = a.testset or cache_dir() / "testset"
-    if not (testset / "cases.json").exists():
-        raise SystemExit(f"no test set at {testset}: run `python -m nets.engine.dataset test` first")
-    cases = json.loads((testset / "cases.json").read_text())
+        if not (testset / "cases.json").exists():
+            raise SystemExit(f"no test set at {testset}: run `python -m nets.engine.dataset test` first")
+        cases = json.loads((testset / "cases.json").read_text())
     if a.only is not None:
         if not a.only or "/" in a.only or "\\" in a.only:
             raise SystemExit("--only needs some text of a case's name (no slashes)")
