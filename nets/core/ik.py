@@ -24,14 +24,13 @@ def kabsch(a, b):
     H = np.swapaxes(a, -1, -2) @ b
     U, _, Vh = np.linalg.svd(H)
     V, Ut = np.swapaxes(Vh, -1, -2), np.swapaxes(U, -1, -2)
-    # V diag(1, 1, d) U^T, d = sign det(V U^T): V's last column times d (no diagonal matrix built)
-    V = V * np.concatenate([np.ones(H.shape[:-2] + (2,)), np.sign(np.linalg.det(V @ Ut))[..., None]], -1)[..., None, :]
+    # V diag(1, 1, d) U^T, d = sign det(V U^T): V's last column times d (V is svd's own array, not used after)
+    V[..., :, 2] *= np.sign(np.linalg.det(V @ Ut))[..., None]
     return V @ Ut
 
 
 def _unit(v):
-    # the norm as a plain sum (np.linalg.norm's checks cost more than the sum at these sizes; this runs per frame)
-    return v / np.maximum(np.sqrt((v * v).sum(-1, keepdims=True)), 1e-9)
+    return quat.normalize(v, 1e-9)
 
 
 def _levels():
