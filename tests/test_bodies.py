@@ -1,7 +1,8 @@
 import numpy as np
 import pytest
 
-from nets.engine.bodies import ADULT_RANGE, EXTRA_TEST_BODIES, TEST_BODIES, Body, sample_phenotypes
+from nets.engine import bodies
+from nets.engine.bodies import ADULT_RANGE, EXTRA_TEST_BODIES, TEST_BODIES, Body, sample_phenotypes, save_cached
 from nets.core.skeleton import LIMB_DIRECTIONS, JOINT_NAMES
 
 
@@ -29,6 +30,25 @@ def test_save_load_round_trip(mid_body, tmp_path):
     mid_body.save(tmp_path / "b.npz")
     b = Body.load(tmp_path / "b.npz")
     assert np.array_equal(b.vertices, mid_body.vertices) and b.phenotype == mid_body.phenotype
+
+
+def test_cache_file_is_written_whole_or_not_at_all(tmp_path, monkeypatch):
+    f = tmp_path / "c" / "clip.npz"
+    save_cached(f, a=np.arange(3))                  # makes the folder
+    real = np.savez
+
+    def dies_half_way(path, **arrays):              # a process killed (or a disk full) mid-write
+        real(path, **arrays)
+        with open(path, "r+b") as fh:
+            fh.truncate(20)
+        raise OSError("no space left on device")
+
+    monkeypatch.setattr(bodies.np, "savez", dies_half_way)
+    with pytest.raises(OSError):
+        save_cached(f, a=np.arange(5))
+    with np.load(f) as d:                           # the file that was there is untouched, whole
+        assert d["a"].tolist() == [0, 1, 2]
+    assert [p.name for p in f.parent.iterdir()] == ["clip.npz"]     # and no partial file is left beside it
 
 
 def test_test_bodies_outside_training_range():

@@ -59,6 +59,19 @@ def cache_dir() -> Path:
     return d
 
 
+def save_cached(path: Path, compressed: bool = False, **arrays) -> None:
+    """Write a cache file whole or not at all: into a temporary file beside it, then renamed over it, so that
+    processes started together (two window builders, say) never read one another's half-written file."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.stem}.{os.getpid()}.part.npz")
+    try:
+        (np.savez_compressed if compressed else np.savez)(tmp, **arrays)
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
 @dataclasses.dataclass
 class Body:
     """A T-pose body. Arrays are float32 (faces int32)."""
@@ -78,9 +91,9 @@ class Body:
         return float(self.vertices[:, 2].max() - self.vertices[:, 2].min())
 
     def save(self, path) -> None:
-        np.savez_compressed(path, vertices=self.vertices, faces=self.faces, weights=self.weights,
-                            rest_joints=self.rest_joints, name=np.array(self.name),
-                            phenotype=np.array(json.dumps(self.phenotype)))
+        save_cached(path, compressed=True, vertices=self.vertices, faces=self.faces, weights=self.weights,
+                    rest_joints=self.rest_joints, name=np.array(self.name),
+                    phenotype=np.array(json.dumps(self.phenotype)))
 
     @classmethod
     def load(cls, path) -> "Body":

@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from .bodies import (ADULT_RANGE, ALL_AGES_RANGE, EXTRA_TEST_BODIES, TEST_BODIES, Body, cache_dir,
+from .bodies import (ADULT_RANGE, ALL_AGES_RANGE, EXTRA_TEST_BODIES, TEST_BODIES, Body, cache_dir, save_cached,
                      get_bodies, sample_phenotypes)
 from .bvh import load_motion
 from .synth import ScanConfig, pose_sequence, retarget_root, sample_surface, synthesize_scans
@@ -65,9 +65,8 @@ def motion(clip: str, fps: float = 30.0) -> dict:
     """Converted clip as a dict (rotations, root normalised, fps), cached in ``cache/motions``."""
     f = cache_dir() / "motions" / f"{clip}_{fps:g}fps.npz"
     if not f.exists():
-        f.parent.mkdir(exist_ok=True)
         m = load_motion(clip_path(clip), fps=fps)
-        np.savez(f, rotations=m.rotations, root=m.root, fps=np.float32(fps),
+        save_cached(f, rotations=m.rotations, root=m.root, fps=np.float32(fps),
                  tpose_joints=m.tpose_joints, pelvis_height=np.float64(m.pelvis_height))
     with np.load(f, allow_pickle=False) as d:
         return {k: d[k] for k in d.files}

@@ -19,7 +19,7 @@ import torch
 
 from ..core.skeleton import JOINT_NAMES
 from ..models import rotations as rot
-from .bodies import EXTRA_TEST_BODIES, PHENOTYPES, TEST_BODIES, Body, cache_dir, make_bodies
+from .bodies import EXTRA_TEST_BODIES, PHENOTYPES, TEST_BODIES, Body, cache_dir, make_bodies, save_cached
 from ..models.kinematics import forward_kinematics, linear_blend_skinning
 
 HELD_OUT = 0.08
@@ -60,12 +60,11 @@ def build_pool(n: int, seed: int, batch: int = 16, corners: bool = False) -> dic
     """Arrays of n bodies (cached as ``cache/pool/pool_<n>_<seed>[_corners].npz``)."""
     f = cache_dir() / "pool" / f"pool_{n}_{seed}{'_corners' if corners else ''}.npz"
     if not f.exists():
-        f.parent.mkdir(exist_ok=True)
         ph = sample_phenotypes(n, np.random.default_rng(seed), corners)
         bodies: list[Body] = []
         for s in range(0, n, batch):
             bodies += make_bodies(ph[s:s + batch])
-        np.savez(f, vertices=np.stack([b.vertices for b in bodies]), rest_joints=np.stack([b.rest_joints for b in bodies]),
+        save_cached(f, vertices=np.stack([b.vertices for b in bodies]), rest_joints=np.stack([b.rest_joints for b in bodies]),
                  faces=bodies[0].faces, weights=bodies[0].weights,
                  phenotypes=np.array([[p[k] for k in PHENOTYPES] for p in ph], np.float32))
     with np.load(f, allow_pickle=False) as d:
