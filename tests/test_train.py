@@ -49,8 +49,10 @@ def make(name, data, out, **kw):
 
 @pytest.mark.parametrize("name,kw", [("skr", {"batch": 8, "size_weight": 0.5}), ("skr", {"batch": 8, "head": "global"}),
                                      ("skr", {"batch": 8, "w_dense": 1.0, "points_range": (128, 256), "size_weight": 0.5}),
-                                     ("smrm", {"batch": 8}), ("skin", {"bodies": 4})],
-                         ids=["skr-votes", "skr-global", "skr-dense-size", "smrm-paired", "skin"])
+                                     ("smrm", {"batch": 8}), ("smrm", {"batch": 8, "rotation_smoother": (3, 1.5)}),
+                                     ("skin", {"bodies": 4})],
+                         ids=["skr-votes", "skr-global", "skr-dense-size", "smrm-paired", "smrm-rotation-smoother",
+                              "skin"])
 def test_stage_trains_writes_and_resumes(data, tmp_path, monkeypatch, name, kw):
     stage = make(name, data, tmp_path, **kw)
     before = fixed_loss(stage, monkeypatch)
@@ -88,6 +90,29 @@ def test_smrm_paper_losses_train(data, tmp_path):
         train.SMRMStage("tiny", data, tmp_path, 0, losses="other")
 
 
+def test_rotation_smoother_in_training_is_the_runtimes():
+    """``smooth_rotations`` gives the inner frames of the runtime's rotation smoother (sign-continuous
+    quaternions through ``LagSmoother``, normalised), whatever sign each frame's quaternion comes with; a
+    rotation held still passes unchanged, and the frames whose window is cut are left out."""
+    from nets.core import quat
+    from nets.core.filters import LagSmoother
+    rng = np.random.default_rng(0)
+    T, lag, width = 40, 3, 1.5
+    axis = rng.normal(size=(22, 3))
+    angle = np.cumsum(rng.normal(0.0, 0.08, size=(T, 22, 1)), 0)          # a rough walk of turns
+    q = np.concatenate([np.cos(angle / 2), np.sin(angle / 2) * axis / np.linalg.norm(axis, axis=-1, keepdims=True)], -1)
+    flipped = q * rng.choice([-1.0, 1.0], size=(T, 22, 1))                  # the sign a network may give each frame
+    runtime = LagSmoother(lag, degree=1, width=width)
+    want = quat.normalize(runtime.run(quat.continuous(flipped, None)))[lag:T - lag]
+    taps = torch.tensor(runtime.coefficients(lag, lag), dtype=torch.float64)
+    got = train.smooth_rotations(torch.from_numpy(flipped)[None], taps)[0].numpy()
+    assert got.shape == (T - 2 * lag, 22, 4)
+    assert np.abs(np.abs((got * want).sum(-1)) - 1).max() < 1e-6           # the same rotations (q and -q alike;
+    #                                                                        the runtime smooths in float32)
+    still = torch.from_numpy(np.broadcast_to(q[:1], q.shape).copy())[None]
+    assert torch.allclose(train.smooth_rotations(still, taps)[0], still[0, lag:T - lag])
+
+
 def test_smrm_geodesic_weight_scales_the_rotation_term(data, tmp_path, monkeypatch):
     """--w-geodesic weighs the paired loss's rotation geodesic alone: on one fixed batch from the same weights the
     objective is linear in it (W = 2 adds to W = 1 what W = 1 adds to W = 0, the geodesic, which is positive);
@@ -97,6 +122,9 @@ def test_smrm_geodesic_weight_scales_the_rotation_term(data, tmp_path, monkeypat
     assert abs((L[2] - L[1]) - (L[1] - L[0])) < 1e-4 * L[2]
     for bad in ({"w_geodesic": -1.0}, {"w_geodesic": 2.0, "losses": "paper"}):
         with pytest.raises(ValueError, match="w_geodesic"):
+            train.SMRMStage("tiny", data, tmp_path, 0, **bad)
+    for bad in ({"rotation_smoother": (0, 1.5)}, {"rotation_smoother": (3, 1.5), "losses": "paper"}):
+        with pytest.raises(ValueError, match="rotation_smoother"):
             train.SMRMStage("tiny", data, tmp_path, 0, **bad)
 
 

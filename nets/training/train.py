@@ -286,6 +286,24 @@ def alpha_beta(x: torch.Tensor, alpha: float, beta: float) -> torch.Tensor:
     return torch.stack(out, 1)
 
 
+def smooth_rotations(q: torch.Tensor, taps: torch.Tensor) -> torch.Tensor:
+    """The runtime's rotation smoother (``nets.core.filters.LagSmoother`` on sign-continuous quaternions, then
+    normalised) along dim 1 of q (n, T, ..., 4), differentiably, on the frames whose whole window is in:
+    (n, T - 2 lag, ..., 4) for frames lag .. T - 1 - lag, ``taps`` (2 lag + 1,) being the smoother's inner
+    coefficients. Each neighbour takes the sign of its frame's own quaternion, which for a window of a few
+    frames is the runtime's frame-to-frame continuity."""
+    k = len(taps)
+    lag = (k - 1) // 2
+    T = q.shape[1]
+    mid = q[:, lag:T - lag]
+    out = torch.zeros_like(mid)
+    for j in range(k):
+        nb = q[:, j:T - k + 1 + j]
+        sign = torch.where((nb * mid).sum(-1, keepdim=True) < 0, -1.0, 1.0).to(q.dtype)
+        out = out + taps[j] * sign * nb
+    return out / out.norm(dim=-1, keepdim=True).clamp_min(1e-9)
+
+
 def perturb_skeleton(R: torch.Tensor, g: torch.Generator, sigma: float) -> torch.Tensor:
     """Rest joints with the errors of a predicted skeleton: per-joint noise of up to ``sigma`` (m, scaled by
     the pelvis height over 0.95 m) and a small global offset."""
@@ -348,7 +366,7 @@ class SMRMStage(Stage):
 
     def __init__(self, preset, data, out, seed, batch=32, w_adv=1.0, w_rot=0.01, w_smooth=0.001, context=None,
                  losses="paired", noise=0.015, skr_windows=None, init=None, joint_filter=None, latency=0,
-                 w_acc=0.0, w_geodesic=1.0, **_):
+                 w_acc=0.0, w_geodesic=1.0, rotation_smoother=None, **_):
         super().__init__(preset, data, out, seed)
         self.w_acc, self.w_geodesic = w_acc, w_geodesic
         cfg = PRESETS[preset][1]
@@ -375,6 +393,16 @@ class SMRMStage(Stage):
         # every training window as the runtime does with this latency (0: none), at the default width (the
         # shipped SMRM was fine-tuned so; runtime.json's latency_width, chosen later, is narrower)
         self.smoother = LagSmoother(latency) if latency else None
+        # the runtime's rotation smoother after SMRM (runtime.json's rotation_lag and rotation_width): with it,
+        # the paired losses and the SKR-window validation score the rotations as the runtime gives them out
+        self.rot_taps = None
+        if rotation_smoother:
+            lag, width = int(rotation_smoother[0]), float(rotation_smoother[1])
+            if lag < 1 or losses != "paired":
+                raise ValueError("rotation_smoother (LAG, WIDTH) needs a lag of at least 1 frame and the paired "
+                                 f"losses (got {rotation_smoother} with losses {losses!r})")
+            self.rot_taps = torch.tensor(LagSmoother(lag, degree=1, width=width).coefficients(lag, lag),
+                                         dtype=torch.float32)
         self.skr_windows = None
         if skr_windows:   # windows whose source joints a trained SKR read (nets.training.skr_windows)
             with np.load(skr_windows, allow_pickle=False) as d:
@@ -446,6 +474,11 @@ class SMRMStage(Stage):
             q_gt, JAn, ha, Rb, Rbn, hb, JB_gt, JA, Ra = self._batch(self.data["train"], self.batch, self.T,
                                                                     self.g, self.noise)
         qB, JB, rootB = self._retarget(JAn, ha, Rbn)
+        if self.rot_taps is not None:      # the frames as the runtime's rotation smoother gives them out
+            lag = (len(self.rot_taps) - 1) // 2
+            qB = smooth_rotations(qB, self.rot_taps.to(qB.device))
+            JB, _ = forward_kinematics(qB, JB[:, lag:-lag, 0], Rbn[:, None])
+            q_gt, JB_gt = q_gt[:, lag:-lag], JB_gt[:, lag:-lag]
         w_adv, w_rot, w_smooth = self.w
         l_smooth = (((JB[:, 2:] - 2 * JB[:, 1:-1] + JB[:, :-2]) / hb[:, None, None, None] / self.scale) ** 2).mean()
         if self.losses == "paired":
@@ -488,7 +521,11 @@ class SMRMStage(Stage):
         extra = {}
         if self.skr_windows is not None:   # on SKR's own readings of validation bodies and clips
             q_s, JAs, ha_s, Rb_s, Rbn_s, hb_s, JB_s, _, _ = self._skr_batch(self.data["val"], 256, g, "val_")
-            _, JBs, _ = self._retarget(JAs, ha_s, Rbn_s)
+            qBs, JBs, _ = self._retarget(JAs, ha_s, Rbn_s)
+            if self.rot_taps is not None:
+                lag = (len(self.rot_taps) - 1) // 2
+                JBs, _ = forward_kinematics(smooth_rotations(qBs, self.rot_taps), JBs[:, lag:-lag, 0], Rbn_s[:, None])
+                JB_s = JB_s[:, lag:-lag]
             acc = lambda x: x[:, 2:] - 2 * x[:, 1:-1] + x[:, :-2]
             extra = {"val_skr_mpjpe_m": (JBs - JB_s).norm(dim=-1).mean().item(),
                      "val_skr_acc_m": (acc(JBs) - acc(JB_s)).norm(dim=-1).mean().item()}
@@ -654,6 +691,10 @@ def main(argv=None) -> None:
                     "geodesic against the true local rotations (the joint positions' term has weight 10)")
     ap.add_argument("--latency", type=int, default=0, help="SMRM: the runtime latency (frames) whose fixed-lag "
                     "smoothing the source joints of every window get")
+    ap.add_argument("--rotation-smoother", type=float, nargs=2, default=None, metavar=("LAG", "WIDTH"),
+                    help="SMRM (paired): train and validate (on SKR windows) through the runtime's rotation "
+                         "smoother (runtime.json's rotation_lag and rotation_width), on the frames whose whole "
+                         "window is in")
     ap.add_argument("--corners", action="store_true", help="training bodies from the arcsine law over the "
                     "phenotype space (more of them near its extremes, nets.engine.pool.sample_phenotypes)")
     ap.add_argument("--partial", type=float, default=0.3, help="SKR: fraction of training scans that are partial views")
@@ -697,7 +738,7 @@ def main(argv=None) -> None:
         extra = {"w_rot": a.w_rot, "context": a.context or None, "losses": a.losses, "noise": a.noise,
                  "head": a.head, "skr_windows": a.skr_windows, "init": a.init,
                  "joint_filter": a.joint_filter, "partial": a.partial, "scan_noise": a.scan_noise,
-                 "latency": a.latency, "w_acc": a.w_acc, "w_geodesic": a.w_geodesic, "w_dense": a.w_dense, "points_range": a.points_range,
+                 "latency": a.latency, "w_acc": a.w_acc, "w_geodesic": a.w_geodesic, "rotation_smoother": a.rotation_smoother, "w_dense": a.w_dense, "points_range": a.points_range,
                  "frame": a.frame, "size_weight": a.size_weight, "bend": a.bend}
         stage = STAGES[name](a.preset, data, out, a.seed, **extra).to(device)
         for opt in (stage.opt, getattr(stage, "opt_d", None)):
