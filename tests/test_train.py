@@ -113,6 +113,34 @@ def test_rotation_smoother_in_training_is_the_runtimes():
     assert torch.allclose(train.smooth_rotations(still, taps)[0], still[0, lag:T - lag])
 
 
+def test_smrm_through_the_rotation_smoother_scores_smoothed_rotations(data, tmp_path, monkeypatch):
+    """``--rotation-smoother``: from the same weights, on the same fixed batch, the training objective and the
+    validation on SKR windows score SMRM's rotations as the smoother gives them out (``smooth_rotations`` is
+    called in both, and both differ from the raw rotations' scores)."""
+    from nets.models.kinematics import forward_kinematics as fk
+    pool, g = data["val"], torch.Generator().manual_seed(3)
+    q, root, a, b = pool.windows(6, 12, g)
+    JA, _ = fk(q, root * pool.R[a, 0, 2][:, None, None], pool.R[a][:, None])     # exact readings, as if smoothed
+    w = {"rotations": q, "root": root, "a": a, "b": b, "source_skr": JA, "rest_skr": pool.R[b]}
+    f = tmp_path / "w.npz"
+    np.savez(f, **{k: v.numpy() for k, v in w.items()}, **{f"val_{k}": v.numpy() for k, v in w.items()},
+             smoothed=np.array(True))
+    plain = make("smrm", data, tmp_path / "p", batch=8, skr_windows=f)
+    smooth = make("smrm", data, tmp_path / "s", batch=8, skr_windows=f, rotation_smoother=(3, 1.5))
+    smooth.model.load_state_dict(plain.model.state_dict())
+    calls, real = [], train.smooth_rotations
+    monkeypatch.setattr(train, "smooth_rotations", lambda q, taps: calls.append(tuple(q.shape)) or real(q, taps))
+    losses = [fixed_loss(st, monkeypatch) for st in (plain, smooth)]
+    assert len(calls) == 1 and abs(losses[0] - losses[1]) > 1e-6 * losses[0]
+    with torch.no_grad():
+        for st in (plain, smooth):
+            st.train_mode(False)
+            st.validate()
+    assert len(calls) == 2 and calls[1][1] == 12             # the validation windows (13 frames) after the first
+    assert smooth.last_val["val_skr_score"] != plain.last_val["val_skr_score"]
+    assert smooth.last_val["val_mpjpe_m"] == plain.last_val["val_mpjpe_m"]   # exact joints: raw rotations, as said
+
+
 def test_smrm_geodesic_weight_scales_the_rotation_term(data, tmp_path, monkeypatch):
     """--w-geodesic weighs the paired loss's rotation geodesic alone: on one fixed batch from the same weights the
     objective is linear in it (W = 2 adds to W = 1 what W = 1 adds to W = 0, the geodesic, which is positive);
@@ -123,7 +151,8 @@ def test_smrm_geodesic_weight_scales_the_rotation_term(data, tmp_path, monkeypat
     for bad in ({"w_geodesic": -1.0}, {"w_geodesic": 2.0, "losses": "paper"}):
         with pytest.raises(ValueError, match="w_geodesic"):
             train.SMRMStage("tiny", data, tmp_path, 0, **bad)
-    for bad in ({"rotation_smoother": (0, 1.5)}, {"rotation_smoother": (3, 1.5), "losses": "paper"}):
+    for bad in ({"rotation_smoother": (0, 1.5)}, {"rotation_smoother": (3, 1.5), "losses": "paper"},
+                {"rotation_smoother": (2.5, 1.5)}, {"rotation_smoother": (4, 1.5)}):   # tiny windows: 10 frames
         with pytest.raises(ValueError, match="rotation_smoother"):
             train.SMRMStage("tiny", data, tmp_path, 0, **bad)
 

@@ -17,6 +17,7 @@ import functools
 import hashlib
 import json
 import os
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -64,9 +65,12 @@ def save_cached(path: Path, compressed: bool = False, **arrays) -> None:
     processes started together (two window builders, say) never read one another's half-written file."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.{os.getpid()}.part.npz")
+    fd, name = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".part.npz", dir=path.parent)   # a name of its own
+    os.close(fd)
+    tmp = Path(name)
     try:
         (np.savez_compressed if compressed else np.savez)(tmp, **arrays)
+        os.chmod(tmp, 0o644)                         # mkstemp's file is the owner's alone
         os.replace(tmp, path)
     finally:
         tmp.unlink(missing_ok=True)

@@ -397,10 +397,13 @@ class SMRMStage(Stage):
         # the paired losses and the SKR-window validation score the rotations as the runtime gives them out
         self.rot_taps = None
         if rotation_smoother:
-            lag, width = int(rotation_smoother[0]), float(rotation_smoother[1])
-            if lag < 1 or losses != "paired":
-                raise ValueError("rotation_smoother (LAG, WIDTH) needs a lag of at least 1 frame and the paired "
-                                 f"losses (got {rotation_smoother} with losses {losses!r})")
+            lag, width = float(rotation_smoother[0]), float(rotation_smoother[1])
+            if lag != int(lag) or lag < 1 or losses != "paired" or self.T <= 2 * lag + 2:
+                raise ValueError("rotation_smoother (LAG, WIDTH) needs a whole number of frames of lag, at least 1, "
+                                 "windows longer than 2 LAG + 2 frames (the frames with their whole window in, for "
+                                 f"the acceleration) and the paired losses (got {rotation_smoother} with losses "
+                                 f"{losses!r} and windows of {self.T} frames)")
+            lag = int(lag)
             self.rot_taps = torch.tensor(LagSmoother(lag, degree=1, width=width).coefficients(lag, lag),
                                          dtype=torch.float32)
         self.skr_windows = None
@@ -524,7 +527,8 @@ class SMRMStage(Stage):
             qBs, JBs, _ = self._retarget(JAs, ha_s, Rbn_s)
             if self.rot_taps is not None:
                 lag = (len(self.rot_taps) - 1) // 2
-                JBs, _ = forward_kinematics(smooth_rotations(qBs, self.rot_taps), JBs[:, lag:-lag, 0], Rbn_s[:, None])
+                JBs, _ = forward_kinematics(smooth_rotations(qBs, self.rot_taps.to(qBs.device)), JBs[:, lag:-lag, 0],
+                                            Rbn_s[:, None])
                 JB_s = JB_s[:, lag:-lag]
             acc = lambda x: x[:, 2:] - 2 * x[:, 1:-1] + x[:, :-2]
             extra = {"val_skr_mpjpe_m": (JBs - JB_s).norm(dim=-1).mean().item(),
@@ -692,9 +696,10 @@ def main(argv=None) -> None:
     ap.add_argument("--latency", type=int, default=0, help="SMRM: the runtime latency (frames) whose fixed-lag "
                     "smoothing the source joints of every window get")
     ap.add_argument("--rotation-smoother", type=float, nargs=2, default=None, metavar=("LAG", "WIDTH"),
-                    help="SMRM (paired): train and validate (on SKR windows) through the runtime's rotation "
+                    help="SMRM (paired): the paired losses and the validation score on SKR windows (the "
+                         "score that picks the best weights with --skr-windows) through the runtime's rotation "
                          "smoother (runtime.json's rotation_lag and rotation_width), on the frames whose whole "
-                         "window is in")
+                         "window is in; the validation on exact joints stays on the raw rotations")
     ap.add_argument("--corners", action="store_true", help="training bodies from the arcsine law over the "
                     "phenotype space (more of them near its extremes, nets.engine.pool.sample_phenotypes)")
     ap.add_argument("--partial", type=float, default=0.3, help="SKR: fraction of training scans that are partial views")
