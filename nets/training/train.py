@@ -403,8 +403,8 @@ class SMRMStage(Stage):
                                  "windows longer than 2 LAG + 2 frames (the frames with their whole window in, for "
                                  f"the acceleration) and the paired losses (got {rotation_smoother} with losses "
                                  f"{losses!r} and windows of {self.T} frames)")
-            lag = int(lag)
-            self.rot_taps = torch.tensor(LagSmoother(lag, degree=1, width=width).coefficients(lag, lag),
+            self.rot_lag = int(lag)
+            self.rot_taps = torch.tensor(LagSmoother(self.rot_lag, degree=1, width=width).coefficients(lag, lag),
                                          dtype=torch.float32)
         self.skr_windows = None
         if skr_windows:   # windows whose source joints a trained SKR read (nets.training.skr_windows)
@@ -460,6 +460,12 @@ class SMRMStage(Stage):
         Rbn = perturb_skeleton(Rb, g, 0.015) if sigma > 0 else Rb
         return q[:, 1:], JAn, ha, Rb, Rbn, hb, JB, JA[:, 1:], Ra
 
+    def _given_out(self, q, J, R_tgt):
+        """SMRM's rotations q (n, T, 22, 4) and their joints J on R_tgt as the runtime's rotation smoother gives
+        them out: the frames whose whole window is in (n, T - 2 lag, ...), J posed again from its own roots."""
+        q = smooth_rotations(q, self.rot_taps.to(q.device))
+        return q, forward_kinematics(q, J[:, self.rot_lag:-self.rot_lag, 0], R_tgt[:, None])[0]
+
     def _retarget(self, JA, ha, R_tgt):
         """JA (n, T+1, 22, 3) source joints with the frame before -> q, joints on R_tgt (SPEC 5 root), root_pred."""
         q, v, _ = self.model(JA[:, 1:], JA[:, 0], ha, R_tgt)
@@ -478,10 +484,8 @@ class SMRMStage(Stage):
                                                                     self.g, self.noise)
         qB, JB, rootB = self._retarget(JAn, ha, Rbn)
         if self.rot_taps is not None:      # the frames as the runtime's rotation smoother gives them out
-            lag = (len(self.rot_taps) - 1) // 2
-            qB = smooth_rotations(qB, self.rot_taps.to(qB.device))
-            JB, _ = forward_kinematics(qB, JB[:, lag:-lag, 0], Rbn[:, None])
-            q_gt, JB_gt = q_gt[:, lag:-lag], JB_gt[:, lag:-lag]
+            qB, JB = self._given_out(qB, JB, Rbn)
+            q_gt, JB_gt = q_gt[:, self.rot_lag:-self.rot_lag], JB_gt[:, self.rot_lag:-self.rot_lag]
         w_adv, w_rot, w_smooth = self.w
         l_smooth = (((JB[:, 2:] - 2 * JB[:, 1:-1] + JB[:, :-2]) / hb[:, None, None, None] / self.scale) ** 2).mean()
         if self.losses == "paired":
@@ -526,10 +530,8 @@ class SMRMStage(Stage):
             q_s, JAs, ha_s, Rb_s, Rbn_s, hb_s, JB_s, _, _ = self._skr_batch(self.data["val"], 256, g, "val_")
             qBs, JBs, _ = self._retarget(JAs, ha_s, Rbn_s)
             if self.rot_taps is not None:
-                lag = (len(self.rot_taps) - 1) // 2
-                JBs, _ = forward_kinematics(smooth_rotations(qBs, self.rot_taps.to(qBs.device)), JBs[:, lag:-lag, 0],
-                                            Rbn_s[:, None])
-                JB_s = JB_s[:, lag:-lag]
+                _, JBs = self._given_out(qBs, JBs, Rbn_s)
+                JB_s = JB_s[:, self.rot_lag:-self.rot_lag]
             acc = lambda x: x[:, 2:] - 2 * x[:, 1:-1] + x[:, :-2]
             extra = {"val_skr_mpjpe_m": (JBs - JB_s).norm(dim=-1).mean().item(),
                      "val_skr_acc_m": (acc(JBs) - acc(JB_s)).norm(dim=-1).mean().item()}
