@@ -480,6 +480,8 @@ def test_numpy_equals_torch_with_the_height_model(tmp_path, demo_inputs):
         w[len(BONE_GROUPS) + BONE_GROUPS.index((BONES.index((c, p)), BONES.index((c + 1, p + 1))))] = 1.0
     settings = json.loads((folder / "runtime.json").read_text())
     settings["height_model"] = {"quantiles": [85, 50], "weights": w.tolist(), "bias": 0.1}
+    settings.pop("height_rule", None)       # the model is the rule, not the shipped "bones" column
+    settings.pop("height_bias", None)
     (folder / "runtime.json").write_text(json.dumps(settings))
     check_demo_parity(folder, *demo_inputs)
 
@@ -548,6 +550,16 @@ def check_demo_parity(folder, V, F, scans):
         legs = rt.leg_length(unrefined if r.height_joints == "unrefined" else src)
         heights = np.array([r.rest_joints[0, 2] * np.percentile(legs[:min(i + 1, rt.HEIGHT_FRAMES)], r.height_quantile) / r.rest_leg
                             for i in range(len(src))], np.float32)
+        if r.height_rule == "bones":        # the source's own T-pose column in place of the leg ratio: the lower
+            # ankle above the scan's lowest point (its ANKLE_QUANTILE percentile) + thigh + shin (height_quantile)
+            # + the pelvis above the hips' midpoint (median), over the frames so far, times height_bias
+            read = (unrefined if r.height_joints == "unrefined" else src).astype(np.float64)
+            floors = np.array([s[:, 2].min() for s in scans])
+            drop = read[:, 0, 2] - 0.5 * (read[:, 1, 2] + read[:, 2, 2])
+            ankle = np.minimum(read[:, 7, 2], read[:, 8, 2]) - floors
+            m = [min(i + 1, rt.HEIGHT_FRAMES) for i in range(len(src))]
+            heights = np.array([r.height_bias * (np.percentile(legs[:k], r.height_quantile) + np.median(drop[:k]) +
+                                                 np.percentile(ankle[:k], rt.ANKLE_QUANTILE)) for k in m], np.float32)
         if r.height_model is not None:      # the bone-length model in place of the leg ratio
             qs, w, b = r.height_model
             read = unrefined if r.height_joints == "unrefined" else src
@@ -628,12 +640,24 @@ def check_demo_parity(folder, V, F, scans):
 
 def test_shipped_parity_with_the_contact_scale_on_and_off(tmp_path, demo_inputs):
     """The same parity with runtime.json's contact_scale set to another percentile (and the contact ratio's
-    weight to another fraction) and off, and the floor contact on with either and off."""
+    weight to another fraction) and off, and the floor contact on with either and off; and with either height rule (the leg ratio, the bones
+    column at another factor), whichever runtime.json ships."""
     for name, value, weight, floor in (("p30", 30, 0.8, 0.7), ("off", None, 0.5, 1.0), ("p50", 50, 0.5, None)):
         folder = tmp_path / name
         shutil.copytree(SHIPPED, folder)
         settings = json.loads((folder / "runtime.json").read_text())
         settings["contact_scale"], settings["contact_weight"], settings["floor_contact"] = value, weight, floor
+        (folder / "runtime.json").write_text(json.dumps(settings))
+        check_demo_parity(folder, *demo_inputs)
+    for rule, bias in (("leg_ratio", None), ("bones", 1.05)):     # both rules, whichever the shipped one is
+        folder = tmp_path / rule
+        shutil.copytree(SHIPPED, folder)
+        settings = json.loads((folder / "runtime.json").read_text())
+        settings["height_rule"] = rule
+        if bias is None:
+            settings.pop("height_bias", None)
+        else:
+            settings["height_bias"] = bias
         (folder / "runtime.json").write_text(json.dumps(settings))
         check_demo_parity(folder, *demo_inputs)
 
