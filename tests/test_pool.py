@@ -163,3 +163,23 @@ def test_skr_check_scans_ranks_a_trained_skr_above_an_untrained_one(tmp_path, mo
     (up, bent), (up0, bent0) = [(float(r[2]), float(r[3])) for r in rows]
     assert up < 0.05 and bent < 0.07 and up < bent
     assert up0 > 3 * up and bent0 > 2 * bent
+
+
+def test_windows_at_a_stride_take_every_other_frame_of_one_clip(pool):
+    """stride 2: each window is every second frame of one clip (the motion played twice as fast), inside it."""
+    g = torch.Generator().manual_seed(3)
+    q, root, a, b = pool.windows(4, 10, g, stride=2)
+    assert q.shape == (4, 11, 22, 4) and root.shape == (4, 11, 3)
+    starts = pool.clip_start
+    for i in range(4):
+        hit = np.nonzero((pool.q[:, 1:] - q[i, 0, 1:]).abs().amax((1, 2)).numpy() < 1e-6)[0]
+        assert len(hit) >= 1
+        f = int(hit[0])
+        assert torch.allclose(pool.q[f:f + 21:2, 1:], q[i, :, 1:])
+        assert not torch.allclose(pool.q[f:f + 11, 1:], q[i, :, 1:])     # not the clip's consecutive frames
+        clip = np.searchsorted(starts, f, side="right") - 1
+        assert f + 21 <= starts[clip + 1]
+    with pytest.raises(ValueError, match="stride"):
+        pool.windows(2, 10, g, stride=0)
+    with pytest.raises(ValueError, match="no clip is longer"):
+        pool.windows(2, 10 ** 6, g, stride=2)

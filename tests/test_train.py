@@ -206,6 +206,25 @@ def test_runtime_windows_are_the_runtimes_readings(data):
         assert 1e-4 < rest_err < 0.03, rest_err
 
 
+def test_runtime_windows_at_a_stride_are_the_faster_motion(data):
+    """``skr_windows --runtime --stride 2``: the windows' true motion is every second frame of the clip (the
+    pool's own windows at that stride, same random stream), and the runtime reads the scans of that motion."""
+    from pathlib import Path
+
+    from nets.models.kinematics import forward_kinematics
+    from nets.training.skr_windows import build_runtime
+    pool = data["val"]
+    w = build_runtime(Path(__file__).resolve().parent.parent / "nets" / "weights" / "compact", pool, 1, 12, seed=5,
+                      stride=2)
+    q, root, a, _ = pool.windows(1, 12, torch.Generator().manual_seed(5), stride=2)
+    assert np.allclose(w["rotations"], q.numpy()) and np.allclose(w["root"], root.numpy())
+    slow, _, _, _ = pool.windows(1, 12, torch.Generator().manual_seed(5))
+    assert not np.allclose(w["rotations"], slow.numpy())
+    J, _ = forward_kinematics(q[0], root[0] * pool.R[a[0], 0, 2], pool.R[a[0]].expand(13, 22, 3))
+    err = np.linalg.norm(J.numpy() - w["source_skr"][0], axis=-1).mean()
+    assert 1e-4 < err < 0.1, err
+
+
 def test_windows_as_smrm_reads_them_are_the_runtimes_source_joints(data, tmp_path):
     """``skr_windows --runtime --as-smrm-reads``: each window's source joints are those ``Retargeter.run`` hands
     SMRM for the same scans (after its lag smoother and source refiner: its ``source_joints`` output), smoother

@@ -178,15 +178,21 @@ class Pool:
         posed = linear_blend_skinning(P[:, None], Wt[:, None], G, J, R[:, None])
         return P, Wt, R, q, posed
 
-    def windows(self, n: int, T: int, g: torch.Generator):
+    def windows(self, n: int, T: int, g: torch.Generator, stride: int = 1):
         """n motion windows of T+1 frames (the first is the frame before): rotations (n, T+1, 22, 4),
-        normalised root (n, T+1, 3), source bodies a and target bodies b (n,), a != b."""
+        normalised root (n, T+1, 3), source bodies a and target bodies b (n,), a != b. ``stride`` s > 1 takes
+        every s-th frame of the clip: the motion played s times as fast (as the validation set's fast cases)."""
+        if not (isinstance(stride, int) and stride >= 1):
+            raise ValueError(f"stride must be a whole number of frames >= 1, got {stride!r}")
         starts = self.clip_start
         lengths = np.diff(starts)
-        ok = np.nonzero(lengths > T + 1)[0]
+        span = stride * T + 1                   # the clip frames a window covers
+        ok = np.nonzero(lengths > span)[0]
+        if not len(ok):
+            raise ValueError(f"no clip is longer than {span} frames (windows of {T + 1} frames at stride {stride})")
         c = ok[torch.randint(0, len(ok), (n,), generator=g).numpy()]
-        off = (torch.rand(n, generator=g).numpy() * (lengths[c] - T - 1)).astype(int)
-        idx = torch.from_numpy(starts[c][:, None] + off[:, None] + np.arange(T + 1)[None]).to(self.device)
+        off = (torch.rand(n, generator=g).numpy() * (lengths[c] - span)).astype(int)
+        idx = torch.from_numpy(starts[c][:, None] + off[:, None] + stride * np.arange(T + 1)[None]).to(self.device)
         q, root = self.q[idx].clone(), self.root[idx].clone()
         yaw = self.random_yaw(n, g)
         q[:, :, 0] = rot.multiply(yaw[:, None], q[:, :, 0])

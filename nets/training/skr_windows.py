@@ -99,7 +99,7 @@ def bent_windows(pool, q: torch.Tensor, root: torch.Tensor, a: torch.Tensor, g) 
 
 
 def build_runtime(folder: Path, pool, n: int, T: int, seed: int, scan_points: int = 2048,
-                  as_smrm_reads: bool = False, bent: bool = False, margin: int = 0) -> dict:
+                  as_smrm_reads: bool = False, bent: bool = False, margin: int = 0, stride: int = 1) -> dict:
     """As :func:`build`, the scans (``scan_points`` clean surface samples a frame, as SPEC 6's) and the
     targets' T-poses read by the numpy runtime of ``folder`` (``nets.runtime.Retargeter``): its readings
     before its lag smoother or, with ``as_smrm_reads``, the source joints its SMRM reads (through the lag
@@ -107,10 +107,11 @@ def build_runtime(folder: Path, pool, n: int, T: int, seed: int, scan_points: in
 
     With ``margin`` M, each window is read with M more frames on either side and only its middle T + 1 kept:
     inside a sequence the runtime's lag smoother sees ``latency`` frames ahead, its source refiner 8 frames
-    back and its first choice among the readings is long made, which a window read alone lacks at its ends."""
+    back and its first choice among the readings is long made, which a window read alone lacks at its ends.
+    With ``stride`` s > 1 the windows are the motion played s times as fast (:meth:`Pool.windows`)."""
     from ..runtime import Retargeter
     g = torch.Generator().manual_seed(seed)
-    q, root, a, b = pool.windows(n, T + 2 * margin, g)
+    q, root, a, b = pool.windows(n, T + 2 * margin, g, stride)
     if bent:
         q, root = bent_windows(pool, q, root, a, g)
     keep = slice(margin, margin + T + 1)
@@ -142,12 +143,14 @@ def merge(files: list[Path], out: Path) -> dict:
     flags = {bool(p.get("smoothed", False)) for p in parts}
     if len(flags) > 1:
         raise ValueError("cannot merge windows smoothed as SMRM reads them with windows that are not")
-    keys = set(parts[0]) - {"smoothed", "margin"}
-    if any(set(p) - {"smoothed", "margin"} != keys for p in parts):
+    extra = {"smoothed", "margin", "stride"}        # per-file records, not per-window arrays
+    keys = set(parts[0]) - extra
+    if any(set(p) - extra != keys for p in parts):
         raise ValueError("the windows files do not hold the same arrays")
     w = {k: np.concatenate([p[k] for p in parts]) for k in sorted(keys)}
     np.savez(out, **w, smoothed=np.array(flags.pop()),
-             margin=np.concatenate([np.atleast_1d(p.get("margin", 0)).astype(int) for p in parts]))
+             margin=np.concatenate([np.atleast_1d(p.get("margin", 0)).astype(int) for p in parts]),
+             stride=np.concatenate([np.atleast_1d(p.get("stride", 1)).astype(int) for p in parts]))
     return w
 
 
@@ -171,6 +174,9 @@ def main(argv=None) -> None:
     ap.add_argument("--margin", type=int, default=0,
                     help="with --runtime: read each window with this many more frames on either side and keep its "
                          "middle (the lag smoother's look-ahead and the source refiner's history as inside a sequence)")
+    ap.add_argument("--stride", type=int, default=1,
+                    help="with --runtime: every this-many-th frame of the clips, the motion played that many times "
+                         "as fast (the windows of SMRM's fast motions)")
     ap.add_argument("--seed", type=int, default=0,
                     help="the windows' random stream (the training windows use this seed, validation seed + 1, the "
                          "bent ones those + 100): another seed gives other windows to add to a file")
@@ -188,17 +194,19 @@ def main(argv=None) -> None:
     t0 = time.time()
     if (a.skr is None) == (a.runtime is None):
         ap.error("give one of --skr and --runtime")
-    if (a.as_smrm_reads or a.bent or a.margin) and a.runtime is None:
-        ap.error("--as-smrm-reads, --bent and --margin need --runtime")
+    if (a.as_smrm_reads or a.bent or a.margin or a.stride != 1) and a.runtime is None:
+        ap.error("--as-smrm-reads, --bent, --margin and --stride need --runtime")
+    if a.stride < 1:
+        ap.error(f"--stride must be 1 or more, got {a.stride}")
     data = load_data(None)
     out = a.out or cache_dir() / "skr_windows.npz"
     if a.runtime is not None:
         def read(pool, n, seed, bent):
             w = build_runtime(a.runtime, pool, n, a.context, seed, a.points or 2048, a.as_smrm_reads,
-                              margin=a.margin)
+                              margin=a.margin, stride=a.stride)
             if bent:      # the bent windows from a stream of their own (seed + 100), after the upright ones
                 more = build_runtime(a.runtime, pool, bent, a.context, seed + 100, a.points or 2048, a.as_smrm_reads,
-                                     bent=True, margin=a.margin)
+                                     bent=True, margin=a.margin, stride=a.stride)
                 w = {key: v if key == "smoothed" else np.concatenate([v, more[key]]) for key, v in w.items()}
             return w
     else:
@@ -209,7 +217,7 @@ def main(argv=None) -> None:
     tr.pop("smoothed", None)
     va.pop("smoothed", None)
     np.savez(out, **tr, **{f"val_{k}": v for k, v in va.items()}, smoothed=np.array(a.as_smrm_reads),
-             margin=np.array(a.margin))
+             margin=np.array(a.margin), stride=np.array(a.stride))
     print(f"wrote {out}: {len(tr['a'])} windows of {a.context + 1} frames ({a.bent} of them bent) and "
           f"{len(va['a'])} for validation in {time.time() - t0:.0f} s")
 

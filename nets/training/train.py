@@ -413,6 +413,7 @@ class SMRMStage(Stage):
             # windows read as SMRM reads them at run time (skr_windows --as-smrm-reads) are smoothed already
             smoothed = bool(self.skr_windows.pop("smoothed", torch.tensor(False)).item())
             self.skr_windows.pop("margin", None)
+            self.skr_windows.pop("stride", None)
             for k in ("source_skr", "val_source_skr"):
                 if k in self.skr_windows and not smoothed:
                     self.skr_windows[k] = self._smooth(self.skr_windows[k])
