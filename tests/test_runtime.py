@@ -640,8 +640,8 @@ def check_demo_parity(folder, V, F, scans):
 
 def test_shipped_parity_with_the_contact_scale_on_and_off(tmp_path, demo_inputs):
     """The same parity with runtime.json's contact_scale set to another percentile (and the contact ratio's
-    weight to another fraction) and off, and the floor contact on with either and off; and with either height rule (the leg ratio, the bones
-    column at another factor), whichever runtime.json ships."""
+    weight to another fraction) and off, and the floor contact on with either and off; and with either height
+    rule (the leg ratio, the bones column at another factor), whichever runtime.json ships."""
     for name, value, weight, floor in (("p30", 30, 0.8, 0.7), ("off", None, 0.5, 1.0), ("p50", 50, 0.5, None)):
         folder = tmp_path / name
         shutil.copytree(SHIPPED, folder)
