@@ -404,8 +404,8 @@ class SMRMStage(Stage):
                                  f"the acceleration) and the paired losses (got {rotation_smoother} with losses "
                                  f"{losses!r} and windows of {self.T} frames)")
             self.rot_lag = int(lag)
-            self.rot_taps = torch.tensor(LagSmoother(self.rot_lag, degree=1, width=width).coefficients(lag, lag),
-                                         dtype=torch.float32)
+            taps = LagSmoother(self.rot_lag, degree=1, width=width).coefficients(self.rot_lag, self.rot_lag)
+            self.rot_taps = torch.tensor(taps, dtype=torch.float32)
         self.skr_windows = None
         if skr_windows:   # windows whose source joints a trained SKR read (nets.training.skr_windows)
             with np.load(skr_windows, allow_pickle=False) as d:
