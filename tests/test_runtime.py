@@ -105,6 +105,24 @@ def test_skr_parity(weights, name):
         assert_close(net(pts), ref, what=f"{name} {n} points")
 
 
+def test_skr_reads_a_large_batch_in_parts_as_cloud_by_cloud(weights):
+    """A batch of more than SUB_POINTS points goes through SKR a few clouds at a time (its features then stay
+    in the CPU cache): the readings are each cloud's own, turned half a turn (flip) and in a given frame too."""
+    folder, _ = weights
+    net = networks.SKR(*load(folder, "skr"))
+    g = np.random.default_rng(2)
+    n = 300
+    B = 3 * (networks.SUB_POINTS // n) + 2            # three full parts and a short one
+    pts = (g.normal(size=(B, n, 3)) * [0.3, 0.15, 0.5] + [0.2, -0.4, 0.9]).astype(np.float32)
+    pts[::2] *= 0.6                                      # clouds of two sizes: no part can stand for another
+    frame = net.canonical_frame(pts)
+    for flip in (False, True):
+        one = np.concatenate([net(pts[i:i + 1], flip=flip) for i in range(B)])
+        assert_close(net(pts, flip=flip), one, what=f"flip {flip}")
+        assert_close(net(pts, flip=flip, frame=frame), one, what=f"flip {flip}, frame given")
+    assert not np.allclose(net(pts[:1]), net(pts[1:2]), atol=1e-3)
+
+
 def test_smrm_parity_with_state(weights):
     folder, models = weights
     net = networks.SMRM(*load(folder, "smrm"))
@@ -1300,3 +1318,16 @@ def test_slerp_hand_cases():
     out = quat.slerp(np.stack([I, I]), np.stack([qz(90), qz(60)]), np.array([0.5, 1 / 3]))
     assert np.allclose(out, [qz(45), qz(20)])
     assert np.allclose(quat.slerp([1, 0, 0, 0], list(qz(90)), 0.5), qz(45))   # plain lists
+
+
+def test_benchmark_harness_runs_with_the_shipped_settings():
+    """`make benchmark`'s per-process figures (nets.evaluation.benchmark.bench_current) with the shipped weights
+    and runtime.json: every part of the online step is timed and the whole sequence is read in blocks. (The
+    harness primes the runtime's state by hand; it broke unseen once when the root rule began to read each
+    scan's floor.) No timing is asserted: speed is the benchmark's to measure."""
+    from nets.evaluation.benchmark import bench_current
+    r = bench_current(20, None)
+    parts = set(r["parts"])
+    assert {"SKR", "SMRM", "LBS", "FK", "point refiner", "source refiner", "subsample",
+            "swing after the rotation smoother"} <= parts
+    assert all(r[k] > 0 for k in ("skr", "smrm", "fk_lbs", "step", "run_fps")) and r["blocks"] > 0

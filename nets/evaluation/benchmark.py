@@ -4,7 +4,7 @@
 
 Rows: the numpy runtime as it was at ``--before`` (run from a git worktree of that commit, its own
 benchmark command and weights), this runtime at ``--since`` (a worktree of that commit, before the latest
-speed work, running this benchmark's first row with its own shipped weights and settings), then the current one (``nets.runtime``, shipped weights) with the shipped
+speed work, its runtime with its own shipped weights and settings timed by this file's first row), then the current one (``nets.runtime``, shipped weights) with the shipped
 settings under one and two BLAS threads, with one SKR reading a scan, and with the settings before (1024
 points x 4 readings); each row in a fresh process (BLAS threads are fixed when numpy loads). Per frame on
 a 13,718-vertex target and 2048-point scans: SKR, one SMRM step, FK + LBS, the whole online step and where
@@ -18,6 +18,7 @@ import argparse
 import os
 import platform
 import re
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -31,8 +32,8 @@ from ..runtime.retargeter import FOLLOW_BLOCK
 ROOT = Path(__file__).resolve().parent.parent.parent
 DEMO = ROOT / "nets" / "data" / "demo"
 BEFORE = "18438de"
-SINCE = "9aec070"      # the runtime before its per-frame rotation math was made cheaper (a4a9f4b)
-SINCE_WHAT = " (before the rotation math of the swing and the analytic rotations was made cheaper and the point refiners ran in threads)"
+SINCE = "a69ba69"      # the runtime before SKR and the point refiners read their batches in cache-sized parts
+SINCE_WHAT = " (before SKR and the point refiners read a batch a few clouds or frames at a time)"
 
 
 def _timeit(fn, n):
@@ -100,6 +101,7 @@ def bench_current(frames: int, weights: Path | None, hypotheses: int | None = No
     else:
         t_skr = _timeit(lambda: r._choose(r._hypotheses(pts)), frames)
     src = r.skr(pts)
+    r.floors = [float(scans[0][:, 2].min())]          # the scan's floor, as _scan_joints keeps it for the root rule
     r.scan_floors = [float(scans[0][:, 2].min())] if r.floor_contact is not None else []   # as _scan_joints keeps
     r.point_clouds = [subsample(scans[0], r.point_refiner.points, POINT_SEED)] if r.point_refiner is not None else []
     r._retarget(src)
@@ -284,13 +286,14 @@ def child(config: dict, frames: int, weights: Path | None, root: Path = ROOT) ->
 
 
 def bench_since(commit: str, frames: int, work: Path) -> dict | None:
-    """This benchmark's first row (shipped settings, BLAS 1 thread) run by the code of ``commit`` (a git
-    worktree; its own shipped weights), and its end-to-end figure."""
+    """This benchmark's first row (shipped settings, BLAS 1 thread) run by the runtime of ``commit`` (a git
+    worktree; its own shipped weights; this file's harness, copied in, times it), and its end-to-end figure."""
     wt = work / "since"
     if subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", str(wt), commit],
                       capture_output=True).returncode != 0:
         return None
     try:
+        shutil.copyfile(Path(__file__), wt / "nets" / "evaluation" / "benchmark.py")
         res = child({"blas": 1}, frames, None, root=wt)
         res["e2e_fps"] = end_to_end([sys.executable, "-m", "nets.retarget"], wt, work / "s",
                                     {v: "1" for v in THREAD_VARS})

@@ -51,6 +51,12 @@ def _max_relu(x, wt, b):
     return np.maximum(y, 0, out=y)
 
 
+# SKR reads a batch at most this many points at a time (whole clouds): a batch's per-point features (N x 256
+# floats at the widest layer) then stay in the CPU's cache. On this 2-core machine (1 MiB of L2 a core) 64 clouds
+# of 512 points took 1.78 ms a cloud in one pass and 0.98 ms four clouds at a time (docs/benchmark.md).
+SUB_POINTS = 2048
+
+
 class SKR:
     """PointNet skeleton regressor (``nets.models.skr.SKR``): (B, N, 3) -> (B, 22, 3).
 
@@ -102,7 +108,16 @@ class SKR:
         other front/back hypothesis; the output is mapped back to the same world). ``frame``: that frame,
         if the caller has it already (:meth:`canonical_frame`; a cloud read both ways round needs it once)."""
         points = np.asarray(points, np.float32)
-        c, s, cos, sin = self.canonical_frame(points) if frame is None else frame
+        frame = self.canonical_frame(points) if frame is None else frame
+        step = max(1, SUB_POINTS // max(points.shape[1], 1))
+        if len(points) <= step:
+            return self._read(points, flip, frame)
+        return np.concatenate([self._read(points[a:a + step], flip, tuple(f[a:a + step] for f in frame))
+                               for a in range(0, len(points), step)])
+
+    def _read(self, points: np.ndarray, flip: bool, frame: tuple) -> np.ndarray:
+        """:meth:`__call__` on a batch small enough for its per-point features to stay in the CPU's cache."""
+        c, s, cos, sin = frame
         to, back = canonical_maps(c, s, -cos, -sin) if flip else canonical_maps(c, s, cos, sin)
         x = (points - c) @ to.astype(np.float32)
         x = x @ self._tnet("stn", x).transpose(0, 2, 1)

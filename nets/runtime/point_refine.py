@@ -40,7 +40,8 @@ from .rest_refine import skr_key
 from .source_refine import IN, canonical
 
 LIMIT = 0.15        # no joint is moved by more than this share of the skeleton's size (RMS joint distance from the pelvis)
-CHUNK = 64          # frames through the network at once (memory)
+CHUNK = 8           # frames through the network at once (its activations, ~180 kB a frame, stay in the CPU cache: 8
+                    # frames took 0.15 ms a frame against 0.30 in chunks of 64 on this 2-core machine)
 POINT_SEED = 7919   # the refiner's subsample of scan t is drawn with seed t + POINT_SEED (SKR's with seed t)
 FIRST, SECOND = "point_refiner.npz", "point_refiner_2.npz"      # the refiners' files in a weights folder
 
@@ -85,7 +86,11 @@ def network(w: dict, N: np.ndarray, x: np.ndarray) -> np.ndarray:
     and skeletons x (T, 63) -> each joint's move (T, 22, 3) in the skeleton's frame (float64), before
     :func:`limited`."""
     h = np.maximum(N.astype(np.float32) @ w["p0"] + w["e0"][:, None], 0)       # (T, 22, k, H1)
-    h = np.maximum(h @ w["p1"] + w["c1"], 0).max(-2)                          # (T, 22, H2)
+    # max_k relu(y_k + c1) = relu(max_k y_k + c1) (c1 is the same for every point, relu is monotone): the
+    # bias and the relu on the pooled (T, 22, H2) only
+    h = (h @ w["p1"]).max(-2)
+    h += w["c1"]
+    h = np.maximum(h, 0, out=h)                                               # (T, 22, H2)
     g = h @ w["h0"] + w["f0"] + (x.astype(np.float32) @ w["s0"])[:, None]       # (T, 22, H3)
     return (np.maximum(g, 0) @ w["h1"] + w["c2"]).astype(np.float64)
 
