@@ -1331,3 +1331,15 @@ def test_benchmark_harness_runs_with_the_shipped_settings():
     assert {"SKR", "SMRM", "LBS", "FK", "point refiner", "source refiner", "subsample",
             "swing after the rotation smoother"} <= parts
     assert all(r[k] > 0 for k in ("skr", "smrm", "fk_lbs", "step", "run_fps")) and r["blocks"] > 0
+
+
+def test_benchmark_batch_forms_restore_the_runtime(demo_inputs):
+    """The interleaved benchmark's whole-sequence forms (SKR's and the point refiners' batches in cache-sized
+    parts, or each in one pass) both run and leave the runtime's settings as they were."""
+    from nets.evaluation.benchmark import BATCH_FORMS, whole_forms
+    from nets.runtime import Retargeter, networks, point_refine
+    V, F, scans = demo_inputs
+    before = networks.SUB_POINTS, point_refine.CHUNK
+    lines = whole_forms(Retargeter(V, F), list(scans[:20]), reps=1)
+    assert (networks.SUB_POINTS, point_refine.CHUNK) == before
+    assert all(any(label in line for line in lines) for label, _, _ in BATCH_FORMS)

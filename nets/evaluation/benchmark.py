@@ -225,11 +225,39 @@ INTERLEAVED = [("shipped settings (runtime.json)", {}), ("every scan read 4 ways
 # (a key with a leading underscore is runtime.json's, set on the Retargeter after it is built)
 
 
-def interleaved(frames: int, weights: Path | None, out: Path) -> str:
+def end_to_end_since(commit: str, reps: int = 5) -> list[str]:
+    """End to end through ``python -m nets.retarget`` (:func:`end_to_end`, BLAS one thread) by the code of
+    ``commit`` (a git worktree, its own weights) and by this checkout's, in turn, ``reps`` times each: the
+    table's lines (none if the worktree cannot be made)."""
+    env = {v: "1" for v in THREAD_VARS}
+    with tempfile.TemporaryDirectory() as tmp:
+        wt = Path(tmp) / "since"
+        if subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", str(wt), commit],
+                          capture_output=True).returncode != 0:
+            return []
+        try:
+            fps = {commit: [], "now": []}
+            for _ in range(reps):
+                for name, root in ((commit, wt), ("now", ROOT)):
+                    fps[name].append(end_to_end([sys.executable, "-m", "nets.retarget"], root, Path(tmp) / name, env))
+        finally:
+            subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(wt)], capture_output=True)
+    lines = [f"End to end (`python -m nets.retarget` on 600 frames, the output written, start-up subtracted; BLAS one "
+             f"thread) by the code of {commit}{SINCE_WHAT if commit == SINCE else ''} and by this checkout's, in "
+             f"turn, {reps} times each:\n",
+             "| code | end to end frames/s (median) | slowest - fastest |", "|---|---:|---:|"]
+    for name, out in fps.items():
+        lines.append(f"| {name} | {np.median(out):.0f} | {min(out):.0f} - {max(out):.0f} |")
+    return lines
+
+
+def interleaved(frames: int, weights: Path | None, out: Path, since: str | None = SINCE) -> str:
     """The online step of each INTERLEAVED setting in one process, stepped in turn frame by frame (one step of
     each, then the next frame), so that the machine's drift over the run (this shared 2-core machine's speed
     wanders by tens of percent between runs) falls on every setting alike; medians and quartiles of the
-    per-step times, written to ``out``."""
+    per-step times; then a whole sequence under each of BATCH_FORMS in turn (:func:`whole_forms`) and, with
+    ``since``, the command end to end by that commit's code and this one's in turn (:func:`end_to_end_since`);
+    written to ``out``."""
     from ..core.inputs import load_points_file
     from ..runtime import Retargeter
     V, F = load_points_file(DEMO / "target.ply")
@@ -259,10 +287,44 @@ def interleaved(frames: int, weights: Path | None, out: Path) -> str:
         q1, med, q3 = np.percentile(ts, [25, 50, 75])
         lines.append(f"| {label} | {_reading({'scan_points': r.scan_points, 'hypotheses': r.hypotheses, 'follow': r.follow})}"
                      f" | {med:.2f} | {q1:.2f} - {q3:.2f} | {1000 / med:.0f} |")
+    lines += ["", *whole_forms(rs[0], scans_2048(600))]
+    if since:
+        lines += ["", *end_to_end_since(since)]
     text = "\n".join(lines) + "\n"
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(text)
     return text
+
+
+# how a whole sequence's batches go through SKR and the point refiners: (label, SKR's points a pass, the point
+# refiner's frames a pass); the second is the runtime as it was at a69ba69, each batch in one pass
+BATCH_FORMS = [("a few clouds (SKR) or frames (point refiners) a pass, the runtime's", None, None),
+               ("each batch in one pass, as at a69ba69 (but for the point refiners' pooled bias)", 10 ** 9, 64)]
+
+
+def whole_forms(r, scans: list, reps: int = 6) -> list[str]:
+    """A whole sequence (``Retargeter.run`` on ``scans``) under each of BATCH_FORMS in turn, ``reps`` times each,
+    in this process (the machine's wander falls on both alike): the table's lines."""
+    from ..runtime import networks, point_refine
+    from ..runtime.retargeter import WORKERS
+    shipped = networks.SUB_POINTS, point_refine.CHUNK
+    fps = [[] for _ in BATCH_FORMS]
+    try:
+        r.run(scans[:60])
+        for _ in range(reps):
+            for (_, sub, chunk), out in zip(BATCH_FORMS, fps):
+                networks.SUB_POINTS, point_refine.CHUNK = sub or shipped[0], chunk or shipped[1]
+                t = time.perf_counter()
+                r.run(scans)
+                out.append(len(scans) / (time.perf_counter() - t))
+    finally:
+        networks.SUB_POINTS, point_refine.CHUNK = shipped
+    lines = [f"A whole sequence ({len(scans)} frames, one `Retargeter.run` call, {WORKERS} worker threads) with the "
+             f"batches through SKR and the point refiners in either form, in turn, {reps} times each:\n",
+             "| batches | whole sequence frames/s (median) | slowest - fastest |", "|---|---:|---:|"]
+    for (label, _, _), out in zip(BATCH_FORMS, fps):
+        lines.append(f"| {label} | {np.median(out):.0f} | {min(out):.0f} - {max(out):.0f} |")
+    return lines
 
 
 THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
@@ -319,12 +381,14 @@ def main(argv=None) -> None:
     ap.add_argument("--scan-points", type=int, default=None, help=argparse.SUPPRESS)
     ap.add_argument("--follow", type=int, default=None, help=argparse.SUPPRESS)
     ap.add_argument("--interleaved", action="store_true",
-                    help="only the online step of three settings stepped in turn in this process (to compare them "
-                         "on a machine whose speed drifts), written to docs/benchmark_interleaved.md")
+                    help="only the comparisons made in turn (on a machine whose speed drifts): the online step of "
+                         "some settings stepped in turn in this process, a whole sequence with the batches in either "
+                         "form, and the command end to end by --since's code and this one's; written to "
+                         "docs/benchmark_interleaved.md")
     a = ap.parse_args(argv)
     if a.interleaved:
         out = a.out if a.out != Path("docs/benchmark.md") else Path("docs/benchmark_interleaved.md")
-        print(interleaved(max(a.frames, 100), a.weights, out))
+        print(interleaved(max(a.frames, 100), a.weights, out, a.since or None))
         print(f"wrote {out}")
         return
     if a.child:
