@@ -116,9 +116,14 @@ def test_skr_reads_a_large_batch_in_parts_as_cloud_by_cloud(weights):
     pts = (g.normal(size=(B, n, 3)) * [0.3, 0.15, 0.5] + [0.2, -0.4, 0.9]).astype(np.float32)
     pts[::2] *= 0.6                                      # clouds of two sizes: no part can stand for another
     frame = net.canonical_frame(pts)
+    parts = []
+    read = net._read
+    net._read = lambda P, flip, fr: parts.append(len(P)) or read(P, flip, fr)
     for flip in (False, True):
         one = np.concatenate([net(pts[i:i + 1], flip=flip) for i in range(B)])
+        parts.clear()
         assert_close(net(pts, flip=flip), one, what=f"flip {flip}")
+        assert parts == [networks.SUB_POINTS // n] * 3 + [2]           # in parts, not in one pass
         assert_close(net(pts, flip=flip, frame=frame), one, what=f"flip {flip}, frame given")
     assert not np.allclose(net(pts[:1]), net(pts[1:2]), atol=1e-3)
 
@@ -1340,6 +1345,16 @@ def test_benchmark_batch_forms_restore_the_runtime(demo_inputs):
     from nets.runtime import Retargeter, networks, point_refine
     V, F, scans = demo_inputs
     before = networks.SUB_POINTS, point_refine.CHUNK
-    lines = whole_forms(Retargeter(V, F), list(scans[:20]), reps=1)
+    r = Retargeter(V, F)
+    lines = whole_forms(r, list(scans[:20]), reps=1)
     assert (networks.SUB_POINTS, point_refine.CHUNK) == before
     assert all(any(label in line for line in lines) for label, _, _ in BATCH_FORMS)
+    # and both forms give the same retarget (float32 rounding): the form changes the speed alone
+    parts = r.run(list(scans[:20]), vertices=False)
+    try:
+        networks.SUB_POINTS, point_refine.CHUNK = 10 ** 9, 64
+        whole = r.run(list(scans[:20]), vertices=False)
+    finally:
+        networks.SUB_POINTS, point_refine.CHUNK = before
+    for k in ("source_joints", "joints", "root"):
+        assert_close(parts[k], whole[k], TOL, what=k)

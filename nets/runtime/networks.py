@@ -53,7 +53,8 @@ def _max_relu(x, wt, b):
 
 # SKR reads a batch at most this many points at a time (whole clouds): a batch's per-point features (N x 256
 # floats at the widest layer) then stay in the CPU's cache. On this 2-core machine (1 MiB of L2 a core) 64 clouds
-# of 512 points took 1.78 ms a cloud in one pass and 0.98 ms four clouds at a time (docs/benchmark.md).
+# of 512 points took 1.78 ms a cloud in one pass and 0.98 ms four clouds at a time (a scratch timing, not recorded;
+# docs/benchmark_interleaved.md compares whole sequences both ways).
 SUB_POINTS = 2048
 
 

@@ -486,6 +486,7 @@ class Retargeter:
         if self.source_refiner is not None:     # a temporal source refiner forgets the frames it kept
             self.source_refiner.reset()
 
+    @_one_blas      # (called by push, and by the tuner and the windows builder, which must read as the runtime does)
     def _scan_joints(self, scans, flush: bool = False) -> np.ndarray:
         """The chosen SKR joints (T, 22, 3) of the frames whose choice is made: the first choice waits for
         :meth:`first_frames` readings (or the end of the sequence), which the lag smoother holds anyway."""
