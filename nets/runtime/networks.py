@@ -107,7 +107,8 @@ class SKR:
     def __call__(self, points: np.ndarray, flip: bool = False, frame=None) -> np.ndarray:
         """(B, N, 3) -> (B, 22, 3). ``flip``: read the cloud turned half a turn in its canonical frame (the
         other front/back hypothesis; the output is mapped back to the same world). ``frame``: that frame,
-        if the caller has it already (:meth:`canonical_frame`; a cloud read both ways round needs it once)."""
+        if the caller has it already (:meth:`canonical_frame`; a cloud read both ways round needs it once).
+        A batch of more than :data:`SUB_POINTS` points is read a few whole clouds at a time (:meth:`_read`)."""
         points = np.asarray(points, np.float32)
         frame = self.canonical_frame(points) if frame is None else frame
         step = max(1, SUB_POINTS // max(points.shape[1], 1))
