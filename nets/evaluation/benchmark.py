@@ -15,6 +15,7 @@ three forms of skinning, and the start-up (import + target setup, with a check t
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import platform
 import re
@@ -175,13 +176,26 @@ def bench_current(frames: int, weights: Path | None, hypotheses: int | None = No
             "blocks": len(blocks), "blocks_cut": sum(n < T for T, n in blocks)}
 
 
+GIT = ["git", "-C", str(ROOT), "worktree"]
+
+
+@contextlib.contextmanager
+def _worktree(commit: str, path: Path):
+    """A detached git worktree of ``commit`` at ``path`` for the block (None if it cannot be made), removed after."""
+    if subprocess.run(GIT + ["add", "--detach", str(path), commit], capture_output=True).returncode != 0:
+        yield None
+        return
+    try:
+        yield path
+    finally:
+        subprocess.run(GIT + ["remove", "--force", str(path)], capture_output=True)
+
+
 def bench_before(commit: str, frames: int, work: Path) -> dict | None:
     """The old numpy runtime's figures from its own benchmark command in a worktree of ``commit``."""
-    wt = work / "before"
-    if subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", str(wt), commit],
-                      capture_output=True).returncode != 0:
-        return None
-    try:
+    with _worktree(commit, work / "before") as wt:
+        if wt is None:
+            return None
         out = wt / "bench.md"
         subprocess.run([sys.executable, "-m", "nets.benchmark", "--runtime", "numpy", "--frames", str(frames),
                         "--out", str(out)], cwd=wt, capture_output=True, check=True)
@@ -190,8 +204,6 @@ def bench_before(commit: str, frames: int, work: Path) -> dict | None:
         res = {"skr": float(c[2]), "smrm": float(c[3]), "fk_lbs": float(c[4]), "step": float(c[5])}
         res["e2e_fps"] = end_to_end([sys.executable, "-m", "nets.retarget", "--runtime", "numpy"], wt, work / "b")
         return res
-    finally:
-        subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(wt)], capture_output=True)
 
 
 def end_to_end(cmd: list[str], cwd: Path, work: Path, env: dict | None = None) -> float:
@@ -230,18 +242,13 @@ def end_to_end_since(commit: str, reps: int = 5) -> list[str]:
     ``commit`` (a git worktree, its own weights) and by this checkout's, in turn, ``reps`` times each: the
     table's lines (none if the worktree cannot be made)."""
     env = {v: "1" for v in THREAD_VARS}
-    with tempfile.TemporaryDirectory() as tmp:
-        wt = Path(tmp) / "since"
-        if subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", str(wt), commit],
-                          capture_output=True).returncode != 0:
+    with tempfile.TemporaryDirectory() as tmp, _worktree(commit, Path(tmp) / "since") as wt:
+        if wt is None:
             return []
-        try:
-            fps = {commit: [], "now": []}
-            for _ in range(reps):
-                for name, root in ((commit, wt), ("now", ROOT)):
-                    fps[name].append(end_to_end([sys.executable, "-m", "nets.retarget"], root, Path(tmp) / name, env))
-        finally:
-            subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(wt)], capture_output=True)
+        fps = {commit: [], "now": []}
+        for _ in range(reps):
+            for name, root in ((commit, wt), ("now", ROOT)):
+                fps[name].append(end_to_end([sys.executable, "-m", "nets.retarget"], root, Path(tmp) / name, env))
     lines = [f"End to end (`python -m nets.retarget` on 600 frames, the output written, start-up subtracted; BLAS one "
              f"thread) by the code of {commit}{SINCE_WHAT if commit == SINCE else ''} and by this checkout's, in "
              f"turn, {reps} times each:\n",
@@ -350,18 +357,14 @@ def child(config: dict, frames: int, weights: Path | None, root: Path = ROOT) ->
 def bench_since(commit: str, frames: int, work: Path) -> dict | None:
     """This benchmark's first row (shipped settings, BLAS 1 thread) run by the runtime of ``commit`` (a git
     worktree; its own shipped weights; this file's harness, copied in, times it), and its end-to-end figure."""
-    wt = work / "since"
-    if subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", str(wt), commit],
-                      capture_output=True).returncode != 0:
-        return None
-    try:
+    with _worktree(commit, work / "since") as wt:
+        if wt is None:
+            return None
         shutil.copyfile(Path(__file__), wt / "nets" / "evaluation" / "benchmark.py")
         res = child({"blas": 1}, frames, None, root=wt)
         res["e2e_fps"] = end_to_end([sys.executable, "-m", "nets.retarget"], wt, work / "s",
                                     {v: "1" for v in THREAD_VARS})
         return res
-    finally:
-        subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(wt)], capture_output=True)
 
 
 def _reading(r: dict) -> str:
