@@ -44,6 +44,33 @@ def test_fast_case_plays_the_clip_faster(shared, mid_body, tmp_path):
     assert json.loads((tmp_path / "s2" / "case.json").read_text())["speed"] == 2.0
 
 
+def test_case_offset_starts_later_in_the_clip(shared, mid_body, tmp_path):
+    """offset=3 shows in frame i the pose of frame i + 3 of the case without it, says so in case.json, and an
+    offset past the clip's end is refused."""
+    import pytest
+    for off in (0, 3):
+        dataset.build_test_case(tmp_path / f"o{off}", "07_01", mid_body, mid_body, 6, np.random.default_rng(0),
+                                offset=off)
+    early, late = (np.load(tmp_path / f"o{o}" / "gt.npz") for o in (0, 3))
+    assert np.allclose(late["rotations"][:3], early["rotations"][3:], atol=1e-6)
+    assert np.allclose(late["root"][:3], early["root"][3:], atol=1e-6)
+    assert not np.allclose(late["rotations"][:3], early["rotations"][:3], atol=1e-3)
+    assert json.loads((tmp_path / "o3" / "case.json").read_text())["offset"] == 3
+    assert "offset" not in json.loads((tmp_path / "o0" / "case.json").read_text())
+    with pytest.raises(ValueError, match="none left after offset"):
+        dataset.build_test_case(tmp_path / "past", "07_01", mid_body, mid_body, 6, np.random.default_rng(0),
+                                offset=100000)
+
+
+def test_variety_cases_use_training_clips_only(shared):
+    """The variety probe's motions come from the training split alone (its figures choose nothing and must not
+    spend a validation or test clip), each once."""
+    from nets.evaluation.variety import CLIPS
+    train = set(dataset.splits()["train"])
+    clips = [c for c, _, _ in CLIPS]
+    assert set(clips) <= train and len(set(clips)) == len(clips)
+
+
 def test_crouched_case_bends_the_knees_and_keeps_the_feet_on_the_floor(shared, mid_body, tmp_path):
     """bend=30: the knee's angle between thigh and shin grows by 30 degrees in every frame, the thigh leans
     forward (towards the body's front, -Y in T-pose, turned with the pelvis) by about half that, the soles

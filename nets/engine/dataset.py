@@ -176,13 +176,17 @@ def bent_legs(rotations: np.ndarray, root: np.ndarray, body: Body, degrees: floa
 
 
 def build_test_case(out: Path, clip: str, source: Body, target: Body, frames: int, rng: np.random.Generator,
-                    scan_config: ScanConfig = ScanConfig(), speed: float = 1.0, bend: float = 0.0) -> None:
+                    scan_config: ScanConfig = ScanConfig(), speed: float = 1.0, bend: float = 0.0,
+                    offset: int = 0) -> None:
     """One case: ``source/NNNN.ply`` scans, ``target.ply`` T-pose mesh, ``gt.npz``; with ``speed`` s, the clip
     played s times as fast (resampled at 30 / s frames a second, the frames then shown at 30); with ``bend``
-    degrees, its legs bent that much more at the knees (:func:`bent_legs`, on the source body)."""
+    degrees, its legs bent that much more at the knees (:func:`bent_legs`, on the source body); with
+    ``offset``, the case starts that many frames into the clip (after its calibration frames)."""
     m = motion(clip, fps=30.0 / speed)
     # a few CMU files hold more calibration frames (root exactly at the origin, rest pose): not motion
-    start = int(np.argmax(np.abs(m["root"]).sum(1) > 0))
+    start = int(np.argmax(np.abs(m["root"]).sum(1) > 0)) + offset
+    if start >= len(m["root"]) - 2:
+        raise ValueError(f"clip {clip} has {len(m['root'])} frames: none left after offset {offset}")
     rots, root = m["rotations"][start:start + frames], m["root"][start:start + frames]
     if bend:
         rots, root = bent_legs(rots, root, source, bend)
@@ -197,6 +201,7 @@ def build_test_case(out: Path, clip: str, source: Body, target: Body, frames: in
                         source_joints=src.joints, fps=np.float32(30.0))
     (out / "case.json").write_text(json.dumps({"clip": clip, "source": source.name, "target": target.name,
                                                "frames": int(len(rots)), "speed": speed,
+                                               **({"offset": offset} if offset else {}),
                                                **({"bend": bend, "bend_smooth": BEND_SMOOTH} if bend else {})},
                                               indent=1))
 

@@ -49,7 +49,8 @@ from .metrics import COLUMNS, acc_error, mpjpe, pa_mpjpe, score
 PAPER_TABLE4 = {"MPJPE": 0.178, "PA-MPJPE": 0.056, "Acc": 0.016, "PA-Acc": 0.008, "MPVD": 0.145,
                 "PA-MPVD": 0.058, "MDEL": 0.001}
 GROUPS = {"adult": "adult test bodies", "child_elderly": "child and elderly bodies",
-          "val": "validation cases (nets.evaluation.tune.valset)"}
+          "val": "validation cases (nets.evaluation.tune.valset)",
+          "variety": "motions unlike walking (nets.evaluation.variety; training clips, other bodies)"}
 ROWS = ("still T-pose (root by SPEC 5 on the true source pelvis)", "analytic rotations from our SKR joints + our SKIN",
         "ours (SKR + SMRM + SKIN)", "ground-truth skeleton + our SKIN", "our SKR + SMRM + ground-truth weights")
 BUDGET = ("rest joints (SKR, then the T-pose refiner): mean (m)",
@@ -245,7 +246,7 @@ def table(results: dict, cases: list[dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def main(argv=None) -> None:
+def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(prog="python -m nets.evaluation.evaluate", description=__doc__.splitlines()[0])
     ap.add_argument("--testset", type=Path, default=None)
     ap.add_argument("--preset", default="compact")
@@ -282,7 +283,10 @@ def main(argv=None) -> None:
         if not cases:
             raise SystemExit(f"no case name in {testset / 'cases.json'} contains {a.only!r}")
     # per set and weights folder (and --only), so that candidates can be scored side by side
-    work = cache_dir() / "eval" / (a.preset + ("_val" if a.valset else "") + (f"_{a.weights.name}" if a.weights else "")
+    # (and per --testset folder other than the test set's, whose results.json make eval's readers expect here)
+    other = a.testset is not None and not a.valset and a.testset.resolve() != (cache_dir() / "testset").resolve()
+    work = cache_dir() / "eval" / (a.preset + ("_val" if a.valset else "") + (f"_{testset.name}" if other else "")
+                                   + (f"_{a.weights.name}" if a.weights else "")
                                    + (f"_only_{a.only}" if a.only is not None else ""))
     work.mkdir(parents=True, exist_ok=True)
     results = {c["name"]: evaluate_case(testset / c["name"], a.preset, a.weights, work) for c in cases}
@@ -291,6 +295,7 @@ def main(argv=None) -> None:
     swing = max(r["_swing"] for r in results.values())
     after = max(r["_swing_after"] for r in results.values())
     cmd = (f"python -m nets.evaluation.evaluate --preset {a.preset}" + (" --valset" if a.valset else "") +
+           (f" --testset {a.testset}" if other else "") +
            (f" --weights {a.weights}" if a.weights else "") + (f" --only {a.only}" if a.only is not None else "") +
            (f" --out {a.out}" if a.out else ""))
     text = (f"## Evaluation, preset `{a.preset}`\n\nMetres, SPEC section 8, means over cases; "
@@ -310,6 +315,7 @@ def main(argv=None) -> None:
     (work / "results.json").write_text(json.dumps(results, indent=1))
     print(text)
     print(f"wrote {out}")
+    return results
 
 
 if __name__ == "__main__":
