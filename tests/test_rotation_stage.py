@@ -112,3 +112,23 @@ def test_replays_the_runtime_on_the_demo(tmp_path, lag):
     assert np.allclose(rotation_stage(r, q, raw, r.rest_joints), out["rotations"], atol=1e-6)
     # and the replay is not the rotations unchanged: the smoother and the swing moved them
     assert np.degrees(quat.angle_between(q, out["rotations"])).mean() > 0.5
+
+
+def test_smoothing_floor_keeps_steady_motion_and_takes_off_frame_to_frame_shake():
+    """The budget's row of the truth through the runtime's two smoothers: joints moving at constant velocity
+    come back unchanged (Acc error 0), while a shake that flips sign every frame (+-1 mm, acceleration 4 mm a
+    frame^2) is taken off almost whole, so its Acc error is about the shake's own acceleration."""
+    from nets.evaluation.evaluate import smoothed_as_the_runtime
+    from nets.evaluation.metrics import acc_error
+    r = SimpleNamespace(latency=5, latency_width=2.0, rotation_lag=3, rotation_width=1.5)
+    t = np.arange(60, dtype=np.float32)[:, None, None]
+    steady = np.broadcast_to(np.float32([0.02, -0.01, 0.005]) * t + np.linspace(0, 1, 66).reshape(1, 22, 3),
+                             (60, 22, 3)).astype(np.float32)
+    assert acc_error(smoothed_as_the_runtime(r, steady), steady) < 1e-5
+    shake = steady + (0.001 * (-1.0) ** t).astype(np.float32) * np.float32([0, 0, 1])
+    own = acc_error(steady, shake)                       # the shake's own acceleration: 4 mm a frame^2
+    assert abs(own - 0.004) < 1e-5
+    assert 0.9 * own < acc_error(smoothed_as_the_runtime(r, shake), shake) < 1.05 * own
+    # with no latency and no rotation lag nothing is smoothed
+    r0 = SimpleNamespace(latency=0, latency_width=2.0, rotation_lag=0, rotation_width=1.5)
+    assert np.allclose(smoothed_as_the_runtime(r0, shake), shake)

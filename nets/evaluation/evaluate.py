@@ -74,7 +74,10 @@ BUDGET = ("rest joints (SKR, then the T-pose refiner): mean (m)",
           "SKR source joints without the second point refiner (point_refiner_2.npz): MPJPE (m)",
           "SMRM on true source joints as the runtime passes its rotations on (rotation smoother, swing_after): MPJPE (m)",
           "SMRM on true source joints as the runtime passes its rotations on (rotation smoother, swing_after): "
-          "rotation error (rad)")
+          "rotation error (rad)",
+          "the truth through the runtime's two smoothers (lag smoother, then rotation smoother, on the true "
+          "joints): Acc (m/frame^2)",
+          "no acceleration at all (the truth's own mean acceleration): Acc (m/frame^2)")
 
 
 def rule_scale(root: np.ndarray, pelvis: np.ndarray, frames: int = 10) -> float:
@@ -120,6 +123,15 @@ def rotation_stage(r: Retargeter, q, src, rest):
         q = quat.normalize(LagSmoother(r.rotation_lag, degree=1, width=r.rotation_width).run(q)).astype(np.float32)
         src = LagSmoother(r.rotation_lag, degree=1, width=r.swing_after_width).run(src)
     return r.settled(q, src, rest) if r.swing_after else q
+
+
+def smoothed_as_the_runtime(r: Retargeter, joints: np.ndarray) -> np.ndarray:
+    """Joints (T, 22, 3) through the runtime's two fixed-lag smoothers in turn, its lag smoother (``latency``,
+    ``latency_width``; on SKR's readings in the runtime) and its rotation smoother's filter (``rotation_lag``,
+    ``rotation_width``, degree 1; on SMRM's rotations there): what those smoothers would leave of a motion
+    read perfectly."""
+    out = LagSmoother(r.latency, width=r.latency_width).run(np.asarray(joints, np.float32))
+    return LagSmoother(r.rotation_lag, degree=1, width=r.rotation_width).run(out)
 
 
 def unrefined_source(r: Retargeter, case: Path, refined: np.ndarray, drop=("source_refiner", "point_refiner")) -> np.ndarray:
@@ -216,6 +228,11 @@ def evaluate_case(case: Path, preset: str, weights, out_dir: Path) -> dict:
         BUDGET[23]: mpjpe(unrefined_source(r, case, p["source_joints"], ("point_refiner",)), src_true),
         BUDGET[24]: mpjpe(unrefined_source(r, case, p["source_joints"], ("point_refiner_2",)), src_true),
         BUDGET[25]: mpjpe(j_stage, g["joints"]), BUDGET[26]: float(quat.angle_between(q_stage, g["rotations"]).mean()),
+        # the Acc that the smoothing alone leaves on perfect joints (the truth's own fast motion, which the two
+        # fixed-lag smoothers in turn take off, as they take SKR's jitter off), and an output with no
+        # acceleration at all: the truth's mean |a|, what a motion that never changes speed would score
+        BUDGET[27]: acc_error(smoothed_as_the_runtime(r, g["joints"]), g["joints"]),
+        BUDGET[28]: acc_error(np.zeros_like(g["joints"]) + g["joints"][:1], g["joints"]),
     }
     return {"rows": rows, "budget": budget, "_frames": len(p["joints"]), "_wall_s": wall, "_swing": r.swing,
             "_swing_after": r.swing_after}
