@@ -142,6 +142,22 @@ def test_bend_legs_bends_the_knees_as_the_crouched_cases_do(pool, mid_body):
     assert angle(J.numpy()).min() < up.min() - 5
 
 
+def test_tilt_turns_whole_bodies_over_and_keeps_their_bones(pool):
+    """``tilt`` 1: every posed scan's body turned about a horizontal axis through the pelvis by up to half a
+    turn, so some come out upside down (head below the pelvis), which no upright scan of the pool does; the
+    joints stay on the pool's bones, and the scan's points move with them (the cloud's centroid near the joints')."""
+    up = lambda J: np.asarray(J[:, 15, 2] - J[:, 0, 2])          # head above the pelvis
+    g = torch.Generator().manual_seed(5)
+    pts, J = pool.skr_batch(64, 256, g, tpose=0.0, tilt=1.0)
+    plain = pool.skr_batch(64, 256, torch.Generator().manual_seed(5), tpose=0.0)[1]
+    assert up(plain).min() > 0 and (up(J) < 0).sum() >= 10
+    bl, rl = bone_lengths(J.numpy()), bone_lengths(pool.R.numpy())
+    assert (np.abs(bl[:, None] - rl[None]).max(-1).min(1) < 1e-4).all()
+    assert (np.linalg.norm(pts.mean(1) - J.mean(1), axis=-1) < 0.25).all()
+    none = pool.skr_batch(64, 256, torch.Generator().manual_seed(5), tpose=0.0, tilt=0.0)[1]
+    assert torch.equal(none, plain)                             # tilt 0 draws nothing more
+
+
 def test_skr_check_scans_ranks_a_trained_skr_above_an_untrained_one(tmp_path, monkeypatch):
     """``skr_check --scans`` reads each SKR weight file on the same fresh validation scans, upright and with the
     legs bent: the shipped SKR within a few centimetres on both, an untrained one of the same config far off."""
@@ -160,9 +176,9 @@ def test_skr_check_scans_ranks_a_trained_skr_above_an_untrained_one(tmp_path, mo
     out = tmp_path / "scans.md"
     skr_check.main(["--scans", str(shipped), str(tmp_path / "untrained.safetensors"), "--out", str(out)])
     rows = [l.split("|") for l in out.read_text().splitlines() if l.startswith("| `")]
-    (up, bent), (up0, bent0) = [(float(r[2]), float(r[3])) for r in rows]
-    assert up < 0.05 and bent < 0.07 and up < bent
-    assert up0 > 3 * up and bent0 > 2 * bent
+    (up, bent, over), (up0, bent0, over0) = [(float(r[2]), float(r[3]), float(r[4])) for r in rows]
+    assert up < 0.05 and bent < 0.07 and up < bent and np.isfinite(over) and over > up
+    assert up0 > 3 * up and bent0 > 2 * bent and over0 > 0.2        # (the turned-over kind: a figure, no bound)
 
 
 def test_windows_at_a_stride_take_every_other_frame_of_one_clip(pool):

@@ -112,11 +112,14 @@ class Pool:
         return (t * bary[..., None]).sum(2), nrm / nrm.norm(dim=-1, keepdim=True).clamp_min(1e-12), fi, bary
 
     def skr_batch(self, n: int, points: int, g: torch.Generator, tpose: float = 0.15, partial: float = 0.3,
-                  noise: float = 0.008, bend: float = 0.0, bend_max: float = BEND_MAX):
+                  noise: float = 0.008, bend: float = 0.0, bend_max: float = BEND_MAX, tilt: float = 0.0):
         """n fresh (scan (n, points, 3), joints (n, 22, 3)) pairs. With ``bend`` > 0 that share of the posed
         scans has both legs bent more, by an angle uniform in 0..``bend_max`` degrees, as a crouched walk bends
         them (:func:`bend_legs`): the training clips' walks are upright, and SKR read crouched validation
-        walks short in the leg."""
+        walks short in the leg. With ``tilt`` > 0 that share of the posed scans has the whole body turned about
+        a horizontal axis through the pelvis (a random direction) by an angle uniform in 0..180 degrees: fewer
+        than 0.1 % of the training frames have the pelvis turned more than 90 degrees from upright, and SKR
+        could not read a cartwheel (``nets.evaluation.variety``)."""
         dev = self.device
         b = torch.randint(0, len(self), (n,), generator=g, device=dev)
         f = torch.randint(0, len(self.q), (n,), generator=g, device=dev)
@@ -129,6 +132,12 @@ class Pool:
             bent = ~is_t & (torch.rand(n, generator=g, device=dev) < bend)
             deg = torch.rand(n, generator=g, device=dev) * bend_max
             q[bent] = bend_legs(q[bent], deg[bent])
+        if tilt > 0:
+            tilted = ~is_t & (torch.rand(n, generator=g, device=dev) < tilt)
+            phi = torch.rand(n, generator=g, device=dev) * 2 * np.pi
+            axis = torch.stack([phi.cos(), phi.sin(), torch.zeros_like(phi)], -1)
+            turn = rot.from_axis_angle(axis, torch.rand(n, generator=g, device=dev) * np.pi)
+            q[tilted, 0] = rot.multiply(turn[tilted], q[tilted, 0])
         yaw = self.random_yaw(n, g)
         q[:, 0] = rot.multiply(yaw, q[:, 0])
         root = rot.apply(yaw, root)

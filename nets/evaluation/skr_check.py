@@ -12,7 +12,8 @@ each also mirrored): the rest joints' mean and worst-joint error, to choose runt
 and ``target_samples``. With ``--scans``, each SKR weight file alone (the numpy runtime's forward pass, one
 reading a scan) on fresh scans of the validation split's bodies and clips as SKR's training draws them
 (``nets.engine.pool.Pool.skr_batch``, 512 points, the same scans for every file): upright, and with the legs
-bent more (``bend``), to compare fine-tunes and their averages before the refiners are fitted for one.
+bent more (``bend``), and turned over (``tilt``: a cartwheel's or a handstand's body), to compare fine-tunes
+and their averages before the refiners are fitted for one.
 """
 from __future__ import annotations
 
@@ -55,7 +56,8 @@ SCAN_BATCHES, SCAN_BATCH, SCAN_POINTS, SCAN_SEED = 6, 64, 512, 4321
 
 
 def scan_table(files: list) -> str:
-    """Mean joint error of each SKR weight file on the validation split's fresh scans, upright and legs bent."""
+    """Mean joint error of each SKR weight file on the validation split's fresh scans: upright, legs bent and
+    turned over."""
     import torch
     from ..engine.dataset import concat_motions, motions
     from ..engine.pool import BEND_MAX, Pool, build_pool
@@ -66,19 +68,22 @@ def scan_table(files: list) -> str:
     g = torch.Generator().manual_seed(SCAN_SEED)
     sets = {"upright": [val.skr_batch(SCAN_BATCH, SCAN_POINTS, g) for _ in range(SCAN_BATCHES)],
             "legs bent": [val.skr_batch(SCAN_BATCH, SCAN_POINTS, g, tpose=0.0, bend=1.0) for _ in range(SCAN_BATCHES)]}
+    # drawn after the two kinds above, which stay the scans of the earlier records
+    sets["turned over"] = [val.skr_batch(SCAN_BATCH, SCAN_POINTS, g, tpose=0.0, tilt=1.0) for _ in range(SCAN_BATCHES)]
     lines = [f"## SKR alone on fresh validation scans: `python -m nets.evaluation.skr_check --scans "
              f"{' '.join(map(str, files))}`\n",
              f"{SCAN_BATCHES} x {SCAN_BATCH} scans of {SCAN_POINTS} points of each kind, drawn as SKR's training draws them "
              "(`Pool.skr_batch`) from the validation split's 16 bodies and clips (seed "
-             f"{SCAN_SEED}); *legs bent*: every scan posed, its knees bent 0 to {BEND_MAX:g} degrees more. One reading a "
+             f"{SCAN_SEED}); *legs bent*: every scan posed, its knees bent 0 to {BEND_MAX:g} degrees more; *turned over*: "
+             "every scan posed, the whole body turned 0 to 180 degrees about a horizontal axis (`tilt`). One reading a "
              "scan (no mirror image, no refiner); mean joint distance (m).\n",
-             "| SKR weights | upright | legs bent |", "|---|---:|---:|"]
+             "| SKR weights | upright | legs bent | turned over |", "|---|---:|---:|---:|"]
     for f in files:
         tensors, meta = read_safetensors(f)
         skr = SKR(Params(tensors), json.loads(meta["config"]))
         err = {k: float(np.mean([np.linalg.norm(skr(p.numpy()) - j.numpy(), axis=-1).mean() for p, j in v]))
                for k, v in sets.items()}
-        lines.append(f"| `{f}` | {err['upright']:.5f} | {err['legs bent']:.5f} |")
+        lines.append(f"| `{f}` | {err['upright']:.5f} | {err['legs bent']:.5f} | {err['turned over']:.5f} |")
     return "\n".join(lines) + "\n"
 
 

@@ -195,10 +195,10 @@ class SKRStage(Stage):
     name = "skr"
 
     def __init__(self, preset, data, out, seed, batch=32, head=None, partial=0.3, scan_noise=0.008,
-                 w_dense=0.0, points_range=None, init=None, frame=None, size_weight=0.0, bend=0.0, **_):
+                 w_dense=0.0, points_range=None, init=None, frame=None, size_weight=0.0, bend=0.0, tilt=0.0, **_):
         super().__init__(preset, data, out, seed)
         self.partial, self.scan_noise, self.w_dense, self.size_weight = partial, scan_noise, w_dense, size_weight
-        self.bend = bend
+        self.bend, self.tilt = bend, tilt
         import dataclasses
         cfg = PRESETS[preset][0]
         cfg = dataclasses.replace(cfg, **{k: v for k, v in (("head", head), ("frame", frame)) if v})
@@ -222,7 +222,7 @@ class SKRStage(Stage):
         lo, hi = self.points_range
         n = int(round(lo * (hi / lo) ** torch.rand(1, generator=self.g).item()))
         pts, j = self.data["train"].skr_batch(self.batch, n, self.g, partial=self.partial, noise=self.scan_noise,
-                                              bend=self.bend)
+                                              bend=self.bend, tilt=self.tilt)
         pts, j = pts.to(self.device), j.to(self.device)
         wb = size_weights(j, self.size_weight)[:, None]
         if self.w_dense > 0:
@@ -724,6 +724,8 @@ def main(argv=None) -> None:
                     "(0: the joint loss alone)")
     ap.add_argument("--bend", type=float, default=0.0, help="SKR: share of posed training scans with the legs "
                     "bent more (0 to 60 degrees at the knee, nets.engine.pool.bend_legs)")
+    ap.add_argument("--tilt", type=float, default=0.0, help="SKR: share of posed training scans with the whole body "
+                    "turned 0 to 180 degrees about a horizontal axis (upside down at the most)")
     ap.add_argument("--points-range", type=int, nargs=2, default=None, metavar=("LO", "HI"),
                     help="SKR: training scans' point counts, log-uniform (default: 1/2 to 1 of the preset's)")
     a = ap.parse_args(argv)
@@ -747,7 +749,8 @@ def main(argv=None) -> None:
                  "head": a.head, "skr_windows": a.skr_windows, "init": a.init,
                  "joint_filter": a.joint_filter, "partial": a.partial, "scan_noise": a.scan_noise,
                  "latency": a.latency, "w_acc": a.w_acc, "w_geodesic": a.w_geodesic, "rotation_smoother": a.rotation_smoother, "w_dense": a.w_dense, "points_range": a.points_range,
-                 "frame": a.frame, "size_weight": a.size_weight, "bend": a.bend}
+                 "frame": a.frame, "size_weight": a.size_weight, "bend": a.bend,
+                 "tilt": a.tilt}
         stage = STAGES[name](a.preset, data, out, a.seed, **extra).to(device)
         for opt in (stage.opt, getattr(stage, "opt_d", None)):
             for group in (opt.param_groups if opt else []):
