@@ -62,6 +62,32 @@ def test_case_offset_starts_later_in_the_clip(shared, mid_body, tmp_path):
                                 offset=100000)
 
 
+def test_variety_table_has_a_row_per_case_and_the_columns_it_names(tmp_path):
+    """per_case: one row per case in the cases' order, ten columns as its header says, ours beside the two
+    baselines; and an evaluation of another case folder needs --out (docs/eval_compact.md is the test set's)."""
+    import pytest
+    from nets.evaluation.evaluate import BUDGET, ROWS, main
+    from nets.evaluation.variety import per_case
+    rows = lambda x: {ROWS[0]: {"MPJPE": 0.3, "Acc": 0.01}, ROWS[1]: {"MPJPE": 0.05, "Acc": 0.02},
+                      ROWS[2]: {"MPJPE": x, "Acc": 0.005}}
+    budget = {BUDGET[2]: 0.02, BUDGET[10]: 0.01}
+    results = {"b": {"rows": rows(0.04), "budget": budget}, "a": {"rows": rows(0.2), "budget": budget}}
+    cases = [{"name": "a", "motion": "jump"}, {"name": "b", "motion": "dance"}]
+    lines = per_case(results, cases).strip().splitlines()
+    assert len(lines) == 4 and all(l.count("|") == 11 for l in lines)
+    assert lines[2].startswith("| a | jump | 0.2000 | 0.0500 | 0.3000 | 0.0050 | 0.0200 | 0.0100 | 0.0200 |")
+    assert lines[3].startswith("| b | dance | 0.0400 |")
+    (tmp_path / "cases.json").write_text("[]")
+    with pytest.raises(SystemExit, match="needs --out"):
+        main(["--testset", str(tmp_path)])
+
+
+def test_negative_offset_is_refused(shared, mid_body, tmp_path):
+    import pytest
+    with pytest.raises(ValueError, match="offset must be >= 0"):
+        dataset.build_test_case(tmp_path / "neg", "07_01", mid_body, mid_body, 4, np.random.default_rng(0), offset=-3)
+
+
 def test_variety_cases_use_training_clips_only(shared):
     """The variety probe's motions come from the training split alone (its figures choose nothing and must not
     spend a validation or test clip), each once."""

@@ -145,7 +145,8 @@ def test_bend_legs_bends_the_knees_as_the_crouched_cases_do(pool, mid_body):
 def test_tilt_turns_whole_bodies_over_and_keeps_their_bones(pool):
     """``tilt`` 1: every posed scan's body turned about a horizontal axis through the pelvis by up to half a
     turn, so some come out upside down (head below the pelvis), which no upright scan of the pool does; the
-    joints stay on the pool's bones, and the scan's points move with them (the cloud's centroid near the joints')."""
+    joints stay on the pool's bones, the scan's points move with them (the cloud's centroid near the joints'), and
+    T-poses stay upright."""
     up = lambda J: np.asarray(J[:, 15, 2] - J[:, 0, 2])          # head above the pelvis
     g = torch.Generator().manual_seed(5)
     pts, J = pool.skr_batch(64, 256, g, tpose=0.0, tilt=1.0)
@@ -154,8 +155,9 @@ def test_tilt_turns_whole_bodies_over_and_keeps_their_bones(pool):
     bl, rl = bone_lengths(J.numpy()), bone_lengths(pool.R.numpy())
     assert (np.abs(bl[:, None] - rl[None]).max(-1).min(1) < 1e-4).all()
     assert (np.linalg.norm(pts.mean(1) - J.mean(1), axis=-1) < 0.25).all()
-    none = pool.skr_batch(64, 256, torch.Generator().manual_seed(5), tpose=0.0, tilt=0.0)[1]
-    assert torch.equal(none, plain)                             # tilt 0 draws nothing more
+    # T-poses (the target path) are never turned over: with tpose 1 and tilt 1 every body stands upright
+    Jt = pool.skr_batch(32, 256, torch.Generator().manual_seed(6), tpose=1.0, tilt=1.0)[1]
+    assert (up(Jt) > 0.2).all() and np.allclose(np.asarray(Jt[:, 15, :2] - Jt[:, 0, :2]), 0, atol=0.06)
 
 
 def test_skr_check_scans_ranks_a_trained_skr_above_an_untrained_one(tmp_path, monkeypatch):

@@ -181,7 +181,10 @@ def build_test_case(out: Path, clip: str, source: Body, target: Body, frames: in
     """One case: ``source/NNNN.ply`` scans, ``target.ply`` T-pose mesh, ``gt.npz``; with ``speed`` s, the clip
     played s times as fast (resampled at 30 / s frames a second, the frames then shown at 30); with ``bend``
     degrees, its legs bent that much more at the knees (:func:`bent_legs`, on the source body); with
-    ``offset``, the case starts that many frames into the clip (after its calibration frames)."""
+    ``offset``, the case starts that many frames into the clip (after its calibration frames; frames as
+    resampled, so at ``speed`` s each is 1 / (30 / s) s of the clip)."""
+    if offset < 0:
+        raise ValueError(f"offset must be >= 0 frames, got {offset}")
     m = motion(clip, fps=30.0 / speed)
     # a few CMU files hold more calibration frames (root exactly at the origin, rest pose): not motion
     start = int(np.argmax(np.abs(m["root"]).sum(1) > 0)) + offset

@@ -302,7 +302,9 @@ def main(argv=None) -> dict:
     # per set and weights folder (and --only), so that candidates can be scored side by side
     # (and per --testset folder other than the test set's, whose results.json make eval's readers expect here)
     other = a.testset is not None and not a.valset and a.testset.resolve() != (cache_dir() / "testset").resolve()
-    work = cache_dir() / "eval" / (a.preset + ("_val" if a.valset else "") + (f"_{testset.name}" if other else "")
+    if other and a.out is None:
+        raise SystemExit("--testset with another set needs --out (docs/eval_*.md is the test set's)")
+    work = cache_dir() / "eval" / (a.preset + ("_val" if a.valset else "") + (f"_set-{testset.name}" if other else "")
                                    + (f"_{a.weights.name}" if a.weights else "")
                                    + (f"_only_{a.only}" if a.only is not None else ""))
     work.mkdir(parents=True, exist_ok=True)

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -55,7 +56,11 @@ def varietyset(out: Path | None = None) -> Path:
         if clip not in train:
             raise ValueError(f"{clip} is not a training clip: the variety cases must not use held-out clips")
         name = f"variety_{i}_{clip}"
-        if not (out / name / "gt.npz").exists():
+        made = json.loads((out / name / "case.json").read_text()) if (out / name / "case.json").exists() else {}
+        want = {"clip": clip, "source": bodies[2 * i].name, "target": bodies[2 * i + 1].name, "offset": offset}
+        if not (out / name / "gt.npz").exists() or {k: made.get(k, 0 if k == "offset" else None) for k in want} != want:
+            # built again (from an empty folder) when CLIPS or the bodies' seed changed: the name holds the clip alone
+            shutil.rmtree(out / name, ignore_errors=True)
             build_test_case(out / name, clip, bodies[2 * i], bodies[2 * i + 1], FRAMES,
                             np.random.default_rng(400 + i), offset=offset)
         cases.append({"name": name, "group": "variety", "clip": clip, "offset": offset, "motion": what})
