@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import shutil
 from pathlib import Path
 
@@ -64,7 +65,11 @@ def varietyset(out: Path | None = None) -> Path:
             build_test_case(out / name, clip, bodies[2 * i], bodies[2 * i + 1], FRAMES,
                             np.random.default_rng(400 + i), offset=offset)
         cases.append({"name": name, "group": "variety", "clip": clip, "offset": offset, "motion": what})
-    (out / "cases.json").write_text(json.dumps(cases, indent=1) + "\n")
+    # written whole under another name, then renamed: two evaluations started together (candidate weights side
+    # by side) must not read each other's half-written list
+    tmp = out / f"cases.json.{os.getpid()}"
+    tmp.write_text(json.dumps(cases, indent=1) + "\n")
+    os.replace(tmp, out / "cases.json")
     return out
 
 
