@@ -4,7 +4,7 @@ VENV   ?= .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: setup demo demo-data test data motions clean zip eval benchmark train ship test-blender-4.2
+.PHONY: setup demo demo-data test data motions clean zip eval variety benchmark train ship test-blender-4.2
 
 $(STAMP): requirements.txt
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -66,6 +66,10 @@ train: $(STAMP)
 eval: $(STAMP)
 	test -f cache/testset/cases.json || $(PY) -m nets.engine.dataset test
 	$(PY) -m nets.evaluation.evaluate --preset compact
+
+# motions unlike walking (training clips on other bodies): docs/eval_variety.md
+variety: $(STAMP)
+	$(PY) -m nets.evaluation.variety
 
 benchmark: $(STAMP)
 	$(PY) -m nets.evaluation.benchmark
