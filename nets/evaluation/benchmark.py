@@ -102,8 +102,9 @@ def bench_current(frames: int, weights: Path | None, hypotheses: int | None = No
     else:
         t_skr = _timeit(lambda: r._choose(r._hypotheses(pts)), frames)
     src = r.skr(pts)
-    r.floors = [float(scans[0][:, 2].min())]          # the scan's floor, as _scan_joints keeps it for the root rule
-    r.scan_floors = [float(scans[0][:, 2].min())] if r.floor_contact is not None else []   # as _scan_joints keeps
+    low = float(scans[0][:, 2].min())                 # the scan's floor, kept as _scan_joints keeps it
+    r.floors = [low]                                   # (for the root rule)
+    r.scan_floors = [low] if r.floor_contact is not None else []      # (for the floor contact)
     r.point_clouds = [subsample(scans[0], r.point_refiner.points, POINT_SEED)] if r.point_refiner is not None else []
     r._retarget(src)
     h = np.array([r.rest_joints[0, 2]], np.float32)

@@ -232,7 +232,7 @@ def evaluate_case(case: Path, preset: str, weights, out_dir: Path) -> dict:
         # fixed-lag smoothers in turn take off, as they take SKR's jitter off), and an output with no
         # acceleration at all: the truth's mean |a|, what a motion that never changes speed would score
         BUDGET[27]: acc_error(smoothed_as_the_runtime(r, g["joints"]), g["joints"]),
-        BUDGET[28]: acc_error(np.zeros_like(g["joints"]) + g["joints"][:1], g["joints"]),
+        BUDGET[28]: acc_error(np.broadcast_to(g["joints"][:1], g["joints"].shape), g["joints"]),
     }
     return {"rows": rows, "budget": budget, "_frames": len(p["joints"]), "_wall_s": wall, "_swing": r.swing,
             "_swing_after": r.swing_after}

@@ -42,11 +42,11 @@ def _dense_relu(x, wt, b):
     return np.maximum(y, 0, out=y)
 
 
-def _max_relu(x, wt, b):
-    """The last per-point layer and the max-pool over the points at once: max_n relu(x_n W + b) equals
-    relu(max_n (x_n W) + b) (b is the same for every point and relu is monotone), so the bias and the
-    relu are applied to the pooled (B, C) feature only."""
-    y = (x @ wt).max(axis=1)
+def _max_relu(x, wt, b, axis: int = 1):
+    """The last per-point layer and the max-pool over the points (``axis``) at once: max_n relu(x_n W + b)
+    equals relu(max_n (x_n W) + b) (b is the same for every point and relu is monotone), so the bias and the
+    relu are applied to the pooled feature only (SKR's (B, C); the point refiners' (T, 22, C))."""
+    y = (x @ wt).max(axis=axis)
     y += b
     return np.maximum(y, 0, out=y)
 

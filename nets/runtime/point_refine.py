@@ -36,6 +36,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .networks import _max_relu
 from .rest_refine import skr_key
 from .source_refine import IN, canonical
 
@@ -86,11 +87,7 @@ def network(w: dict, N: np.ndarray, x: np.ndarray) -> np.ndarray:
     and skeletons x (T, 63) -> each joint's move (T, 22, 3) in the skeleton's frame (float64), before
     :func:`limited`."""
     h = np.maximum(N.astype(np.float32) @ w["p0"] + w["e0"][:, None], 0)       # (T, 22, k, H1)
-    # max_k relu(y_k + c1) = relu(max_k y_k + c1) (c1 is the same for every point, relu is monotone): the
-    # bias and the relu on the pooled (T, 22, H2) only
-    h = (h @ w["p1"]).max(-2)
-    h += w["c1"]
-    h = np.maximum(h, 0, out=h)                                               # (T, 22, H2)
+    h = _max_relu(h, w["p1"], w["c1"], axis=-2)                              # (T, 22, H2), pooled over the k points
     g = h @ w["h0"] + w["f0"] + (x.astype(np.float32) @ w["s0"])[:, None]       # (T, 22, H3)
     return (np.maximum(g, 0) @ w["h1"] + w["c2"]).astype(np.float64)
 
