@@ -4,7 +4,7 @@ VENV   ?= .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: setup demo demo-data test data motions clean zip eval variety benchmark train ship test-blender-4.2
+.PHONY: setup demo demo-data test data motions clean zip eval variety benchmark train train-first ship test-blender-4.2
 
 $(STAMP): requirements.txt
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -48,12 +48,19 @@ zip: $(STAMP)
 	$(PY) $(BLENDER_EXT) build --source-dir . --output-dir dist
 	$(PY) $(BLENDER_EXT) validate dist/scan_retarget-*.zip
 
-# training (resumable; weights and logs in cache/runs/<preset>), evaluation, speed
-# all stages from scratch with the recipe of the first shipped weights (about 2 hours of this 2-core machine):
-# SKR on one core; SKIN, SMRM, the SKR-read windows and the SMRM fine-tuning on the other. The shipped
-# weights were then fine-tuned further (nets/weights/compact/TRAINING.md has every command and its minutes)
-TRAIN := $(PY) -m nets.training.train
+# training, evaluation, speed
+# every stage from scratch in about 2 hours of this 2-core machine (nets.training.recipe: SKR beside SKIN and SMRM,
+# the four refiners, SMRM fine-tuned on the runtime's readings): a complete weights folder, cache/scratch/weights,
+# which the runtime reads (--weights); stages that finished are kept when it is run again. Evaluate it with
+#   python -m nets.evaluation.evaluate --weights cache/scratch/weights --out cache/scratch/eval.md
+# The shipped weights were trained far longer (nets/weights/compact/TRAINING.md has every command and its minutes)
 train: $(STAMP)
+	$(PY) -m nets.training.recipe
+
+# the first shipped weights' recipe (SKR, SKIN, SMRM only: runs in cache/runs/compact and cache/runs/compact_ft, the
+# SKR-read windows in cache/skr_windows.npz), which `make ship` ships and fits the refiners for
+TRAIN := $(PY) -m nets.training.train
+train-first: $(STAMP)
 	$(TRAIN) skr --minutes 62 --steps 200000 --threads 1 --val-every 500 --lr 1e-3 --no-resume & \
 	( $(TRAIN) skin --minutes 10 --steps 100000 --threads 1 --val-every 500 --lr 1e-3 --no-resume && \
 	  $(TRAIN) smrm --minutes 32 --steps 100000 --threads 1 --val-every 500 --lr 1e-3 --context 60 --no-resume && \
@@ -79,7 +86,7 @@ benchmark: $(STAMP)
 	test -f out/demo/case_07_01/gt.npz || $(PY) -m nets.evaluation.demo --out out/demo
 	$(PY) -m dev.bench_blender out/demo/case_07_01
 
-# ship the trained compact run (weights, loss logs, TRAINING.md with the evaluation table), then fit the
+# ship the runs of `make train-first` (weights, loss logs, TRAINING.md with the evaluation table), then fit the
 # T-pose refiner for the shipped SKR (about 10 minutes: 1,600 fresh bodies read by it) and, with it, the
 # source refiner (1,440 fresh sequences and 480 more with the legs bent, read by the runtime in two processes,
 # then a per-frame MLP fitted twice, a temporal one (--window 1 2 4 8) twice on the same readings, and the two
