@@ -176,6 +176,8 @@ def main(argv=None) -> None:
     ap.add_argument("--pictures", nargs="*", default=None, help="test cases (after the evaluation): the rest-joint "
                     "picture of the test bodies and a source/truth/ours picture of each named case")
     ap.add_argument("--preview", type=Path, default=None, help="a retarget result .npz: write its preview scene")
+    ap.add_argument("--weights", type=Path, default=None, help="with --pictures: a weights folder other than the "
+                    "shipped one (its evaluation's results, `evaluate --weights` of the same folder, are read)")
     a = ap.parse_args(argv)
     if a.bundle:
         bundle()
@@ -183,9 +185,11 @@ def main(argv=None) -> None:
         return
     if a.pictures:
         from ..engine.bodies import cache_dir
-        testset, ev = cache_dir() / "testset", cache_dir() / "eval" / "compact"
+        # the work folder evaluate.py writes for these weights (its name: the preset, then the folder's name)
+        testset = cache_dir() / "testset"
+        ev = cache_dir() / "eval" / ("compact" + (f"_{a.weights.name}" if a.weights else ""))
         a.out.mkdir(parents=True, exist_ok=True)
-        print(f"scene: {scene_rest_joints(a.out, testset)}")
+        print(f"scene: {scene_rest_joints(a.out, testset, a.weights)}")
         for name in a.pictures:
             print(f"scene: {scene_case(a.out, testset / name, ev / f'{name}.npz')}")
         return
