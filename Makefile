@@ -49,9 +49,9 @@ zip: $(STAMP)
 	$(PY) $(BLENDER_EXT) validate dist/scan_retarget-*.zip
 
 # training, evaluation, speed
-# every stage from scratch in about 2 hours of this 2-core machine (125.6 minutes on a fresh one: docs/training_from_scratch.md;
-# nets.training.recipe: SKR beside SKIN and SMRM,
-# the four refiners, SMRM fine-tuned on the runtime's readings): a complete weights folder, cache/scratch/weights,
+# every stage from scratch (nets.training.recipe: SKR beside SKIN and SMRM, the four refiners, SMRM fine-tuned on
+# the runtime's readings), 125.6 minutes of this 2-core machine on a fresh one (docs/training_from_scratch.md):
+# a complete weights folder, cache/scratch/weights,
 # which the runtime reads (--weights); stages that finished are kept when it is run again. Evaluate it with
 #   python -m nets.evaluation.evaluate --weights cache/scratch/weights --out cache/scratch/eval.md
 # The shipped weights were trained far longer (nets/weights/compact/TRAINING.md has every command and its minutes)

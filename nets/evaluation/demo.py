@@ -185,9 +185,8 @@ def main(argv=None) -> None:
         return
     if a.pictures:
         from ..engine.bodies import cache_dir
-        # the work folder evaluate.py writes for these weights (its name: the preset, then the folder's name)
-        testset = cache_dir() / "testset"
-        ev = cache_dir() / "eval" / ("compact" + (f"_{a.weights.name}" if a.weights else ""))
+        from .evaluate import work_folder
+        testset, ev = cache_dir() / "testset", work_folder("compact", a.weights)
         a.out.mkdir(parents=True, exist_ok=True)
         print(f"scene: {scene_rest_joints(a.out, testset, a.weights)}")
         for name in a.pictures:

@@ -263,6 +263,15 @@ def table(results: dict, cases: list[dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def work_folder(preset: str, weights: Path | None = None, valset: bool = False, other_set: str | None = None,
+                only: str | None = None) -> Path:
+    """Where the cases' results and ``results.json`` go: one folder per set and weights folder (and ``--only``),
+    so that candidates can be scored side by side; ``other_set``: the name of a ``--testset`` other than the
+    test set's."""
+    return cache_dir() / "eval" / (preset + ("_val" if valset else "") + (f"_set-{other_set}" if other_set else "")
+                                   + (f"_{weights.name}" if weights else "") + (f"_only_{only}" if only is not None else ""))
+
+
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(prog="python -m nets.evaluation.evaluate", description=__doc__.splitlines()[0])
     ap.add_argument("--testset", type=Path, default=None)
@@ -304,9 +313,7 @@ def main(argv=None) -> dict:
     other = a.testset is not None and not a.valset and a.testset.resolve() != (cache_dir() / "testset").resolve()
     if other and a.out is None:
         raise SystemExit("--testset with another set needs --out (docs/eval_*.md is the test set's)")
-    work = cache_dir() / "eval" / (a.preset + ("_val" if a.valset else "") + (f"_set-{testset.name}" if other else "")
-                                   + (f"_{a.weights.name}" if a.weights else "")
-                                   + (f"_only_{a.only}" if a.only is not None else ""))
+    work = work_folder(a.preset, a.weights, a.valset, testset.name if other else None, a.only)
     work.mkdir(parents=True, exist_ok=True)
     results = {c["name"]: evaluate_case(testset / c["name"], a.preset, a.weights, work) for c in cases}
     frames = sum(r["_frames"] for r in results.values())
