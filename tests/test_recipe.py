@@ -74,7 +74,7 @@ def test_scale_shrinks_every_budget(tmp_path):
     for name, flag in (("skr", "--minutes"), ("smrm", "--minutes"), ("smrm_ft", "--minutes"),
                        ("source_refiner", "--sequences"), ("point_refiner", "--steps"), ("windows_90", "--windows")):
         assert float(_arg(small[name], flag)) < float(_arg(full[name], flag))
-    assert float(_arg(full["skr"], "--minutes")) == 66.0
+    assert float(_arg(full["skr"], "--minutes")) == 58.0
 
 
 def test_refuses_the_shipped_folder_and_bad_scales(tmp_path, monkeypatch, capsys):

@@ -50,20 +50,20 @@ def phases(work: Path, dest: Path, scale: float) -> list[list[list[tuple[str, li
     R = work / "runs"
     tr = ["nets.training.train"]
     common = ["--steps", "200000", "--threads", "1", "--no-resume"]
-    skr = tr + ["skr", "--minutes", _m(66, scale), "--lr", "1e-3", "--val-every", "500", *common,
+    skr = tr + ["skr", "--minutes", _m(58, scale), "--lr", "1e-3", "--val-every", "500", *common,
                 "--bodies", "1536", "--corners", "--partial", "0.05", "--scan-noise", "0.002", "--frame", "band",
                 "--points-range", "384", "2048", "--bend", "0.3", "--out", str(R / "skr")]
     skin = tr + ["skin", "--minutes", _m(8, scale), "--lr", "1e-3", "--val-every", "500", *common,
                  "--out", str(R / "skin")]
-    smrm = tr + ["smrm", "--minutes", _m(56, scale), "--lr", "1e-3", "--val-every", "500", "--context", "60",
+    smrm = tr + ["smrm", "--minutes", _m(49, scale), "--lr", "1e-3", "--val-every", "500", "--context", "60",
                  *common, "--latency", "5", "--w-acc", "60", "--w-geodesic", "4", "--out", str(R / "smrm")]
     W = str(dest)
     refiners = [
         ("assemble", ["nets.training.recipe", "--assemble", "--work", str(work), "--dest", W]),
         ("rest_refiner", ["nets.training.rest_refiner", "--weights", W, "--bodies", _n(800, scale, 16), "--write",
                           "--out", str(work / "rest_refiner.md")]),
-        ("source_refiner", ["nets.training.source_refiner", "--weights", W, "--sequences", _n(480, scale, 10),
-                            "--bent", _n(160, scale, 4), "--jobs", "2", "--write", "--data",
+        ("source_refiner", ["nets.training.source_refiner", "--weights", W, "--sequences", _n(420, scale, 10),
+                            "--bent", _n(140, scale, 4), "--jobs", "2", "--write", "--data",
                             str(work / "source_readings.npz"), "--out", str(work / "source_refiner.md")]),
         ("point_refiner", ["nets.training.point_refiner", "--weights", W, "--sequences", _n(200, scale, 8),
                            "--bent", _n(50, scale, 2), "--jobs", "2", "--steps", _n(3000, scale, 20), "--write",
