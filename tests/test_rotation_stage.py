@@ -12,9 +12,10 @@ from nets.evaluation.evaluate import rotation_stage
 from nets.runtime import Retargeter
 
 
-def stage(lag, after, width=1.5, rotation_width=None):
+def stage(lag, after, width=1.5, rotation_width=None, degree=1):
     """The settings rotation_stage reads, with the runtime's own :meth:`Retargeter.settled`."""
-    r = SimpleNamespace(rotation_lag=lag, rotation_width=rotation_width, swing_after=after, swing_after_width=width)
+    r = SimpleNamespace(rotation_lag=lag, rotation_width=rotation_width, rotation_degree=degree, swing_after=after,
+                        swing_after_width=width)
     r.settled = lambda q, joints, rest: Retargeter.settled(r, q, joints, rest)
     return r
 
@@ -61,6 +62,45 @@ def test_the_rotation_width_is_the_smoothers():
     assert np.degrees(quat.angle_between(one, two)).max() > 0.5
     by_hand = quat.normalize(LagSmoother(3, degree=1, width=1.0).run(q))
     assert np.allclose(one, by_hand, atol=1e-6)
+
+
+def test_the_rotation_degree_is_the_smoothers():
+    """A turn that speeds up (the angle 0.5 t^2 degrees at frame t, small enough for the quaternion's parts to be
+    nearly quadratic in t): runtime.json's rotation_degree 2 (a local quadratic fit) follows it on the inner
+    frames (under 0.01 degrees) where degree 1 (a local linear fit) lags by more than ten times that; each is
+    LagSmoother's fit of that degree."""
+    from nets.core.filters import LagSmoother
+    angles = np.radians(0.5) * np.arange(12) ** 2
+    q = np.repeat(quat.yaw(angles)[:, None], 22, 1).astype(np.float32)
+    one, two = (rotation_stage(stage(3, 0.0, rotation_width=1.5, degree=d), q, np.zeros((12, 22, 3)), skeleton())
+                for d in (1, 2))
+    inner = slice(3, 9)
+    err1, err2 = (np.degrees(quat.angle_between(x, q))[inner].max() for x in (one, two))
+    assert err2 < 0.01 and err1 > 10 * err2
+    assert np.allclose(two, quat.normalize(LagSmoother(3, degree=2, width=1.5).run(q)), atol=1e-6)
+
+
+def test_the_runtime_reads_the_rotation_degree(tmp_path):
+    """runtime.json's rotation_degree sets the runtime's rotation smoother (1 when absent); anything but 1 or 2 is
+    refused with the file named."""
+    import json
+    import shutil
+    from pathlib import Path
+
+    from nets.core.inputs import load_points_file
+    root = Path(__file__).resolve().parents[1]
+    weights = tmp_path / "w"
+    shutil.copytree(root / "nets" / "weights" / "compact", weights, ignore=shutil.ignore_patterns("candidates", "*.csv"))
+    settings = {k: v for k, v in json.loads((weights / "runtime.json").read_text()).items() if k != "rotation_degree"}
+    V, F = load_points_file(root / "nets" / "data" / "demo" / "target.ply")
+    for value, want in ((None, 1), (2, 2), (1, 1)):
+        (weights / "runtime.json").write_text(json.dumps(settings if value is None else {**settings, "rotation_degree": value}))
+        r = Retargeter(V, F, weights)
+        assert r.rotation_degree == r.rotation_smoother.degree == want
+    for bad in (3, 0, 1.5, None):
+        (weights / "runtime.json").write_text(json.dumps({**settings, "rotation_degree": bad}))
+        with pytest.raises(ValueError, match="rotation_degree"):
+            Retargeter(V, F, weights)
 
 
 def test_swing_after_turns_its_fraction_of_the_way_to_the_joints():
@@ -120,7 +160,7 @@ def test_smoothing_floor_keeps_steady_motion_and_takes_off_frame_to_frame_shake(
     frame^2) is taken off almost whole, so its Acc error is about the shake's own acceleration."""
     from nets.evaluation.evaluate import smoothed_as_the_runtime
     from nets.evaluation.metrics import acc_error
-    r = SimpleNamespace(latency=5, latency_width=2.0, rotation_lag=3, rotation_width=1.5)
+    r = SimpleNamespace(latency=5, latency_width=2.0, rotation_lag=3, rotation_width=1.5, rotation_degree=1)
     t = np.arange(60, dtype=np.float32)[:, None, None]
     steady = np.broadcast_to(np.float32([0.02, -0.01, 0.005]) * t + np.linspace(0, 1, 66).reshape(1, 22, 3),
                              (60, 22, 3)).astype(np.float32)
@@ -130,5 +170,5 @@ def test_smoothing_floor_keeps_steady_motion_and_takes_off_frame_to_frame_shake(
     assert abs(own - 0.004) < 1e-5
     assert 0.9 * own < acc_error(smoothed_as_the_runtime(r, shake), shake) < 1.05 * own
     # with no latency and no rotation lag nothing is smoothed
-    r0 = SimpleNamespace(latency=0, latency_width=2.0, rotation_lag=0, rotation_width=1.5)
+    r0 = SimpleNamespace(latency=0, latency_width=2.0, rotation_lag=0, rotation_width=1.5, rotation_degree=1)
     assert np.allclose(smoothed_as_the_runtime(r0, shake), shake)

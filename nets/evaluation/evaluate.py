@@ -120,7 +120,7 @@ def rotation_stage(r: Retargeter, q, src, rest):
     q = np.asarray(q, np.float32)
     if r.rotation_lag:
         q = quat.continuous(q)
-        q = quat.normalize(LagSmoother(r.rotation_lag, degree=1, width=r.rotation_width).run(q)).astype(np.float32)
+        q = quat.normalize(LagSmoother(r.rotation_lag, degree=r.rotation_degree, width=r.rotation_width).run(q)).astype(np.float32)
         src = LagSmoother(r.rotation_lag, degree=1, width=r.swing_after_width).run(src)
     return r.settled(q, src, rest) if r.swing_after else q
 
@@ -128,10 +128,10 @@ def rotation_stage(r: Retargeter, q, src, rest):
 def smoothed_as_the_runtime(r: Retargeter, joints: np.ndarray) -> np.ndarray:
     """Joints (T, 22, 3) through the runtime's two fixed-lag smoothers in turn, its lag smoother (``latency``,
     ``latency_width``; on SKR's readings in the runtime) and its rotation smoother's filter (``rotation_lag``,
-    ``rotation_width``, degree 1; on SMRM's rotations there): what those smoothers would leave of a motion
+    ``rotation_width``, ``rotation_degree``; on SMRM's rotations there): what those smoothers would leave of a motion
     read perfectly."""
     out = LagSmoother(r.latency, width=r.latency_width).run(np.asarray(joints, np.float32))
-    return LagSmoother(r.rotation_lag, degree=1, width=r.rotation_width).run(out)
+    return LagSmoother(r.rotation_lag, degree=r.rotation_degree, width=r.rotation_width).run(out)
 
 
 def unrefined_source(r: Retargeter, case: Path, refined: np.ndarray, drop=("source_refiner", "point_refiner")) -> np.ndarray:

@@ -326,6 +326,11 @@ class Retargeter:
         # as a number of frames as latency_width is (chosen on the validation cases: README, *How it works*, step 2)
         self.rotation_width = ranged("rotation_width", None, 100, "a width in frames from 0.5 to 100 or null",
                                      bottom=MIN_WIDTH)
+        # that fit's degree: 1, a local linear fit (a quadratic trajectory's accelerations are cut); 2, a local
+        # quadratic one (they pass, and so does more of SMRM's jitter)
+        self.rotation_degree = int(ranged("rotation_degree", 1, 2, "1 or 2", bottom=1, null=False))
+        if self.rotation_degree != settings.get("rotation_degree", 1):
+            raise ValueError(f"{folder / 'runtime.json'}: rotation_degree must be 1 or 2, got {settings['rotation_degree']}")
         # and the root over this many of those frames (a local linear fit too, at LagSmoother's default width for
         # its lag: rotation_width is the rotations' alone; at most rotation_lag, so no
         # latency of its own: the root is held until its frame's rotations come out). Its scale, the running
@@ -464,7 +469,7 @@ class Retargeter:
         self.pending = np.empty((0, self.hypotheses, 22, 3), np.float32)    # readings before the first choice
         self.smoother = LagSmoother(self.latency, width=self.latency_width)
         self.block = FOLLOW_BLOCK        # frames the next block of following frames reads at once
-        self.rotation_smoother = LagSmoother(self.rotation_lag, degree=1, width=self.rotation_width)
+        self.rotation_smoother = LagSmoother(self.rotation_lag, degree=self.rotation_degree, width=self.rotation_width)
         # the root's local linear fit over root_lag of those frames (its weights: _roots_out fits the roots with them)
         self.root_smoother = LagSmoother(min(self.root_lag, self.rotation_lag), degree=1)
         # the source joints that swing_after turns the rotations to, smoothed with the rotations' lag
