@@ -50,7 +50,7 @@ zip: $(STAMP)
 
 # training, evaluation, speed
 # every stage from scratch (nets.training.recipe: SKR beside SKIN and SMRM, the four refiners, SMRM fine-tuned on
-# the runtime's readings), 125.6 minutes of this 2-core machine on a fresh one (docs/training_from_scratch.md):
+# the runtime's readings), 114.8 minutes of this 2-core machine from an empty cache (docs/training_from_scratch.md):
 # a complete weights folder, cache/scratch/weights,
 # which the runtime reads (--weights); stages that finished are kept when it is run again. Evaluate it with
 #   python -m nets.evaluation.evaluate --weights cache/scratch/weights --out cache/scratch/eval.md
