@@ -328,9 +328,9 @@ class Retargeter:
                                      bottom=MIN_WIDTH)
         # that fit's degree: 1, a local linear fit (a quadratic trajectory's accelerations are cut); 2, a local
         # quadratic one (they pass, and so does more of SMRM's jitter)
-        self.rotation_degree = int(ranged("rotation_degree", 1, 2, "1 or 2", bottom=1, null=False))
-        if self.rotation_degree != settings.get("rotation_degree", 1):
-            raise ValueError(f"{folder / 'runtime.json'}: rotation_degree must be 1 or 2, got {settings['rotation_degree']}")
+        self.rotation_degree = settings.get("rotation_degree", 1)
+        if type(self.rotation_degree) is not int or self.rotation_degree not in (1, 2):
+            raise ValueError(f"{folder / 'runtime.json'}: rotation_degree must be 1 or 2, got {self.rotation_degree!r}")
         # and the root over this many of those frames (a local linear fit too, at LagSmoother's default width for
         # its lag: rotation_width is the rotations' alone; at most rotation_lag, so no
         # latency of its own: the root is held until its frame's rotations come out). Its scale, the running
