@@ -137,7 +137,8 @@ def test_replays_the_runtime_on_the_demo(tmp_path, lag):
     demo, weights = root / "nets" / "data" / "demo", tmp_path / "w"
     shutil.copytree(root / "nets" / "weights" / "compact", weights, ignore=shutil.ignore_patterns("candidates"))
     settings = json.loads((weights / "runtime.json").read_text())
-    (weights / "runtime.json").write_text(json.dumps({**settings, "rotation_width": 2.5}))
+    # (the head's turn from the scan, head_twist, comes after this stage and is not replayed: tests/test_head.py)
+    (weights / "runtime.json").write_text(json.dumps({**settings, "rotation_width": 2.5, "head_twist": None}))
     V, F = load_points_file(demo / "target.ply")
     r = Retargeter(V, F, weights, rotation_lag=lag)
     assert r.swing_after and r.rotation_width == 2.5 != r.swing_after_width and r.rotation_lag == lag

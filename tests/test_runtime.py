@@ -654,6 +654,13 @@ def check_demo_parity(folder, V, F, scans):
         if r.swing_after:   # then turned toward the source joints smoothed alike (over the rotation lag's frames)
             aim = LagSmoother(r.rotation_lag, degree=1, width=r.swing_after_width).run(raw) if r.rotation_lag else raw
             q = turned(q, aim)
+        if r.head is not None:   # then the head turned about its bone toward the face the scan shows (numpy alone,
+            # nets.runtime.head, checked against hand-made heads in tests/test_head.py), read on the whole scans
+            # with the source joints handed on
+            from nets.runtime.head import HeadTwist, head_axis
+            _, G0 = K.forward_kinematics(np.asarray(q, np.float32), np.zeros((len(q), 3), np.float32), r.rest_joints)
+            q, _ = HeadTwist(r.head.alpha).apply(np.asarray(q, np.float32), G0,
+                                                 [head_axis(s, j) for s, j in zip(scans, raw)])
         same_rotation(out["rotations"], q, TOL, "rotations")
         joints, G = tK.forward_kinematics(t(out["rotations"]), t(out["root"]), t(r.rest_joints))
         assert_close(out["joints"], joints.numpy(), what="joints")

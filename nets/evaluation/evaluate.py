@@ -77,7 +77,8 @@ BUDGET = ("rest joints (SKR, then the T-pose refiner): mean (m)",
           "rotation error (rad)",
           "the truth through the runtime's two smoothers (lag smoother, then rotation smoother, on the true "
           "joints): Acc (m/frame^2)",
-          "no acceleration at all (the truth's own mean acceleration): Acc (m/frame^2)")
+          "no acceleration at all (the truth's own mean acceleration): Acc (m/frame^2)",
+          "the head's turn about the neck-to-head bone, ours against the truth (deg)")
 
 
 def rule_scale(root: np.ndarray, pelvis: np.ndarray, frames: int = 10) -> float:
@@ -93,6 +94,22 @@ def rule_scale(root: np.ndarray, pelvis: np.ndarray, frames: int = 10) -> float:
 def lbs(V, W, rest, q, root):
     J, G = forward_kinematics(np.asarray(q, np.float32), np.asarray(root, np.float32), np.asarray(rest, np.float32))
     return linear_blend_skinning(V, W, G, J, rest), J
+
+
+def head_turn_error(q, q_true, rest, rest_true, joints_true) -> float:
+    """The mean angle (degrees) between the directions the head faces in q and in q_true (F, 22, 4) (their
+    global rotations of SPEC 4's -Y), both projected at right angles to the true neck-to-head bone: the head's
+    turn about that bone, which no joint shows (nets.runtime.head)."""
+    from ..runtime.head import FACING, HEAD, NECK
+    zero = np.zeros((len(q), 3), np.float32)
+    up = joints_true[:, HEAD] - joints_true[:, NECK]
+    up = up / np.linalg.norm(up, axis=-1, keepdims=True)
+    faces = []
+    for rot, r in ((q, rest), (q_true, rest_true)):
+        f = forward_kinematics(np.asarray(rot, np.float32), zero, np.asarray(r, np.float32))[1][:, HEAD] @ FACING
+        f = f - (f * up).sum(-1, keepdims=True) * up
+        faces.append(f / np.maximum(np.linalg.norm(f, axis=-1, keepdims=True), 1e-12))
+    return float(np.degrees(np.arccos(np.clip((faces[0] * faces[1]).sum(-1), -1, 1))).mean())
 
 
 def yaw(q) -> np.ndarray:
@@ -233,6 +250,7 @@ def evaluate_case(case: Path, preset: str, weights, out_dir: Path) -> dict:
         # acceleration at all: the truth's mean |a|, what a motion that never changes speed would score
         BUDGET[27]: acc_error(smoothed_as_the_runtime(r, g["joints"]), g["joints"]),
         BUDGET[28]: acc_error(np.broadcast_to(g["joints"][:1], g["joints"].shape), g["joints"]),
+        BUDGET[29]: head_turn_error(p["rotations"], g["rotations"], p["rest_joints"], g["rest_joints"], g["joints"]),
     }
     return {"rows": rows, "budget": budget, "_frames": len(p["joints"]), "_wall_s": wall, "_swing": r.swing,
             "_swing_after": r.swing_after}

@@ -55,6 +55,7 @@ from ..core import quat
 from ..core.kinematics import SkinningBasis, forward_kinematics
 from ..core.skeleton import BONE_GROUPS, MIRROR, bone_group_lengths
 from . import networks
+from .head import HeadTwist, head_axis
 from .point_refine import FIRST, POINT_SEED, SECOND, PointRefiner
 from .rest_refine import RestRefiner
 from .source_refine import SourceRefiner
@@ -310,6 +311,14 @@ class Retargeter:
         # context smooths its rotations, the analytic rule keeps SKR's jitter: a part of the way between
         # (chosen on the validation cases: README, *How it works*, step 3)
         self.swing_after = ranged("swing_after", 0.0, 1, "a fraction from 0 to 1", null=False)
+        # the head's turn about the neck-to-head bone, read from the scan's points around the head (nets.runtime.
+        # head): the weight of each frame's reading in the running angle from SMRM's facing to the scan's; null or
+        # absent: SMRM's head as it is (chosen on the validation cases: README, *How it works*, step 3)
+        twist = ranged("head_twist", None, 1, "a weight from 0 (exclusive) to 1 or null")
+        if twist is not None and twist <= 0:
+            raise ValueError(f"{folder / 'runtime.json'}: head_twist must be a weight from 0 (exclusive) to 1 or "
+                             f"null, got {twist}")
+        self.head = HeadTwist(twist) if twist is not None else None
         self.swing_after_width = ranged("swing_after_width", 1.5, 100, "a width in frames from 0.5 to 100",
                                         bottom=MIN_WIDTH, null=False)
         # frames of latency: SKR's source joints are smoothed over this many frames on either side
@@ -467,6 +476,12 @@ class Retargeter:
         self.ankles: list = []          # height_rule "bones": the lower ankle's height above it, frame by frame
         self.drops: list = []           # and the pelvis's height above the hips' midpoint
         self.pending = np.empty((0, self.hypotheses, 22, 3), np.float32)    # readings before the first choice
+        # with head_twist: each scan until its frame's refined joints are known, then the frame's reading of the
+        # head (head_axis) until the frame comes out
+        self.head_scans: list = []
+        self.head_readings: list = []
+        if self.head is not None:
+            self.head.reset()
         self.smoother = LagSmoother(self.latency, width=self.latency_width)
         self.block = FOLLOW_BLOCK        # frames the next block of following frames reads at once
         self.rotation_smoother = LagSmoother(self.rotation_lag, degree=self.rotation_degree, width=self.rotation_width)
@@ -507,6 +522,8 @@ class Retargeter:
         if self.point_refiner is not None:      # its own subsample of each scan, held until the frame is retargeted
             self.point_clouds += [subsample(s, self.point_refiner.points, f0 + i + POINT_SEED) for i, s in enumerate(full)]
         self.frame += len(pts)
+        if self.head is not None:       # held (the caller's arrays) until the frame's refined joints are known
+            self.head_scans += full
         if self.follow and self.chosen is not None:
             return self._follow(pts)
         k = max(self.first_frames() - len(self.pending), 0)     # the scans the first choice still needs
@@ -712,6 +729,9 @@ class Retargeter:
         src = self._refined_after(src)      # SKR's errors that repeat from frame to frame
         src = self._point_refined(src)     # and what the scan's points around each joint show
         raw = src
+        if self.head is not None:           # the head's turn, read on the whole scan with the refined joints
+            scans, self.head_scans = self.head_scans[:len(src)], self.head_scans[len(src):]
+            self.head_readings += [head_axis(p, j) for p, j in zip(scans, src)]
         if self.source_filter is not None:    # SKR's per-frame jitter, causally smoothed as in training
             src = self.source_filter.run(src)
         heights = self._source_heights(unrefined if self.height_joints == "unrefined" else src)
@@ -867,6 +887,10 @@ class Retargeter:
             return {**{k: np.empty((0, *s), np.float32) for k, s in PER_FRAME_SHAPES.items()},
                     "_G": np.empty((0, 22, 3, 3), np.float32)}
         joints, G = forward_kinematics(q, root, self.rest_joints)
+        if self.head is not None:    # the head is a leaf: its turn moves no joint, only its own vertices
+            readings, self.head_readings = self.head_readings[:len(q)], self.head_readings[len(q):]
+            q, G = self.head.apply(q, G, readings)
+            q, G = q.astype(np.float32), G.astype(np.float32)
         return {"joints": joints.astype(np.float32), "rotations": q, "root": root, "source_joints": raw, "_G": G}
 
     @_one_blas
@@ -893,7 +917,13 @@ class Retargeter:
         """The next scans (list of (N_t, 3)) -> the outputs of the frames that became final (without
         vertices, see :meth:`pose_vertices`): with L = latency + rotation_lag, frame t comes out once scan
         t + L is in, and the last L frames at :meth:`finish`."""
-        return self._retarget(self.smoother.push(self._refined_first(self._scan_joints(scans))))
+        out = self._retarget(self.smoother.push(self._refined_first(self._scan_joints(scans))))
+        # the scans of this call that head_twist still holds (the lag's few frames) are the caller's arrays: copied,
+        # since the caller may reuse them once the call returns
+        n = len(self.head_scans)
+        for i in range(max(0, n - len(scans)), n):
+            self.head_scans[i] = np.array(self.head_scans[i], np.float32)
+        return out
 
     def _refined_first(self, joints: np.ndarray) -> np.ndarray:
         """SKR's chosen readings (T, 22, 3) through the source refiner when ``refine_first`` is set."""
@@ -953,6 +983,9 @@ class Retargeter:
         b = self._frames_out(np.empty((0, 22, 4), np.float32), np.empty((0, 22, 3), np.float32), None, flush=True)
         if self.point_clouds:       # every frame retargeted has taken its scan's subsample
             raise RuntimeError(f"the point refiner still holds {len(self.point_clouds)} scans at the end")
+        if self.head_scans or self.head_readings:      # every frame out has taken its head's reading
+            raise RuntimeError(f"the head twist still holds {len(self.head_scans)} scans and "
+                               f"{len(self.head_readings)} readings at the end")
         out = {k: np.concatenate([a[k], b[k]]) for k in a}
         return self._with_vertices(out) if vertices else out
 
