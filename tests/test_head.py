@@ -86,7 +86,17 @@ def test_twist_turns_the_head_to_the_scan_and_nothing_else():
     assert np.array_equal(q2[:, others], q[:, others]) and np.array_equal(G2[:, others], G[:, others])
     J2, G3 = forward_kinematics(q2, np.zeros((3, 3)), rest)
     assert np.allclose(J2, J) and np.allclose(G3, G2, atol=1e-9)      # q and G agree, the joints have not moved
-    assert (np.sum(q2[:, HEAD] * q[:, HEAD], -1) >= 0).all()           # the sign kept continuous
+
+
+def test_twist_keeps_the_quaternions_sign():
+    """A head quaternion given with w < 0 (the same rotation as -q) comes back turned with w < 0 too: the
+    sign continuous with the frames around it, for the keyframes' interpolation."""
+    q, J, G, rest = upright(2)
+    q[:, HEAD] = -quat.yaw(np.array([0.2, 0.3]))
+    J, G = forward_kinematics(q, np.zeros((2, 3)), rest)
+    up = np.array([0.0, 0.0, 1.0])
+    q2, _ = HeadTwist(1.0).apply(q, G, [(np.array([1.0, 0.0, 0.0]), up)] * 2)
+    assert (q2[:, HEAD, 0] < 0).all() and not np.allclose(q2[:, HEAD], q[:, HEAD])
 
 
 def test_twist_is_a_running_average_of_the_angle():
@@ -98,6 +108,26 @@ def test_twist_is_a_running_average_of_the_angle():
     _, G2 = HeadTwist(0.5).apply(q, G, [at(0), at(40), at(40)])
     got = [np.degrees(np.arctan2(f[0], -f[1])) for f in G2[:, HEAD] @ FACING]
     assert np.allclose(got, [0, 20, 30], atol=1e-6)
+
+
+def test_twist_refuses_readings_of_other_frames():
+    q, J, G, rest = upright(3)
+    with pytest.raises(ValueError, match="readings"):
+        HeadTwist(0.5).apply(q, G, [(None, np.array([0.0, 0, 1]))] * 2)
+
+
+def test_head_turn_error_measures_the_turn_about_the_bone():
+    """The evaluation's row: 0 for the same rotations, the angle for a head turned about its bone, and about
+    none for a head tipped forward (a nod is not a turn)."""
+    from nets.evaluation.evaluate import head_turn_error
+    q, J, G, rest = upright(4)
+    turned = q.copy()
+    turned[:, HEAD] = quat.yaw(np.radians(np.array([10.0, 20.0, 30.0, 40.0])))
+    assert head_turn_error(q, q, J) == 0
+    assert abs(head_turn_error(turned, q, J) - 25.0) < 1e-4
+    nod = q.copy()
+    nod[:, HEAD] = quat.from_matrix(np.array([[1, 0, 0], [0, np.cos(0.3), -np.sin(0.3)], [0, np.sin(0.3), np.cos(0.3)]]))[None]
+    assert head_turn_error(nod, q, J) < 1e-4
 
 
 def test_twist_weight_is_checked():

@@ -1052,13 +1052,15 @@ def test_tuner_keeps_the_target_reading(tmp_path):
     f.write_text(json.dumps({"scan_points": 256, "latency": 1, "target_points": 2048, "target_samples": 8,
                              "height_quantile": 85, "swing": 0.5, "pelvis_height": 90, "height_model": {"bias": 0},
                              "root_lag": 3, "contact_scale": 50, "contact_weight": 0.8, "floor_contact": 1.0,
-                             "refine_first": True, "swing_after": 0.3, "swing_after_width": 2.0, "scale_ahead": 2}))
+                             "refine_first": True, "swing_after": 0.3, "swing_after_width": 2.0, "scale_ahead": 2,
+                             "head_twist": 0.1, "rotation_degree": 2}))
     write_settings(f, {"scan_points": 512, "latency": 8})
     assert json.loads(f.read_text()) == {"scan_points": 512, "latency": 8, "target_points": 2048, "target_samples": 8,
                                          "height_quantile": 85, "swing": 0.5, "pelvis_height": 90,
                                          "height_model": {"bias": 0}, "root_lag": 3, "contact_scale": 50,
                                          "contact_weight": 0.8, "floor_contact": 1.0, "refine_first": True,
-                                         "swing_after": 0.3, "swing_after_width": 2.0, "scale_ahead": 2}
+                                         "swing_after": 0.3, "swing_after_width": 2.0, "scale_ahead": 2,
+                                         "head_twist": 0.1, "rotation_degree": 2}
     write_settings(tmp_path / "new.json", {"latency": 3})
     assert json.loads((tmp_path / "new.json").read_text()) == {"latency": 3}
 

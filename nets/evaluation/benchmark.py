@@ -106,6 +106,7 @@ def bench_current(frames: int, weights: Path | None, hypotheses: int | None = No
     r.floors = [low]                                   # (for the root rule)
     r.scan_floors = [low] if r.floor_contact is not None else []      # (for the floor contact)
     r.point_clouds = [subsample(scans[0], r.point_refiner.points, POINT_SEED)] if r.point_refiner is not None else []
+    r.head_scans = [scans[0]] if r.head is not None else []       # (for the head's turn)
     r._retarget(src)
     h = np.array([r.rest_joints[0, 2]], np.float32)
     t_smrm = _timeit(lambda: r.smrm(src[None], src, h, r.rest_joints[None], r.state), frames)

@@ -96,17 +96,17 @@ def lbs(V, W, rest, q, root):
     return linear_blend_skinning(V, W, G, J, rest), J
 
 
-def head_turn_error(q, q_true, rest, rest_true, joints_true) -> float:
+def head_turn_error(q, q_true, joints_true) -> float:
     """The mean angle (degrees) between the directions the head faces in q and in q_true (F, 22, 4) (their
-    global rotations of SPEC 4's -Y), both projected at right angles to the true neck-to-head bone: the head's
-    turn about that bone, which no joint shows (nets.runtime.head)."""
+    global rotations of SPEC 4's -Y), both taken at right angles to the true neck-to-head bone (joints_true,
+    F, 22, 3): the head's turn about that bone, which no joint shows (nets.runtime.head)."""
     from ..runtime.head import FACING, HEAD, NECK
-    zero = np.zeros((len(q), 3), np.float32)
     up = joints_true[:, HEAD] - joints_true[:, NECK]
     up = up / np.linalg.norm(up, axis=-1, keepdims=True)
     faces = []
-    for rot, r in ((q, rest), (q_true, rest_true)):
-        f = forward_kinematics(np.asarray(rot, np.float32), zero, np.asarray(r, np.float32))[1][:, HEAD] @ FACING
+    for rot in (q, q_true):      # global rotations do not depend on the rest skeleton
+        zero = np.zeros((len(rot), 3), np.float32)
+        f = forward_kinematics(np.asarray(rot, np.float32), zero, np.zeros((22, 3), np.float32))[1][:, HEAD] @ FACING
         f = f - (f * up).sum(-1, keepdims=True) * up
         faces.append(f / np.maximum(np.linalg.norm(f, axis=-1, keepdims=True), 1e-12))
     return float(np.degrees(np.arccos(np.clip((faces[0] * faces[1]).sum(-1), -1, 1))).mean())
@@ -250,7 +250,7 @@ def evaluate_case(case: Path, preset: str, weights, out_dir: Path) -> dict:
         # acceleration at all: the truth's mean |a|, what a motion that never changes speed would score
         BUDGET[27]: acc_error(smoothed_as_the_runtime(r, g["joints"]), g["joints"]),
         BUDGET[28]: acc_error(np.broadcast_to(g["joints"][:1], g["joints"].shape), g["joints"]),
-        BUDGET[29]: head_turn_error(p["rotations"], g["rotations"], p["rest_joints"], g["rest_joints"], g["joints"]),
+        BUDGET[29]: head_turn_error(p["rotations"], g["rotations"], g["joints"]),
     }
     return {"rows": rows, "budget": budget, "_frames": len(p["joints"]), "_wall_s": wall, "_swing": r.swing,
             "_swing_after": r.swing_after}

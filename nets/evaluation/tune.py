@@ -186,7 +186,7 @@ def run_pipeline(r: Retargeter, src, joint_filter, root_filter, latency: int = 0
 KEPT = ("height_quantile", "height_joints", "swing", "swing_after", "swing_after_width", "latency_width",
         "rotation_width",
         "pelvis_height", "height_model", "height_rule", "height_bias", "root_lag", "contact_scale", "contact_weight", "floor_contact",
-        "refine_first", "scale_ahead", "point_smoothing")      # runtime.json's keys chosen elsewhere
+        "refine_first", "scale_ahead", "point_smoothing", "head_twist", "rotation_degree")      # runtime.json's keys chosen elsewhere
 
 
 def write_settings(f: Path, settings: dict) -> None:

@@ -6,8 +6,10 @@ the head's cross-section at right angles to the neck-to-head bone is longer fron
 from ear to ear, so the longest axis of the points' spread in that plane gives the face's direction up to its
 sign, which is taken as the one nearer the direction SMRM's head faces. :class:`HeadTwist` turns the head's
 rotation about that bone by a running average (``runtime.json``'s ``head_twist``, the weight of each frame's
-reading) of the angle from SMRM's facing to the scan's, frame by frame as the frames come out (causal, no
-latency of its own). The target's head then faces as the source's does (SPEC 5: the same local rotations, so
+reading) of the angle from SMRM's facing to the scan's, frame by frame as the frames come out (causal: it adds
+no frame of latency, and its average follows a change of the head's turn over about ten frames). The turn is
+about the source's neck-to-head bone as read: turning about the target's bone as SMRM poses it, with the axis's
+sign taken nearer the facing already turned, did worse on the validation cases (README, *How it works*, step 3). The target's head then faces as the source's does (SPEC 5: the same local rotations, so
 the same global ones); only the head's own vertices move.
 
 Written by hand (a 3 x 3 eigen-decomposition a frame): a stock Blender's numpy is all it needs.
@@ -75,16 +77,15 @@ class HeadTwist:
 
     def apply(self, q: np.ndarray, G: np.ndarray, readings: list) -> tuple[np.ndarray, np.ndarray]:
         """The frames' local rotations q (T, 22, 4) and global rotation matrices G (T, 22, 3, 3) (forward
-        kinematics of q), with each frame's :func:`head_axis` reading (axis or None, bone) -> q and G with the
-        head turned about its bone by the running angle (new arrays; the other joints unchanged)."""
+        kinematics of q), with each frame's :func:`head_axis` reading (axis or None, the source's bone) -> q and G
+        with the head turned about that bone by the running angle (new arrays; the other joints unchanged)."""
+        if len(readings) != len(q):
+            raise ValueError(f"head twist: {len(readings)} readings for {len(q)} frames")
         q, G = q.copy(), G.copy()
         for t, (axis, up) in enumerate(readings):
-            face = G[t, HEAD] @ FACING
-            face = face - (face @ up) * up
-            n = float(np.linalg.norm(face))
-            if n < 1e-9:             # SMRM's head faces along the bone: no facing to turn from
+            face = _across(G[t, HEAD].astype(np.float64) @ FACING, up)
+            if face is None:         # SMRM's head faces along the bone: no facing to turn from
                 continue
-            face /= n
             if axis is not None:
                 axis = axis if axis @ face >= 0 else -axis
                 seen = float(np.arctan2(np.cross(face, axis) @ up, face @ axis))
@@ -99,3 +100,10 @@ class HeadTwist:
             local = quat.from_matrix(G[t, NECK].astype(np.float64).T @ turned)
             q[t, HEAD] = local if local @ q[t, HEAD] >= 0 else -local      # the sign continuous, as given
         return q, G
+
+
+def _across(v, up: np.ndarray):
+    """The unit vector of v's part at right angles to the unit vector ``up``, or None if it has next to none."""
+    v = np.asarray(v, np.float64) - (np.asarray(v, np.float64) @ up) * up
+    n = float(np.linalg.norm(v))
+    return v / n if n > 1e-9 else None

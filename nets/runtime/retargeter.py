@@ -730,6 +730,8 @@ class Retargeter:
         src = self._point_refined(src)     # and what the scan's points around each joint show
         raw = src
         if self.head is not None:           # the head's turn, read on the whole scan with the refined joints
+            if len(self.head_scans) < len(src):
+                raise RuntimeError(f"the head twist holds {len(self.head_scans)} scans for {len(src)} frames")
             scans, self.head_scans = self.head_scans[:len(src)], self.head_scans[len(src):]
             self.head_readings += [head_axis(p, j) for p, j in zip(scans, src)]
         if self.source_filter is not None:    # SKR's per-frame jitter, causally smoothed as in training
@@ -887,10 +889,12 @@ class Retargeter:
             return {**{k: np.empty((0, *s), np.float32) for k, s in PER_FRAME_SHAPES.items()},
                     "_G": np.empty((0, 22, 3, 3), np.float32)}
         joints, G = forward_kinematics(q, root, self.rest_joints)
-        if self.head is not None:    # the head is a leaf: its turn moves no joint, only its own vertices
+        if self.head is not None and len(self.head_readings) >= len(q):   # (a replay of this stage alone, such as
+            # the tuner's, has no readings: its heads stay SMRM's) the head is a leaf: its turn moves no joint,
+            # only its own vertices
             readings, self.head_readings = self.head_readings[:len(q)], self.head_readings[len(q):]
             q, G = self.head.apply(q, G, readings)
-            q, G = q.astype(np.float32), G.astype(np.float32)
+            q, G = q.astype(np.float32, copy=False), G.astype(np.float32, copy=False)
         return {"joints": joints.astype(np.float32), "rotations": q, "root": root, "source_joints": raw, "_G": G}
 
     @_one_blas
