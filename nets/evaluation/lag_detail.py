@@ -35,8 +35,8 @@ from pathlib import Path
 import numpy as np
 
 from ..core.filters import LagSmoother
-from ..core.ik import heading
 from ..core.skeleton import MIRROR
+from ..runtime.source_refine import canonical
 from .metrics import acc_error, mpjpe
 from ..training.height import BEND, map_chunks
 
@@ -110,11 +110,8 @@ def canonical_windows(Xw: np.ndarray, Yw: np.ndarray, coef: np.ndarray) -> dict:
     (x (m, 2 lag + 1, 22, 3)) and the truth's detail in it (y (m, 22, 3)) and in metres, world frame (detail)."""
     fit = np.tensordot(coef, Xw, axes=([0], [1]))
     detail = Yw[:, len(coef) // 2] - np.tensordot(coef, Yw, axes=([0], [1]))
-    h = heading(fit)
-    R = np.zeros((len(fit), 3, 3))
-    R[:, 0, 0], R[:, 0, 1], R[:, 1, 0], R[:, 1, 1], R[:, 2, 2] = np.cos(h), np.sin(h), -np.sin(h), np.cos(h), 1.0
+    _, R, size = canonical(fit)        # the source refiner's frame: the facing turned away, the RMS joint distance
     Rt = np.swapaxes(R, 1, 2)
-    size = np.sqrt(((fit - fit[:, :1]) ** 2).sum(-1).mean(-1))[:, None, None]
     x = ((Xw - fit[:, None]) @ Rt[:, None]) / size[:, None]
     return {"fit": fit, "R": R, "size": size, "x": x, "y": (detail @ Rt) / size, "detail": detail,
             "truth": Yw[:, len(coef) // 2]}

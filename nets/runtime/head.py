@@ -50,10 +50,7 @@ def head_axis(points: np.ndarray, joints: np.ndarray):
     if sel.sum() < MIN_POINTS:
         return None, up
     q = across[sel] - across[sel].mean(0)          # the spread across the bone
-    axis = np.linalg.eigh(q.T @ q)[1][:, 2]       # its longest axis
-    axis -= (axis @ up) * up
-    n = float(np.linalg.norm(axis))
-    return (axis / n if n > 1e-9 else None), up
+    return _across(np.linalg.eigh(q.T @ q)[1][:, 2], up), up      # its longest axis
 
 
 def _turn(axis: np.ndarray, angle: float) -> np.ndarray:

@@ -315,10 +315,10 @@ class Retargeter:
         # head): the weight of each frame's reading in the running angle from SMRM's facing to the scan's; null or
         # absent: SMRM's head as it is (chosen on the validation cases: README, *How it works*, step 3)
         twist = ranged("head_twist", None, 1, "a weight from 0 (exclusive) to 1 or null")
-        if twist is not None and twist <= 0:
-            raise ValueError(f"{folder / 'runtime.json'}: head_twist must be a weight from 0 (exclusive) to 1 or "
-                             f"null, got {twist}")
-        self.head = HeadTwist(twist) if twist is not None else None
+        try:
+            self.head = HeadTwist(twist) if twist is not None else None
+        except ValueError as e:         # 0: HeadTwist's own check, the file named
+            raise ValueError(f"{folder / 'runtime.json'}: {e}") from None
         self.swing_after_width = ranged("swing_after_width", 1.5, 100, "a width in frames from 0.5 to 100",
                                         bottom=MIN_WIDTH, null=False)
         # frames of latency: SKR's source joints are smoothed over this many frames on either side
