@@ -122,6 +122,7 @@ through Blender's importers, or, without a file, the active mesh object"""
         layout.prop(self, "units")
 
     def run(self, context):
+        from ..nets.core.checks import heading_fix
         from ..nets.core.inputs import check_target
         if not self.filepath:
             return self.use_active(context, check_target)
@@ -141,11 +142,16 @@ through Blender's importers, or, without a file, the active mesh object"""
             new = [i for i in rollback.new_ids() if isinstance(i, bpy.types.Object)]
             obj = one_mesh_object(context, new, os.path.splitext(os.path.basename(path))[0])
             remove_unused(rollback.new_ids())
-            V, _ = scan_io.mesh_arrays(obj.data)
+            V, tris = scan_io.mesh_arrays(obj.data)
             up, scale, note = scan_io.choose_axes([V], "Z", self.up_axis, self.units)
             if (up, scale) != ("Z", 1.0):
                 obj.data.transform(Matrix(scan_io.conversion_matrix(up, scale).tolist()))
                 V = scan_io.convert(V, up, scale)
+            turn, turned = heading_fix(V, tris, obj.name)      # a body not facing -Y (SPEC 4): turned about Z
+            if turn is not None:
+                obj.data.transform(Matrix(turn.tolist()).to_4x4())
+                V = (np.asarray(V, np.float32) @ turn.T).astype(np.float32)
+                note = ", ".join(n for n in (note, f"turned {turned.split('turned ', 1)[1]}") if n)
             check_target(V)
             deselect_all(context.view_layer)
             if context.view_layer.objects.get(obj.name) is not None:

@@ -20,10 +20,22 @@ import numpy as np
 HEIGHT_M = (0.4, 2.6)                  # a body's height in metres: an Anny newborn (age 0) is under 0.5 m
 UNITS = {"m": 1.0, "cm": 0.01, "mm": 0.001}
 Y_UP = np.array([[1, 0, 0], [0, 0, -1], [0, 1, 0]], np.float32)   # (x, y, z) -> (x, -z, y): Y up, +Z front -> SPEC 2
+Y_DOWN = np.array([[1, 0, 0], [0, 0, 1], [0, -1, 0]], np.float32)  # (x, y, z) -> (x, z, -y): Y down (a camera's)
+Z_DOWN = np.array([[1, 0, 0], [0, -1, 0], [0, 0, -1]], np.float32)  # (x, y, z) -> (x, -y, -z): upside down
+UPS = ("auto", "z", "y", "z-down", "y-down")    # the up axes a source or target may be given with
+# a source whose frames' median point lies lower than this fraction of their height may be upside down: on the
+# 39 scan sequences of the validation set (32), the test set (6) and the demo, every fifth frame, the sequences'
+# median points lay at 51 to 61 % of their height (crouched walks the lowest; head down they would be at 39 to
+# 49 %; a scratch count, not recorded). Too near to turn a source on that alone (a deeper crouch may go below
+# 50 %): below it the check says so in a note, and --up z-down or y-down turns it.
+UPSIDE_DOWN = 0.5
 FLAT = 0.03                            # a frame whose smallest extent is under this fraction of its largest is flat
+FAR = 10_000.0                         # m: a source further from the origin than this is refused (float32 steps ~1 mm)
 MAX_SPEED = 12.0                       # m/s: faster than any body moves; a frame-to-frame jump beyond it is an error
 MIN_JUMP = 1.0                         # m: never call a displacement under this a jump, whatever the frame rate
 FLOOR = 0.01                           # m: a target's lowest point further than this from z = 0 is moved onto it
+TURNED = 5.0                           # degrees: a target facing further than this from -Y (SPEC 4) is turned
+FEET = 0.015                           # of the height: toes nearer the ankles than this do not tell the front
 ISLAND_GAP = 0.05                      # of the body's size: parts nearer its box belong to it (eyes, hair)
 
 # T-pose (SPEC 4) tolerances, measured on 390 Anny T-pose bodies over the whole phenotype space (ranges seen
@@ -50,6 +62,7 @@ class Fix:
     rotation: np.ndarray | None = None
     offset: np.ndarray | None = None
     notes: list = field(default_factory=list)
+    floor: bool = False            # a source's frames: the floor's points (:func:`floor_points`) dropped
 
     def apply(self, p: np.ndarray) -> np.ndarray:
         p = np.asarray(p, np.float32)
@@ -59,11 +72,61 @@ class Fix:
             p = p @ self.rotation.T
         if self.offset is not None:
             p = p + self.offset.astype(np.float32)
+        if self.floor:
+            p = p[~floor_points(p)]
         return p
 
     @property
     def identity(self) -> bool:
-        return self.scale == 1.0 and self.rotation is None and self.offset is None
+        return self.scale == 1.0 and self.rotation is None and self.offset is None and not self.floor
+
+
+FLOOR_BAND = 0.02       # m: a floor's points lie within this of the frame's lowest point
+FLOOR_CELL = 0.1        # m: the grid on which the area those points cover is counted
+FLOOR_AREA = 0.3        # m^2: more than a body's two soles cover (under 0.2 on that grid)
+FLOOR_WIDER = 1.2       # and wider than the body above it by this factor, along X or Y (a lying body's back is not)
+
+
+def floor_points(p: np.ndarray) -> np.ndarray:
+    """Which points (N,) of a frame (N, 3; metres, Z up) are a floor's: those within :data:`FLOOR_BAND` of the
+    lowest point, if they cover more than :data:`FLOOR_AREA` and reach wider than the points above them (all
+    False if not). SKR was trained on bodies alone: a scan with its floor read the pelvis about 0.6 m low (a
+    probe of bad input: the demo with a 2 x 2 m floor under it)."""
+    z = p[:, 2]
+    band = z < float(z.min()) + FLOOR_BAND
+    none = np.zeros(len(p), bool)
+    if band.sum() < 20 or band.all():
+        return none
+    cells = np.unique(np.floor(p[band, :2] / FLOOR_CELL).astype(np.int64), axis=0)
+    if len(cells) * FLOOR_CELL ** 2 < FLOOR_AREA:
+        return none
+    wide, body = np.ptp(p[band, :2], 0), np.ptp(p[~band, :2], 0)
+    return band if (wide > FLOOR_WIDER * body).any() else none
+
+
+def check_upright(fix: Fix, frames, what: str = "source", up: str = "auto") -> None:
+    """A note on ``fix`` if these frames (raw; ``fix``, floor included, applied here) may be upside down: their
+    median point lower than :data:`UPSIDE_DOWN` of their height (with ``up`` "auto" only: an up axis given is
+    the user's)."""
+    if up != "auto" or not len(frames):
+        return
+    with np.errstate(all="ignore"):
+        z = [fix.apply(f)[:, 2] for f in frames]
+        low = float(np.median([(np.median(h) - h.min()) / max(float(np.ptp(h)), 1e-12) for h in z]))
+    if low < UPSIDE_DOWN:
+        ax = "y" if fix.rotation is not None and fix.rotation is Y_UP else "z"
+        fix.notes.append(f"{what}: may be upside down: the frames' median point lies at {100 * low:.0f} % of their "
+                         f"height (a standing body's at 51 to 61 %); if the result stands on its head, give "
+                         f"--source-up {ax}-down")
+
+
+def detect_floor(fix: Fix, frames, what: str = "source") -> None:
+    """Sets ``fix.floor`` (with a note) if any of these frames (raw, ``fix`` not yet applied) shows a floor."""
+    n = [int(floor_points(fix.apply(f)).sum()) for f in frames]
+    if any(n):
+        fix.floor = True
+        fix.notes.append(f"{what}: a floor is in the scans ({max(n)} points within {100 * FLOOR_BAND:.0f} cm of "
+                         "the lowest, flat and wider than the body): dropped in every frame that shows one")
 
 
 def _choice(value, allowed, option):
@@ -89,7 +152,8 @@ def units_scale(size: float, what: str, units: str = "auto", measured: str = "ta
             return f, (f"{what} is {size:.4g} units {measured}: read as {name}, scaled by {f:g} to metres "
                        f"(--units m to refuse instead)")
     raise InputError(f"{what} is {size:.3g} units {measured}: not a body in metres ({lo}-{hi}), centimetres or "
-                     "millimetres; check its scale (a human, whole, in one file per frame)")
+                     "millimetres; check its scale (a human, whole, in one file per frame; a floor or other things in the "
+                     "scans make it wider)")
 
 
 # ----------------------------------------------------------------------------------------------------- source
@@ -107,7 +171,7 @@ def check_source(stats: np.ndarray, names: list[str], what: str = "source", unit
 
     ``names`` name each frame in messages (file names). Returns the :class:`Fix` to apply to every frame.
     """
-    _choice(up, ("auto", "z", "y"), "--up")
+    _choice(up, UPS, "--up")
     stats = np.asarray(stats, np.float64).reshape(-1, 10)
     F = len(stats)
     if F == 0:
@@ -125,10 +189,16 @@ def check_source(stats: np.ndarray, names: list[str], what: str = "source", unit
                              f"{big[i]:.3g} across{f'; {n} of {F} frames are' if n > 1 else ''}): a scan of a "
                              "body has depth; give the 3D points, not a projection")
         E = np.median(ext, 0)
-        if up == "y" or (up == "auto" and np.argmax(E) == 1 and E[1] > 1.2 * E[2]):
+        along_y = up in ("y", "y-down") or (up == "auto" and np.argmax(E) == 1 and E[1] > 1.2 * E[2])
+        down = up in ("z-down", "y-down")
+        if down:
+            fix.rotation = Y_DOWN if along_y else Z_DOWN
+            fix.notes.append(f"{what}: read as {up} and turned head up, Z-up (--source-up {up})")
+        elif along_y:
             fix.rotation = Y_UP
             fix.notes.append(f"{what}: tallest along Y ({E[1]:.3g} vs {E[2]:.3g} along Z): read as Y-up and "
                              "turned to Z-up" + (" (--up y)" if up == "y" else " (--up z to refuse instead)"))
+        if along_y:
             ext = ext[:, [0, 2, 1]]
             E = E[[0, 2, 1]]
         size = float(np.median(big))
@@ -142,6 +212,11 @@ def check_source(stats: np.ndarray, names: list[str], what: str = "source", unit
             raise InputError(f"{names[i]}: its points span {big[i]:.3g} while the frames span about {size:.3g} "
                              "(stray points, another unit or another object?); fix or remove that frame")
         c = fix.apply(stats[:, 7:10]).astype(np.float64)               # median points in metres, Z up
+        far = float(np.abs(c).max())
+        if far > FAR:
+            raise InputError(f"{what}: the body lies {far / 1000:.3g} km from the origin (map coordinates?), where the "
+                             f"scans' 32-bit coordinates are {far * 2 ** -23 * 1000:.2g} mm apart and SPEC 5's root "
+                             "rule scales about the origin; move the sequence near the origin first")
         step = np.linalg.norm(np.diff(c, axis=0), axis=1)
         limit = max(MIN_JUMP, MAX_SPEED / fps)
         if (step > limit).any():
@@ -265,7 +340,7 @@ def normalise_target(V, F=None, what: str = "target", units: str = "auto", up: s
     """Faces, stray islands, up axis and units of a target: the body in metres, Z up, and what was done.
     With ``floor``, a body whose lowest point is off z = 0 (SPEC 4: feet on the floor; the networks read
     its height above it) by more than :data:`FLOOR` is moved onto it."""
-    _choice(up, ("auto", "z", "y"), "--up")
+    _choice(up, UPS, "--up")
     V = np.asarray(V, np.float32)
     F = check_faces(F, len(V), what)
     fix, kept = Fix(), None
@@ -305,11 +380,15 @@ def normalise_target(V, F=None, what: str = "target", units: str = "auto", up: s
                                  f"away from the body (--keep-largest-island); the output has the {len(kept)} vertices "
                                  "left, in the file's order")
         E = np.ptp(V, 0)
-        if up == "y" or (up == "auto" and np.argmin(E) == 2 and E[2] < 0.6 * min(E[0], E[1])):
-            fix.rotation = Y_UP
-            fix.notes.append(f"{what}: lies flat in XY (extents {E[0]:.3g} x {E[1]:.3g} x {E[2]:.3g}): read as Y-up "
-                             "and turned to Z-up" + (" (--up y)" if up == "y" else " (--up z to refuse instead)"))
+        if up in ("y", "y-down") or (up == "auto" and np.argmin(E) == 2 and E[2] < 0.6 * min(E[0], E[1])):
+            fix.rotation = Y_DOWN if up == "y-down" else Y_UP
+            fix.notes.append(f"{what}: read as {up if up != 'auto' else 'Y-up'} and turned to Z-up" +
+                             (f" (--up {up})" if up != "auto" else f" (it lies flat in XY, extents {E[0]:.3g} x "
+                                                                 f"{E[1]:.3g} x {E[2]:.3g}; --up z to refuse instead)"))
             E = E[[0, 2, 1]]
+        elif up == "z-down":
+            fix.rotation = Z_DOWN
+            fix.notes.append(f"{what}: read as upside down along Z and turned head up (--up z-down)")
         if E[2] < 0.5 * max(E[0], E[1]):
             raise InputError(f"{what} is not standing upright ({E[0]:.3g} x {E[1]:.3g} across, {E[2]:.3g} along Z): "
                              "lying down? stand it up with Z up (or --up y for a Y-up file)")
@@ -317,6 +396,11 @@ def normalise_target(V, F=None, what: str = "target", units: str = "auto", up: s
         if note:
             fix.notes.append(note)
     V = fix.apply(V)
+    turn, note = heading_fix(V, F, what)
+    if turn is not None:
+        fix.rotation = turn if fix.rotation is None else (turn @ fix.rotation).astype(np.float32)
+        fix.notes.append(note)
+        V = (V @ turn.T).astype(np.float32)
     lowest = float(V[:, 2].min())
     if floor and abs(lowest) > FLOOR:
         fix.offset = np.array([0.0, 0.0, -lowest], np.float32)
@@ -324,6 +408,45 @@ def normalise_target(V, F=None, what: str = "target", units: str = "auto", up: s
                          f"{-lowest:+.3g} m along Z (rest_joints are given on the floor)")
         V = V + fix.offset
     return Body(V, F, kept, fix)
+
+
+def heading_fix(V, F=None, what: str = "target") -> tuple[np.ndarray | None, str | None]:
+    """The turn about Z (3 x 3, applied as ``p @ turn.T``) that makes a T-pose body, Z up, face -Y with its arms
+    along X (SPEC 4), and a note saying so; (None, None) if it does already (within :data:`TURNED` degrees).
+
+    The arms' line is the widest horizontal axis of the body's surface; its front is where the soles (the lowest
+    3 % of the height) reach beyond the ankles (5 to 9 %): the toes. On the 33 Anny bodies of the validation and
+    test sets and the demo the arms lay within 0.4 degrees of X and the soles 0.043 to 0.059 heights toward -Y
+    (a scratch count, not recorded). A body given turned was accepted before, and its result drifted (joints up
+    to 0.16 m off over 40 frames; a probe of bad input). Soles nearer the ankles than :data:`FEET` heights: the
+    front is not told, and only the arms are turned onto X (the smaller way round), said in the note."""
+    P = surface_samples(V, F) if F is not None and len(F) else np.asarray(V, np.float64)
+    with np.errstate(all="ignore"):
+        lo, H = float(np.min(P[:, 2])), float(np.ptp(P[:, 2]))
+        x = P[:, :2] - np.median(P[:, :2], 0)
+        a = np.linalg.eigh(x.T @ x)[1][:, 1]                          # the arms' line
+        phi = float(np.degrees(np.arctan2(a[1], a[0])) + 90) % 180 - 90   # its angle from X, (-90, 90]
+        t = np.radians(-phi)
+        Rz = np.array([[np.cos(t), -np.sin(t), 0], [np.sin(t), np.cos(t), 0], [0, 0, 1]])
+        y = P @ Rz[1]                                                  # across the arms once turned onto X
+        z = (P[:, 2] - lo) / H
+        sole, ankle = z < 0.03, (z > 0.05) & (z < 0.09)
+        toes = float(y[sole].mean() - y[ankle].mean()) / H if sole.any() and ankle.any() else 0.0
+    if not np.isfinite(toes):
+        toes = 0.0
+    back = toes > FEET                                                 # its toes toward +Y: it faces +Y
+    told = abs(toes) > FEET
+    turn = -phi + (180.0 if back else 0.0)
+    turn = (turn + 180.0) % 360.0 - 180.0
+    if abs(turn) <= TURNED:
+        return None, None
+    t = np.radians(turn)
+    R = np.array([[np.cos(t), -np.sin(t), 0], [np.sin(t), np.cos(t), 0], [0, 0, 1]], np.float32)
+    note = (f"{what}: faces {abs(turn):.0f} degrees away from -Y (SPEC 4: facing -Y, the arms along X; read from the arms' "
+            f"line and the toes): turned {turn:+.0f} degrees about Z" if told else
+            f"{what}: its arms lie {phi:.0f} degrees from X (SPEC 4: along X): turned {turn:+.0f} degrees about Z; "
+            "its front was not told from its feet: if the result moves backwards, turn the target round")
+    return R, note
 
 
 def tpose_features(V, F=None) -> dict:
@@ -403,4 +526,4 @@ def check_tpose(V, F=None, what: str = "target") -> dict:
 
 
 __all__ = ["InputError", "Fix", "Body", "units_scale", "frame_stats", "check_source", "check_faces", "face_areas",
-           "surface_samples", "islands", "prepare_target", "normalise_target", "tpose_features", "check_tpose"]
+           "surface_samples", "islands", "heading_fix", "floor_points", "detect_floor", "check_upright", "prepare_target", "normalise_target", "tpose_features", "check_tpose"]

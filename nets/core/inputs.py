@@ -15,6 +15,7 @@ checks (units, up axis, T-pose, islands) are in :mod:`nets.core.checks`.
 from __future__ import annotations
 
 import re
+import tokenize
 import zipfile
 from pathlib import Path
 
@@ -52,8 +53,8 @@ def check_target(points, faces=None, what: str = "target") -> np.ndarray:
     body = normalise_target(V, faces, what)
     if not body.fix.identity or body.kept is not None:
         done = "; ".join(n.split(": ", 1)[-1].split(" (--")[0] for n in body.fix.notes)
-        raise InputError(f"{what} must be in metres with Z up (SPEC 2) and would need converting ({done}); convert "
-                         "it first (the command does it with --units, --up, --keep-largest-island)")
+        raise InputError(f"{what} must be in metres with Z up, facing -Y (SPEC 2, 4) and would need converting "
+                         f"({done}); convert it first (the command does it, with --units, --up, --keep-largest-island)")
     check_tpose(V, body.faces, what)
     return V
 
@@ -180,10 +181,12 @@ class NpzSource(Source):
                     shape, fortran, dtype = self._header(f)
         except InputError:
             raise
-        except (zipfile.BadZipFile, OSError, ValueError, EOFError) as e:
+        except (zipfile.BadZipFile, OSError, ValueError, EOFError, SyntaxError, tokenize.TokenError) as e:
+            # (a damaged header text raises the tokenizer's or the parser's own error from numpy's reader)
             with open(path, "rb") as fh:
                 head = fh.read(2)
-            kind = "pickled data (never loaded)" if head[:1] == b"\x80" else "not a numpy .npz archive"
+            kind = ("pickled data (never loaded)" if head[:1] == b"\x80" else "a damaged archive" if head == b"PK"
+                    else "not a numpy .npz archive")
             raise InputError(f"{path.name}: cannot read it as an .npz ({kind}: {e}); give an .npz written by "
                              "numpy.savez with 'points' (F, N, 3)") from None
         if len(shape) != 3 or shape[2] != 3:
@@ -202,6 +205,12 @@ class NpzSource(Source):
         return read(f)
 
     def chunks(self, size: int = 256):
+        try:
+            yield from self._chunks(size)
+        except zipfile.BadZipFile as e:          # a member's checksum found wrong at its end: the file is damaged
+            raise InputError(f"{self.label}: the file is damaged ({e}); write it again") from None
+
+    def _chunks(self, size: int):
         F, N, _ = self.shape
         with zipfile.ZipFile(self.path) as z, z.open("points.npy") as f:
             self._header(f)

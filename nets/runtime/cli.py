@@ -31,12 +31,13 @@ from pathlib import Path
 
 import numpy as np
 
-from ..core.checks import check_source, frame_stats, prepare_target
+from ..core.checks import UPS, check_source, check_upright, detect_floor, frame_stats, prepare_target
 from ..core.inputs import FORMATS, InputError, check_points, load_points_file, open_source
 from .retargeter import WEIGHTS_DIR, Retargeter
 
 CHUNK = 256           # frames read, checked and run through SKR and SMRM at a time
 POSE = 64             # frames posed (LBS) at a time (its temporaries: about 2 MB a frame for 14k vertices)
+FLOOR_FRAMES = 16      # the first frames looked at for a floor in the scans (four of them)
 PER_FRAME = ("joints", "rotations", "root", "source_joints")
 WIDTH = {"joints": (22, 3), "rotations": (22, 4), "root": (3,), "source_joints": (22, 3)}
 
@@ -277,20 +278,26 @@ def _retargeter(V, faces, folder: Path, preset: str, first: np.ndarray, hypothes
     def why(e):
         return f"{type(e).__name__}: {(str(e).splitlines() or [''])[0][:160]}"
     try:
-        r = Retargeter(V, faces, folder, preset, hypotheses=hypotheses, latency=latency, scan_points=scan_points,
-                       rotation_lag=rotation_lag, follow=follow)
+        with np.errstate(all="ignore"):     # (SKR and SKIN read the target here)
+            r = Retargeter(V, faces, folder, preset, hypotheses=hypotheses, latency=latency, scan_points=scan_points,
+                           rotation_lag=rotation_lag, follow=follow)
     except InputError:
         raise
     except (ValueError, KeyError, IndexError, TypeError) as e:
         raise InputError(f"weights {folder}: cannot use them ({why(e)}); give --weights with skr, smrm and skin "
                          ".safetensors written by nets.training") from None
     try:
-        r.push([first])
-        r.finish()      # the one frame through every network, whatever the latency
+        with np.errstate(all="ignore"):     # damaged weights: the message below, not numpy's warnings
+            r.push([first])
+            out = r.finish()      # the one frame through every network, whatever the latency
         r.reset()
     except (ValueError, KeyError, IndexError, TypeError) as e:
         raise InputError(f"weights {folder}: they do not fit this version of the networks ({why(e)}); give "
                          "--weights with weights trained by this version") from None
+    bad = [k for k, v in out.items() if isinstance(v, np.ndarray) and v.dtype.kind == "f" and not np.isfinite(v).all()]
+    if bad:
+        raise InputError(f"weights {folder}: the first frame's {', '.join(bad)} came out not finite: the weights "
+                         "are damaged (or the target is); give --weights with weights written by nets.training")
     return r
 
 
@@ -316,6 +323,9 @@ def parser() -> argparse.ArgumentParser:
                     help="units of the source and target (auto: from the body's size, said on stderr)")
     ap.add_argument("--up", choices=("auto", "z", "y"), default="auto",
                     help="up axis of the source and target (auto: Y-up detected and turned, said on stderr)")
+    ap.add_argument("--source-up", choices=UPS, default=None,
+                    help="the source's up axis, if not --up's: y-down or z-down for a source whose axis points down "
+                         "(a camera's frame; a source that may be upside down is said on stderr)")
     ap.add_argument("--latency", type=int, choices=range(0, 31), default=None, metavar="FRAMES",
                     help="frames of latency for smoothing SKR's source joints over both sides (with --rotation-lag 0, "
                          "0 is strictly causal; default: the weights' runtime.json, chosen on validation cases)")
@@ -359,14 +369,17 @@ def run(a, say: Reporter) -> int:
         stats = read_source(src, say.progress)
         if len(stats) < 2:
             raise InputError(f"source {a.source} has {len(stats)} frame(s): a motion needs at least 2")
-        fix = check_source(stats, src.names, "source", a.units, a.up, a.fps)
+        fix = check_source(stats, src.names, "source", a.units, a.source_up or a.up, a.fps)
+        head = next(iter(src.chunks(FLOOR_FRAMES)))
+        detect_floor(fix, head[::max(1, len(head) // 4)])
+        check_upright(fix, head, "source", a.source_up or a.up)
         for n in fix.notes:
             say.line(f"note: {n}")
         V, faces = load_points_file(target, target.name)
         body = prepare_target(V, faces, target.name, a.units, a.up, a.keep_largest_island, floor=True)
         for n in body.fix.notes:
             say.line(f"note: {n}")
-        first = fix.apply(next(iter(src.chunks(1)))[0])
+        first = fix.apply(head[0])
         r = _retargeter(body.vertices, body.faces, folder, a.preset, first, a.hypotheses, a.latency, a.scan_points,
                         a.rotation_lag, a.follow)
         need = len(stats) * len(body.vertices) * 12 + len(stats) * 1024 + (1 << 20)
@@ -390,6 +403,21 @@ def run(a, say: Reporter) -> int:
     return 0
 
 
+def _import_trimesh() -> None:
+    """Import trimesh with Ctrl-C and SIGTERM held, then raise the one that came meanwhile. trimesh imports its
+    optional modules (scipy, networkx) inside ``except BaseException``, which swallowed an interrupt there: the
+    run went on and replaced ``--out`` (found by a probe of bad input)."""
+    got: list = []
+    held = {s: signal.signal(s, lambda n, f: got.append(n)) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        import trimesh  # noqa: F401
+    finally:
+        for s, h in held.items():
+            signal.signal(s, h)
+    if got:
+        raise Interrupted() if got[0] == signal.SIGTERM else KeyboardInterrupt()
+
+
 def main(argv=None) -> int:
     a = parser().parse_args(argv)
     say = Reporter()
@@ -399,6 +427,8 @@ def main(argv=None) -> int:
             raise Interrupted()
         old = signal.signal(signal.SIGTERM, stop)
     try:
+        if old is not None:
+            _import_trimesh()
         return run(a, say)
     except InputError as e:
         say.line(f"error: {e}")
