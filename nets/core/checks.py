@@ -22,12 +22,12 @@ UNITS = {"m": 1.0, "cm": 0.01, "mm": 0.001}
 Y_UP = np.array([[1, 0, 0], [0, 0, -1], [0, 1, 0]], np.float32)   # (x, y, z) -> (x, -z, y): Y up, +Z front -> SPEC 2
 Y_DOWN = np.array([[1, 0, 0], [0, 0, 1], [0, -1, 0]], np.float32)  # (x, y, z) -> (x, z, -y): Y down (a camera's)
 Z_DOWN = np.array([[1, 0, 0], [0, -1, 0], [0, 0, -1]], np.float32)  # (x, y, z) -> (x, -y, -z): upside down
-UPS = ("auto", "z", "y", "z-down", "y-down")    # the up axes a source or target may be given with
+UPS = ("auto", "z", "y", "z-down", "y-down")    # the up axes a source may be given with (a target: the first three)
 # a source whose frames' median point lies lower than this fraction of their height may be upside down: on the
 # 39 scan sequences of the validation set (32), the test set (6) and the demo, every fifth frame, the sequences'
 # median points lay at 51 to 61 % of their height (crouched walks the lowest; head down they would be at 39 to
 # 49 %; a scratch count, not recorded). Too near to turn a source on that alone (a deeper crouch may go below
-# 50 %): below it the check says so in a note, and --up z-down or y-down turns it.
+# 50 %): below it the check says so in a note, and --source-up z-down or y-down turns it.
 UPSIDE_DOWN = 0.5
 FLAT = 0.03                            # a frame whose smallest extent is under this fraction of its largest is flat
 FAR = 10_000.0                         # m: a source further from the origin than this is refused (float32 steps ~1 mm)
@@ -114,7 +114,7 @@ def check_upright(fix: Fix, frames, what: str = "source", up: str = "auto") -> N
         z = [fix.apply(f)[:, 2] for f in frames]
         low = float(np.median([(np.median(h) - h.min()) / max(float(np.ptp(h)), 1e-12) for h in z]))
     if low < UPSIDE_DOWN:
-        ax = "y" if fix.rotation is not None and fix.rotation is Y_UP else "z"
+        ax = "y" if fix.rotation is Y_UP else "z"
         fix.notes.append(f"{what}: may be upside down: the frames' median point lies at {100 * low:.0f} % of their "
                          f"height (a standing body's at 51 to 61 %); if the result stands on its head, give "
                          f"--source-up {ax}-down")
@@ -152,8 +152,8 @@ def units_scale(size: float, what: str, units: str = "auto", measured: str = "ta
             return f, (f"{what} is {size:.4g} units {measured}: read as {name}, scaled by {f:g} to metres "
                        f"(--units m to refuse instead)")
     raise InputError(f"{what} is {size:.3g} units {measured}: not a body in metres ({lo}-{hi}), centimetres or "
-                     "millimetres; check its scale (a human, whole, in one file per frame; a floor or other things in the "
-                     "scans make it wider)")
+                     "millimetres; check its scale (a human, whole, in one file per frame; a floor or other things "
+                     "in the scans make it wider)")
 
 
 # ----------------------------------------------------------------------------------------------------- source
@@ -340,7 +340,7 @@ def normalise_target(V, F=None, what: str = "target", units: str = "auto", up: s
     """Faces, stray islands, up axis and units of a target: the body in metres, Z up, and what was done.
     With ``floor``, a body whose lowest point is off z = 0 (SPEC 4: feet on the floor; the networks read
     its height above it) by more than :data:`FLOOR` is moved onto it."""
-    _choice(up, UPS, "--up")
+    _choice(up, UPS[:3], "--up")
     V = np.asarray(V, np.float32)
     F = check_faces(F, len(V), what)
     fix, kept = Fix(), None
@@ -380,15 +380,11 @@ def normalise_target(V, F=None, what: str = "target", units: str = "auto", up: s
                                  f"away from the body (--keep-largest-island); the output has the {len(kept)} vertices "
                                  "left, in the file's order")
         E = np.ptp(V, 0)
-        if up in ("y", "y-down") or (up == "auto" and np.argmin(E) == 2 and E[2] < 0.6 * min(E[0], E[1])):
-            fix.rotation = Y_DOWN if up == "y-down" else Y_UP
-            fix.notes.append(f"{what}: read as {up if up != 'auto' else 'Y-up'} and turned to Z-up" +
-                             (f" (--up {up})" if up != "auto" else f" (it lies flat in XY, extents {E[0]:.3g} x "
-                                                                 f"{E[1]:.3g} x {E[2]:.3g}; --up z to refuse instead)"))
+        if up == "y" or (up == "auto" and np.argmin(E) == 2 and E[2] < 0.6 * min(E[0], E[1])):
+            fix.rotation = Y_UP
+            fix.notes.append(f"{what}: lies flat in XY (extents {E[0]:.3g} x {E[1]:.3g} x {E[2]:.3g}): read as Y-up "
+                             "and turned to Z-up" + (" (--up y)" if up == "y" else " (--up z to refuse instead)"))
             E = E[[0, 2, 1]]
-        elif up == "z-down":
-            fix.rotation = Z_DOWN
-            fix.notes.append(f"{what}: read as upside down along Z and turned head up (--up z-down)")
         if E[2] < 0.5 * max(E[0], E[1]):
             raise InputError(f"{what} is not standing upright ({E[0]:.3g} x {E[1]:.3g} across, {E[2]:.3g} along Z): "
                              "lying down? stand it up with Z up (or --up y for a Y-up file)")
@@ -410,6 +406,12 @@ def normalise_target(V, F=None, what: str = "target", units: str = "auto", up: s
     return Body(V, F, kept, fix)
 
 
+def _turn_z(degrees: float) -> np.ndarray:
+    """The rotation matrix of ``degrees`` about Z (counter-clockwise seen from above)."""
+    t = np.radians(degrees)
+    return np.array([[np.cos(t), -np.sin(t), 0], [np.sin(t), np.cos(t), 0], [0, 0, 1]])
+
+
 def heading_fix(V, F=None, what: str = "target") -> tuple[np.ndarray | None, str | None]:
     """The turn about Z (3 x 3, applied as ``p @ turn.T``) that makes a T-pose body, Z up, face -Y with its arms
     along X (SPEC 4), and a note saying so; (None, None) if it does already (within :data:`TURNED` degrees).
@@ -426,9 +428,7 @@ def heading_fix(V, F=None, what: str = "target") -> tuple[np.ndarray | None, str
         x = P[:, :2] - np.median(P[:, :2], 0)
         a = np.linalg.eigh(x.T @ x)[1][:, 1]                          # the arms' line
         phi = float(np.degrees(np.arctan2(a[1], a[0])) + 90) % 180 - 90   # its angle from X, (-90, 90]
-        t = np.radians(-phi)
-        Rz = np.array([[np.cos(t), -np.sin(t), 0], [np.sin(t), np.cos(t), 0], [0, 0, 1]])
-        y = P @ Rz[1]                                                  # across the arms once turned onto X
+        y = P @ _turn_z(-phi)[1]                                       # across the arms once turned onto X
         z = (P[:, 2] - lo) / H
         sole, ankle = z < 0.03, (z > 0.05) & (z < 0.09)
         toes = float(y[sole].mean() - y[ankle].mean()) / H if sole.any() and ankle.any() else 0.0
@@ -440,10 +440,9 @@ def heading_fix(V, F=None, what: str = "target") -> tuple[np.ndarray | None, str
     turn = (turn + 180.0) % 360.0 - 180.0
     if abs(turn) <= TURNED:
         return None, None
-    t = np.radians(turn)
-    R = np.array([[np.cos(t), -np.sin(t), 0], [np.sin(t), np.cos(t), 0], [0, 0, 1]], np.float32)
-    note = (f"{what}: faces {abs(turn):.0f} degrees away from -Y (SPEC 4: facing -Y, the arms along X; read from the arms' "
-            f"line and the toes): turned {turn:+.0f} degrees about Z" if told else
+    R = _turn_z(turn).astype(np.float32)
+    note = (f"{what}: faces {abs(turn):.0f} degrees away from -Y (SPEC 4: facing -Y, the arms along X; read from "
+            f"the arms' line and the toes): turned {turn:+.0f} degrees about Z" if told else
             f"{what}: its arms lie {phi:.0f} degrees from X (SPEC 4: along X): turned {turn:+.0f} degrees about Z; "
             "its front was not told from its feet: if the result moves backwards, turn the target round")
     return R, note
@@ -526,4 +525,5 @@ def check_tpose(V, F=None, what: str = "target") -> dict:
 
 
 __all__ = ["InputError", "Fix", "Body", "units_scale", "frame_stats", "check_source", "check_faces", "face_areas",
-           "surface_samples", "islands", "heading_fix", "floor_points", "detect_floor", "check_upright", "prepare_target", "normalise_target", "tpose_features", "check_tpose"]
+           "surface_samples", "islands", "floor_points", "detect_floor", "check_upright", "heading_fix",
+           "prepare_target", "normalise_target", "tpose_features", "check_tpose"]
