@@ -60,11 +60,21 @@ class PackedSequence:
 
 # -- up axis and units ---------------------------------------------------------------------------------------
 
+def up_turn(up: str):
+    """The turn to Z up (3 x 3, applied as ``p @ turn.T``; None for Z up) of a file whose up axis is ``up``, an
+    Up Axis identifier ('Z', 'Y', 'Z_DOWN', 'Y_DOWN'): the command's --source-up table
+    (``nets.core.checks.UP_TURNS``), so that the importer and the command turn a file the same way."""
+    from ..nets.core.checks import UP_TURNS
+    return UP_TURNS[up.lower().replace("_", "-")]
+
+
 def convert(points: np.ndarray, up: str, scale: float) -> np.ndarray:
-    """(..., 3) points to Z up, metres: ``up`` is the file's up axis ('Z' or 'Y'), ``scale`` metres per unit."""
+    """(..., 3) points to Z up, metres: ``up`` is the file's up axis (:func:`up_turn`; 'Y' is glTF's convention,
+    +Y up and +Z front, turned to Blender's +Z up and -Y front), ``scale`` metres per unit."""
     p = np.asarray(points, np.float32)
-    if up == "Y":   # glTF convention (+Y up, +Z front) -> Blender (+Z up, -Y front)
-        p = np.stack([p[..., 0], -p[..., 2], p[..., 1]], -1)
+    turn = up_turn(up)
+    if turn is not None:
+        p = p @ turn.T
     if scale != 1.0:
         p = p * np.float32(scale)
     return np.ascontiguousarray(p, np.float32)
@@ -73,8 +83,9 @@ def convert(points: np.ndarray, up: str, scale: float) -> np.ndarray:
 def conversion_matrix(up: str, scale: float) -> np.ndarray:
     """The 4 x 4 matrix of :func:`convert`."""
     M = np.eye(4)
-    if up == "Y":
-        M[:3, :3] = [[1, 0, 0], [0, 0, -1], [0, 1, 0]]
+    turn = up_turn(up)
+    if turn is not None:
+        M[:3, :3] = turn
     M[:3, :3] *= scale
     return M
 
@@ -87,12 +98,14 @@ def standing_height(points: np.ndarray):
     return h, HUMAN_HEIGHT[0] < h < HUMAN_HEIGHT[1] and h >= 0.5 * float(max(ext[0], ext[1]))
 
 
-def choose_axes(samples, default_up: str, up: str = "AUTO", units: str = "AUTO"):
+def choose_axes(samples, default_up: str, up: str = "AUTO", units: str = "AUTO", upside_down_hint: bool = False):
     """(up, scale, note): the conversion for these frames (a few (N, 3) arrays of the raw file).
 
-    ``up`` / ``units`` other than 'AUTO' are the user's choice and kept. In AUTO, the format's own
-    convention is tried first, then the other axis; the unit is the first of metres, centimetres,
-    millimetres that gives a standing human height. ``note`` says what was converted ('' if nothing).
+    ``up`` / ``units`` other than 'AUTO' are the user's choice and kept (``up`` also 'Z_DOWN' or 'Y_DOWN',
+    a camera's frame). In AUTO, the format's own convention is tried first, then the other axis (never a down
+    one: a head-down body has a human height too); the unit is the first of metres, centimetres,
+    millimetres that gives a standing human height. ``note`` says what was converted ('' if nothing), and with
+    ``upside_down_hint`` (a source), in AUTO, that the frames may be upside down.
     """
     ups = [up] if up != "AUTO" else [default_up] + [u for u in ("Z", "Y") if u != default_up]
     scales = [UNIT_SCALES[units]] if units != "AUTO" else list(UNIT_SCALES.values())
@@ -111,8 +124,18 @@ def choose_axes(samples, default_up: str, up: str = "AUTO", units: str = "AUTO")
     notes = []
     if u == "Y":
         notes.append("converted from Y up")
+    elif u != "Z":
+        notes.append(f"turned head up from {u[0]} down")
     if s != 1.0:
         notes.append("scaled from " + {0.01: "centimetres", 0.001: "millimetres"}.get(s, f"x{s:g}"))
+    if upside_down_hint and up == "AUTO":   # head down, it came in without a word (the command's check_upright)
+        from ..nets.core.checks import UPSIDE_DOWN, median_height
+        low = median_height([convert(p, u, s) for p in samples if len(p)])
+        if low < UPSIDE_DOWN:   # the down axis to give: the file's axis the body is longer along (Y or Z)
+            E = np.median([np.ptp(p, 0) for p in samples if len(p)], 0)
+            notes.append(f"may be upside down (its median point at {100 * low:.0f} % of its height, a standing "
+                         f"body's at 51 to 61 %): if so, import it again with Up Axis {'Y' if E[1] > E[2] else 'Z'}"
+                         " Down")
     return u, s, ", ".join(notes)
 
 

@@ -15,13 +15,20 @@ from bpy_extras.io_utils import ImportHelper
 
 from ..addon import scan_io
 from ..addon.state import Rollback, deselect_all
+from ..nets.core.checks import UPS
 from .base import ObjectModePoll, ReportingOperator, RetargetError, settings
 
 FRAME_GLOB = "*.ply;*.obj;*.stl;*.off;*.glb;*.npz"
-UP_ITEMS = [("AUTO", "Automatic", "The format's convention (glTF: Y up, others: Z up), or whichever axis gives a "
-             "standing body"),
-            ("Z", "Z Up", "Z is up (Blender, SPEC)"),
-            ("Y", "Y Up", "Y is up (glTF, many scanners and game tools)")]
+UP_HELP = {"auto": "The format's convention (glTF: Y up, others: Z up), or whichever axis gives a standing body",
+           "z": "Z is up (Blender, SPEC)",
+           "y": "Y is up (glTF, many scanners and game tools)",
+           "z-down": "Z points down: the body stands on its head in the file (turned half a turn about X)",
+           "y-down": "Y points down (a camera's frame, as OpenCV's)"}
+# the Up Axis choices are the command's --source-up ones (nets.core.checks.UPS, turned by the same table), so
+# that the two cannot drift: 'y-down' is 'Y_DOWN' here; a target takes the first three (no down axes)
+UP_ITEMS = [(u.upper().replace("-", "_"), "Automatic" if u == "auto" else f"{u[0].upper()} "
+             f"{'Down' if u.endswith('-down') else 'Up'}", UP_HELP.get(u, "")) for u in UPS]
+TARGET_UP_ITEMS = UP_ITEMS[:3]
 UNIT_ITEMS = [("AUTO", "Automatic", "Metres, centimetres or millimetres: whichever gives a human height"),
               ("METERS", "Metres", "One unit is one metre"),
               ("CENTIMETERS", "Centimetres", "One unit is one centimetre"),
@@ -100,7 +107,7 @@ of .ply/.obj/.stl/.off/.glb frames, some selected frames, or an .npz"""
             raise RetargetError(f"{path} holds {len(raw)} frame(s): a motion needs at least 2")
         sample = [raw.frame(i) for i in sorted({0, len(raw) // 2, len(raw) - 1})]
         up, scale, note = scan_io.choose_axes(sample, "Y" if ext in scan_io.Y_UP_FORMATS else "Z",
-                                              self.up_axis, self.units)
+                                              self.up_axis, self.units, upside_down_hint=True)
         seq = scan_io.converted(raw, path, names, up, scale)
         scene = context.scene
         stem = os.path.basename(path.rstrip("/\\"))

@@ -21,7 +21,7 @@ from mathutils import Matrix
 from ..addon import scan_io
 from ..addon.state import Rollback, deselect_all
 from .base import ObjectModePoll, ReportingOperator, RetargetError, editable_message, in_scene, settings
-from .import_scans import UNIT_ITEMS, UP_ITEMS
+from .import_scans import TARGET_UP_ITEMS, UNIT_ITEMS
 
 TARGET_GLOB = "*.ply;*.obj;*.stl;*.off;*.glb;*.gltf"
 TARGET_FORMATS = (".ply", ".obj", ".stl", ".off", ".glb", ".gltf")
@@ -108,7 +108,7 @@ through Blender's importers, or, without a file, the active mesh object"""
 
     filter_glob: StringProperty(default=TARGET_GLOB, options={"HIDDEN"})
     filepath: StringProperty(name="File", subtype="FILE_PATH", options={"SKIP_SAVE", "HIDDEN"})
-    up_axis: EnumProperty(name="Up Axis", items=UP_ITEMS, default="AUTO")
+    up_axis: EnumProperty(name="Up Axis", items=TARGET_UP_ITEMS, default="AUTO")
     units: EnumProperty(name="Units", items=UNIT_ITEMS, default="AUTO")
 
     def invoke(self, context, event):
@@ -134,6 +134,9 @@ through Blender's importers, or, without a file, the active mesh object"""
             raise RetargetError(f"target file {path} does not exist")
         if ext not in TARGET_FORMATS:
             raise RetargetError(f"target {os.path.basename(path)}: use a {'/'.join(TARGET_FORMATS)} file")
+        if ext == ".ply":   # Blender's importer read a binary PLY cut just after its vertices as a point cloud
+            from ..nets.core.inputs import check_ply
+            check_ply(Path(path), os.path.basename(path))
         rollback = Rollback(context)
         scene = context.scene
         timing = (scene.frame_start, scene.frame_end, scene.frame_current, scene.render.fps, scene.render.fps_base)

@@ -15,6 +15,7 @@ A :class:`RetargetJob` runs in stages:
 from __future__ import annotations
 
 import os
+import stat
 import tempfile
 import time
 from pathlib import Path
@@ -201,9 +202,13 @@ class RetargetJob:
         folder = os.path.dirname(self.save_path)
         fd, tmp = tempfile.mkstemp(prefix=".scan_retarget_", suffix=".npz", dir=folder)
         try:
-            umask = os.umask(0)
-            os.umask(umask)
-            os.chmod(tmp, 0o666 & ~umask)   # as a plainly created file (mkstemp makes it private)
+            try:   # a file it replaces keeps its permissions (as the command's --out does)
+                mode = stat.S_IMODE(os.stat(self.save_path).st_mode)
+            except FileNotFoundError:
+                umask = os.umask(0)
+                os.umask(umask)
+                mode = 0o666 & ~umask   # as a plainly created file (mkstemp makes it private)
+            os.chmod(tmp, mode)
             with os.fdopen(fd, "wb") as f:
                 np.savez(f, **out, fps=np.float32(self.fps))
         except OSError as e:

@@ -443,6 +443,44 @@ def _bpy_main(zip_path: Path, work: Path) -> None:   # noqa: C901 - one scenario
         return {"first": first, "second": len(seq), "frame_end": bpy.context.scene.frame_end,
                 "shown_matches_file": bool(len(co) == new[0].size and np.abs(co.reshape(-1, 3) - new[0]).max() < 1e-6)}
 
+    # a probe of bad input: the up axes of the command's --source-up; save_npz keeps the file's permissions ------
+    @scenario("up_axes")
+    def _():
+        reset()
+        sio, checks = mod("addon.scan_io"), mod("nets.core.checks")
+        frames = [np.asarray(trimesh.load(f, process=False).vertices, np.float32)
+                  for f in sorted(src_dir.glob("*.ply"))]
+        down = work / "y_down"       # head down, as a camera's frame: the file's (x, y, z) is the body's (x, z, -y)
+        down.mkdir()
+        raw = [np.stack([p[:, 0], -p[:, 2], p[:, 1]], -1) for p in frames]
+        for i, p in enumerate(raw):
+            trimesh.PointCloud(p).export(down / f"{i:04d}.ply")
+        rna = lambda op: [e.identifier for e in getattr(ops, op).get_rna_type().properties["up_axis"].enum_items]
+        out = {"items": rna("import_scans"), "target_items": rna("import_target"), "ups": list(checks.UPS)}
+        out["auto_note"] = sio.choose_axes(raw[:3], "Z", "AUTO", "AUTO", upside_down_hint=True)[2]
+        out["upright_note"] = sio.choose_axes(frames[:3], "Z", "AUTO", "AUTO", upside_down_hint=True)[2]
+        out["import"] = call(ops.import_scans, directory=str(down), up_axis="Y_DOWN")
+        src = bpy.context.scene.scan_retarget.source
+        seq = sio.cached_sequence(src)
+        out["up"] = src.get("scan_retarget_up")
+        out["error_m"] = float(max(np.abs(seq.frame(i) - frames[i]).max() for i in range(len(seq))))
+        out["height"] = [round(float(np.median(p[:, 2]) - p[:, 2].min()) / float(np.ptp(p[:, 2])), 3)
+                         for p in (seq.frame(0), sio.convert(raw[0], "Y", 1.0))]   # upright, and read as Y up
+        sio.forget_sequences()          # as a reopened file: read again from the files, turned the same way
+        bpy.context.scene.frame_set(bpy.context.scene.frame_start + 3)
+        co = np.zeros(3 * len(src.data.vertices), np.float32)
+        src.data.vertices.foreach_get("co", co)
+        out["reloaded_error_m"] = float(np.abs(co.reshape(-1, 3) - frames[3]).max()) if len(co) == frames[3].size \
+            else None
+        assert ops.import_target(filepath=str(target)) == {"FINISHED"}
+        kept = work / "kept.npz"
+        kept.write_bytes(b"an older result")
+        kept.chmod(0o640)
+        out["retarget"] = call(ops.retarget, save_npz=str(kept))
+        out["kept_mode"] = oct(kept.stat().st_mode & 0o777)
+        out["kept_frames"] = int(len(np.load(kept)["joints"]))
+        return out
+
     # issue 13, item 6: every failure path of every operator leaves the scene exactly as it was ----------------
     @scenario("failures")
     def _():
@@ -457,6 +495,8 @@ def _bpy_main(zip_path: Path, work: Path) -> None:   # noqa: C901 - one scenario
         plate.export(work / "plate.glb")
         (work / "broken.glb").write_bytes(b"glTF\x02\x00\x00\x00garbage")
         (work / "a_file").write_text("x")
+        data = target.read_bytes()      # cut just after its vertices (3 floats each): Blender read a point cloud
+        (work / "cut.ply").write_bytes(data[:data.index(b"end_header\n") + len(b"end_header\n") + 12 * len(V0)])
         reset()
         out["scans_empty_folder"] = failure(ops.import_scans, directory=str(work / "empty"))
         out["scans_corrupt"] = failure(ops.import_scans, directory=str(work / "corrupt"))
@@ -465,6 +505,7 @@ def _bpy_main(zip_path: Path, work: Path) -> None:   # noqa: C901 - one scenario
         out["target_three_points"] = failure(ops.import_target, filepath=str(work / "three.ply"))
         out["target_not_human_glb"] = failure(ops.import_target, filepath=str(work / "plate.glb"))
         out["target_corrupt_glb"] = failure(ops.import_target, filepath=str(work / "broken.glb"))
+        out["target_cut_ply"] = failure(ops.import_target, filepath=str(work / "cut.ply"))
         out["target_folder"] = failure(ops.import_target, filepath=str(work / "empty"))
         out["target_missing"] = failure(ops.import_target, filepath=str(work / "nowhere.ply"))
         out["target_active_not_mesh"] = failure(ops.import_target)
@@ -649,9 +690,26 @@ if __name__ != "__main__":
         assert r["first"] == FRAMES and r["second"] == 5 and r["frame_end"] == 5
         assert r["shown_matches_file"]
 
+    def test_source_up_axes_as_the_command(report):
+        """The scan importer's Up Axis has the command's --source-up choices (built from the same table, a target the
+        first three); a head-down (y-down) demo comes in upright with Y Down, also when read again from its files
+        (read as Y up it stands on its head); in Automatic the report says it may be upside down and names Y Down.
+        save_npz keeps the permissions of a file it replaces."""
+        r = scenario(report, "up_axes")
+        assert r["items"] == [u.upper().replace("-", "_") for u in r["ups"]] == ["AUTO", "Z", "Y", "Z_DOWN", "Y_DOWN"]
+        assert r["target_items"] == r["items"][:3]
+        assert r["import"] == [["FINISHED"], ""] and r["up"] == "Y_DOWN"
+        assert r["error_m"] < 1e-5 and r["reloaded_error_m"] is not None and r["reloaded_error_m"] < 1e-5
+        upright, head_down = r["height"]
+        assert upright > 0.5 > head_down, r["height"]
+        assert "may be upside down" in r["auto_note"] and "Up Axis Y Down" in r["auto_note"], r["auto_note"]
+        assert "upside down" not in r["upright_note"], r["upright_note"]
+        assert r["retarget"] == [["FINISHED"], ""] and r["kept_mode"] == "0o640" and r["kept_frames"] == FRAMES
+
     def test_every_failure_leaves_the_scene_as_it_was(report):
         r = scenario(report, "failures")
         assert len(r) >= 25
+        assert "cut short" in r["target_cut_ply"]["message"], r["target_cut_ply"]
         for case, f in r.items():
             assert f["result"] == "RuntimeError", (case, f)
             assert one_line(f["message"]), (case, f["message"])

@@ -3,18 +3,26 @@
 Y-down and Z-down sources (turned by ``--source-up``, said in a note when they may be upside down), a floor in
 the scans (dropped), a target not facing -Y (turned about Z), damaged ``.npz`` sources and weights that overflow
 (one ``error:`` line), sources in map coordinates (refused), and an interrupt that trimesh's imports swallowed.
-The command runs in-process (``tests/test_bad_inputs.py``'s harness).
+Then the five the probe left: PLY files cut short (refused), a Ctrl-C while the command imports (exit code 130,
+no traceback), an ``--out`` replaced with other permissions (kept), and stray points far from the body (dropped).
+The command runs in-process (``tests/test_bad_inputs.py``'s harness), in a subprocess for the Ctrl-C.
 """
 import os
 import signal
+import stat
+import subprocess
 import sys
+import time
 
 import numpy as np
 import pytest
 
+import trimesh
+
 from nets.core.checks import InputError, check_source, floor_points, frame_stats, heading_fix, normalise_target
+from nets.core.inputs import load_points_file
 from nets.runtime import cli
-from test_bad_inputs import demo, job, ok, refused, run, save_target, weights, work  # noqa: F401 (fixtures)
+from test_bad_inputs import DEMO, ROOT, demo, job, ok, refused, run, save_target, weights, work  # noqa: F401
 
 
 def _rz(deg):
@@ -152,3 +160,154 @@ def test_interrupt_inside_trimesh_import_is_raised(tmp_path, monkeypatch):
         cli._import_trimesh()
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
     monkeypatch.delitem(sys.modules, "trimesh")         # the stand-in goes; the real one comes back after
+
+
+# ----------------------------------------------------------------------------------------------- PLY cut short
+
+def _ascii_ply(path, points, rows=None, short_row=None):
+    """``points`` as an ASCII PLY whose header promises them all; only the first ``rows`` written, and row
+    ``short_row`` with its last number missing."""
+    lines = [" ".join(f"{v:.6f}" for v in p) for p in points]
+    if short_row is not None:
+        lines[short_row] = lines[short_row].rsplit(" ", 1)[0]
+    head = f"ply\nformat ascii 1.0\nelement vertex {len(points)}\nproperty float x\nproperty float y\n" \
+           "property float z\nend_header\n"
+    path.write_text(head + "\n".join(lines[:rows]) + "\n")
+    return path
+
+
+def test_ascii_ply_cut_short_is_refused(capsys, weights, work, demo):
+    """trimesh reads an ASCII PLY row by row and kept the rows it found: a frame cut to 700 of its 1024 points
+    came in without a word. Now its header is held against its rows."""
+    frames = work / "frames"
+    _ascii_ply(frames / "0003.ply", demo[0][3], rows=700)
+    refused(capsys, weights, *job(work, source="frames"),
+            match="0003.ply: the file is cut short: its header promises 1024 vertices, the file holds 700")
+    _ascii_ply(frames / "0003.ply", demo[0][3], short_row=10)       # a row with two numbers of three
+    refused(capsys, weights, *job(work, source="frames"),
+            match="0003.ply: the file is damaged: its header promises 1024 vertices, the file holds 10 whole ones")
+    _ascii_ply(frames / "0003.ply", demo[0][3])                      # whole: read as before
+    ok(capsys, weights, *job(work, source="frames"))
+
+
+def test_ply_cut_short_is_refused(capsys, weights, work, demo):
+    """A binary frame cut short was refused by trimesh already (its length is checked); a mesh cut just after its
+    vertices came in as a point cloud without its faces, silently. Both now give the one line, as an ASCII mesh
+    whose last face row is cut through."""
+    data = (work / "frames" / "0002.ply").read_bytes()
+    (work / "frames" / "0002.ply").write_bytes(data[:len(data) - 1000])
+    refused(capsys, weights, *job(work, source="frames"),
+            match="0002.ply: the file is cut short: its header promises 1024 vertices, the file holds 940")
+    _, V, F = demo
+    data = (DEMO / "target.ply").read_bytes()
+    body = data.index(b"end_header\n") + len(b"end_header\n")
+    (work / "novfaces.ply").write_bytes(data[:body + 12 * len(V)])   # the vertices (3 floats each), no faces
+    refused(capsys, weights, *job(work, target="novfaces.ply"),
+            match="novfaces.ply: the file is cut short: its header promises 27420 faces, the file holds 0")
+    trimesh.Trimesh(V, F, process=False).export(work / "ascii.ply", encoding="ascii")
+    text = (work / "ascii.ply").read_text()
+    (work / "cut.ply").write_text(text[:-8])                           # "3 1773 1775 1774" cut to "3 1773 17"
+    with pytest.raises(InputError, match="cut short: its header promises 27420 faces, the file holds 27419 whole"):
+        load_points_file(work / "cut.ply")
+    assert len(load_points_file(work / "ascii.ply")[1]) == 27420       # whole: read as before
+
+
+# ----------------------------------------------------------------------------------------------- Ctrl-C at the start
+
+@pytest.mark.parametrize("after, delay", [("start", 0.0), ("numpy", 0.0), ("numpy", 0.05), ("numpy", 0.15),
+                                          ("numpy", 0.3)])
+def test_interrupt_while_the_command_starts(weights, tmp_path, after, delay):
+    """Ctrl-C in the command's first ~0.3 s (numpy and the runtime importing) printed a traceback, and inside
+    numpy's C extension came out as numpy's "Importing the numpy C-extensions failed". Now: exit code 130, at most
+    one line. ``-X importtime`` says where the child is, so that the signal lands where it is meant to on a slow
+    machine too: just after this module starts importing (``start``, the first import after the package ``nets``,
+    which runpy imports first), or ``delay`` s after numpy starts importing. (A Ctrl-C before that, in the
+    interpreter's own start-up and runpy, about 25 ms here, is Python's, before any line of this project runs.)"""
+    cmd = [sys.executable, "-X", "importtime", "-m", "nets.retarget", "--source", str(DEMO / "source"),
+           "--target", str(DEMO / "target.ply"), "--out", str(tmp_path / "out.npz"), "--weights", str(weights)]
+    p = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    seen, started = [], False
+    try:
+        while True:
+            line = p.stderr.readline()
+            assert line, "the command ended before the moment looked for:\n" + "".join(seen)
+            seen.append(line)
+            if started and (after == "start" or " numpy" in line):
+                break
+            started = started or line.rstrip().endswith("| nets")
+        time.sleep(delay)
+        p.send_signal(signal.SIGINT)
+        out, err = p.communicate(timeout=120)
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.communicate()
+    said = [ln for ln in err.splitlines() if not ln.startswith("import time:")]
+    assert p.returncode == 130, (p.returncode, said[-20:])
+    assert "Traceback" not in err and len(said) <= 1 and not out, said[-20:]
+    assert said == ["error: interrupted; nothing was written"], said
+    assert not (tmp_path / "out.npz").exists()
+
+
+# ----------------------------------------------------------------------------------------------- --out's permissions
+
+def test_out_replaced_keeps_its_permissions(capsys, weights, work):
+    """The result is written to a temporary file moved over --out: the file it replaced lost its mode (0o640
+    became 0o644, the new file's default)."""
+    out = work / "out.npz"
+    out.write_bytes(b"the old result")
+    out.chmod(0o640)
+    ok(capsys, weights, *job(work))
+    assert stat.S_IMODE(out.stat().st_mode) == 0o640
+    with np.load(out) as d:                                              # and it is the new result
+        assert d["joints"].shape == (6, 22, 3)
+    umask = os.umask(0)
+    os.umask(umask)
+    ok(capsys, weights, *job(work, out="new.npz"))                       # a new file: as any file created
+    assert stat.S_IMODE((work / "new.npz").stat().st_mode) == 0o666 & ~umask
+
+
+# ----------------------------------------------------------------------------------------------- stray points
+
+def _strays(scan, n=20, away=1.5, seed=0):
+    """``scan`` with ``n`` of its points moved ``away`` metres sideways (a reflection), and which they are."""
+    i = np.random.default_rng(seed).choice(len(scan), n, replace=False)
+    s = scan.copy()
+    s[i] += np.float32([away, 0, 0])
+    return s, i
+
+
+def test_stray_points_found(demo):
+    """20 points 1.5 m off are found in any frame, unit and up axis; no point of a real body: the demo's 40
+    frames, its T-pose target (arms wide) and that body lying, upside down or in millimetres."""
+    from nets.core.checks import stray_points
+    scans, V, _ = demo
+    for t in (0, 17, 39):
+        s, i = _strays(scans[t], seed=t)
+        assert sorted(np.nonzero(stray_points(s))[0]) == sorted(i)
+        assert sorted(np.nonzero(stray_points(s[:, [0, 2, 1]] * 1000))[0]) == sorted(i)   # Y up, millimetres
+    assert not any(stray_points(s).any() for s in scans)
+    for body in (V, V[:, [0, 2, 1]], V * [1, -1, -1], V * 1000):
+        assert not stray_points(body.astype(np.float32)).any()
+    s, _ = _strays(scans[0], n=200)                                      # a fifth of the frame: not a few strays
+    assert not stray_points(s).any()
+
+
+def test_stray_points_are_dropped(capsys, weights, work, demo):
+    """20 of the 1024 points of one frame moved 1.5 m off pulled the joints there, silently (0.70 m in this run
+    before; the probe's). Now they are dropped with a note: the result is the run's on that frame without them,
+    within a few mm of the clean run's (SKR reads a random subset of the points, other ones when 20 are gone)."""
+    scans = demo[0][:6]
+    s, i = _strays(scans[3])
+    for name, frame in (("stray", s), ("less", np.delete(scans[3], i, 0))):
+        (work / name).mkdir()
+        for t in range(6):
+            trimesh.PointCloud(frame if t == 3 else scans[t]).export(work / name / f"{t:04d}.ply")
+    err = ok(capsys, weights, *job(work, source="stray", out="s.npz"))
+    assert "20 point(s) lie apart from the body in 1 frame(s)" in err and "0003.ply" in err
+    ok(capsys, weights, *job(work, source="less", out="l.npz"))
+    err = ok(capsys, weights, *job(work, out="c.npz"))
+    assert "apart from the body" not in err                              # the clean demo: nothing dropped
+    with np.load(work / "s.npz") as a, np.load(work / "l.npz") as b, np.load(work / "c.npz") as c:
+        np.testing.assert_allclose(a["joints"], b["joints"], atol=1e-6)
+        assert np.linalg.norm(a["joints"] - c["joints"], axis=-1).max() < 0.015

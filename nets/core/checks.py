@@ -22,7 +22,11 @@ UNITS = {"m": 1.0, "cm": 0.01, "mm": 0.001}
 Y_UP = np.array([[1, 0, 0], [0, 0, -1], [0, 1, 0]], np.float32)   # (x, y, z) -> (x, -z, y): Y up, +Z front -> SPEC 2
 Y_DOWN = np.array([[1, 0, 0], [0, 0, 1], [0, -1, 0]], np.float32)  # (x, y, z) -> (x, z, -y): Y down (a camera's)
 Z_DOWN = np.array([[1, 0, 0], [0, -1, 0], [0, 0, -1]], np.float32)  # (x, y, z) -> (x, -y, -z): upside down
-UPS = ("auto", "z", "y", "z-down", "y-down")    # the up axes a source may be given with (a target: the first three)
+# the up axes a source may be given with and the turn (applied as ``p @ turn.T``) that makes each Z up: the choices
+# of the command's --source-up and of the Blender scan importer's Up Axis, both built from this one table (a
+# target: the first three of UPS)
+UP_TURNS = {"z": None, "y": Y_UP, "z-down": Z_DOWN, "y-down": Y_DOWN}
+UPS = ("auto", *UP_TURNS)
 # a source whose frames' median point lies lower than this fraction of their height may be upside down: on the
 # 39 scan sequences of the validation set (32), the test set (6) and the demo, every fifth frame, the sequences'
 # median points lay at 51 to 61 % of their height (crouched walks the lowest; head down they would be at 39 to
@@ -63,6 +67,7 @@ class Fix:
     offset: np.ndarray | None = None
     notes: list = field(default_factory=list)
     floor: bool = False            # a source's frames: the floor's points (:func:`floor_points`) dropped
+    strays: bool = False           # a source's frames: points apart from the body (:func:`stray_points`) dropped
 
     def apply(self, p: np.ndarray) -> np.ndarray:
         p = np.asarray(p, np.float32)
@@ -72,13 +77,16 @@ class Fix:
             p = p @ self.rotation.T
         if self.offset is not None:
             p = p + self.offset.astype(np.float32)
+        if self.strays:            # before the floor's: a stray point below the feet would hide the floor
+            p = p[~stray_points(p)]
         if self.floor:
             p = p[~floor_points(p)]
         return p
 
     @property
     def identity(self) -> bool:
-        return self.scale == 1.0 and self.rotation is None and self.offset is None and not self.floor
+        return (self.scale == 1.0 and self.rotation is None and self.offset is None and not self.floor
+                and not self.strays)
 
 
 FLOOR_BAND = 0.02       # m: a floor's points lie within this of the frame's lowest point
@@ -104,15 +112,108 @@ def floor_points(p: np.ndarray) -> np.ndarray:
     return band if (wide > FLOOR_WIDER * body).any() else none
 
 
+def median_height(frames) -> float:
+    """Where the frames' (Z up) median points lie, as a fraction of their height from their lowest point (the
+    median over the frames): a standing body's at 51 to 61 % (:data:`UPSIDE_DOWN`). Also the Blender scan
+    importer's hint."""
+    with np.errstate(all="ignore"):
+        z = [np.asarray(f)[:, 2] for f in frames]
+        return float(np.median([(np.median(h) - h.min()) / max(float(np.ptp(h)), 1e-12) for h in z]))
+
+
+# Stray points (a reflection, a capture artefact: points apart from the body) in a frame, in units of the frame's
+# own size, its median distance s from its median point, so that the rule is the same in any unit, about any up
+# axis and on the raw files. Measured on 1,312 scan frames (the demo's 40; every fifth of the 32 validation and 6
+# test sequences, 559 and 120; a cartwheel 05_06, expressive arms 05_02 and bending over 02_06, 150 each, and a
+# high jump 16_03, 103, built as nets.evaluation.variety builds its cases; 40 T-pose scans of 8 bodies 0.44 to
+# 2.33 m tall; all with the data engine's partial views and noise; a scratch count, not recorded): no point lay
+# farther than 4.03 s from the median point (the cartwheel; 2.77 s on the demo, where s is 0.29 to 0.32 m), and
+# the longest step a chain of points needed to join the points beyond 2 s to the rest was 0.215 s (bending over;
+# 0.165 s, about 0.05 m, on the demo). A gap of a whole s (0.29 to 0.32 m on the demo) is 4.7 times the widest a
+# body showed: no point of those frames is dropped, and points 1.5 m off are. It costs 0.8 ms a frame of 1,024
+# points and 1.3 to 1.6 ms one of 2,048 on this 2-core machine.
+STRAY_BOUND = 2.0       # s: only points farther than this from the median point are looked at (at most 344 of 2,048
+                        # in those frames: the cost)
+STRAY_GAP = 1.0         # s: those joined to the body by no chain of points with steps under this are strays
+STRAY_MAX = 0.1         # a larger part of the frame apart is not a few strays (an object, a second body): kept
+
+
+def stray_points(p: np.ndarray) -> np.ndarray:
+    """Which points (N,) of a frame (N, 3; any unit, any up axis) lie apart from the body: farther than
+    :data:`STRAY_BOUND` from the frame's median point (in units of the median distance from it) and joined to
+    the rest by no chain of points with steps under :data:`STRAY_GAP` (all False if there are none, or more than
+    :data:`STRAY_MAX` of the points). SKR draws the points it reads from all of them: 20 of the demo's moved 1.5 m
+    off in one frame moved its joints 0.70 m there (a probe of bad input; a scratch run, not recorded)."""
+    none = np.zeros(len(p), bool)
+    with np.errstate(all="ignore"):
+        q = np.asarray(p, np.float64)
+        q = q - np.median(q, 0)                                # about the body: no cancellation far from the origin
+        r = np.sqrt((q * q).sum(1))
+        s = float(np.median(r))
+        if not np.isfinite(s) or s <= 0:
+            return none
+        out = r > STRAY_BOUND * s
+        if not out.any():
+            return none
+        gap2 = (STRAY_GAP * s) ** 2
+
+        def near(x, y):                                        # (len(x),): which of x lie within the gap of y
+            got = np.zeros(len(x), bool)
+            for j in range(0, len(y), 4096):                   # 1024 x 4096 distances at a time at most (16 MB)
+                b = y[j:j + 4096]
+                got |= ((x * x).sum(1)[:, None] + (b * b).sum(1)[None] - 2 * x @ b.T <= gap2).any(1)
+            return got
+
+        def reach(a, b):                                       # (len(a),): which of a lie within the gap of b
+            # float32 (the points are centred, so no cancellation), and first against every 8th point of b: a
+            # point near the body finds one there, and only the others are tried against all of b (4.1 -> 0.5 ms
+            # a demo frame of 2,048 points in one scratch timing, not recorded)
+            got = np.zeros(len(a), bool)
+            if not len(a) or not len(b):
+                return got
+            a, b = a.astype(np.float32), b.astype(np.float32)
+            for y in (b[::8], b):
+                wait = np.nonzero(~got)[0]
+                for i in range(0, len(wait), 1024):
+                    got[wait[i:i + 1024]] = near(a[wait[i:i + 1024]], y)
+                if got.all():
+                    break
+            return got
+
+        C = q[out]
+        B = q[~out & (r > (STRAY_BOUND - STRAY_GAP) * s)]     # nearer the middle cannot be within a gap of them
+        held = reach(C, B)                                     # the points looked at that the body holds
+        new = held
+        while new.any() and not held.all():                    # then chains through the others, a step at a time
+            wait = np.nonzero(~held)[0]
+            step = np.zeros(len(C), bool)
+            step[wait[reach(C[wait], C[new])]] = True
+            held, new = held | step, step
+        stray = np.zeros(len(p), bool)
+        stray[np.nonzero(out)[0][~held]] = True
+    n = int(stray.sum())
+    return stray if 0 < n <= STRAY_MAX * len(p) else none
+
+
+def detect_strays(fix: Fix, counts, names, what: str = "source") -> None:
+    """Sets ``fix.strays`` (with a note) if any frame has stray points: ``counts`` (F,), each frame's
+    :func:`stray_points` (the command counts them as it reads every frame, before any fix)."""
+    counts = np.asarray(counts, np.int64)
+    if counts.any():
+        fix.strays = True
+        i = int(np.argmax(counts))
+        k = int((counts > 0).sum())
+        fix.notes.append(f"{what}: {int(counts.sum())} point(s) lie apart from the body in {k} frame(s) (the most, "
+                         f"{counts[i]}, in {names[i]}; a reflection, a capture artefact?): dropped from those frames")
+
+
 def check_upright(fix: Fix, frames, what: str = "source", up: str = "auto") -> None:
     """A note on ``fix`` if these frames (raw; ``fix``, floor included, applied here) may be upside down: their
     median point lower than :data:`UPSIDE_DOWN` of their height (with ``up`` "auto" only: an up axis given is
     the user's)."""
     if up != "auto" or not len(frames):
         return
-    with np.errstate(all="ignore"):
-        z = [fix.apply(f)[:, 2] for f in frames]
-        low = float(np.median([(np.median(h) - h.min()) / max(float(np.ptp(h)), 1e-12) for h in z]))
+    low = median_height([fix.apply(f) for f in frames])
     if low < UPSIDE_DOWN:
         ax = "y" if fix.rotation is Y_UP else "z"
         fix.notes.append(f"{what}: may be upside down: the frames' median point lies at {100 * low:.0f} % of their "
@@ -192,10 +293,10 @@ def check_source(stats: np.ndarray, names: list[str], what: str = "source", unit
         along_y = up in ("y", "y-down") or (up == "auto" and np.argmax(E) == 1 and E[1] > 1.2 * E[2])
         down = up in ("z-down", "y-down")
         if down:
-            fix.rotation = Y_DOWN if along_y else Z_DOWN
+            fix.rotation = UP_TURNS[up]
             fix.notes.append(f"{what}: read as {up} and turned head up, Z-up (--source-up {up})")
         elif along_y:
-            fix.rotation = Y_UP
+            fix.rotation = UP_TURNS["y"]
             fix.notes.append(f"{what}: tallest along Y ({E[1]:.3g} vs {E[2]:.3g} along Z): read as Y-up and "
                              "turned to Z-up" + (" (--up y)" if up == "y" else " (--up z to refuse instead)"))
         if along_y:
@@ -525,5 +626,6 @@ def check_tpose(V, F=None, what: str = "target") -> dict:
 
 
 __all__ = ["InputError", "Fix", "Body", "units_scale", "frame_stats", "check_source", "check_faces", "face_areas",
-           "surface_samples", "islands", "floor_points", "detect_floor", "check_upright", "heading_fix",
-           "prepare_target", "normalise_target", "tpose_features", "check_tpose"]
+           "surface_samples", "islands", "floor_points", "detect_floor", "stray_points", "detect_strays",
+           "median_height", "check_upright", "heading_fix", "prepare_target", "normalise_target", "tpose_features",
+           "check_tpose"]

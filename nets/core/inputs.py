@@ -76,6 +76,124 @@ def target_sample(vertices: np.ndarray, faces, n: int, seed: int = 0) -> np.ndar
     return subsample(np.asarray(vertices, np.float32), n, seed)
 
 
+# the sizes of PLY's scalar types (the names of the 1.0 format and their common aliases)
+_PLY_BYTES = {"char": 1, "uchar": 1, "int8": 1, "uint8": 1, "short": 2, "ushort": 2, "int16": 2, "uint16": 2,
+              "int": 4, "uint": 4, "int32": 4, "uint32": 4, "float": 4, "float32": 4, "double": 8, "float64": 8}
+_PLY_HEADER = 1 << 20          # bytes: a header is a few hundred; past this the file is left to trimesh to judge
+
+
+def _ply_header(data: bytes):
+    """(ascii, little-endian, the body's start, [(element, count, [(type or None, list count type or None)])])
+    of a PLY file's first bytes, or None where the header cannot be told (trimesh then says what is wrong)."""
+    end = data.find(b"end_header")
+    start = data.find(b"\n", end) + 1 if end >= 0 else 0
+    if end < 0 or start == 0:
+        return None
+    lines = data[:end].decode("latin-1").splitlines()
+    if not lines or "ply" not in lines[0].lower() or len(lines) < 2:
+        return None
+    fmt, elements = lines[1].lower(), []
+    try:
+        for ln in lines[2:]:
+            t = ln.split()
+            if t and t[0] == "element":
+                elements.append((t[1], int(t[2]), []))
+            elif t and t[0] == "property" and elements:
+                if t[1] == "list":
+                    elements[-1][2].append((_PLY_BYTES[t[3]], _PLY_BYTES[t[2]]))
+                else:
+                    elements[-1][2].append((_PLY_BYTES[t[1]], None))
+    except (IndexError, ValueError, KeyError):
+        return None
+    return "ascii" in fmt, "big" not in fmt, start, elements
+
+
+def _ply_row_short(tokens: list, props) -> bool:
+    """Whether an ASCII row (its numbers as text) holds fewer numbers than the properties ask (a list: its
+    length, then that many)."""
+    at = 0
+    for _, counter in props:
+        if counter is None:
+            at += 1
+            continue
+        if at >= len(tokens):
+            return True
+        try:
+            at += 1 + int(float(tokens[at]))
+        except ValueError:
+            return False                               # not a number: trimesh's to judge
+    return len(tokens) < at
+
+
+def _ply_plural(name: str, n: int) -> str:
+    word = {"vertex": "vertices", "face": "faces", "edge": "edges"}.get(name, name + "s")
+    return f"{n} {word if n != 1 else name}"
+
+
+def check_ply(path: Path, what: str) -> None:
+    """Refuses a PLY file cut short: fewer rows (ASCII) or bytes (binary) than its header promises, or an ASCII
+    row with fewer numbers than the header's properties.
+
+    trimesh reads an ASCII PLY line by line and keeps the rows it finds: a file cut short came in with the points
+    it held and nothing said (a probe of bad input), and a binary file cut exactly after its vertices came in as a
+    point cloud without its faces. A cheap comparison of the header with the body; trimesh stays the reader and
+    judges everything else (what this cannot tell it leaves to trimesh)."""
+    size = path.stat().st_size
+    with open(path, "rb") as f:
+        head = _ply_header(f.read(min(size, _PLY_HEADER)))
+        if head is None:
+            return
+        ascii_, little, start, elements = head
+        short = None                                   # (element, rows promised, rows held, why, cut short)
+        if ascii_:
+            f.seek(start)
+            rows = f.read().decode("utf-8", "replace").splitlines()     # as trimesh splits them: a row a line
+            at = 0
+            for name, count, props in elements:
+                got = rows[at:at + count]
+                at += count
+                if all(c is None for _, c in props):    # no list: a row needs one number a property
+                    need = len(props)
+                    bad = next((i for i, r in enumerate(got) if len(r.split()) < need), None)
+                else:
+                    bad = next((i for i, r in enumerate(got) if _ply_row_short(r.split(), props)), None)
+                if bad is not None:                    # its last line cut through, or a row damaged in it
+                    cut = at - count + bad == len(rows) - 1
+                    short = (name, count, bad, f" whole ones ({'the last' if cut else f'row {bad + 1}'} has "
+                                               f"{len(got[bad].split())} numbers, fewer than its properties)", cut)
+                    break
+                if len(got) < count:
+                    short = (name, count, len(got), "", True)
+                    break
+        else:
+            at = start
+            for name, count, props in elements:
+                if count == 0:
+                    continue
+                row = 0
+                for nbytes, counter in props:
+                    if counter is None:
+                        row += nbytes
+                    else:                              # the first row's list length, as trimesh assumes for all
+                        f.seek(at + row)
+                        blob = f.read(counter)
+                        if len(blob) < counter:
+                            row = None
+                            break
+                        n = int.from_bytes(blob, "little" if little else "big")
+                        row += counter + n * nbytes
+                if row is None or at + count * row > size:
+                    held = 0 if row is None else max(0, (size - at) // row) if row else 0
+                    short = (name, count, min(held, count), "", True)
+                    break
+                at += count * row
+        if short is None:
+            return
+    name, count, held, why, cut = short
+    raise InputError(f"{what}: the file is {'cut short' if cut else 'damaged'}: its header promises "
+                     f"{_ply_plural(name, count)}, the file holds {held}{why}; export or copy it again")
+
+
 def natural_key(s: str):
     return [int(t) if t.isdigit() else t.lower() for t in re.split(r"(\d+)", s)]
 
@@ -97,6 +215,8 @@ def load_points_file(path: Path, what: str | None = None):
     if path.suffix.lower() not in FORMATS:
         raise InputError(f"{what}: {path.suffix or 'no extension'} is not a supported format; "
                          f"give a {'/'.join(FORMATS)} file")
+    if path.suffix.lower() == ".ply":
+        check_ply(path, what)
     log = logging.getLogger("trimesh")
     level = log.level
     log.setLevel(logging.CRITICAL)               # trimesh's own warnings would mix with ours

@@ -3,12 +3,14 @@
 numpy only (no torch). Before any computation: the output path is checked
 (an ``.npz``, not a folder, not any input file, links included; its folder is
 created and a temporary file opened in it), every source frame is read once
-and checked, the source and the target go through the plausibility checks of
-:mod:`nets.core.checks` (the unambiguous fixes, ``--units``, ``--up``,
-``--keep-largest-island``, are applied and said on stderr), and the weights
-are tried on one frame. Then the sequence is read again chunk by chunk and
-the result streamed into the temporary file, which is moved into place only
-when complete; nothing is left behind on failure, Ctrl-C included. Memory
+and checked (its stray points counted), the source and the target go through
+the plausibility checks of :mod:`nets.core.checks` (the unambiguous fixes,
+``--units``, ``--up``, ``--keep-largest-island``, stray points and a floor
+dropped, are applied and said on stderr), and the weights are tried on one
+frame. Then the sequence is read again chunk by chunk and the result streamed
+into the temporary file, which is moved into place only when complete (with
+the permissions of the file it replaces); nothing is left behind on failure,
+Ctrl-C included. Memory
 does not grow with the number of frames: frames, vertices and the per-frame
 arrays are never all held at once (``docs/memory.md``).
 
@@ -22,6 +24,7 @@ import os
 import secrets
 import shutil
 import signal
+import stat
 import sys
 import tempfile
 import threading
@@ -31,7 +34,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..core.checks import UPS, check_source, check_upright, detect_floor, frame_stats, prepare_target
+from ..core.checks import (UPS, check_source, check_upright, detect_floor, detect_strays, frame_stats, prepare_target,
+                           stray_points)
 from ..core.inputs import FORMATS, InputError, check_points, load_points_file, open_source
 from .retargeter import WEIGHTS_DIR, Retargeter
 
@@ -122,6 +126,10 @@ class Output:
 
     def commit(self) -> None:
         self.file.flush()
+        try:            # an --out that exists keeps its permissions: the new file replaces it, not its mode bits
+            os.fchmod(self.file.fileno(), stat.S_IMODE(os.stat(self.path).st_mode))
+        except FileNotFoundError:
+            pass
         os.fsync(self.file.fileno())
         if self.tmp is None:                      # give the anonymous file a name, then move it over the output
             tmp = self.path.parent / f".{secrets.token_hex(4)}.npz.part"
@@ -223,17 +231,23 @@ def retarget_to_file(r: Retargeter, src, fix, file, fps: float, progress=None) -
             s.close()
 
 
-def read_source(src, progress=None) -> np.ndarray:
-    """Pass 1: every frame read and checked; (F, 10) summaries (:func:`nets.core.checks.frame_stats`)."""
-    stats = np.empty((len(src), 10))
+def read_source(src, progress=None) -> tuple[np.ndarray, np.ndarray]:
+    """Pass 1: every frame read and checked; (F, 10) summaries (:func:`nets.core.checks.frame_stats`) of its
+    points less its stray ones, and (F,) how many those are (:func:`nets.core.checks.stray_points`: a frame's
+    own rule, in any unit and about any axis, so it is told here, before the fix, in the one pass that reads
+    every frame; a stray point in any frame is dropped, and the checks see the frames without them)."""
+    stats, strays = np.empty((len(src), 10)), np.zeros(len(src), np.int64)
     i = 0
     for chunk in src.chunks(CHUNK):
         for p in chunk:
-            stats[i] = frame_stats(check_points(p, src.names[i]))
+            p = check_points(p, src.names[i])
+            out = stray_points(p)
+            strays[i] = int(out.sum())
+            stats[i] = frame_stats(p[~out] if strays[i] else p)
             i += 1
         if progress:
             progress("read", i, len(src))
-    return stats[:i]
+    return stats[:i], strays[:i]
 
 
 class Reporter:
@@ -366,10 +380,11 @@ def run(a, say: Reporter) -> int:
         output = Output(out)
         for n in src.notes:
             say.line(f"note: {n}")
-        stats = read_source(src, say.progress)
+        stats, strays = read_source(src, say.progress)
         if len(stats) < 2:
             raise InputError(f"source {a.source} has {len(stats)} frame(s): a motion needs at least 2")
         fix = check_source(stats, src.names, "source", a.units, a.source_up or a.up, a.fps)
+        detect_strays(fix, strays, src.names)
         head = next(iter(src.chunks(FLOOR_FRAMES)))
         detect_floor(fix, head[::max(1, len(head) // 4)])
         check_upright(fix, head, "source", a.source_up or a.up)
