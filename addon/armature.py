@@ -107,18 +107,39 @@ def to_bone_space(rotations: np.ndarray, root: np.ndarray, rest_joints: np.ndarr
     return continuous_quaternions(Q), loc.astype(np.float32)
 
 
-def animate(arm_obj, names, rotations, root, rest_joints, frame_start: int, in_place: bool = False):
-    """Keyframes on every frame: each bone's rotation_quaternion and the root bone's location."""
+def animate(arm_obj, names, rotations, root, rest_joints, frame_start: int, in_place: bool = False,
+            frame_step: float = 1.0):
+    """Keyframes on every frame: each bone's rotation_quaternion and the root bone's location.
+
+    ``frame_step`` is scene frames per result frame (the scene's frame rate over the scans'): other than 1, the
+    motion is resampled at the scene's frames (:func:`resample`) so that it plays in real time there and in what
+    the exporters write, still one key per frame on whole frames.
+    """
     if in_place:
         root = root.copy()
         root[:, :2] = rest_joints[0, :2]
     Q, loc = to_bone_space(rotations, root, rest_joints, bone_rest_quaternions(arm_obj, names))
+    if frame_step != 1.0:
+        Q, loc = resample(Q, loc, frame_step)
     channels = []
     for j, n in enumerate(names):
         path = f'pose.bones["{n}"].rotation_quaternion'
         channels += [(path, i, n, Q[:, j, i]) for i in range(4)]
     channels += [(f'pose.bones["{names[0]}"].location', i, names[0], loc[:, i]) for i in range(3)]
     return write_action(arm_obj, f"{arm_obj.name}_action", channels, frame_start)
+
+
+def resample(Q: np.ndarray, loc: np.ndarray, frame_step: float):
+    """(F >= 2, 22, 4) continuous quaternions and (F, 3) locations at result frames 0, 1/step, 2/step, ...:
+    the quaternions normalised-lerped, the locations lerped; the last key (the first whole frame at or past
+    the end) holds the last result frame."""
+    n = int(np.ceil((len(Q) - 1) * frame_step - 1e-6)) + 1
+    t = np.minimum(np.arange(n) / frame_step, len(Q) - 1)
+    i = np.minimum(np.floor(t).astype(np.int64), len(Q) - 2)
+    a = (t - i)[:, None]
+    q = Q[i] * (1 - a[:, :, None]) + Q[i + 1] * a[:, :, None]
+    q /= np.linalg.norm(q, axis=-1, keepdims=True)
+    return q.astype(np.float32), (loc[i] * (1 - a) + loc[i + 1] * a).astype(np.float32)
 
 
 def write_vertex_groups(mesh_obj, weights: np.ndarray, names) -> int:
@@ -144,13 +165,20 @@ def write_vertex_groups(mesh_obj, weights: np.ndarray, names) -> int:
 def bind(mesh_obj, arm_obj, keep=()) -> None:
     """Armature modifier on the mesh and the mesh parented to the armature (no offset).
 
-    Other Armature modifiers are removed, except those in ``keep`` (a caller that removes them later).
+    Other Armature modifiers are removed, except those in ``keep`` (a caller that removes them later). The
+    new one takes the place of the first Armature modifier in the stack, else the top: appended, it came
+    after the user's modifiers (a Subdivision Surface deformed six times the vertices, a Corrective Smooth
+    arranged after the first run's Armature ran before the next run's).
     """
     for m in [m for m in mesh_obj.modifiers if m.type == "ARMATURE" and m not in keep]:
         mesh_obj.modifiers.remove(m)
+    mods = list(mesh_obj.modifiers)
+    at = next((i for i, m in enumerate(mods) if m.type == "ARMATURE"), 0)
     mod = mesh_obj.modifiers.new("Armature", "ARMATURE")
     mod.object = arm_obj
     mod.use_vertex_groups = True
+    if at != len(mods):
+        mesh_obj.modifiers.move(len(mods), at)
     mesh_obj.parent = arm_obj
     mesh_obj.parent_type = "OBJECT"
     mesh_obj.matrix_parent_inverse.identity()

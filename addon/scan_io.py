@@ -285,11 +285,20 @@ def set_vertices(me, vertices: np.ndarray) -> None:
     me.update()
 
 
+def frame_step(scene, fps: float) -> float:
+    """Scene frames per scan frame: the scene's frame rate over the sequence's (1 when they agree), so that the
+    scans and the rig's keys play in real time in a scene at another rate (a 30 fps capture in a 24 fps scene
+    played 25 % slow, and exported so)."""
+    step = scene.render.fps / scene.render.fps_base / float(fps)
+    return 1.0 if abs(step - 1.0) < 1e-6 else step
+
+
 def show_frame(obj, scene) -> None:
     seq = cached_sequence(obj)
     if seq is None or len(seq) == 0:
         return
-    i = int(np.clip(scene.frame_current - int(obj.get(START_KEY, 1)), 0, len(seq) - 1))
+    step = frame_step(scene, obj.get(FPS_KEY, scene.render.fps / scene.render.fps_base))
+    i = int(np.clip(round((scene.frame_current - int(obj.get(START_KEY, 1))) / step), 0, len(seq) - 1))
     if obj.get(SHOWN_KEY) != i or len(obj.data.vertices) != len(seq.frame(i)):
         set_vertices(obj.data, seq.frame(i))
         obj[SHOWN_KEY] = i

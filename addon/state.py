@@ -6,7 +6,7 @@
   restores the selection.
 * :class:`ObjectState` records what a retarget changes on an existing mesh
   object (vertex groups and their weights, modifiers, parent, transform,
-  vertex positions) and puts it back.
+  vertex positions, shape keys, its children's parent inverse) and puts it back.
 """
 from __future__ import annotations
 
@@ -132,6 +132,14 @@ class ObjectState:
         self.parent_type, self.parent_bone = obj.parent_type, obj.parent_bone
         self.parent_inverse = obj.matrix_parent_inverse.copy()
         self.basis = obj.matrix_basis.copy()
+        self.world = obj.matrix_world.copy()
+        keys = me.shape_keys.key_blocks if me.shape_keys else ()   # moved with the mesh by the transform's bake
+        self.keys = []
+        for kb in keys:
+            co = np.zeros(3 * len(kb.data), np.float32)
+            kb.data.foreach_get("co", co)
+            self.keys.append((kb, co))
+        self.children = [(c, c.matrix_parent_inverse.copy()) for c in obj.children]   # the bake's compensation
 
     def restore(self) -> None:
         obj, me = self.obj, self.obj.data
@@ -154,9 +162,16 @@ class ObjectState:
                 vg.lock_weight = lock
         if len(obj.vertex_groups):
             obj.vertex_groups.active_index = self.active_group
+        for kb, co in self.keys:
+            kb.data.foreach_set("co", co)
+        if self.keys:
+            me.update()
+        for c, inverse in self.children:
+            c.matrix_parent_inverse = inverse
         obj.parent = self.parent
         obj.parent_type, obj.parent_bone = self.parent_type, self.parent_bone
         obj.matrix_parent_inverse = self.parent_inverse
+        obj.matrix_world = self.world   # read at once, not stale until the depsgraph runs (a moved rig's offset)
         obj.matrix_basis = self.basis
 
     def _weights_changed(self) -> bool:

@@ -10,6 +10,7 @@ scene's are written from temporary copies (``addon.export_rig``), the scene itse
 """
 from __future__ import annotations
 
+import math
 import os
 
 import bpy
@@ -38,6 +39,18 @@ def rig_and_target(context):
     if not (rig.animation_data and rig.animation_data.action):
         raise RetargetError(f"{rig.name} has no action: run Retarget again")
     return rig, tgt
+
+
+def export_frames(scene, rig) -> tuple[int, int]:
+    """(first, last) scene frames to export: those of the rig's action within the scene's frame range (a range
+    trimmed on purpose is kept), or raises RetargetError when the two do not meet."""
+    a0, a1 = rig.animation_data.action.frame_range
+    a0, a1 = math.floor(a0 + 1e-4), math.ceil(a1 - 1e-4)   # whole frames (an action keyed by hand may not be)
+    first, last = max(a0, scene.frame_start), min(a1, scene.frame_end)
+    if first > last:
+        raise RetargetError(f"the scene's frame range {scene.frame_start}-{scene.frame_end} holds none of "
+                            f"{rig.name}'s frames {a0}-{a1}: set the frame range to cover them")
+    return first, last
 
 
 class SCAN_RETARGET_OT_export(ReportingOperator, bpy.types.Operator, ExportHelper):
@@ -135,9 +148,15 @@ class SCAN_RETARGET_OT_export(ReportingOperator, bpy.types.Operator, ExportHelpe
             raise RetargetError(f"cannot create the folder of {path}: {e.strerror}") from None
         if not os.access(os.path.dirname(path) or ".", os.W_OK):
             raise RetargetError(f"cannot write {path}: the folder is not writable")
+        scene = context.scene
+        first, last = export_frames(scene, rig)
         sel = selection_state(context)
         copies = None
+        kept_range = scene.frame_start, scene.frame_end
         try:
+            # the exporters write the scene's frame range: the FBX take held the last pose over the frames past
+            # the rig's, and a range beside the rig's frames gave a file without animation, without a word
+            scene.frame_start, scene.frame_end = first, last
             if self.bone_names != "SPEC" or self.root_motion != "PELVIS":
                 copies = export_rig.export_copies(context, rig, tgt)
                 rig, tgt = copies[0], copies[1]
@@ -149,11 +168,11 @@ class SCAN_RETARGET_OT_export(ReportingOperator, bpy.types.Operator, ExportHelpe
                     export_rig.rename_bones(rig, export_rig.MIXAMO, export_rig.MIXAMO_PREFIX)
             self.write(context, rig, tgt, path)
         finally:
+            scene.frame_start, scene.frame_end = kept_range
             if copies is not None:
                 export_rig.remove_copies(copies)
             restore_selection(context, sel)
-        scene = context.scene
-        self.report({"INFO"}, f"exported {path} (frames {scene.frame_start}-{scene.frame_end})")
+        self.report({"INFO"}, f"exported {path} (frames {first}-{last})")
         return {"FINISHED"}
 
     def write(self, context, rig, tgt, path: str) -> None:
@@ -168,17 +187,21 @@ class SCAN_RETARGET_OT_export(ReportingOperator, bpy.types.Operator, ExportHelpe
             vl.objects.active = rig
             if self.export_format == "FBX":
                 scale = "FBX_SCALE_UNITS" if self.fbx_scale == "METERS" else "FBX_SCALE_NONE"
+                # apply_unit_scale off: one Blender unit is one metre, as in the rig, the importers and the glTF
+                # (a scene's Unit Scale of 0.01 made the FBX body 2 cm tall)
                 r = bpy.ops.export_scene.fbx(filepath=path, use_selection=True, object_types={"ARMATURE", "MESH"},
-                                             apply_unit_scale=True, apply_scale_options=scale,
+                                             apply_unit_scale=False, apply_scale_options=scale,
                                              add_leaf_bones=self.add_leaf_bones, bake_anim=True,
                                              bake_anim_use_all_actions=False, bake_anim_use_nla_strips=False,
                                              bake_anim_simplify_factor=0.0, axis_forward="-Z", axis_up="Y")
             else:
+                # slide to zero: the animation starts at 0 s (it started at frame_start / fps: 1/30 s, or 33.4 s
+                # in a scene that starts at frame 1001, held still until then in an engine)
                 r = bpy.ops.export_scene.gltf(filepath=path, export_format=self.export_format, use_selection=True,
                                               export_skins=True, export_animations=True,
                                               export_animation_mode="ACTIVE_ACTIONS", export_influence_nb=4,
                                               export_frame_range=True, export_force_sampling=True,
-                                              export_anim_single_armature=True)
+                                              export_anim_single_armature=True, export_anim_slide_to_zero=True)
         except RuntimeError as e:
             msg = str(e).strip().splitlines()[0].removeprefix("Error: ") if str(e).strip() else ""
             raise RetargetError(f"the {os.path.splitext(path)[1]} exporter failed: {msg}") from None

@@ -83,6 +83,18 @@ def one_mesh_object(context, new_objects, name: str):
     return obj
 
 
+def shade_smooth_if_flat(me) -> None:
+    """A body whose file has no normals (PLY without them, STL) comes in with every face flat: shown faceted, and
+    the glTF exporter split its vertices per face (82,242 for the demo's 13,718). A body is a smooth surface; a
+    file's own normals or smooth faces are kept."""
+    if len(me.polygons) == 0 or me.has_custom_normals:
+        return
+    smooth = np.zeros(len(me.polygons), bool)
+    me.polygons.foreach_get("use_smooth", smooth)
+    if not smooth.any():
+        me.shade_smooth()
+
+
 def remove_unused(ids) -> None:
     """Remove those of ``ids`` (imported with the target) that nothing uses: armatures, actions, bone shapes."""
     while True:
@@ -145,6 +157,7 @@ through Blender's importers, or, without a file, the active mesh object"""
             new = [i for i in rollback.new_ids() if isinstance(i, bpy.types.Object)]
             obj = one_mesh_object(context, new, os.path.splitext(os.path.basename(path))[0])
             remove_unused(rollback.new_ids())
+            shade_smooth_if_flat(obj.data)
             V, tris = scan_io.mesh_arrays(obj.data)
             up, scale, note = scan_io.choose_axes([V], "Z", self.up_axis, self.units)
             if (up, scale) != ("Z", 1.0):

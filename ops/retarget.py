@@ -43,11 +43,20 @@ def target_arrays(obj):
 
 
 def bake_transform(obj) -> None:
-    """Move the object's transform into its mesh so that it sits at the identity (the rig's space)."""
+    """Move the object's transform into its mesh so that it sits at the identity (the rig's space).
+
+    The shape keys move with the mesh (``Mesh.transform`` leaves them by default, and the Basis key, which is
+    what Blender shows, stayed where the transform had been). The object's children keep their place: those
+    parented to the object get the transform in their parent inverse (they jumped by it); those parented to a
+    vertex follow its position, which does not move.
+    """
     M = obj.matrix_world.copy()
     obj.parent = None
     if M != M.Identity(4):
-        obj.data.transform(M)
+        obj.data.transform(M, shape_keys=True)
+        for child in obj.children:
+            if child.parent_type == "OBJECT":
+                child.matrix_parent_inverse = M @ child.matrix_parent_inverse
     obj.matrix_world = M.Identity(4)
 
 
@@ -156,14 +165,17 @@ class RetargetJob:
         t0 = time.perf_counter()
         stop = len(self) if max_frames is None else min(len(self), self.done + max_frames)
         while self.done < stop and time.perf_counter() - t0 < budget_s:
-            self.frames.append(self.net.step(self.seq.frame(self.done)))
+            # without the posed vertices: the rig deforms the mesh, and F x V x 3 floats held for the whole run
+            # grew by 2.6 MB a frame on a 219k-vertex target; save_npz poses them in chunks (write_npz_temp)
+            self.frames.append(self.net.push([self.seq.frame(self.done)]))
             self.fed += 1
             if self.fed == len(self):
-                self.frames.append(self.net.finish())     # the frames the latency still held
+                self.frames.append(self.net.finish(vertices=False))     # the frames the latency still held
         self.t_net += time.perf_counter() - t0
         return self.done == len(self)
 
     def outputs(self) -> dict:
+        """The per-frame arrays (``_G``, the bones' transforms, in place of the vertices) and the static ones."""
         out = {k: np.concatenate([f[k] for f in self.frames]) for k in self.frames[0]}
         out.update(self.net.static_outputs())
         return out
@@ -182,8 +194,9 @@ class RetargetJob:
             raise RetargetError(msg)
         out = self.outputs()
         tmp = self.write_npz_temp(out) if self.save_path else ""
+        step = scan_io.frame_step(context.scene, self.fps)
         try:
-            rig = build_scene(context, tgt, out, self.start, self.in_place, self.keep_previous)
+            rig = build_scene(context, tgt, out, self.start, self.in_place, self.keep_previous, step)
             if tmp:
                 os.replace(tmp, self.save_path)
                 tmp = ""
@@ -195,7 +208,12 @@ class RetargetJob:
         n = len(self)
         dt = time.time() - self.t0
         s.last_frames, s.last_seconds, s.last_fps = n, dt, n / max(self.t_net, 1e-6)
-        return f"retargeted {n} frames in {dt:.1f} s (online steps at {s.last_fps:.0f} frames/s): {rig.name}"
+        msg = f"retargeted {n} frames in {dt:.1f} s (online steps at {s.last_fps:.0f} frames/s): {rig.name}"
+        if step != 1.0:
+            scene = context.scene
+            msg += (f"; resampled from the scans' {self.fps:g} fps to the scene's "
+                    f"{scene.render.fps / scene.render.fps_base:g} fps")
+        return msg
 
     def write_npz_temp(self, out) -> str:
         """The arrays in a temporary file beside ``save_path`` (moved in place once the scene is built)."""
@@ -210,7 +228,7 @@ class RetargetJob:
                 mode = 0o666 & ~umask   # as a plainly created file (mkstemp makes it private)
             os.chmod(tmp, mode)
             with os.fdopen(fd, "wb") as f:
-                np.savez(f, **out, fps=np.float32(self.fps))
+                self.write_npz(f, out)
         except OSError as e:
             os.remove(tmp)
             raise RetargetError(f"cannot write save_npz {self.save_path}: {e.strerror}") from None
@@ -219,9 +237,25 @@ class RetargetJob:
             raise
         return tmp
 
+    def write_npz(self, file, out) -> None:
+        """SPEC 7's arrays into ``file``, the vertices posed POSE frames at a time as they are written."""
+        from ..nets.runtime.cli import POSE, NpzWriter
+        w = NpzWriter(file)
+        for k in ("joints", "rotations", "root", "source_joints"):
+            w.array(k, out[k])
+        n = len(out["joints"])
+        with w.open_stream("vertices", (n, self.n_vertices, 3)) as f:
+            for c in range(0, n, POSE):
+                f.write(np.ascontiguousarray(self.net.pose_vertices(out, c, c + POSE), np.float32).tobytes())
+        for k in ("rest_joints", "weights"):
+            w.array(k, out[k])
+        w.array("fps", np.float32(self.fps))
+        w.close()
 
-def build_scene(context, tgt, out: dict, start: int, in_place: bool, keep_previous: bool):
-    """Stage 3, all or nothing: returns the new rig; on any error the scene is as it was and the error raised."""
+
+def build_scene(context, tgt, out: dict, start: int, in_place: bool, keep_previous: bool, frame_step: float = 1.0):
+    """Stage 3, all or nothing: returns the new rig; on any error the scene is as it was and the error raised.
+    ``frame_step``: scene frames per result frame (:func:`addon.scan_io.frame_step`, :func:`armature.animate`)."""
     from ..nets.core.skeleton import JOINT_NAMES, PARENTS
     name = f"{tgt.name}_rig"
     old = previous_rigs(tgt, name)
@@ -244,7 +278,8 @@ def build_scene(context, tgt, out: dict, start: int, in_place: bool, keep_previo
         keep = list(tgt.modifiers)
         bake_transform(tgt)
         rig = armature.build_armature(context, name, out["rest_joints"], JOINT_NAMES, PARENTS, collection=coll)
-        armature.animate(rig, JOINT_NAMES, out["rotations"], out["root"], out["rest_joints"], start, in_place)
+        armature.animate(rig, JOINT_NAMES, out["rotations"], out["root"], out["rest_joints"], start, in_place,
+                         frame_step)
         armature.write_vertex_groups(tgt, out["weights"], JOINT_NAMES)
         armature.bind(tgt, rig, keep=keep)
     except Exception:
@@ -254,8 +289,12 @@ def build_scene(context, tgt, out: dict, start: int, in_place: bool, keep_previo
             idb.name = n
         raise
     # commit: nothing below can fail on valid data
-    for m in [m for m in tgt.modifiers if m.type == "ARMATURE" and m.object != rig]:
+    replaced = [m for m in tgt.modifiers if m.type == "ARMATURE" and m.object != rig]
+    name_kept = replaced[0].name if replaced else ""
+    for m in replaced:
         tgt.modifiers.remove(m)
+    if name_kept and tgt.modifiers.get(name_kept) is None:   # the modifier the user may have renamed keeps its name
+        next(m for m in tgt.modifiers if m.type == "ARMATURE" and m.object == rig).name = name_kept
     for o in old:
         act = o.animation_data.action if o.animation_data else None
         data = o.data

@@ -481,6 +481,190 @@ def _bpy_main(zip_path: Path, work: Path) -> None:   # noqa: C901 - one scenario
         out["kept_frames"] = int(len(np.load(kept)["joints"]))
         return out
 
+    # a probe of the Blender workflow (a pipeline TD's) -----------------------------------------------------------
+    def glb_accessor(g, i):
+        return g["accessors"][i]
+
+    def posed_joints(rig, frame):
+        """The pose bones' heads in world space at a scene frame, in SPEC joint order."""
+        bpy.context.scene.frame_set(frame)
+        M = np.array(rig.matrix_world)
+        names = mod("nets.core.skeleton").JOINT_NAMES
+        return np.array([(M @ np.r_[np.array(rig.pose.bones[n].head), 1])[:3] for n in names])
+
+    def evaluated_co(obj):
+        dg = bpy.context.evaluated_depsgraph_get()
+        ev = obj.evaluated_get(dg)
+        me = ev.to_mesh()
+        co = np.zeros(3 * len(me.vertices))
+        me.vertices.foreach_get("co", co)
+        M = np.array(ev.matrix_world)
+        ev.to_mesh_clear()
+        return co.reshape(-1, 3) @ M[:3, :3].T + M[:3, 3]
+
+    @scenario("export_frames")
+    def _():
+        """What the exporters write is the rig's frames: not the scene's longer range, not nothing."""
+        out = {}
+        setup()
+        s = bpy.context.scene
+        assert ops.retarget() == {"FINISHED"}
+        s.frame_end = 250                          # a scene longer than the take
+        out["long_fbx"] = call(ops.export, filepath=str(work / "long.fbx"))
+        out["long_glb"] = call(ops.export, filepath=str(work / "long.glb"))
+        g = glb_json(work / "long.glb")
+        times = glb_accessor(g, g["animations"][0]["samplers"][0]["input"])
+        out["long_glb_times"] = [times["count"], times["min"][0], times["max"][0]]
+        out["scene_after"] = [s.frame_start, s.frame_end]
+        s.frame_start, s.frame_end = 101, 112      # a range beside the take's frames
+        out["beside"] = failure(ops.export, filepath=str(work / "beside.glb"))
+        out["beside_written"] = (work / "beside.glb").exists()
+        reset()
+        bpy.ops.import_scene.fbx(filepath=str(work / "long.fbx"))
+        arm = next(o for o in bpy.data.objects if o.type == "ARMATURE")
+        fr = arm.animation_data.action.frame_range
+        out["long_fbx_frames"] = round(fr[1] - fr[0]) + 1
+        reset()                                    # a scene numbered from 1001 (VFX): the glTF starts at 0 s
+        bpy.context.scene.frame_start = 1001
+        assert ops.import_scans(directory=str(src_dir)) == {"FINISHED"}
+        assert ops.import_target(filepath=str(target)) == {"FINISHED"}
+        assert ops.retarget() == {"FINISHED"}
+        out["vfx_glb"] = call(ops.export, filepath=str(work / "vfx.glb"))
+        g = glb_json(work / "vfx.glb")
+        times = glb_accessor(g, g["animations"][0]["samplers"][0]["input"])
+        out["vfx_glb_times"] = [times["min"][0], times["max"][0]]
+        return out
+
+    @scenario("scene_rate")
+    def _():
+        """Scans at 30 fps in a scene kept at 24 fps: resampled, so that the motion plays in real time."""
+        reset()
+        s = bpy.context.scene
+        s.frame_start, s.frame_end, s.render.fps = 1, 250, 24
+        assert ops.import_scans(directory=str(src_dir), fps=30, set_scene_range=False) == {"FINISHED"}
+        assert ops.import_target(filepath=str(target)) == {"FINISHED"}
+        res = call(ops.retarget, save_npz=str(work / "rate.npz"))
+        rig = s.scan_retarget.rig
+        res_npz = np.load(work / "rate.npz")
+        act = rig.animation_data.action
+        keys = sorted({round(float(f), 4) for _, _, _, fr, _ in mod("addon.animation").read_channels(act) for f in fr})
+        # scene frame 1 + 4 is 4 / 24 s in: scan frame 5 (at 30 fps); 1 + 8 is scan frame 10
+        errs = [float(np.abs(posed_joints(rig, 1 + k) - res_npz["joints"][i]).max())
+                for k, i in ((0, 0), (4, 5), (8, 10))]
+        s.frame_set(1 + 4)
+        out = {"retarget": res, "keys": keys, "joint_err_m": errs,
+               "shown": s.scan_retarget.source.get("scan_retarget_shown")}
+        out["export"] = call(ops.export, filepath=str(work / "rate.glb"))
+        g = glb_json(work / "rate.glb")
+        times = glb_accessor(g, g["animations"][0]["samplers"][0]["input"])
+        out["glb_seconds"] = times["max"][0] - times["min"][0]
+        return out
+
+    @scenario("target_in_a_scene")
+    def _():
+        """A character as riggers leave it: an unapplied transform, shape keys, a child parented to the object and one
+        to a vertex, a Subdivision Surface; then a re-run into a stack the user arranged, and a failure on top."""
+        reset()
+        assert ops.import_scans(directory=str(src_dir)) == {"FINISHED"}
+        me = mod("addon.scan_io").mesh_from_arrays("hero", V0 * 0.5, F0)
+        ob = bpy.data.objects.new("hero", me)
+        bpy.context.collection.objects.link(ob)
+        ob.scale, ob.location = (2, 2, 2), (0.3, 0.2, 0.0)
+        ob.shape_key_add(name="Basis")
+        ob.shape_key_add(name="smile")
+        ob.modifiers.new("Subdiv", "SUBSURF")
+        hat = bpy.data.objects.new("hat", None)
+        eye = bpy.data.objects.new("eye", None)
+        for c in (hat, eye):
+            bpy.context.collection.objects.link(c)
+            c.parent = ob
+        hat.location = (0, 0, 0.95)
+        eye.parent_type, eye.parent_vertices = "VERTEX", (int(np.argmax(V0[:, 2])), 0, 0)
+        bpy.context.view_layer.objects.active = ob
+        bpy.context.view_layer.update()
+        world = {c.name: np.array(c.matrix_world) for c in (hat, eye)}
+        rest_before = np.asarray(V0 * 0.5, np.float64) * 2 + [0.3, 0.2, 0.0]
+        assert ops.import_target() == {"FINISHED"}
+        out = {"retarget": call(ops.retarget, save_npz=str(work / "hero.npz"))}
+        rig = bpy.context.scene.scan_retarget.rig
+        basis = np.zeros(3 * len(V0), np.float32)
+        ob.data.shape_keys.key_blocks["Basis"].data.foreach_get("co", basis)
+        out["basis_err_m"] = float(np.abs(basis.reshape(-1, 3) - rest_before).max())
+        out["stack"] = [m.type for m in ob.modifiers]
+        rig.data.pose_position = "REST"
+        bpy.context.view_layer.update()
+        out["children_moved_m"] = {n: float(np.abs(np.array(bpy.data.objects[n].matrix_world) - w).max())
+                                   for n, w in world.items()}
+        rig.data.pose_position = "POSE"
+        ob.modifiers["Subdiv"].show_viewport = False
+        bpy.context.scene.frame_set(bpy.context.scene.frame_start + 5)
+        out["frame5_err_m"] = float(np.abs(evaluated_co(ob) - np.load(work / "hero.npz")["vertices"][5]).max())
+        # the user renames the Armature modifier and puts a Corrective Smooth after it: a re-run keeps both
+        ob.modifiers["Armature"].name = "Body Deform"
+        ob.modifiers.new("Smooth", "CORRECTIVE_SMOOTH")
+        ob.modifiers.move(2, 1)
+        arranged = [(m.name, m.type) for m in ob.modifiers]
+        out["rerun"] = call(ops.retarget)
+        out["rerun_stack"] = [[m.name, m.type] for m in ob.modifiers] == [list(a) for a in arranged]
+        # a failure on top, with the rig moved (a transform to bake): keys and children as they were
+        bpy.context.scene.scan_retarget.rig.location = (1, 0, 0)
+        bpy.context.view_layer.update()
+        keys_before = [np.array([d.co[:] for d in kb.data]) for kb in ob.data.shape_keys.key_blocks]
+        inverses = {c.name: np.array(c.matrix_parent_inverse) for c in (hat, eye)}
+        arm = mod("addon.armature")
+        real = arm.bind
+
+        def broken(*a, **k):
+            real(*a, **k)
+            raise RuntimeError("injected")
+        arm.bind = broken
+        try:
+            out["failed"] = failure(ops.retarget)
+        finally:
+            arm.bind = real
+        keys_after = [np.array([d.co[:] for d in kb.data]) for kb in ob.data.shape_keys.key_blocks]
+        out["failed_keys_kept"] = all(np.array_equal(a, b) for a, b in zip(keys_before, keys_after))
+        out["failed_inverses_kept"] = all(np.array_equal(np.array(c.matrix_parent_inverse), inverses[c.name])
+                                          for c in (hat, eye))
+        return out
+
+    @scenario("units_and_shading")
+    def _():
+        """A scene whose Unit Scale is 0.01 (centimetres); a PLY target without normals (every face flat)."""
+        reset()
+        bpy.context.scene.unit_settings.scale_length = 0.01
+        assert ops.import_scans(directory=str(src_dir)) == {"FINISHED"}
+        assert ops.import_target(filepath=str(target)) == {"FINISHED"}
+        tgt = bpy.context.scene.scan_retarget.target
+        out = {"flat_faces": sum(not p.use_smooth for p in tgt.data.polygons)}
+        assert ops.retarget() == {"FINISHED"}
+        out["fbx"] = call(ops.export, filepath=str(work / "cm_scene.fbx"))
+        out["glb"] = call(ops.export, filepath=str(work / "cm_scene.glb"))
+        g = glb_json(work / "cm_scene.glb")
+        prim = g["meshes"][0]["primitives"][0]
+        out["glb_vertices"] = glb_accessor(g, prim["attributes"]["POSITION"])["count"]
+        out["mesh_vertices"] = len(tgt.data.vertices)
+        heights = {}
+        for name in ("cm_scene.fbx", "cm_scene.glb"):
+            reset()
+            importer = bpy.ops.import_scene.fbx if name.endswith(".fbx") else bpy.ops.import_scene.gltf
+            importer(filepath=str(work / name))
+            meshes = sorted((o for o in bpy.data.objects if o.type == "MESH"), key=lambda o: -len(o.data.vertices))
+            heights[name] = float(np.ptp(evaluated_co(meshes[0])[:, 2]))
+        out["heights"] = heights
+        return out
+
+    @scenario("memory")
+    def _():
+        """What a run holds per frame: the posed vertices (F x V x 3) are not kept when the rig deforms the mesh."""
+        setup()
+        rt = mod("ops.retarget")
+        job = rt.RetargetJob(bpy.context)
+        job.step()
+        held = sum(a.nbytes for f in job.frames for a in f.values() if hasattr(a, "nbytes"))
+        return {"bytes_per_frame": held / len(job), "vertex_bytes": 12 * job.n_vertices,
+                "finished": job.finish(bpy.context).startswith("retargeted")}
+
     # issue 13, item 6: every failure path of every operator leaves the scene exactly as it was ----------------
     @scenario("failures")
     def _():
@@ -705,6 +889,88 @@ if __name__ != "__main__":
         assert "may be upside down" in r["auto_note"] and "Up Axis Y Down" in r["auto_note"], r["auto_note"]
         assert "upside down" not in r["upright_note"], r["upright_note"]
         assert r["retarget"] == [["FINISHED"], ""] and r["kept_mode"] == "0o640" and r["kept_frames"] == FRAMES
+
+    def test_export_writes_the_rigs_frames(report):
+        """A workflow probe: the exporters wrote the scene's frame range. A scene longer than the take gave an FBX of
+        250 frames (the last pose held), and a range beside the take's frames a GLB without animation, reported as
+        exported; now the rig's frames within the scene's range, or a refusal that names both."""
+        r = scenario(report, "export_frames")
+        assert r["long_fbx"] == [["FINISHED"], ""] and r["long_glb"] == [["FINISHED"], ""]
+        assert r["long_fbx_frames"] == FRAMES, r["long_fbx_frames"]
+        assert r["long_glb_times"][0] == FRAMES
+        assert r["scene_after"] == [1, 250]
+        f = r["beside"]
+        assert f["result"] == "RuntimeError" and "101-112" in f["message"] and "1-12" in f["message"], f
+        assert f["changed"] == {} and not r["beside_written"], f
+
+    def test_glb_animation_starts_at_zero(report):
+        """A workflow probe: the glTF animation started at frame_start / fps, 1/30 s, and 33.4 s in a scene numbered
+        from frame 1001 (an engine held the first pose until then)."""
+        r = scenario(report, "export_frames")
+        assert r["long_glb_times"][1] == 0.0, r["long_glb_times"]
+        assert abs(r["long_glb_times"][2] - (FRAMES - 1) / 30) < 1e-4, r["long_glb_times"]
+        assert r["vfx_glb"] == [["FINISHED"], ""] and r["vfx_glb_times"][0] == 0.0, r["vfx_glb_times"]
+        assert abs(r["vfx_glb_times"][1] - (FRAMES - 1) / 30) < 1e-4, r["vfx_glb_times"]
+
+    def test_scene_frame_rate_other_than_the_scans(report):
+        """A workflow probe: 30 fps scans in a scene kept at 24 fps were keyed one scan a frame, so the rig (and the
+        files exported from it) played 25 % slow; now resampled on the scene's whole frames, with a note."""
+        r = scenario(report, "scene_rate")
+        assert r["retarget"][0] == ["FINISHED"]
+        assert r["keys"] == [float(k) for k in range(1, 11)], r["keys"]   # 11 scan frames = 8.8 scene frames
+        assert max(r["joint_err_m"]) < 1e-4, r["joint_err_m"]
+        assert r["shown"] == 5   # the scans play at the same rate
+        assert r["export"] == [["FINISHED"], ""]
+        assert abs(r["glb_seconds"] - (FRAMES - 1) / 30) <= 1 / 24 + 1e-6, r["glb_seconds"]
+
+    def test_shape_keys_move_with_the_baked_transform(report):
+        """A workflow probe: a target with shape keys and an unapplied transform: the bake moved the vertices but
+        not the Basis key, which is what Blender shows and deforms (0.5 m off the result)."""
+        r = scenario(report, "target_in_a_scene")
+        assert r["retarget"] == [["FINISHED"], ""]
+        assert r["basis_err_m"] < 1e-5, r["basis_err_m"]
+        assert r["frame5_err_m"] < 1e-4, r["frame5_err_m"]
+
+    def test_children_of_the_target_keep_their_place(report):
+        """A workflow probe: a child of the target (a hat parented to it) jumped by the target's transform when it
+        was baked; one parented to a vertex stays with it."""
+        r = scenario(report, "target_in_a_scene")
+        assert max(r["children_moved_m"].values()) < 1e-5, r["children_moved_m"]
+
+    def test_armature_modifier_first_and_in_its_place(report):
+        """A workflow probe: the Armature modifier was appended after a Subdivision Surface (deforming the subdivided
+        mesh), and a re-run put it after a Corrective Smooth arranged after it, under another name."""
+        r = scenario(report, "target_in_a_scene")
+        assert r["stack"] == ["ARMATURE", "SUBSURF"], r["stack"]
+        assert r["rerun"] == [["FINISHED"], ""] and r["rerun_stack"]
+
+    def test_failed_rerun_on_a_moved_rig_restores_everything(report):
+        """A failure after the bake of a moved rig's transform: the shape keys, the children's parent inverse and the
+        target's world matrix (read at once, not when the depsgraph next runs) are as they were."""
+        r = scenario(report, "target_in_a_scene")
+        f = r["failed"]
+        assert f["result"] == "RuntimeError" and f["changed"] == {}, json.dumps(f)[:3000]
+        assert r["failed_keys_kept"] and r["failed_inverses_kept"]
+
+    def test_fbx_in_a_centimetre_scene(report):
+        """A workflow probe: in a scene with Unit Scale 0.01 the FBX (1 m = 1 unit) held a body 2 cm tall: the exporter
+        applied the scene's unit scale to a rig built in metres, as the glTF does not."""
+        r = scenario(report, "units_and_shading")
+        assert r["fbx"] == [["FINISHED"], ""] and r["glb"] == [["FINISHED"], ""]
+        assert all(1.5 < h < 2.3 for h in r["heights"].values()), r["heights"]
+
+    def test_target_without_normals_shaded_smooth(report):
+        """A workflow probe: a PLY target without normals came in with every face flat (faceted), so the GLB split its
+        13,718 vertices into 82,242."""
+        r = scenario(report, "units_and_shading")
+        assert r["flat_faces"] == 0 and r["glb_vertices"] == r["mesh_vertices"], r
+
+    def test_retarget_holds_no_posed_vertices(report):
+        """A workflow probe: a run kept every frame's posed vertices (12 bytes a vertex a frame: 2.6 MB a frame on a
+        219k-vertex target) though the rig deforms the mesh; save_npz poses them in chunks as it writes."""
+        r = scenario(report, "memory")
+        assert r["finished"]
+        assert r["bytes_per_frame"] < 0.1 * r["vertex_bytes"], r
 
     def test_every_failure_leaves_the_scene_as_it_was(report):
         r = scenario(report, "failures")
