@@ -113,6 +113,21 @@ def _bpy_main(zip_path: Path, work: Path) -> None:   # noqa: C901 - one scenario
         res, msg = call(fn, *args, **kw)
         return {"result": res, "message": msg, "changed": diff(before, snapshot())}
 
+    def failure_after(name, fn, message="injected"):
+        """:func:`failure` of ``fn`` with ``addon.armature``'s function ``name`` made to fail once it has done
+        its work (a rig half built)."""
+        arm = mod("addon.armature")
+        real = getattr(arm, name)
+
+        def broken(*a, **k):
+            real(*a, **k)
+            raise RuntimeError(message)
+        setattr(arm, name, broken)
+        try:
+            return failure(fn)
+        finally:
+            setattr(arm, name, real)
+
     def setup(frames_dir=None, tgt=None):
         reset()
         assert ops.import_scans(directory=str(frames_dir or src_dir)) == {"FINISHED"}
@@ -175,17 +190,8 @@ def _bpy_main(zip_path: Path, work: Path) -> None:   # noqa: C901 - one scenario
                "mode_after": bpy.context.mode, "active_after": bpy.context.view_layer.objects.active.name}
         bpy.ops.object.mode_set(mode="OBJECT")
         # a failure while the new rig is half built (injected) restores the previous rig and the target
-        arm = mod("addon.armature")
-        real = arm.write_vertex_groups
-
-        def boom(*a, **k):
-            real(*a, **k)
-            raise RuntimeError("injected failure after the vertex groups")
-        arm.write_vertex_groups = boom
-        try:
-            out["half_built"] = failure(ops.retarget)
-        finally:
-            arm.write_vertex_groups = real
+        out["half_built"] = failure_after("write_vertex_groups", ops.retarget,
+                                          "injected failure after the vertex groups")
         return out
 
     # 3. targets and scans from other tools ------------------------------------------------------------------
@@ -611,17 +617,7 @@ def _bpy_main(zip_path: Path, work: Path) -> None:   # noqa: C901 - one scenario
         bpy.context.view_layer.update()
         keys_before = [np.array([d.co[:] for d in kb.data]) for kb in ob.data.shape_keys.key_blocks]
         inverses = {c.name: np.array(c.matrix_parent_inverse) for c in (hat, eye)}
-        arm = mod("addon.armature")
-        real = arm.bind
-
-        def broken(*a, **k):
-            real(*a, **k)
-            raise RuntimeError("injected")
-        arm.bind = broken
-        try:
-            out["failed"] = failure(ops.retarget)
-        finally:
-            arm.bind = real
+        out["failed"] = failure_after("bind", ops.retarget)
         keys_after = [np.array([d.co[:] for d in kb.data]) for kb in ob.data.shape_keys.key_blocks]
         out["failed_keys_kept"] = all(np.array_equal(a, b) for a, b in zip(keys_before, keys_after))
         out["failed_inverses_kept"] = all(np.array_equal(np.array(c.matrix_parent_inverse), inverses[c.name])
