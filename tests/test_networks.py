@@ -184,3 +184,27 @@ def test_root_filter_follows_constant_velocity_and_damps_jitter():
     assert acc(RootFilter().run(noisy)) < 0.5 * acc(noisy)
     f = RootFilter()                                          # online == batch
     assert np.allclose(np.stack([f(p) for p in noisy]), RootFilter().run(noisy), atol=1e-6)
+
+
+def test_large_target_read_in_parts_as_whole(monkeypatch):
+    """SKIN reads a target SKIN_VERTICES vertices at a time and the T-pose samples come from one trimesh mesh
+    (a 219,368-vertex target had peaked at 710 MB and taken 5 s to set up): the same weights as one pass, the
+    same samples as one mesh per seed."""
+    import trimesh
+    from nets.core.inputs import load_points_file, target_sample, target_samples
+    from nets.evaluation.benchmark import DEMO
+    from nets.runtime import retargeter as rt
+    from nets.runtime.networks import prune_weights
+    V, F = load_points_file(DEMO / "target.ply")
+    monkeypatch.setattr(rt, "SKIN_VERTICES", 1000)            # 14 parts, the last one short
+    r = rt.Retargeter(V, F)
+    whole = prune_weights(r.skin(V[None], r.rest_joints[None])[0])
+    np.testing.assert_allclose(r.weights, whole, atol=1e-5)
+    assert r.weights.shape == (len(V), 22)
+    mesh = trimesh.Trimesh(V, F, process=False)
+    for got, s in zip(target_samples(V, F, 512, [0, 3]), (0, 3)):
+        np.testing.assert_array_equal(got, np.asarray(mesh.sample(512, seed=s), np.float32))
+        np.testing.assert_array_equal(got, target_sample(V, F, 512, seed=s))
+    flat = np.zeros_like(F)                                    # faces of no area: seeded subsets of the vertices
+    a, b = target_samples(V, flat, 512, [0, 1])
+    assert len(a) == 512 and not np.array_equal(a, b) and np.isin(a, V).all()

@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .checks import InputError, check_faces, check_tpose, face_areas, normalise_target
+from .checks import InputError, check_faces, check_tpose, normalise_target
 
 FORMATS = (".ply", ".obj", ".stl", ".off", ".glb")
 MIN_POINTS = 64
@@ -66,14 +66,21 @@ def subsample(points: np.ndarray, n: int, seed: int = 0) -> np.ndarray:
     return points[np.random.default_rng(seed).choice(len(points), n, replace=False)]
 
 
-def target_sample(vertices: np.ndarray, faces, n: int, seed: int = 0) -> np.ndarray:
-    """n points of the target for SKR: area-weighted surface samples of a mesh (with faces of some area),
-    else a seeded subset of its points."""
-    if faces is not None and len(faces) and (face_areas(vertices, np.asarray(faces)) > 0).any():
+def target_samples(vertices: np.ndarray, faces, n: int, seeds) -> list:
+    """n points of the target for SKR per seed: area-weighted surface samples of a mesh (with faces of some
+    area), else seeded subsets of its points. One trimesh mesh serves every seed: its face areas, computed
+    once, took 150 MB and 0.2 s each time on a 219,368-vertex target (a scratch run, not recorded)."""
+    if faces is not None and len(faces):
         import trimesh
-        pts = trimesh.Trimesh(vertices, faces, process=False).sample(n, seed=seed)
-        return np.asarray(pts, np.float32)
-    return subsample(np.asarray(vertices, np.float32), n, seed)
+        mesh = trimesh.Trimesh(vertices, faces, process=False)
+        if (mesh.area_faces > 0).any():
+            return [np.asarray(mesh.sample(n, seed=s), np.float32) for s in seeds]
+    return [subsample(np.asarray(vertices, np.float32), n, s) for s in seeds]
+
+
+def target_sample(vertices: np.ndarray, faces, n: int, seed: int = 0) -> np.ndarray:
+    """One of :func:`target_samples`."""
+    return target_samples(vertices, faces, n, [seed])[0]
 
 
 # the sizes of PLY's scalar types (the names of the 1.0 format and their common aliases)

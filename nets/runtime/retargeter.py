@@ -50,7 +50,7 @@ from ..core.blas import one_blas_thread, single_threaded
 from ..core.canonical import mirrored_frame
 from ..core.filters import ALPHA, BETA, MIN_WIDTH, LagSmoother, RootFilter
 from ..core.ik import correct_swing, heading
-from ..core.inputs import InputError, check_points, check_target, subsample, target_sample
+from ..core.inputs import InputError, check_points, check_target, subsample, target_samples
 from ..core import quat
 from ..core.kinematics import SkinningBasis, forward_kinematics
 from ..core.skeleton import BONE_GROUPS, MIRROR, bone_group_lengths
@@ -77,6 +77,8 @@ CONTACT_RANGE = 1.25    # and turns the leg ratio's scale by at most this factor
 CONTACT_WEIGHT = 0.5    # the contact ratio's weight in the geometric mean of the two scales (runtime.json's contact_weight)
 CHUNK = 16              # frames per SKR batch and per skinning batch when a call has many frames
 FOLLOW_BLOCK = 32       # frames read together after the first choice (their turns guessed, then checked)
+SKIN_VERTICES = 16384   # SKIN reads the target this many vertices at a time: its hidden layers for a whole 219,368-
+# vertex target (a scan's) peaked at 710 MB against 149 before (a probe of the Blender workflow; a scratch run)
 WORKERS = min(4, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1)
 _pool: ThreadPoolExecutor | None = None
 _pool_lock = threading.Lock()
@@ -178,8 +180,8 @@ def height_features(bones: np.ndarray, quantiles) -> np.ndarray:
 
 
 def target_clouds(V, faces, n_points: int, samples: int) -> list:
-    """The point samples SKR reads a T-pose target from (:func:`nets.core.inputs.target_sample`, seeds 0 ..)."""
-    return [target_sample(V, faces, n_points, seed=s) for s in range(samples)]
+    """The point samples SKR reads a T-pose target from (:func:`nets.core.inputs.target_samples`, seeds 0 ..)."""
+    return target_samples(V, faces, n_points, range(samples))
 
 
 def skeleton_of(skr, clouds: list) -> np.ndarray:
@@ -417,7 +419,9 @@ class Retargeter:
         # the heading (nets.core.ik.heading) a skeleton has in SKR's canonical frame, 0 or pi by how the frame
         # puts the front: read off the target's T-pose, whose front the frame's sign rule gets right
         self.canonical_heading = self._canonical_heading(clouds[0])
-        self.weights = networks.prune_weights(self.skin(V[None], self.rest_joints[None])[0])
+        self.weights = np.concatenate([networks.prune_weights(self.skin(V[None, a:a + SKIN_VERTICES],
+                                                                        self.rest_joints[None])[0])
+                                       for a in range(0, len(V), SKIN_VERTICES)])
         self.basis = SkinningBasis(V, self.weights)        # LBS of a frame is then one product
         # and, for stepping, one per worker thread over its share of the vertices
         self.vertex_parts = _split(len(V), WORKERS) if len(V) >= 4096 else [slice(0, len(V))]
