@@ -205,6 +205,16 @@ def test_large_target_read_in_parts_as_whole(monkeypatch):
     for got, s in zip(target_samples(V, F, 512, [0, 3]), (0, 3)):
         np.testing.assert_array_equal(got, np.asarray(mesh.sample(512, seed=s), np.float32))
         np.testing.assert_array_equal(got, target_sample(V, F, 512, seed=s))
+    # LBS a few frames a call on a large target (its blended maps bounded): the vertices as in CHUNK-frame calls
+    scans = load_source(DEMO / "source")[:12]
+    out = r.run(scans)
+    monkeypatch.setattr(rt, "BLEND_FLOATS", 12 * len(V) * 3)  # 3 frames a call
+    out3 = r.run(scans)
+    np.testing.assert_allclose(out3["vertices"], out["vertices"], atol=1e-6)
+    r.reset()
+    stepped = [r.step(s) for s in scans]                       # stepping: the threads' vertex halves, 3 at a time
+    got = np.concatenate([o["vertices"] for o in stepped if len(o["vertices"])] + [r.finish()["vertices"]])
+    np.testing.assert_allclose(got, out["vertices"], atol=1e-5)
     flat = np.zeros_like(F)                                    # faces of no area: seeded subsets of the vertices
     a, b = target_samples(V, flat, 512, [0, 1])
     assert len(a) == 512 and not np.array_equal(a, b) and np.isin(a, V).all()

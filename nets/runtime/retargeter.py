@@ -77,6 +77,8 @@ CONTACT_RANGE = 1.25    # and turns the leg ratio's scale by at most this factor
 CONTACT_WEIGHT = 0.5    # the contact ratio's weight in the geometric mean of the two scales (runtime.json's contact_weight)
 CHUNK = 16              # frames per SKR batch and per skinning batch when a call has many frames
 FOLLOW_BLOCK = 32       # frames read together after the first choice (their turns guessed, then checked)
+BLEND_FLOATS = 1 << 23  # LBS blends at most this many floats of maps a call (32 MB): all of CHUNK frames up to
+# 43,690 vertices, the bundled target's 13,718 among them
 SKIN_VERTICES = 16384   # SKIN reads the target this many vertices at a time: its hidden layers for a whole 219,368-
 # vertex target (a scan's) peaked at 710 MB against 149 before (a probe of the Blender workflow; a scratch run)
 WORKERS = min(4, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1)
@@ -906,18 +908,22 @@ class Retargeter:
         """The retargeted target's vertices (F, V, 3) for frames start:stop of a :meth:`_retarget` result."""
         G, J = out["_G"][start:stop], out["joints"][start:stop]
         # one product with the target's skinning basis (nets.core.kinematics.SkinningBasis; the fastest of the
-        # three forms measured in docs/benchmark.md), CHUNK frames at a time in threads
+        # three forms measured in docs/benchmark.md), CHUNK frames at a time in threads; fewer on a large target,
+        # whose blended maps (12 floats a vertex and frame) would otherwise take 168 MB a call (docs/memory.md)
+        step = max(1, min(CHUNK, BLEND_FLOATS // (12 * max(len(self.vertices), 1))))
         res = np.empty((len(G), len(self.vertices), 3), np.float32)
         if 0 < len(G) < CHUNK and len(self.basis_parts) > 1 and _threads_ok():     # a frame or a few (stepping): split the vertices
 
             def part(i):
-                res[:, self.vertex_parts[i]] = self.basis_parts[i].blend(G, J, self.rest_joints)
+                sl = self.vertex_parts[i]
+                for a in range(0, len(G), step):
+                    res[a:a + step, sl] = self.basis_parts[i].blend(G[a:a + step], J[a:a + step], self.rest_joints)
             _map(part, list(range(len(self.basis_parts))))
             return res
 
         def chunk(a):
-            res[a:a + CHUNK] = self.basis.blend(G[a:a + CHUNK], J[a:a + CHUNK], self.rest_joints)
-        _map(chunk, list(range(0, len(G), CHUNK)))
+            res[a:a + step] = self.basis.blend(G[a:a + step], J[a:a + step], self.rest_joints)
+        _map(chunk, list(range(0, len(G), step)))
         return res
 
     @_one_blas
