@@ -79,8 +79,8 @@ CHUNK = 16              # frames per SKR batch and per skinning batch when a cal
 FOLLOW_BLOCK = 32       # frames read together after the first choice (their turns guessed, then checked)
 BLEND_FLOATS = 1 << 23  # LBS blends at most this many floats of maps a call (32 MB): all of CHUNK frames up to
 # 43,690 vertices, the bundled target's 13,718 among them
-SKIN_VERTICES = 16384   # SKIN reads the target this many vertices at a time: its hidden layers for a whole 219,368-
-# vertex target (a scan's) peaked at 710 MB against 149 before (a probe of the Blender workflow; a scratch run)
+SKIN_VERTICES = 16384   # SKIN reads the target this many vertices at a time: its hidden layers over all of a 219,368-
+# vertex target (a photogrammetry scan's size) held hundreds of MB at once (docs/memory.md, "A large target")
 WORKERS = min(4, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1)
 _pool: ThreadPoolExecutor | None = None
 _pool_lock = threading.Lock()
