@@ -146,15 +146,18 @@ def stray_points(p: np.ndarray) -> np.ndarray:
     off in one frame moved its joints 0.70 m there (a probe of bad input; a scratch run, not recorded)."""
     none = np.zeros(len(p), bool)
     with np.errstate(all="ignore"):
-        q = np.asarray(p, np.float64)
-        q = q - np.median(q, 0)                                # about the body: no cancellation far from the origin
-        r = np.sqrt((q * q).sum(1))
-        s = float(np.median(r))
+        # the frame's median point and size from every 4th point (robust statistics of 2,048 points read as
+        # well from 512, and the command reads every frame with them: the medians were most of its cost)
+        q = np.asarray(p, np.float32)
+        q = q - np.median(q[::4], 0)                           # about the body: no cancellation far from the origin
+        r2 = (q * q).sum(1)
+        s = float(np.sqrt(np.median(r2[::4])))
         if not np.isfinite(s) or s <= 0:
             return none
-        out = r > STRAY_BOUND * s
+        out = r2 > (STRAY_BOUND * s) ** 2
         if not out.any():
             return none
+        r = np.sqrt(r2)
         gap2 = (STRAY_GAP * s) ** 2
 
         def near(x, y):                                        # (len(x),): which of x lie within the gap of y
