@@ -131,7 +131,7 @@ def write(rows: list[dict], path: Path, weights: Path | None, argv: list[str], l
         "and reports the subprocess's peak resident memory (`ru_maxrss` from `os.wait4`). The target has 13,718",
         "vertices, so the output holds F x 13,718 x 3 float32 vertices (165 KB a frame). The memory depends on",
         "the networks' sizes (the `compact` preset), not on the weights' values. Wall times depend on what else",
-        "the machine runs (here, training jobs shared the cores): indicative only.",
+        "the machine runs: indicative only.",
         "",
         "| frames | peak memory (MiB) | wall time (s) | source file (MiB) | output file (MiB) |",
         "|---:|---:|---:|---:|---:|",
