@@ -130,8 +130,9 @@ def median_height(frames) -> float:
 # farther than 4.03 s from the median point (the cartwheel; 2.77 s on the demo, where s is 0.29 to 0.32 m), and
 # the longest step a chain of points needed to join the points beyond 2 s to the rest was 0.215 s (bending over;
 # 0.165 s, about 0.05 m, on the demo). A gap of a whole s (0.29 to 0.32 m on the demo) is 4.7 times the widest a
-# body showed: no point of those frames is dropped, and points 1.5 m off are. It costs 0.8 ms a frame of 1,024
-# points and 1.3 to 1.6 ms one of 2,048 on this 2-core machine.
+# body showed: no point of those frames is dropped, and points 1.5 m off are. Since the median point and size come
+# from every 4th point and the distances are float32 (below), 687 of those frames (the validation, test and demo
+# scans) were counted again: none dropped; a frame of 2,048 points costs about 0.4 ms (scratch timings).
 STRAY_BOUND = 2.0       # s: only points farther than this from the median point are looked at (at most 344 of 2,048
                         # in those frames: the cost)
 STRAY_GAP = 1.0         # s: those joined to the body by no chain of points with steps under this are strays
