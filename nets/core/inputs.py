@@ -86,7 +86,8 @@ def target_sample(vertices: np.ndarray, faces, n: int, seed: int = 0) -> np.ndar
 # the sizes of PLY's scalar types (the names of the 1.0 format and their common aliases)
 _PLY_BYTES = {"char": 1, "uchar": 1, "int8": 1, "uint8": 1, "short": 2, "ushort": 2, "int16": 2, "uint16": 2,
               "int": 4, "uint": 4, "int32": 4, "uint32": 4, "float": 4, "float32": 4, "double": 8, "float64": 8}
-_PLY_HEADER = 1 << 20          # bytes: a header is a few hundred; past this the file is left to trimesh to judge
+_PLY_HEADER = 1 << 16          # bytes read to find the header (a few hundred; a binary frame is not read whole for it
+#                                 a second time): past this the file is left to trimesh to judge
 
 
 def _ply_header(data: bytes):
