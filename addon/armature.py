@@ -24,7 +24,9 @@ TAIL_CHILD = {"pelvis": "spine1", "spine3": "neck"}
 MIN_BONE = 0.01
 
 
-def bone_tails(rest_joints: np.ndarray, names, parents) -> np.ndarray:
+def bone_tails(rest_joints: np.ndarray, names, parents, unit: float = 1.0) -> np.ndarray:
+    """The bones' tails for heads at ``rest_joints``, in Blender units (``unit`` a metre: the fixed lengths below
+    are metres)."""
     tails = np.zeros_like(rest_joints)
     for j, name in enumerate(names):
         kids = [c for c, p in enumerate(parents) if p == j]
@@ -34,17 +36,18 @@ def bone_tails(rest_joints: np.ndarray, names, parents) -> np.ndarray:
             tails[j] = rest_joints[kids[0]]
         else:  # a leaf: continue the parent segment, or point up
             p = parents[j]
-            d = rest_joints[j] - rest_joints[p] if p >= 0 else np.array([0, 0, 0.1])
+            d = rest_joints[j] - rest_joints[p] if p >= 0 else np.array([0, 0, 0.1 * unit])
             if name == "head":
                 d = np.array([0.0, 0.0, 0.12 * rest_joints[0, 2]])
             tails[j] = rest_joints[j] + 0.5 * d
-        if np.linalg.norm(tails[j] - rest_joints[j]) < MIN_BONE:
-            tails[j] = rest_joints[j] + np.array([0.0, 0.0, 0.05])
+        if np.linalg.norm(tails[j] - rest_joints[j]) < MIN_BONE * unit:
+            tails[j] = rest_joints[j] + np.array([0.0, 0.0, 0.05 * unit])
     return tails
 
 
-def build_armature(context, name: str, rest_joints: np.ndarray, names, parents, collection=None):
-    """An armature object with one bone per joint (heads at the rest joints, the hierarchy of SPEC 3).
+def build_armature(context, name: str, rest_joints: np.ndarray, names, parents, collection=None, unit: float = 1.0):
+    """An armature object with one bone per joint (heads at the rest joints, the hierarchy of SPEC 3), in Blender
+    units (``unit`` a metre, :func:`addon.scan_io.unit`; ``rest_joints`` already in them).
 
     Linked to ``collection`` (default: the scene's collection), made the active and only selected
     object. Runs in OBJECT mode on entry and exit (enters EDIT mode on the new object in between; a
@@ -69,7 +72,7 @@ def build_armature(context, name: str, rest_joints: np.ndarray, names, parents, 
     obj.select_set(True)
     bpy.ops.object.mode_set(mode="EDIT")
     try:
-        tails = bone_tails(np.asarray(rest_joints, np.float64), list(names), list(parents))
+        tails = bone_tails(np.asarray(rest_joints, np.float64), list(names), list(parents), unit)
         ebs = []
         for j, n in enumerate(names):
             eb = arm.edit_bones.new(n)

@@ -8,6 +8,7 @@ On the copies:
 * :func:`ground_root_bone` adds a bone ``root`` at the origin, parent of the pelvis, carrying the
   pelvis's ground-plane motion (what game engines call root motion); the pelvis keeps the rest.
 * :func:`in_place` removes the horizontal root motion.
+* :func:`to_metres` scales them from the scene's units to metres (a scene whose Unit Scale is not 1).
 * :func:`rename_bones` renames the bones (Blender renames the vertex groups and the F-curves with them),
   e.g. to Mixamo's names.
 """
@@ -16,7 +17,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..nets.core.quat import apply as _qrot
-from .animation import assign, read_channels, write_action
+from .animation import assign, fcurves, read_channels, write_action
 
 MIXAMO = {"pelvis": "Hips", "left_hip": "LeftUpLeg", "right_hip": "RightUpLeg", "spine1": "Spine",
           "left_knee": "LeftLeg", "right_knee": "RightLeg", "spine2": "Spine1", "left_ankle": "LeftFoot",
@@ -58,6 +59,29 @@ def export_copies(context, rig, mesh):
     for (_, c), n in zip(pairs, names):
         c.name = n
     return r, m, coll, list(zip([o for o, _ in pairs], names))
+
+
+def to_metres(rig, mesh, metres: float) -> None:
+    """Scale the export copies ``rig`` and ``mesh`` from the scene's units to metres (``metres`` a unit, the
+    scene's Unit Scale): the armature's bones, the mesh and its shape keys, every location key, and the objects'
+    own and parent-inverse translations, so that each world position is ``metres`` times what it was and nothing
+    turns. Blender's glTF exporter writes Blender units as metres whatever the scene's Unit Scale (a body in a
+    centimetre scene came out 170 m tall), and its FBX exporter is called so too (``apply_unit_scale`` off)."""
+    from mathutils import Matrix
+    S = Matrix.Scale(metres, 4)
+    rig.data.transform(S)
+    mesh.data.transform(S, shape_keys=True)
+    for o in (rig, mesh):
+        o.matrix_basis.translation *= metres
+        o.matrix_parent_inverse.translation *= metres
+    act = rig.animation_data.action if rig.animation_data else None
+    for fc in fcurves(act) if act is not None else ():
+        if fc.data_path.endswith("location"):
+            for kp in fc.keyframe_points:
+                kp.co[1] *= metres
+                kp.handle_left[1] *= metres
+                kp.handle_right[1] *= metres
+            fc.update()
 
 
 def remove_copies(copies) -> None:

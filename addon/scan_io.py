@@ -8,7 +8,9 @@ point-cloud mesh object whose vertices follow the current frame
 reopened file reloads the sequence on demand; a cached copy is used only
 while the files on disk are unchanged (size and modification time of each).
 
-Up axis and units: SPEC 2 is Z up, metres. glTF files are Y up by their own
+Up axis and units: SPEC 2 is Z up, metres. The networks read metres; Blender data is in the scene's units
+(:func:`unit`: a scene whose Unit Scale is 0.01 holds a 1.7 m body as 170 units, shown as 1.7 m), so what is
+shown or built in the scene is scaled by it, and what is read from the scene divided by it. glTF files are Y up by their own
 standard, and scans or meshes in millimetres or centimetres are common;
 :func:`choose_axes` picks the conversion (the format's convention first, then
 the unit that makes a plausible human height), and :func:`convert` applies it.
@@ -33,6 +35,7 @@ SCALE_KEY = "scan_retarget_scale"
 START_KEY = "scan_retarget_frame_start"
 FPS_KEY = "scan_retarget_fps"
 SHOWN_KEY = "scan_retarget_shown"
+SHOWN_UNIT_KEY = "scan_retarget_shown_unit"
 _SEQUENCES: dict[str, "PackedSequence"] = {}
 
 Y_UP_FORMATS = (".glb", ".gltf")
@@ -59,6 +62,14 @@ class PackedSequence:
 
 
 # -- up axis and units ---------------------------------------------------------------------------------------
+
+def unit(scene) -> float:
+    """Blender units per metre in ``scene``: 1 / its Unit Scale (Scene > Units; 1 in a new scene, 0.01 in one set
+    up in centimetres for Unreal). Blender's own glTF importer, its FBX exporter and the scene's rulers count
+    lengths so; a body built at one metre a unit in a scene at 0.01 showed as 1.7 cm."""
+    s = float(scene.unit_settings.scale_length)
+    return 1.0 / s if s > 0 and np.isfinite(s) else 1.0
+
 
 def up_turn(up: str):
     """The turn to Z up (3 x 3, applied as ``p @ turn.T``; None for Z up) of a file whose up axis is ``up``, an
@@ -299,9 +310,11 @@ def show_frame(obj, scene) -> None:
         return
     step = frame_step(scene, obj.get(FPS_KEY, scene.render.fps / scene.render.fps_base))
     i = int(np.clip(round((scene.frame_current - int(obj.get(START_KEY, 1))) / step), 0, len(seq) - 1))
-    if obj.get(SHOWN_KEY) != i or len(obj.data.vertices) != len(seq.frame(i)):
-        set_vertices(obj.data, seq.frame(i))
+    u = unit(scene)   # the sequence is held in metres; the object shows it in the scene's units
+    if obj.get(SHOWN_KEY) != i or obj.get(SHOWN_UNIT_KEY, 1.0) != u or len(obj.data.vertices) != len(seq.frame(i)):
+        set_vertices(obj.data, seq.frame(i) if u == 1.0 else seq.frame(i) * np.float32(u))
         obj[SHOWN_KEY] = i
+        obj[SHOWN_UNIT_KEY] = u
 
 
 @persistent

@@ -17,7 +17,7 @@ import bpy
 from bpy.props import BoolProperty, EnumProperty, StringProperty
 from bpy_extras.io_utils import ExportHelper
 
-from ..addon import export_rig
+from ..addon import export_rig, scan_io
 from ..addon.state import deselect_all, restore_selection, selection_state
 from .base import ReportingOperator, RetargetError, in_scene, object_mode_message, settings
 from .retarget import previous_rigs
@@ -157,9 +157,12 @@ class SCAN_RETARGET_OT_export(ReportingOperator, bpy.types.Operator, ExportHelpe
             # the exporters write the scene's frame range: the FBX take held the last pose over the frames past
             # the rig's, and a range beside the rig's frames gave a file without animation, without a word
             scene.frame_start, scene.frame_end = first, last
-            if self.bone_names != "SPEC" or self.root_motion != "PELVIS":
+            unit = scan_io.unit(scene)
+            if self.bone_names != "SPEC" or self.root_motion != "PELVIS" or unit != 1.0:
                 copies = export_rig.export_copies(context, rig, tgt)
                 rig, tgt = copies[0], copies[1]
+                if unit != 1.0:   # the files hold metres (glTF's unit; the FBX's as in a scene at one metre a unit)
+                    export_rig.to_metres(rig, tgt, 1.0 / unit)
                 if self.root_motion == "ROOT_BONE":
                     export_rig.ground_root_bone(context, rig)
                 elif self.root_motion == "IN_PLACE":
@@ -187,8 +190,8 @@ class SCAN_RETARGET_OT_export(ReportingOperator, bpy.types.Operator, ExportHelpe
             vl.objects.active = rig
             if self.export_format == "FBX":
                 scale = "FBX_SCALE_UNITS" if self.fbx_scale == "METERS" else "FBX_SCALE_NONE"
-                # apply_unit_scale off: one Blender unit is one metre, as in the rig, the importers and the glTF
-                # (a scene's Unit Scale of 0.01 made the FBX body 2 cm tall)
+                # apply_unit_scale off: the rig handed over is in metres (``run`` scales copies in a scene whose
+                # Unit Scale is not 1), one unit a metre as in the glTF
                 r = bpy.ops.export_scene.fbx(filepath=path, use_selection=True, object_types={"ARMATURE", "MESH"},
                                              apply_unit_scale=False, apply_scale_options=scale,
                                              add_leaf_bones=self.add_leaf_bones, bake_anim=True,

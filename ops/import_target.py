@@ -5,7 +5,8 @@ theirs: PLY / OBJ / STL without axis conversion and without merging (vertex orde
 importer welds the triangle soup), glTF converted from its Y up by the importer. ``.off`` has no
 Blender importer and is read with trimesh. Then the up axis and units are chosen (automatic: the
 first of Z / Y up and metres / centimetres / millimetres that gives a standing human) and baked
-into the mesh, which sits at the identity transform. Without a file, the active mesh object is used.
+into the mesh, which sits at the identity transform, in the scene's units (``addon.scan_io.unit``). Without a
+file, the active mesh object is used.
 """
 from __future__ import annotations
 
@@ -159,10 +160,17 @@ through Blender's importers, or, without a file, the active mesh object"""
             remove_unused(rollback.new_ids())
             shade_smooth_if_flat(obj.data)
             V, tris = scan_io.mesh_arrays(obj.data)
+            u = scan_io.unit(scene)
+            # the file's own units: Blender's glTF importer has already scaled the file's metres to the scene's
+            # units (a .glb in metres came in 100 times too tall for Units: Metres in a centimetre scene)
+            g = 1.0 / u if ext in scan_io.Y_UP_FORMATS else 1.0
+            V = V * np.float32(g) if g != 1.0 else V
             up, scale, note = scan_io.choose_axes([V], "Z", self.up_axis, self.units)
-            if (up, scale) != ("Z", 1.0):
-                obj.data.transform(Matrix(scan_io.conversion_matrix(up, scale).tolist()))
-                V = scan_io.convert(V, up, scale)
+            M = scan_io.conversion_matrix(up, scale)
+            M[:3, :3] *= u * g                  # file units -> metres -> the scene's units
+            if not np.array_equal(M, np.eye(4)):
+                obj.data.transform(Matrix(M.tolist()))
+            V = scan_io.convert(V, up, scale)   # metres, for the checks
             turn, turned = heading_fix(V, tris, obj.name)      # a body not facing -Y (SPEC 4): turned about Z
             if turn is not None:
                 obj.data.transform(Matrix(turn.tolist()).to_4x4())
@@ -196,7 +204,7 @@ through Blender's importers, or, without a file, the active mesh object"""
         if msg:
             raise RetargetError(msg)
         V, _ = scan_io.mesh_arrays(obj.data, obj.matrix_world)
-        check_target(np.asarray(V))
+        check_target(np.asarray(V) / scan_io.unit(context.scene))   # metres
         settings(context).target = obj
         self.report({"INFO"}, f"target {obj.name}: {len(obj.data.vertices)} vertices")
         return {"FINISHED"}

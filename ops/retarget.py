@@ -37,9 +37,11 @@ def running_job():
     return _RUNNING[0] if _RUNNING else None
 
 
-def target_arrays(obj):
-    """World-space vertices (V, 3) in the mesh's own order and triangles (T, 3) (or None)."""
-    return scan_io.mesh_arrays(obj.data, obj.matrix_world)
+def target_arrays(obj, unit: float = 1.0):
+    """World-space vertices (V, 3) in metres (the scene's ``unit`` Blender units a metre, :func:`scan_io.unit`), in
+    the mesh's own order, and triangles (T, 3) (or None)."""
+    V, F = scan_io.mesh_arrays(obj.data, obj.matrix_world)
+    return (V if unit == 1.0 else (V / np.float32(unit)).astype(np.float32)), F
 
 
 def bake_transform(obj) -> None:
@@ -143,7 +145,8 @@ class RetargetJob:
         self.start = int(self.src.get(scan_io.START_KEY, context.scene.frame_start))
         self.t0 = time.time()
         from ..nets.runtime import Retargeter as NumpyRetargeter
-        V, F = target_arrays(self.tgt)
+        self.unit = scan_io.unit(context.scene)     # the networks read metres, the scene holds its units
+        V, F = target_arrays(self.tgt, self.unit)
         self.n_vertices = len(V)
         self.net = NumpyRetargeter(V, F, self.weights_dir, self.preset, self.points or None)
         self.frames, self.t_net, self.fed = [], 0.0, 0
@@ -189,6 +192,8 @@ class RetargetJob:
             ok = False
         if not ok:
             raise RetargetError("the source or target changed during the run: run Retarget again")
+        if scan_io.unit(context.scene) != self.unit:
+            raise RetargetError("the scene's Unit Scale changed during the run: run Retarget again")
         msg = object_mode_message(context) or editable_message(tgt, "target")
         if msg:
             raise RetargetError(msg)
@@ -196,7 +201,7 @@ class RetargetJob:
         tmp = self.write_npz_temp(out) if self.save_path else ""
         step = scan_io.frame_step(context.scene, self.fps)
         try:
-            rig = build_scene(context, tgt, out, self.start, self.in_place, self.keep_previous, step)
+            rig = build_scene(context, tgt, out, self.start, self.in_place, self.keep_previous, step, self.unit)
             if tmp:
                 os.replace(tmp, self.save_path)
                 tmp = ""
@@ -253,9 +258,12 @@ class RetargetJob:
         w.close()
 
 
-def build_scene(context, tgt, out: dict, start: int, in_place: bool, keep_previous: bool, frame_step: float = 1.0):
+def build_scene(context, tgt, out: dict, start: int, in_place: bool, keep_previous: bool, frame_step: float = 1.0,
+                unit: float = 1.0):
     """Stage 3, all or nothing: returns the new rig; on any error the scene is as it was and the error raised.
-    ``frame_step``: scene frames per result frame (:func:`addon.scan_io.frame_step`, :func:`armature.animate`)."""
+    ``frame_step``: scene frames per result frame (:func:`addon.scan_io.frame_step`, :func:`armature.animate`);
+    ``unit``: the scene's Blender units a metre (:func:`addon.scan_io.unit`), the rig's lengths are ``out``'s
+    metres times it (the rotations and weights have no unit)."""
     from ..nets.core.skeleton import JOINT_NAMES, PARENTS
     name = f"{tgt.name}_rig"
     old = previous_rigs(tgt, name)
@@ -277,9 +285,10 @@ def build_scene(context, tgt, out: dict, start: int, in_place: bool, keep_previo
                 rename(act, f"{name}_action.previous{k}")
         keep = list(tgt.modifiers)
         bake_transform(tgt)
-        rig = armature.build_armature(context, name, out["rest_joints"], JOINT_NAMES, PARENTS, collection=coll)
-        armature.animate(rig, JOINT_NAMES, out["rotations"], out["root"], out["rest_joints"], start, in_place,
-                         frame_step)
+        rest = np.asarray(out["rest_joints"], np.float64) * unit
+        rig = armature.build_armature(context, name, rest, JOINT_NAMES, PARENTS, collection=coll, unit=unit)
+        armature.animate(rig, JOINT_NAMES, out["rotations"], np.asarray(out["root"], np.float64) * unit, rest, start,
+                         in_place, frame_step)
         armature.write_vertex_groups(tgt, out["weights"], JOINT_NAMES)
         armature.bind(tgt, rig, keep=keep)
     except Exception:

@@ -138,8 +138,12 @@ def _bpy_main(zip_path: Path, work: Path) -> None:   # noqa: C901 - one scenario
         n = struct.unpack_from("<I", data, 12)[0]
         return json.loads(data[20:20 + n])
 
+    only = [n for n in os.environ.get("SCAN_RETARGET_SCENARIOS", "").split(",") if n]   # a developer's run of a few
+
     def scenario(name):
         def wrap(fn):
+            if only and name not in only:
+                return fn
             try:
                 R[name] = fn()
             except Exception:  # noqa: BLE001
@@ -626,28 +630,61 @@ def _bpy_main(zip_path: Path, work: Path) -> None:   # noqa: C901 - one scenario
 
     @scenario("units_and_shading")
     def _():
-        """A scene whose Unit Scale is 0.01 (centimetres); a PLY target without normals (every face flat)."""
-        reset()
-        bpy.context.scene.unit_settings.scale_length = 0.01
+        """A scene whose Unit Scale is 0.01 (centimetres: 170 units show as 1.7 m); a PLY target without normals
+        (every face flat)."""
+        def cm_scene():
+            reset()
+            bpy.context.scene.unit_settings.scale_length = 0.01
+            return bpy.context.scene
+        sc = cm_scene()
         assert ops.import_scans(directory=str(src_dir)) == {"FINISHED"}
+        st = sc.scan_retarget
+        first = trimesh.load(sorted(src_dir.glob("*.ply"))[0], process=False).vertices
+        out = {"scan_units_per_file_metre": float(np.ptp(evaluated_co(st.source)[:, 2]) / np.ptp(first[:, 2]))}
         assert ops.import_target(filepath=str(target)) == {"FINISHED"}
-        tgt = bpy.context.scene.scan_retarget.target
-        out = {"flat_faces": sum(not p.use_smooth for p in tgt.data.polygons)}
-        assert ops.retarget() == {"FINISHED"}
+        tgt = st.target
+        out["target_units_per_file_metre"] = float(np.ptp(evaluated_co(tgt)[:, 2]) / np.ptp(V0[:, 2]))
+        out["flat_faces"] = sum(not p.use_smooth for p in tgt.data.polygons)
+        out["retarget"] = call(ops.retarget, save_npz=str(work / "cm_scene.npz"))
+        res = np.load(work / "cm_scene.npz")
+        rig = st.rig
+        names = mod("nets.core.skeleton").JOINT_NAMES
+        heads = np.array([rig.data.bones[n].head_local for n in names])
+        out["bone_heads_err"] = float(np.abs(heads - 100 * res["rest_joints"]).max())
+        sc.frame_set(sc.frame_start + 5)
+        out["posed_err"] = float(np.abs(evaluated_co(tgt) - 100 * res["vertices"][5]).max())
+        out["npz_height_m"] = float(np.ptp(res["vertices"][5][:, 2]))
         out["fbx"] = call(ops.export, filepath=str(work / "cm_scene.fbx"))
         out["glb"] = call(ops.export, filepath=str(work / "cm_scene.glb"))
+        out["after_export_err"] = float(np.abs(evaluated_co(tgt) - 100 * res["vertices"][5]).max())
         g = glb_json(work / "cm_scene.glb")
         prim = g["meshes"][0]["primitives"][0]
         out["glb_vertices"] = glb_accessor(g, prim["attributes"]["POSITION"])["count"]
         out["mesh_vertices"] = len(tgt.data.vertices)
         heights = {}
         for name in ("cm_scene.fbx", "cm_scene.glb"):
-            reset()
-            importer = bpy.ops.import_scene.fbx if name.endswith(".fbx") else bpy.ops.import_scene.gltf
-            importer(filepath=str(work / name))
-            meshes = sorted((o for o in bpy.data.objects if o.type == "MESH"), key=lambda o: -len(o.data.vertices))
-            heights[name] = float(np.ptp(evaluated_co(meshes[0])[:, 2]))
+            for unit in (1.0, 0.01):   # read back at one metre a unit, and into a centimetre scene (glTF: 170 units)
+                reset()
+                bpy.context.scene.unit_settings.scale_length = unit
+                importer = bpy.ops.import_scene.fbx if name.endswith(".fbx") else bpy.ops.import_scene.gltf
+                importer(filepath=str(work / name))
+                meshes = sorted((o for o in bpy.data.objects if o.type == "MESH"), key=lambda o: -len(o.data.vertices))
+                heights[f"{name} at {unit}"] = float(np.ptp(evaluated_co(meshes[0])[:, 2]))
         out["heights"] = heights
+        # a glTF target in metres, Units given as Metres: Blender's importer scales it to the scene's units first
+        trimesh.Trimesh(V0 @ np.array([[1, 0, 0], [0, 0, 1], [0, -1, 0]]).T, F0, process=False).export(
+            work / "target_m.glb")   # glTF's +Y up
+        sc = cm_scene()
+        out["glb_target"] = call(ops.import_target, filepath=str(work / "target_m.glb"), units="METERS")
+        if out["glb_target"][0] == ["FINISHED"]:
+            out["glb_target_units_per_metre"] = float(np.ptp(evaluated_co(sc.scan_retarget.target)[:, 2])
+                                                      / np.ptp(V0[:, 2]))
+        # the active mesh as the target: a body already in the scene at 170 units
+        sc = cm_scene()
+        ob = bpy.data.objects.new("hero", mod("addon.scan_io").mesh_from_arrays("hero", 100 * V0, F0))
+        sc.collection.objects.link(ob)
+        bpy.context.view_layer.objects.active = ob
+        out["active_target"] = call(ops.import_target)
         return out
 
     @scenario("memory")
@@ -950,10 +987,29 @@ if __name__ != "__main__":
 
     def test_fbx_in_a_centimetre_scene(report):
         """A workflow probe: in a scene with Unit Scale 0.01 the FBX (1 m = 1 unit) held a body 2 cm tall: the exporter
-        applied the scene's unit scale to a rig built in metres, as the glTF does not."""
+        applied the scene's unit scale to a rig built in metres, as the glTF does not. The files hold metres: read
+        back at one metre a unit the body is its 1.7 m; Blender's glTF importer puts it at 170 units in a centimetre
+        scene, as its FBX importer does."""
         r = scenario(report, "units_and_shading")
-        assert r["fbx"] == [["FINISHED"], ""] and r["glb"] == [["FINISHED"], ""]
-        assert all(1.5 < h < 2.3 for h in r["heights"].values()), r["heights"]
+        assert r["fbx"] == [["FINISHED"], ""] and r["glb"] == [["FINISHED"], ""], r
+        h = r["heights"]
+        for f in ("cm_scene.fbx", "cm_scene.glb"):
+            assert 1.5 < h[f"{f} at 1.0"] < 2.3, h
+            assert abs(h[f"{f} at 0.01"] / h[f"{f} at 1.0"] - 100) < 1e-3, h
+
+    def test_a_centimetre_scene_holds_the_body_in_its_units(report):
+        """A workflow probe: the importers and the rig ignored the scene's Unit Scale, so in a scene at 0.01 (Unreal's
+        centimetres) the scans, the target and the rig came in at one metre a unit and showed as 1.7 cm tall, and a
+        .glb target given as Metres came in 100 times too tall (Blender's glTF importer scales to the scene's units).
+        Now every length in the scene is 100 units a metre, and the arrays saved are still metres."""
+        r = scenario(report, "units_and_shading")
+        assert r["retarget"] == [["FINISHED"], ""], r
+        assert abs(r["scan_units_per_file_metre"] - 100) < 1e-3 and abs(r["target_units_per_file_metre"] - 100) < 1e-3, r
+        assert r["bone_heads_err"] < 1e-3 and r["posed_err"] < 1e-2, r        # units: 1e-2 units = 0.1 mm
+        assert r["after_export_err"] < 1e-2, r                                 # the export left the scene as it was
+        assert 1.0 < r["npz_height_m"] < 2.3, r
+        assert r["glb_target"] == [["FINISHED"], ""] and abs(r["glb_target_units_per_metre"] - 100) < 0.01, r
+        assert r["active_target"] == [["FINISHED"], ""], r
 
     def test_target_without_normals_shaded_smooth(report):
         """A workflow probe: a PLY target without normals came in with every face flat (faceted), so the GLB split its
