@@ -15,8 +15,6 @@ A :class:`RetargetJob` runs in stages:
 from __future__ import annotations
 
 import os
-import stat
-import tempfile
 import time
 from pathlib import Path
 
@@ -198,16 +196,16 @@ class RetargetJob:
         if msg:
             raise RetargetError(msg)
         out = self.outputs()
-        tmp = self.write_npz_temp(out) if self.save_path else ""
+        pending = self.write_npz_temp(out) if self.save_path else None
         step = scan_io.frame_step(context.scene, self.fps)
         try:
             rig = build_scene(context, tgt, out, self.start, self.in_place, self.keep_previous, step, self.unit)
-            if tmp:
-                os.replace(tmp, self.save_path)
-                tmp = ""
+            if pending is not None:
+                pending.commit()
+                pending = None
         finally:
-            if tmp and os.path.exists(tmp):
-                os.remove(tmp)
+            if pending is not None:
+                pending.discard()
         s = settings(context)
         s.rig = rig
         n = len(self)
@@ -220,27 +218,25 @@ class RetargetJob:
                     f"{scene.render.fps / scene.render.fps_base:g} fps")
         return msg
 
-    def write_npz_temp(self, out) -> str:
-        """The arrays in a temporary file beside ``save_path`` (moved in place once the scene is built)."""
-        folder = os.path.dirname(self.save_path)
-        fd, tmp = tempfile.mkstemp(prefix=".scan_retarget_", suffix=".npz", dir=folder)
+    def write_npz_temp(self, out):
+        """The arrays in a temporary file beside ``save_path``, as the command writes its ``--out``
+        (``nets.runtime.cli.Output``): ``commit()`` moves it in place once the scene is built, a file it replaces
+        keeping its permissions; ``discard()`` leaves nothing."""
+        from ..nets.core.inputs import InputError
+        from ..nets.runtime.cli import Output
         try:
-            try:   # a file it replaces keeps its permissions (as the command's --out does)
-                mode = stat.S_IMODE(os.stat(self.save_path).st_mode)
-            except FileNotFoundError:
-                umask = os.umask(0)
-                os.umask(umask)
-                mode = 0o666 & ~umask   # as a plainly created file (mkstemp makes it private)
-            os.chmod(tmp, mode)
-            with os.fdopen(fd, "wb") as f:
-                self.write_npz(f, out)
+            pending = Output(Path(self.save_path))
+        except InputError:
+            raise RetargetError(f"cannot write save_npz {self.save_path}: the folder is not writable") from None
+        try:
+            self.write_npz(pending.file, out)
         except OSError as e:
-            os.remove(tmp)
+            pending.discard()
             raise RetargetError(f"cannot write save_npz {self.save_path}: {e.strerror}") from None
         except Exception:
-            os.remove(tmp)
+            pending.discard()
             raise
-        return tmp
+        return pending
 
     def write_npz(self, file, out) -> None:
         """SPEC 7's arrays into ``file``, the vertices posed POSE frames at a time as they are written."""

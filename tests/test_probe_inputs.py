@@ -267,6 +267,35 @@ def test_out_replaced_keeps_its_permissions(capsys, weights, work):
     assert stat.S_IMODE((work / "new.npz").stat().st_mode) == 0o666 & ~umask
 
 
+def test_out_without_tmpfile_or_fchmod(tmp_path, monkeypatch):
+    """The output path where the system has no anonymous files (macOS, Windows: a named ``.part`` file) nor
+    ``os.fchmod`` (Windows before Python 3.13): a replaced file keeps its mode, a discarded one leaves nothing, and
+    the file is closed before it is moved (Windows cannot rename an open file). Blender's save_npz takes this path
+    too (``ops.retarget.RetargetJob.write_npz_temp``)."""
+    from nets.runtime.cli import Output
+    monkeypatch.delattr(os, "O_TMPFILE", raising=False)
+    monkeypatch.delattr(os, "fchmod", raising=False)
+    real_replace = os.replace
+    closed = []
+
+    def replace(a, b):
+        closed.append(out.file.closed)
+        real_replace(a, b)
+    monkeypatch.setattr(os, "replace", replace)
+    path = tmp_path / "r.npz"
+    path.write_bytes(b"old")
+    path.chmod(0o640)
+    out = Output(path)
+    assert out.tmp is not None and out.tmp.parent == tmp_path
+    out.file.write(b"new")
+    out.commit()
+    assert path.read_bytes() == b"new" and stat.S_IMODE(path.stat().st_mode) == 0o640 and closed == [True]
+    out = Output(tmp_path / "gone.npz")
+    out.file.write(b"x")
+    out.discard()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["r.npz"]
+
+
 # ----------------------------------------------------------------------------------------------- stray points
 
 def _strays(scan, n=20, away=1.5, seed=0):

@@ -125,11 +125,15 @@ class Output:
         self.file = os.fdopen(fd, "w+b")
 
     def commit(self) -> None:
+        """Move the file into place (the command's ``--out``, Blender's ``save_npz``: one path for both). A file it
+        replaces keeps its permissions: the new file takes its place, not its mode bits."""
         self.file.flush()
-        try:            # an --out that exists keeps its permissions: the new file replaces it, not its mode bits
-            os.fchmod(self.file.fileno(), stat.S_IMODE(os.stat(self.path).st_mode))
+        try:
+            mode = stat.S_IMODE(os.stat(self.path).st_mode)
         except FileNotFoundError:
-            pass
+            mode = None
+        if mode is not None and hasattr(os, "fchmod"):   # Windows has no fchmod before Python 3.13
+            os.fchmod(self.file.fileno(), mode)
         os.fsync(self.file.fileno())
         if self.tmp is None:                      # give the anonymous file a name, then move it over the output
             tmp = self.path.parent / f".{secrets.token_hex(4)}.npz.part"
@@ -139,9 +143,11 @@ class Output:
             finally:
                 os.close(root)
             self.tmp = tmp
+        self.file.close()                         # closed before the move: Windows cannot rename an open file
+        if mode is not None and not hasattr(os, "fchmod"):
+            os.chmod(self.tmp, mode)
         os.replace(self.tmp, self.path)
         self.tmp = None
-        self.file.close()
 
     def discard(self) -> None:
         try:
