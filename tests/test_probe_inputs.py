@@ -340,3 +340,28 @@ def test_stray_points_are_dropped(capsys, weights, work, demo):
     with np.load(work / "s.npz") as a, np.load(work / "l.npz") as b, np.load(work / "c.npz") as c:
         np.testing.assert_allclose(a["joints"], b["joints"], atol=1e-6)
         assert np.linalg.norm(a["joints"] - c["joints"], axis=-1).max() < 0.015
+
+
+# ----------------------------------------------------------------------------------------------- dropped frames
+
+@pytest.mark.parametrize("names, said", [
+    (["0000.ply", "0001.ply", "0002.ply"], ""),                                   # consecutive
+    (["0000.ply", "0002.ply", "0004.ply"], ""),                                   # every other frame kept: a step
+    (["f_0000.ply", "f_0001.ply", "f_0003.ply", "f_0004.ply", "f_0008.ply"], "2 time(s), 4 frame(s)"),
+    (["take2_0001.ply", "take2_0002.ply", "take2_0005.ply"], "1 time(s), 2 frame(s)"),   # the last number counts
+    (["a.ply", "b.ply", "c.ply"], ""),                                            # no numbers
+    (["0001.ply", "0002.ply"], ""),                                               # too few to tell
+])
+def test_frame_gaps(names, said):
+    from nets.core.inputs import frame_gaps
+    note = frame_gaps(names)
+    assert (said in note and note) if said else note == ""
+
+
+def test_dropped_frames_are_said(capsys, weights, work):
+    """A capture that dropped frames (0002 and 0003 missing) came in without a word, its motion jumping there: the
+    command says so in a note, and still writes one frame per file (SPEC 6: the names' natural order)."""
+    (work / "frames" / "0002.ply").unlink()
+    (work / "frames" / "0003.ply").unlink()
+    err = ok(capsys, weights, *job(work, source="frames"), frames=4)
+    assert "frame numbers skip 1 time(s), 2 frame(s) missing (after 0001.ply)" in err, err

@@ -206,6 +206,33 @@ def natural_key(s: str):
     return [int(t) if t.isdigit() else t.lower() for t in re.split(r"(\d+)", s)]
 
 
+def frame_gaps(names) -> str:
+    """A note when the frames' numbers skip ('' when they do not): a capture that dropped frames (0041 then 0043)
+    is still read as consecutive frames (SPEC 6: the natural order of the names), so its motion jumps there, and a
+    user should know. The number is the last run of digits of each name's stem; names without one, numbers that
+    do not rise, or fewer than 3 frames say nothing. A sequence numbered by a step (every other frame: 0, 2, 4)
+    is not a gap: the step is the smallest rise."""
+    nums = []
+    for n in names:
+        digits = re.findall(r"\d+", str(n).rsplit(".", 1)[0])
+        if not digits:
+            return ""
+        nums.append(int(digits[-1]))
+    if len(nums) < 3:
+        return ""
+    d = np.diff(np.asarray(nums, np.int64))
+    if (d <= 0).any():
+        return ""
+    step = int(d.min())
+    gaps = np.nonzero(d > step)[0]
+    if not len(gaps):
+        return ""
+    missing = int((d[gaps] // step - 1).sum() + (d[gaps] % step > 0).sum())
+    after = ", ".join(str(names[i]) for i in gaps[:3]) + (" ..." if len(gaps) > 3 else "")
+    return (f"source: the frame numbers skip {len(gaps)} time(s), {missing} frame(s) missing (after {after}): the "
+            "scans are read as consecutive frames, so the motion jumps there")
+
+
 def load_points_file(path: Path, what: str | None = None):
     """(points (N, 3) float32, faces (M, 3) int64 or None) from a mesh or point-cloud file, vertex order kept.
 
@@ -288,6 +315,9 @@ class FolderSource(Source):
         if other:
             self.notes.append(f"source: skipped {len(other)} file(s) of another format in {path.name}: "
                               f"{', '.join(other[:3])}{' ...' if len(other) > 3 else ''}")
+        gaps = frame_gaps(self.names)
+        if gaps:
+            self.notes.append(gaps)
 
     def chunks(self, size: int = 256):
         for s in range(0, len(self.files), size):
