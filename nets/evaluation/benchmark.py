@@ -106,7 +106,8 @@ def bench_current(frames: int, weights: Path | None, hypotheses: int | None = No
     r.floors = [low]                                   # (for the root rule)
     r.scan_floors = [low] if r.floor_contact is not None else []      # (for the floor contact)
     r.point_clouds = [subsample(scans[0], r.point_refiner.points, POINT_SEED)] if r.point_refiner is not None else []
-    r.head_scans = [scans[0]] if r.head is not None else []       # (for the head's turn)
+    r.head_scans = [scans[0]] if getattr(r, "head", None) is not None else []   # (for the head's turn; an earlier
+                                                                                 # commit's worktree has none)
     r._retarget(src)
     h = np.array([r.rest_joints[0, 2]], np.float32)
     t_smrm = _timeit(lambda: r.smrm(src[None], src, h, r.rest_joints[None], r.state), frames)
@@ -146,7 +147,7 @@ def bench_current(frames: int, weights: Path | None, hypotheses: int | None = No
     r.reset()
     it = iter(range(10 ** 9))
     t_step = _timeit(lambda: r.step(scans[next(it) % len(scans)]), frames)
-    saved = (rt.forward_kinematics, rt.subsample, r.smrm)
+    saved = (rt.forward_kinematics, rt.subsample, r.smrm, getattr(rt, "head_axis", None))
     r._hypotheses, r._follow, r.smrm = (timed(r, "_hypotheses", "SKR"), timed(r, "_follow", "SKR"),
                                         timed(r, "smrm", "SMRM"))
     r.pose_vertices = timed(r, "pose_vertices", "LBS")
@@ -155,12 +156,16 @@ def bench_current(frames: int, weights: Path | None, hypotheses: int | None = No
     r.settled = timed(r, "settled", "swing after the rotation smoother")
     rt.forward_kinematics = timed(rt, "forward_kinematics", "FK")
     rt.subsample = timed(rt, "subsample", "subsample")
+    if saved[3] is not None:
+        rt.head_axis = timed(rt, "head_axis", "the head's turn (its axis read on the scan)")
     r.reset()
     t0 = time.perf_counter()
     for i in range(frames):
         r.step(scans[i % len(scans)])
     total = time.perf_counter() - t0
-    rt.forward_kinematics, rt.subsample, r.smrm = saved
+    rt.forward_kinematics, rt.subsample, r.smrm = saved[:3]
+    if saved[3] is not None:
+        rt.head_axis = saved[3]
     del r._hypotheses, r._follow, r.pose_vertices, r._refined_after, r._point_refined, r.settled   # the methods again
     parts = {k: 1000 * v / frames for k, v in parts.items()}
     parts["the rest (checks, smoothing, choice, root rule, floor contact, results)"] = 1000 * total / frames - sum(parts.values())
