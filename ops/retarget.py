@@ -47,17 +47,27 @@ def bake_transform(obj) -> None:
 
     The shape keys move with the mesh (``Mesh.transform`` leaves them by default, and the Basis key, which is
     what Blender shows, stayed where the transform had been). The object's children keep their place: those
-    parented to the object get the transform in their parent inverse (they jumped by it); those parented to a
-    vertex follow its position, which does not move.
+    parented to the object get the transform in their parent inverse (they jumped by it); those parented to
+    vertices get in theirs what their parent's new frame changed, measured: one vertex gives a position alone,
+    which does not move, but three give a frame that carried the object's scale (a child moved 0.8 m under a
+    target scaled 2, turned and moved; a scratch run, not recorded).
     """
     M = obj.matrix_world.copy()
     obj.parent = None
+    vertex_children = []
     if M != M.Identity(4):
+        vertex_children = [(c, c.matrix_world.copy()) for c in obj.children if c.parent_type != "OBJECT"]
         obj.data.transform(M, shape_keys=True)
         for child in obj.children:
             if child.parent_type == "OBJECT":
                 child.matrix_parent_inverse = M @ child.matrix_parent_inverse
     obj.matrix_world = M.Identity(4)
+    if vertex_children:
+        bpy.context.view_layer.update()     # the vertices' frames as they are now
+        for c, W in vertex_children:        # world = parent frame @ parent inverse @ basis, kept at W
+            B = c.matrix_basis.copy()
+            c.matrix_parent_inverse = (c.matrix_parent_inverse @ B @ c.matrix_world.inverted_safe() @ W
+                                       @ B.inverted_safe())
 
 
 def previous_rigs(tgt, name: str) -> list:

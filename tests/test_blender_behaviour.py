@@ -576,23 +576,30 @@ def _bpy_main(zip_path: Path, work: Path) -> None:   # noqa: C901 - one scenario
         to a vertex, a Subdivision Surface; then a re-run into a stack the user arranged, and a failure on top."""
         reset()
         assert ops.import_scans(directory=str(src_dir)) == {"FINISHED"}
-        me = mod("addon.scan_io").mesh_from_arrays("hero", V0 * 0.5, F0)
+        c, sn = np.cos(0.2), np.sin(0.2)     # the object turned 0.2 rad about Z, its mesh the other way (faces -Y)
+        me = mod("addon.scan_io").mesh_from_arrays("hero", (V0 * 0.5) @ np.array([[c, -sn, 0], [sn, c, 0], [0, 0, 1]]),
+                                                   F0)
         ob = bpy.data.objects.new("hero", me)
         bpy.context.collection.objects.link(ob)
         ob.scale, ob.location = (2, 2, 2), (0.3, 0.2, 0.0)
         ob.shape_key_add(name="Basis")
         ob.shape_key_add(name="smile")
         ob.modifiers.new("Subdiv", "SUBSURF")
+        ob.rotation_euler = (0.0, 0.0, 0.2)
         hat = bpy.data.objects.new("hat", None)
         eye = bpy.data.objects.new("eye", None)
-        for c in (hat, eye):
+        badge = bpy.data.objects.new("badge", None)
+        for c in (hat, eye, badge):
             bpy.context.collection.objects.link(c)
             c.parent = ob
         hat.location = (0, 0, 0.95)
         eye.parent_type, eye.parent_vertices = "VERTEX", (int(np.argmax(V0[:, 2])), 0, 0)
+        chest = np.argsort(np.abs(V0[:, 2] - 0.75 * V0[:, 2].max()) + np.abs(V0[:, 0]))[:3]
+        badge.parent_type, badge.parent_vertices = "VERTEX_3", tuple(int(i) for i in chest)
+        badge.location, badge.rotation_euler = (0.02, -0.05, 0.01), (0.3, 0.0, 0.1)
         bpy.context.view_layer.objects.active = ob
         bpy.context.view_layer.update()
-        world = {c.name: np.array(c.matrix_world) for c in (hat, eye)}
+        world = {c.name: np.array(c.matrix_world) for c in (hat, eye, badge)}
         rest_before = np.asarray(V0 * 0.5, np.float64) * 2 + [0.3, 0.2, 0.0]
         assert ops.import_target() == {"FINISHED"}
         out = {"retarget": call(ops.retarget, save_npz=str(work / "hero.npz"))}
@@ -620,12 +627,12 @@ def _bpy_main(zip_path: Path, work: Path) -> None:   # noqa: C901 - one scenario
         bpy.context.scene.scan_retarget.rig.location = (1, 0, 0)
         bpy.context.view_layer.update()
         keys_before = [np.array([d.co[:] for d in kb.data]) for kb in ob.data.shape_keys.key_blocks]
-        inverses = {c.name: np.array(c.matrix_parent_inverse) for c in (hat, eye)}
+        inverses = {c.name: np.array(c.matrix_parent_inverse) for c in (hat, eye, badge)}
         out["failed"] = failure_after("bind", ops.retarget)
         keys_after = [np.array([d.co[:] for d in kb.data]) for kb in ob.data.shape_keys.key_blocks]
         out["failed_keys_kept"] = all(np.array_equal(a, b) for a, b in zip(keys_before, keys_after))
         out["failed_inverses_kept"] = all(np.array_equal(np.array(c.matrix_parent_inverse), inverses[c.name])
-                                          for c in (hat, eye))
+                                          for c in (hat, eye, badge))
         return out
 
     @scenario("units_and_shading")
@@ -966,9 +973,12 @@ if __name__ != "__main__":
 
     def test_children_of_the_target_keep_their_place(report):
         """A workflow probe: a child of the target (a hat parented to it) jumped by the target's transform when it
-        was baked; one parented to a vertex stays with it."""
+        was baked, and one parented to three vertices (a badge) lost the transform's scale and moved; one parented
+        to a vertex stays with it."""
         r = scenario(report, "target_in_a_scene")
-        assert max(r["children_moved_m"].values()) < 1e-5, r["children_moved_m"]
+        moved = r["children_moved_m"]
+        # the badge's frame comes from three float32 vertices 1 to 2 cm apart: 0.1 mm of rounding (0.8 m before)
+        assert moved["hat"] < 1e-5 and moved["eye"] < 1e-5 and moved["badge"] < 1e-4, moved
 
     def test_armature_modifier_first_and_in_its_place(report):
         """A workflow probe: the Armature modifier was appended after a Subdivision Surface (deforming the subdivided
