@@ -109,6 +109,10 @@ of .ply/.obj/.stl/.off/.glb frames, some selected frames, or an .npz"""
         up, scale, note = scan_io.choose_axes(sample, "Y" if ext in scan_io.Y_UP_FORMATS else "Z",
                                               self.up_axis, self.units, upside_down_hint=True)
         seq = scan_io.converted(raw, path, names, up, scale)
+        if os.path.isdir(path):   # dropped frames (0041 then 0043): said, as the command says it
+            from ..nets.core.inputs import frame_gaps
+            gaps = frame_gaps([os.path.basename(f) for f in scan_io.frame_files(path, names)])
+            note = "; ".join(n for n in (note, gaps.removeprefix("source: ")) if n)
         scene = context.scene
         stem = os.path.basename(path.rstrip("/\\"))
         name = (os.path.splitext(stem)[0] if path.lower().endswith(".npz") else stem or "scans") + "_scans"
@@ -131,10 +135,6 @@ of .ply/.obj/.stl/.off/.glb frames, some selected frames, or an .npz"""
             scene.render.fps_base = scene.render.fps / self.fps
         s = settings(context)
         s.source, s.fps = obj, self.fps
-        if os.path.isdir(path):   # dropped frames (0041 then 0043): said, as the command says it
-            from ..nets.core.inputs import frame_gaps
-            gaps = frame_gaps([os.path.basename(f) for f in scan_io.frame_files(path, names)])
-            note = "; ".join(n for n in (note, gaps.removeprefix("source: ")) if n)
         extra = f"; {note}" if note else ""
         self.report({"INFO"}, f"{len(seq)} frames, {len(seq.points)} points in all{extra}")
         return {"FINISHED"}

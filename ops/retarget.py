@@ -70,6 +70,20 @@ def bake_transform(obj) -> None:
                                        @ B.inverted_safe())
 
 
+def unit_message(name: str, V, unit: float) -> None:
+    """Refuses a target whose height in metres (``V`` read at the scene's ``unit``) is no body's while a factor of
+    10, 100 or 1000 would make it one: its data was made at another Unit Scale (changed since Import Target), and
+    the networks' check would speak of metres and of the command's options."""
+    from ..nets.core.checks import HEIGHT_M
+    lo, hi = HEIGHT_M
+    h = float(np.ptp(V[:, 2])) if len(V) else 0.0
+    if lo <= h <= hi or not any(lo <= h * f <= hi for f in (1e-3, 1e-2, 1e-1, 10, 100, 1000)):
+        return
+    raise RetargetError(f"{name} is {h:.3g} m tall in this scene ({h * unit:.4g} units at its Unit Scale "
+                        f"{1 / unit:g}): a body is {lo}-{hi} m. If the Unit Scale changed since Import Target, set it "
+                        "back, or import the target again")
+
+
 def previous_rigs(tgt, name: str) -> list:
     """The armature objects earlier runs built for this target (its parent, its modifiers' objects, ``name``)."""
     found = []
@@ -155,6 +169,7 @@ class RetargetJob:
         from ..nets.runtime import Retargeter as NumpyRetargeter
         self.unit = scan_io.unit(context.scene)     # the networks read metres, the scene holds its units
         V, F = target_arrays(self.tgt, self.unit)
+        unit_message(self.tgt.name, V, self.unit)
         self.n_vertices = len(V)
         self.net = NumpyRetargeter(V, F, self.weights_dir, self.preset, self.points or None)
         self.frames, self.t_net, self.fed = [], 0.0, 0
@@ -208,11 +223,16 @@ class RetargetJob:
         out = self.outputs()
         pending = self.write_npz_temp(out) if self.save_path else None
         step = scan_io.frame_step(context.scene, self.fps)
-        try:
-            rig = build_scene(context, tgt, out, self.start, self.in_place, self.keep_previous, step, self.unit)
-            if pending is not None:
+        def commit():   # inside build_scene's rollback: a file that cannot be moved in place leaves no rig
+            try:
                 pending.commit()
-                pending = None
+            except OSError as e:
+                raise RetargetError(f"cannot replace save_npz {self.save_path} ({e.strerror}): is it open in "
+                                    "another program?") from None
+        try:
+            rig = build_scene(context, tgt, out, self.start, self.in_place, self.keep_previous, step, self.unit,
+                              commit if pending is not None else None)
+            pending = None
         finally:
             if pending is not None:
                 pending.discard()
@@ -236,8 +256,8 @@ class RetargetJob:
         from ..nets.runtime.cli import Output
         try:
             pending = Output(Path(self.save_path))
-        except InputError:
-            raise RetargetError(f"cannot write save_npz {self.save_path}: the folder is not writable") from None
+        except InputError as e:     # its message names the folder and the system's reason
+            raise RetargetError(f"save_npz: {str(e).removeprefix('--out ')}") from None
         try:
             self.write_npz(pending.file, out)
         except OSError as e:
@@ -265,11 +285,12 @@ class RetargetJob:
 
 
 def build_scene(context, tgt, out: dict, start: int, in_place: bool, keep_previous: bool, frame_step: float = 1.0,
-                unit: float = 1.0):
+                unit: float = 1.0, before_commit=None):
     """Stage 3, all or nothing: returns the new rig; on any error the scene is as it was and the error raised.
     ``frame_step``: scene frames per result frame (:func:`addon.scan_io.frame_step`, :func:`armature.animate`);
     ``unit``: the scene's Blender units a metre (:func:`addon.scan_io.unit`), the rig's lengths are ``out``'s
-    metres times it (the rotations and weights have no unit)."""
+    metres times it (the rotations and weights have no unit); ``before_commit``: called once the rig is built and
+    bound, before the old rigs go (``save_npz``'s move into place): if it raises, the scene is rolled back too."""
     from ..nets.core.skeleton import JOINT_NAMES, PARENTS
     name = f"{tgt.name}_rig"
     old = previous_rigs(tgt, name)
@@ -297,6 +318,8 @@ def build_scene(context, tgt, out: dict, start: int, in_place: bool, keep_previo
                          in_place, frame_step)
         armature.write_vertex_groups(tgt, out["weights"], JOINT_NAMES)
         armature.bind(tgt, rig, keep=keep)
+        if before_commit is not None:
+            before_commit()
     except Exception:
         rollback.undo()
         state.restore()

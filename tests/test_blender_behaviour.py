@@ -678,6 +678,36 @@ def _bpy_main(zip_path: Path, work: Path) -> None:   # noqa: C901 - one scenario
                 meshes = sorted((o for o in bpy.data.objects if o.type == "MESH"), key=lambda o: -len(o.data.vertices))
                 heights[f"{name} at {unit}"] = float(np.ptp(evaluated_co(meshes[0])[:, 2]))
         out["heights"] = heights
+        # the same take exported from a scene at one metre a unit and from the centimetre one, the rig moved and
+        # turned in each (by the same metres): read back, the files pose the same vertices (location keys, the
+        # objects' own translations, the bones and the mesh all scaled back to metres)
+        for unit in (1.0, 0.01):
+            sc = cm_scene()
+            sc.unit_settings.scale_length = unit
+            assert ops.import_scans(directory=str(src_dir)) == {"FINISHED"}
+            assert ops.import_target(filepath=str(target)) == {"FINISHED"}
+            assert ops.retarget() == {"FINISHED"}
+            rig = sc.scan_retarget.rig
+            rig.location, rig.rotation_euler = tuple(np.array([0.4, -0.3, 0.1]) / unit), (0.0, 0.0, 0.5)
+            for ext in ("glb", "fbx"):
+                for root in ("PELVIS", "ROOT_BONE"):
+                    out[f"moved_{unit}_{ext}_{root}"] = call(ops.export, filepath=str(work / f"moved_{unit}_{root}.{ext}"),
+                                                             root_motion=root)
+        read = {}
+        for ext in ("glb", "fbx"):
+            for root in ("PELVIS", "ROOT_BONE"):
+                for unit in (1.0, 0.01):
+                    reset()
+                    importer = bpy.ops.import_scene.fbx if ext == "fbx" else bpy.ops.import_scene.gltf
+                    importer(filepath=str(work / f"moved_{unit}_{root}.{ext}"))
+                    mesh = max((o for o in bpy.data.objects if o.type == "MESH"), key=lambda o: len(o.data.vertices))
+                    poses = []
+                    for f in (1, 6, 11):
+                        bpy.context.scene.frame_set(f)
+                        poses.append(evaluated_co(mesh))
+                    read[unit] = np.array(poses)
+                out[f"moved_{ext}_{root}_err_m"] = float(np.abs(read[1.0] - read[0.01]).max())
+                out[f"moved_{ext}_{root}_travel_m"] = float(np.abs(read[1.0][2] - read[1.0][0]).max())
         # a glTF target in metres, Units given as Metres: Blender's importer scales it to the scene's units first
         trimesh.Trimesh(V0 @ np.array([[1, 0, 0], [0, 0, 1], [0, -1, 0]]).T, F0, process=False).export(
             work / "target_m.glb")   # glTF's +Y up
@@ -750,6 +780,20 @@ def _bpy_main(zip_path: Path, work: Path) -> None:   # noqa: C901 - one scenario
             out["retarget_npz_write_fails"] = failure(ops.retarget, save_npz=str(work / "ok.npz"))
         finally:
             rt.RetargetJob.write_npz_temp = real
+        # the move into place fails (Windows: the old .npz open in another program): no rig, no temporary file
+        import importlib
+        cli = importlib.import_module(f"{PKG}.nets.runtime.cli")   # (the job imports it when it writes)
+        real_commit = cli.Output.commit
+
+        def held_open(self):
+            raise PermissionError(13, "Permission denied")
+        cli.Output.commit = held_open
+        try:
+            out["retarget_npz_commit_fails"] = failure(ops.retarget, save_npz=str(work / "held.npz"))
+        finally:
+            cli.Output.commit = real_commit
+        out["retarget_npz_commit_fails"]["left"] = sorted(p.name for p in work.iterdir() if "held" in p.name
+                                                          or p.name.endswith(".part"))
         prefs = bpy.context.preferences.addons[PKG].preferences
         prefs.weights_path = str(work / "empty")
         out["retarget_no_weights"] = failure(ops.retarget)
@@ -1019,6 +1063,10 @@ if __name__ != "__main__":
         assert r["after_export_err"] < 1e-2, r                                 # the export left the scene as it was
         assert 1.0 < r["npz_height_m"] < 2.3, r
         assert r["glb_target"] == [["FINISHED"], ""] and abs(r["glb_target_units_per_metre"] - 100) < 0.01, r
+        for ext in ("glb", "fbx"):          # the files from the two scenes, the rig moved and turned, read back alike
+            for root in ("PELVIS", "ROOT_BONE"):
+                assert r[f"moved_1.0_{ext}_{root}"] == r[f"moved_0.01_{ext}_{root}"] == [["FINISHED"], ""], r
+                assert r[f"moved_{ext}_{root}_err_m"] < 1e-4 < 0.01 < r[f"moved_{ext}_{root}_travel_m"], r
         assert r["active_target"] == [["FINISHED"], ""], r
 
     def test_target_without_normals_shaded_smooth(report):
@@ -1038,6 +1086,8 @@ if __name__ != "__main__":
         r = scenario(report, "failures")
         assert len(r) >= 25
         assert "cut short" in r["target_cut_ply"]["message"], r["target_cut_ply"]
+        held = r["retarget_npz_commit_fails"]      # the rig was left in the scene when the .npz could not be moved
+        assert "open in another program" in held["message"] and held.pop("left") == [], held
         for case, f in r.items():
             assert f["result"] == "RuntimeError", (case, f)
             assert one_line(f["message"]), (case, f["message"])
