@@ -159,13 +159,15 @@ def bench_current(frames: int, weights: Path | None, hypotheses: int | None = No
     if saved[3] is not None:
         rt.head_axis = timed(rt, "head_axis", "the head's turn (its axis read on the scan)")
     r.reset()
-    t0 = time.perf_counter()
-    for i in range(frames):
-        r.step(scans[i % len(scans)])
-    total = time.perf_counter() - t0
-    rt.forward_kinematics, rt.subsample, r.smrm = saved[:3]
-    if saved[3] is not None:
-        rt.head_axis = saved[3]
+    try:
+        t0 = time.perf_counter()
+        for i in range(frames):
+            r.step(scans[i % len(scans)])
+        total = time.perf_counter() - t0
+    finally:                          # the module's functions as they were, whatever happened
+        rt.forward_kinematics, rt.subsample, r.smrm = saved[:3]
+        if saved[3] is not None:
+            rt.head_axis = saved[3]
     del r._hypotheses, r._follow, r.pose_vertices, r._refined_after, r._point_refined, r.settled   # the methods again
     parts = {k: 1000 * v / frames for k, v in parts.items()}
     parts["the rest (checks, smoothing, choice, root rule, floor contact, results)"] = 1000 * total / frames - sum(parts.values())
