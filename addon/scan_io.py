@@ -50,6 +50,7 @@ class PackedSequence:
         self.offsets = np.cumsum([0] + [len(s) for s in scans]).astype(np.int64)
         self.points = np.concatenate([np.asarray(s, np.float32) for s in scans]) if scans else np.zeros((0, 3), np.float32)
         self.signature = signature
+        self.notes: list = []       # what :func:`cleaned` dropped from the frames, in words
 
     def __len__(self) -> int:
         return len(self.offsets) - 1
@@ -152,8 +153,37 @@ def choose_axes(samples, default_up: str, up: str = "AUTO", units: str = "AUTO",
 
 # -- where a sequence comes from, and its cache --------------------------------------------------------------
 
-def source_key(path: str, files=(), up: str = "Z", scale: float = 1.0) -> str:
-    return json.dumps([path, list(files), up, float(scale)])
+def source_key(path: str, files=(), up: str = "Z", scale: float = 1.0, clean: bool = True) -> str:
+    return json.dumps([path, list(files), up, float(scale), bool(clean)])
+
+
+def frame_names(path: str, files, n: int) -> list[str]:
+    """The frames' names for messages: the files' of a folder, else 'frame i' of an .npz."""
+    if os.path.isdir(path):
+        names = [os.path.basename(f) for f in frame_files(path, files)]
+        if len(names) == n:
+            return names
+    return [f"frame {i}" for i in range(n)]
+
+
+def cleaned(seq: PackedSequence, names) -> PackedSequence:
+    """The sequence (metres, Z up) less what the command drops from a source's frames: stray points, a floor, and
+    objects apart from the body (``nets.core.checks.detect_cleaning``, the same rule; the command drops those only
+    with --keep-largest-island, an importer shows what it drops and says so in ``notes``). Raises InputError for a
+    second person in the scans. The Blender path read the scans as they were: a ball beside the body moved the
+    joints 54 cm (a probe of studio input, scratch runs)."""
+    from ..nets.core.checks import FLOOR_FRAMES, Fix, detect_cleaning, tell_frame
+    frames = seq.frames()
+    told = [tell_frame(f) for f in frames]
+    fix = Fix()
+    head = frames[:FLOOR_FRAMES]
+    detect_cleaning(fix, [t[1] for t in told], [t[2] for t in told], [t[3] for t in told], names, head,
+                    names[:len(head)], True, option="")
+    if fix.identity:
+        return seq
+    out = PackedSequence([fix.apply(f) for f in frames], seq.signature)
+    out.notes = [n.removeprefix("source: ") for n in fix.notes]
+    return out
 
 
 def frame_files(path: str, files=()) -> list[str]:
@@ -185,7 +215,7 @@ def read_frames(path: str, files=(), progress=None) -> list[np.ndarray]:
     """
     from pathlib import Path
 
-    from ..nets.core.inputs import InputError, load_points_file, load_source
+    from ..nets.core.inputs import InputError, load_scan_file, load_source
     if not files:
         return load_source(path, progress)
     paths = frame_files(path, files)
@@ -193,18 +223,19 @@ def read_frames(path: str, files=(), progress=None) -> list[np.ndarray]:
     for i, p in enumerate(paths):
         if not os.path.isfile(p):
             raise InputError(f"source file {p} does not exist")
-        out.append(load_points_file(Path(p))[0])
+        out.append(load_scan_file(Path(p), None, i))   # as the command reads a frame (a mesh by its surface)
         if progress:
             progress(i + 1, len(paths))
     return out
 
 
-def load_sequence(path: str, files=(), up: str = "Z", scale: float = 1.0, wm=None) -> PackedSequence:
-    """The converted source sequence, read again when its files changed since it was cached.
+def load_sequence(path: str, files=(), up: str = "Z", scale: float = 1.0, wm=None, clean: bool = True) -> PackedSequence:
+    """The converted source sequence (with ``clean``, less what :func:`cleaned` drops), read again when its files
+    changed since it was cached.
 
     Shows progress on the window manager ``wm`` if given; raises ``nets.core.inputs.InputError`` on bad input.
     """
-    key = source_key(path, files, up, scale)
+    key = source_key(path, files, up, scale, clean)
     sig = signature(path, files)
     seq = _SEQUENCES.get(key)
     if seq is not None and (sig is None or seq.signature == sig):   # unchanged, or the files are gone
@@ -217,17 +248,19 @@ def load_sequence(path: str, files=(), up: str = "Z", scale: float = 1.0, wm=Non
         if wm is not None:
             wm.progress_end()
     seq = PackedSequence([convert(f, up, scale) for f in frames], sig)
+    if clean:
+        seq = cleaned(seq, frame_names(path, files, len(seq)))
     _SEQUENCES[key] = seq
     return seq
 
 
 def converted(raw: PackedSequence, path: str, files, up: str, scale: float) -> PackedSequence:
-    """``raw`` (cached in the file's own axes and units) converted, cached in its place."""
-    if (up, scale) == ("Z", 1.0):
-        return raw
+    """``raw`` (read with ``clean=False``, cached in the file's own axes and units) converted and
+    :func:`cleaned`, cached in its place."""
     seq = PackedSequence([], raw.signature)
-    seq.offsets, seq.points = raw.offsets, convert(raw.points, up, scale)
-    _SEQUENCES.pop(source_key(path, files, "Z", 1.0), None)
+    seq.offsets, seq.points = raw.offsets, (raw.points if (up, scale) == ("Z", 1.0) else convert(raw.points, up, scale))
+    seq = cleaned(seq, frame_names(path, files, len(seq)))
+    _SEQUENCES.pop(source_key(path, files, "Z", 1.0, False), None)
     _SEQUENCES[source_key(path, files, up, scale)] = seq
     return seq
 

@@ -102,7 +102,7 @@ of .ply/.obj/.stl/.off/.glb frames, some selected frames, or an .npz"""
         if not ext and os.path.isdir(path):
             first = scan_io.frame_files(path)[:1]
             ext = os.path.splitext(first[0])[1].lower() if first else ""
-        raw = scan_io.load_sequence(path, names, "Z", 1.0, wm)   # the file's own axes and units
+        raw = scan_io.load_sequence(path, names, "Z", 1.0, wm, clean=False)   # the file's own axes and units
         if len(raw) < 2:
             raise RetargetError(f"{path} holds {len(raw)} frame(s): a motion needs at least 2")
         sample = [raw.frame(i) for i in sorted({0, len(raw) // 2, len(raw) - 1})]
@@ -113,6 +113,7 @@ of .ply/.obj/.stl/.off/.glb frames, some selected frames, or an .npz"""
             from ..nets.core.inputs import frame_gaps
             gaps = frame_gaps([os.path.basename(f) for f in scan_io.frame_files(path, names)])
             note = "; ".join(n for n in (note, gaps.removeprefix("source: ")) if n)
+        note = "; ".join(n for n in [note] + seq.notes if n)   # stray points, a floor, objects apart: dropped
         scene = context.scene
         stem = os.path.basename(path.rstrip("/\\"))
         name = (os.path.splitext(stem)[0] if path.lower().endswith(".npz") else stem or "scans") + "_scans"

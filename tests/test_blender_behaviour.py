@@ -724,6 +724,34 @@ def _bpy_main(zip_path: Path, work: Path) -> None:   # noqa: C901 - one scenario
         out["active_target"] = call(ops.import_target)
         return out
 
+    @scenario("objects_in_the_scans")
+    def _():
+        """Scans with a ball beside the body and a few stray points: the importer drops them as the command does
+        (it read the scans as they were: the ball moved the joints half a metre in the command's probe)."""
+        rng = np.random.default_rng(0)
+        frames = [trimesh.load(f, process=False).vertices for f in sorted(src_dir.glob("*.ply"))]
+        (work / "ball").mkdir()
+        for i, p in enumerate(frames):
+            c = np.median(p, 0) + [0.9, 0, 0]
+            c[2] = 0.3
+            d = rng.normal(size=(200, 3))
+            stray = np.median(p, 0) + [0, 1.5, 0.2] + rng.normal(0, 0.01, (5, 3))
+            q = np.concatenate([p, c + 0.3 * d / np.linalg.norm(d, axis=1, keepdims=True), stray])
+            trimesh.PointCloud(q).export(work / "ball" / f"{i:04d}.ply")
+        out = {}
+        for name, folder in (("clean", src_dir), ("ball", work / "ball")):
+            reset()
+            out[f"{name}_import"] = call(ops.import_scans, directory=str(folder))
+            out[f"{name}_shown"] = len(bpy.context.scene.scan_retarget.source.data.vertices)
+            assert ops.import_target(filepath=str(target)) == {"FINISHED"}
+            out[f"{name}_retarget"] = call(ops.retarget, save_npz=str(work / f"{name}.npz"))
+            seq = mod("addon.scan_io").cached_sequence(bpy.context.scene.scan_retarget.source)
+            out[f"{name}_notes"] = list(seq.notes) if seq is not None else None
+        a, b = np.load(work / "clean.npz"), np.load(work / "ball.npz")
+        out["joints_diff_m"] = float(np.abs(a["joints"] - b["joints"]).max())
+        out["points_per_frame"] = len(frames[0])
+        return out
+
     @scenario("memory")
     def _():
         """What a run holds per frame: the posed vertices (F x V x 3) are not kept when the rig deforms the mesh."""
@@ -1068,6 +1096,17 @@ if __name__ != "__main__":
                 assert r[f"moved_1.0_{ext}_{root}"] == r[f"moved_0.01_{ext}_{root}"] == [["FINISHED"], ""], r
                 assert r[f"moved_{ext}_{root}_err_m"] < 1e-4 < 0.01 < r[f"moved_{ext}_{root}_travel_m"], r
         assert r["active_target"] == [["FINISHED"], ""], r
+
+    def test_objects_and_strays_in_the_scans_are_dropped(report):
+        """A probe of studio input: the Blender path ran none of the command's checks on the scans, so a ball beside
+        the body and stray points were read as the body. Now the importer drops them (with a note), as the command
+        does, and the result is the clean scans'."""
+        r = scenario(report, "objects_in_the_scans")
+        assert r["clean_import"] == r["ball_import"] == r["clean_retarget"] == r["ball_retarget"] == [["FINISHED"], ""], r
+        assert r["clean_notes"] == [] and r["ball_shown"] == r["clean_shown"] == r["points_per_frame"], r
+        notes = " ".join(r["ball_notes"])
+        assert "point(s) lie apart from the body" in notes and "parts apart from the body" in notes, notes
+        assert r["joints_diff_m"] < 1e-5, r
 
     def test_target_without_normals_shaded_smooth(report):
         """A workflow probe: a PLY target without normals came in with every face flat (faceted), so the GLB split its

@@ -351,6 +351,9 @@ def test_stray_points_are_dropped(capsys, weights, work, demo):
     (["take2_0001.ply", "take2_0002.ply", "take2_0005.ply"], "1 time(s), 2 frame(s)"),   # the last number counts
     (["a.ply", "b.ply", "c.ply"], ""),                                            # no numbers
     (["0001.ply", "0002.ply"], ""),                                               # too few to tell
+    ([f"{t}.ply" for t in (0, 33, 67, 100, 133, 167, 200)], ""),                  # milliseconds at 30 fps
+    ([f"{t}.ply" for t in (0, 33, 67, 133, 167)], "1 time(s), 1 frame(s)"),       # one of them dropped
+    (["f0.ply", "f2.ply", "f5.ply", "f7.ply"], ""),                               # an odd step: no whole frames
 ])
 def test_frame_gaps(names, said):
     from nets.core.inputs import frame_gaps

@@ -68,6 +68,7 @@ class Fix:
     notes: list = field(default_factory=list)
     floor: bool = False            # a source's frames: the floor's points (:func:`floor_points`) dropped
     strays: bool = False           # a source's frames: points apart from the body (:func:`stray_points`) dropped
+    apart: bool = False            # a source's frames: parts apart from the body (:func:`apart_points`) dropped
 
     def apply(self, p: np.ndarray) -> np.ndarray:
         p = np.asarray(p, np.float32)
@@ -81,12 +82,14 @@ class Fix:
             p = p[~stray_points(p)]
         if self.floor:
             p = p[~floor_points(p)]
+        if self.apart:             # after the floor's: a floor joins an object standing on it to the feet
+            p = p[~apart_points(p)[0]]
         return p
 
     @property
     def identity(self) -> bool:
         return (self.scale == 1.0 and self.rotation is None and self.offset is None and not self.floor
-                and not self.strays)
+                and not self.strays and not self.apart)
 
 
 FLOOR_BAND = 0.02       # m: a floor's points lie within this of the frame's lowest point
@@ -197,6 +200,113 @@ def stray_points(p: np.ndarray) -> np.ndarray:
         stray[np.nonzero(out)[0][~held]] = True
     n = int(stray.sum())
     return stray if 0 < n <= STRAY_MAX * len(p) else none
+
+
+# Objects apart from the body in a scan (a prop, a chair, a second person): a part of the frame that no chain of
+# points joins to its largest part, as a target's islands are told (:func:`islands`: a grid of 1/20 of the frame's
+# size, neighbouring cells joined), holding more than APART of its points. The stray rule keeps such a
+# part (more than STRAY_MAX of the points), and when it is large the frame's median distance grows with it, so
+# that nothing is a stray: a ball of 0.3 m radius 0.9 m beside the demo's body (400 points by its 2,048) moved the
+# joints 54 cm, a chair 53 cm, a second person 1 m away 65 cm, all without a word but a note that the scans may
+# be upside down (a probe of studio input; scratch runs, not recorded). On 719 scan frames (the demo's 40, every
+# fifth of the 6 test and 32 validation sequences, with their partial views and noise) no frame split into parts
+# at all (a scratch count, not recorded).
+APART = 0.1             # a part apart from the largest holding more than this of a frame's points: an object
+APART_BODY = 0.3        # one of them with more points than this fraction of the largest's: another body, refused
+APART_TEST = 1024       # the points a frame is first told on (1.5 ms a frame; all of them only where it splits)
+APART_SPACING = 2.3     # the grid's cell is at least this over sqrt(points) of the frame's size: a surface sample's
+                        # spacing grows as the points thin out, and at 1/20 of the size a body of 256 points fell
+                        # apart in 28 of 923 validation frames (128 points: 380; 64: 824), with this in none at
+                        # 64 to 2,048 points (nor with 1.6; scratch counts, not recorded)
+
+
+def apart_points(p: np.ndarray) -> tuple[np.ndarray, float]:
+    """(which points (N,) of a frame (N, 3; any unit, any up axis) lie in parts apart from its largest part, all
+    False unless one of those parts holds more than :data:`APART` of the points (scattered fragments, as of a
+    sparse floor, are no object); the largest of them's points over the largest part's, 0 if none). A frame whose
+    32-bit coordinates are coarser than a thousandth of its size (far from the origin) is not told."""
+    none = np.zeros(len(p), bool)
+    if len(p) < 20:
+        return none, 0.0
+    with np.errstate(all="ignore"):
+        q = np.asarray(p, np.float32)
+        if len(q) > APART_TEST:
+            q = q[np.random.default_rng(0).choice(len(q), APART_TEST, replace=False)]
+        if not np.isfinite(q).all() or np.spacing(np.abs(q).max()) > 1e-3 * float(np.ptp(q, 0).max()):
+            return none, 0.0
+
+        def parts(x):
+            lab = islands(x, cell=max(1 / 20, APART_SPACING / np.sqrt(len(x))))
+            ids, count = np.unique(lab, return_counts=True)
+            big = int(np.argmax(count))
+            rest = np.delete(count, big)
+            return lab, ids[big], int(count[big]), int(rest.max()) if len(rest) else 0
+
+        _, _, _, other = parts(q)
+        if other <= APART * len(q):
+            return none, 0.0
+        lab, main, size, other = parts(np.asarray(p, np.float32)) if len(q) < len(p) else parts(q)
+    if other <= APART * len(p):
+        return none, 0.0
+    return lab != main, other / size
+
+
+def detect_apart(fix: Fix, counts, ratios, names, keep: bool = False, what: str = "source",
+                 option: str = "--keep-largest-island") -> None:
+    """Refuses a source whose frames hold parts apart from the body (:func:`apart_points`: ``counts`` (F,), the
+    points apart in each frame, ``ratios`` (F,) their largest part's size against the body's), or with ``keep``
+    (the command's ``--keep-largest-island``) sets ``fix.apart`` (with a note). A part more than
+    :data:`APART_BODY` of the body's size is refused whatever ``keep`` says: another body (as a target's is)."""
+    counts, ratios = np.asarray(counts, np.int64), np.asarray(ratios, np.float64)
+    if not counts.any() or fix.apart:
+        return
+    k = int((counts > 0).sum())
+    if (ratios > APART_BODY).any():
+        i = int(np.argmax(ratios))
+        raise InputError(f"{names[i]}: holds more than one body, or a large object apart from the body (a part "
+                         f"{100 * ratios[i]:.0f} % of the body's size; {k} frame(s) hold parts apart); give scans of "
+                         "one person alone")
+    i = int(np.argmax(counts))
+    if not keep:
+        raise InputError(f"{names[i]}: {counts[i]} of its points lie in parts apart from the body ({k} frame(s) hold "
+                         "such parts): an object beside it (a prop, a chair)? remove it from the scans, or add "
+                         "--keep-largest-island to drop it in every frame")
+    fix.apart = True
+    fix.notes.append(f"{what}: parts apart from the body in {k} frame(s) (the most, {counts[i]} points, in "
+                     f"{names[i]}): dropped from those frames{f' ({option})' if option else ''}")
+
+
+FLOOR_FRAMES = 16      # the first frames looked at for a floor in the scans (four of them)
+
+
+def tell_frame(p: np.ndarray) -> tuple[np.ndarray, int, int, float]:
+    """What a source's first pass reads of one frame (N, 3): its summary (:func:`frame_stats`) less its stray
+    points and the parts apart from its body, how many stray points (:func:`stray_points`), how many points in
+    parts apart (:func:`apart_points`, told after the strays) and the largest such part's size against the body's.
+    The command (``nets.runtime.cli.read_source``) and Blender's scan importer (``addon.scan_io``) both read so."""
+    out = stray_points(p)
+    n = int(out.sum())
+    body = p[~out] if n else p
+    away, ratio = apart_points(body)
+    k = int(away.sum())
+    return frame_stats(body[~away] if k else body), n, k, ratio
+
+
+def detect_cleaning(fix: Fix, strays, apart, ratios, names, head, head_names, keep, what: str = "source",
+                    option: str = "--keep-largest-island") -> None:
+    """The fixes that drop points from a source's frames, set on ``fix`` with their notes (or refused): stray points
+    (:func:`detect_strays`), parts apart from the body (:func:`detect_apart`; ``keep``: drop them, as the command's
+    ``--keep-largest-island`` asks and Blender does; ``option``: what the note names as having asked), a floor (:func:`detect_floor`, on four of ``head``, the first
+    :data:`FLOOR_FRAMES` raw frames, named ``head_names``), and then an object standing on that floor, which joined it
+    to the feet before the floor was dropped. ``strays``, ``apart``, ``ratios``: every frame's :func:`tell_frame`."""
+    detect_strays(fix, strays, names, what)
+    detect_apart(fix, apart, ratios, names, keep, what, option)
+    step = max(1, len(head) // 4)
+    detect_floor(fix, head[::step], what)
+    if fix.floor:
+        seen = [apart_points(fix.apply(f)) for f in head[::step]]
+        detect_apart(fix, [int(m.sum()) for m, _ in seen], [r for _, r in seen], list(head_names)[::step], keep, what,
+                     option)
 
 
 def detect_strays(fix: Fix, counts, names, what: str = "source") -> None:
@@ -411,12 +521,13 @@ def _voxel_edges(P: np.ndarray, h: float) -> np.ndarray:
     return np.concatenate(edges)
 
 
-def islands(V: np.ndarray, F=None) -> np.ndarray:
+def islands(V: np.ndarray, F=None, cell: float = 1 / 20) -> np.ndarray:
     """(N,) labels of the spatially separate parts of a body: faces join their vertices, and points in the
-    same or neighbouring cells of a grid of 1/20 of the body's size join too (gaps under that always join)."""
+    same or neighbouring cells of a grid of ``cell`` (1/20) of the body's size join too (gaps under that always
+    join)."""
     V = np.asarray(V, np.float64)
     size = float((np.percentile(V, 99, 0) - np.percentile(V, 1, 0)).max()) or 1.0
-    edges = [_voxel_edges(V, size / 20)]
+    edges = [_voxel_edges(V, size * cell)]
     if F is not None and len(F):
         edges += [F[:, [0, 1]], F[:, [1, 2]]]
     return _components(len(V), np.concatenate(edges))
@@ -631,5 +742,5 @@ def check_tpose(V, F=None, what: str = "target") -> dict:
 
 __all__ = ["InputError", "Fix", "Body", "units_scale", "frame_stats", "check_source", "check_faces", "face_areas",
            "surface_samples", "islands", "floor_points", "detect_floor", "stray_points", "detect_strays",
-           "median_height", "check_upright", "heading_fix", "prepare_target", "normalise_target", "tpose_features",
-           "check_tpose"]
+           "apart_points", "detect_apart", "tell_frame", "detect_cleaning", "median_height", "check_upright", "heading_fix", "prepare_target",
+           "normalise_target", "tpose_features", "check_tpose"]

@@ -3,7 +3,8 @@
 A source is a folder of per-frame ``.ply/.obj/.stl/.off/.glb`` files (point
 clouds or meshes; frame order = natural sort of the file names; hidden files
 such as macOS ``._0000.ply`` are skipped) or one ``.npz`` with ``points``
-(F, N, 3). A target is one such file. Vertex order is the file's own (loaded
+(F, N, 3); each frame is read as at most :data:`SCAN_POINTS` points (a mesh's surface sampled by area,
+:func:`scan_points`). A target is one such file. Vertex order is the file's own (loaded
 without merging or reordering). Problems raise :class:`InputError` with one
 line that names the file, says what is wrong and what to do.
 
@@ -91,8 +92,9 @@ _PLY_HEADER = 1 << 16          # bytes read to find the header (a few hundred; a
 
 
 def _ply_header(data: bytes):
-    """(ascii, little-endian, the body's start, [(element, count, [(type or None, list count type or None)])])
-    of a PLY file's first bytes, or None where the header cannot be told (trimesh then says what is wrong)."""
+    """(ascii, little-endian, the body's start, [(element, count, [(bytes, list count bytes or None, name, type,
+    list count type or None)])]) of a PLY file's first bytes, or None where the header cannot be told (trimesh
+    then says what is wrong)."""
     end = data.find(b"end_header")
     start = data.find(b"\n", end) + 1 if end >= 0 else 0
     if end < 0 or start == 0:
@@ -108,9 +110,9 @@ def _ply_header(data: bytes):
                 elements.append((t[1], int(t[2]), []))
             elif t and t[0] == "property" and elements:
                 if t[1] == "list":
-                    elements[-1][2].append((_PLY_BYTES[t[3]], _PLY_BYTES[t[2]]))
+                    elements[-1][2].append((_PLY_BYTES[t[3]], _PLY_BYTES[t[2]], t[4], t[3], t[2]))
                 else:
-                    elements[-1][2].append((_PLY_BYTES[t[1]], None))
+                    elements[-1][2].append((_PLY_BYTES[t[1]], None, t[2], t[1], None))
     except (IndexError, ValueError, KeyError):
         return None
     return "ascii" in fmt, "big" not in fmt, start, elements
@@ -120,7 +122,7 @@ def _ply_row_short(tokens: list, props) -> bool:
     """Whether an ASCII row (its numbers as text) holds fewer numbers than the properties ask (a list: its
     length, then that many)."""
     at = 0
-    for _, counter in props:
+    for _, counter, *_ in props:
         if counter is None:
             at += 1
             continue
@@ -138,19 +140,56 @@ def _ply_plural(name: str, n: int) -> str:
     return f"{n} {word if n != 1 else name}"
 
 
-def check_ply(path: Path, what: str) -> None:
-    """Refuses a PLY file cut short: fewer rows (ASCII) or bytes (binary) than its header promises, or an ASCII
-    row with fewer numbers than the header's properties.
+def _uints(buf: np.ndarray, at: np.ndarray, nbytes: int, little: bool) -> np.ndarray:
+    """The unsigned integers of ``nbytes`` bytes at the offsets ``at`` of a byte buffer (a PLY list's lengths)."""
+    v = np.zeros(len(at), np.int64)
+    for k in range(nbytes):
+        v |= buf[at + (k if little else nbytes - 1 - k)].astype(np.int64) << (8 * k)
+    return v
 
-    trimesh reads an ASCII PLY line by line and keeps the rows it finds: a file cut short came in with the points
-    it held and nothing said (a probe of bad input), and a binary file cut exactly after its vertices came in as a
-    point cloud without its faces. A cheap comparison of the header with the body; trimesh stays the reader and
-    judges everything else (what this cannot tell it leaves to trimesh)."""
+
+def _ply_runs(buf: np.ndarray, at: int, count: int, props, little: bool):
+    """The rows of a binary PLY element that holds lists, walked exactly: ([(offset, row bytes, rows, [(the list's
+    offset in the row, its length)])], the offset after the element) in runs of rows of one layout, or (None, the
+    whole rows held) where the buffer ends first. trimesh takes the first row's list lengths for every row (so
+    does a check by the size alone): a mesh mixing triangles and quads, as Blender's PLY exporter writes one, did
+    not fit that."""
+    runs, row, window = [], 0, 4096
+    while row < count:
+        pos, lists = at, []
+        for nbytes, counter, *_ in props:
+            if counter is None:
+                pos += nbytes
+                continue
+            if pos + counter > len(buf):
+                return None, row
+            n = int(_uints(buf, np.array([pos]), counter, little)[0])
+            lists.append((pos - at, n))
+            pos += counter + n * nbytes
+        size = pos - at
+        if pos > len(buf) or size <= 0:
+            return None, row
+        k = min(count - row, window, (len(buf) - at) // size)
+        same = np.ones(k, bool)
+        for (off, n), (_, counter, *_) in zip(lists, [q for q in props if q[1] is not None]):
+            same &= _uints(buf, at + off + size * np.arange(k), counter, little) == n
+        k = int(np.argmin(same)) if not same.all() else k
+        window = min(window * 2, 1 << 20) if k == window else 4096
+        runs.append((at, size, k, lists))
+        at += k * size
+        row += k
+    return runs, at
+
+
+def _check_ply(path: Path, what: str):
+    """:func:`check_ply`; returns None, or for a binary file whose lists' lengths vary from row to row (which
+    trimesh cannot read) (little-endian, the header's elements, each element's runs as :func:`_ply_runs` gives
+    them, the body as bytes) for :func:`_read_ply_lists`."""
     size = path.stat().st_size
     with open(path, "rb") as f:
         head = _ply_header(f.read(min(size, _PLY_HEADER)))
         if head is None:
-            return
+            return None
         ascii_, little, start, elements = head
         short = None                                   # (element, rows promised, rows held, why, cut short)
         if ascii_:
@@ -160,7 +199,7 @@ def check_ply(path: Path, what: str) -> None:
             for name, count, props in elements:
                 got = rows[at:at + count]
                 at += count
-                if all(c is None for _, c in props):    # no list: a row needs one number a property
+                if all(c is None for _, c, *_ in props):    # no list: a row needs one number a property
                     need = len(props)
                     bad = next((i for i, r in enumerate(got) if len(r.split()) < need), None)
                 else:
@@ -175,14 +214,14 @@ def check_ply(path: Path, what: str) -> None:
                     break
         else:
             at = start
-            for name, count, props in elements:
+            for name, count, props in elements:        # first as trimesh reads it: the first row's list lengths
                 if count == 0:
                     continue
                 row = 0
-                for nbytes, counter in props:
+                for nbytes, counter, *_ in props:
                     if counter is None:
                         row += nbytes
-                    else:                              # the first row's list length, as trimesh assumes for all
+                    else:
                         f.seek(at + row)
                         blob = f.read(counter)
                         if len(blob) < counter:
@@ -191,15 +230,95 @@ def check_ply(path: Path, what: str) -> None:
                         n = int.from_bytes(blob, "little" if little else "big")
                         row += counter + n * nbytes
                 if row is None or at + count * row > size:
-                    held = 0 if row is None else max(0, (size - at) // row) if row else 0
-                    short = (name, count, min(held, count), "", True)
                     break
                 at += count * row
-        if short is None:
-            return
+            else:
+                if at == size:                         # the common case: every row as the first, the size exact
+                    return None
+            # else every row walked, lists' lengths read row by row (cheap where runs of rows share them)
+            f.seek(start)
+            buf = np.frombuffer(f.read(), np.uint8)
+            at, layout = 0, []
+            for name, count, props in elements:
+                if all(c is None for _, c, *_ in props):
+                    row = sum(q[0] for q in props)
+                    if at + count * row > len(buf):
+                        short = (name, count, min(count, (len(buf) - at) // row if row else 0), "", True)
+                        break
+                    layout.append([(at, row, count, [])])
+                    at += count * row
+                    continue
+                runs, end = _ply_runs(buf, at, count, props, little)
+                if runs is None:
+                    short = (name, count, end, "", True)
+                    break
+                layout.append(runs)
+                at = end
+            if short is None:
+                varying = any(len(r) > 1 for r in layout)
+                return (little, elements, layout, buf) if varying and at == len(buf) else None
+    if short is None:
+        return None
     name, count, held, why, cut = short
     raise InputError(f"{what}: the file is {'cut short' if cut else 'damaged'}: its header promises "
                      f"{_ply_plural(name, count)}, the file holds {held}{why}; export or copy it again")
+
+
+def check_ply(path: Path, what: str) -> None:
+    """Refuses a PLY file cut short: fewer rows (ASCII) or bytes (binary) than its header promises, or an ASCII
+    row with fewer numbers than the header's properties.
+
+    trimesh reads an ASCII PLY line by line and keeps the rows it finds: a file cut short came in with the points
+    it held and nothing said (a probe of bad input), and a binary file cut exactly after its vertices came in as a
+    point cloud without its faces. A cheap comparison of the header with the body; trimesh stays the reader and
+    judges everything else (what this cannot tell it leaves to trimesh). A binary file whose rows' lists differ in
+    length (triangles and quads) is walked row by row: judged by its first row, as before, it was called cut
+    short (its first face a quad) or left to trimesh, which cannot read it (a probe of studio input)."""
+    _check_ply(path, what)
+
+
+_PLY_NP = {"char": "i1", "uchar": "u1", "int8": "i1", "uint8": "u1", "short": "i2", "ushort": "u2", "int16": "i2",
+           "uint16": "u2", "int": "i4", "uint": "u4", "int32": "i4", "uint32": "u4", "float": "f4",
+           "float32": "f4", "double": "f8", "float64": "f8"}
+
+
+def _read_ply_lists(what: str, little: bool, elements, layout, buf: np.ndarray):
+    """(vertices (N, 3), faces (M, 3) or None) of a binary PLY whose faces have different numbers of corners,
+    each polygon split into a fan of triangles (as trimesh splits the quads of a file of quads), in the file's
+    order; the other elements are skipped."""
+    end = "<" if little else ">"
+    V = F = None
+    for (name, count, props), runs in zip(elements, layout):
+        if name == "vertex":
+            if any(q[1] is not None for q in props):
+                raise InputError(f"{what}: its vertices hold lists, which cannot be read; export it again")
+            dt = np.dtype([(q[2], end + _PLY_NP[q[3]]) for q in props])
+            at = runs[0][0]
+            rows = np.frombuffer(buf[at:at + count * dt.itemsize].tobytes(), dt)
+            try:
+                V = np.stack([rows[c] for c in "xyz"], 1)
+            except (ValueError, KeyError):
+                raise InputError(f"{what}: its vertices have no x, y, z; export it again") from None
+        elif name == "face" and F is None:
+            which = [i for i, q in enumerate(props) if q[1] is not None and q[2] in ("vertex_indices", "vertex_index")]
+            if not which:
+                continue
+            j = [i for i, q in enumerate(props) if q[1] is not None].index(which[0])
+            nbytes, _, _, kind, _ = props[which[0]]
+            out = []
+            for at, size, k, lists in runs:
+                off, n = lists[j]
+                if n < 3:
+                    continue
+                cnt = props[which[0]][1]
+                block = buf[at:at + k * size].reshape(k, size)[:, off + cnt:off + cnt + n * nbytes]
+                idx = np.frombuffer(np.ascontiguousarray(block).tobytes(), end + _PLY_NP[kind]).reshape(k, n)
+                fan = np.stack([np.repeat(idx[:, :1], n - 2, 1), idx[:, 1:-1], idx[:, 2:]], 2).reshape(-1, 3)
+                out.append(fan.astype(np.int64))
+            F = np.concatenate(out) if out else None
+    if V is None:
+        raise InputError(f"{what}: the file holds no vertex element; export it again")
+    return V, F
 
 
 def natural_key(s: str):
@@ -211,7 +330,8 @@ def frame_gaps(names) -> str:
     is still read as consecutive frames (SPEC 6: the natural order of the names), so its motion jumps there, and a
     user should know. The number is the last run of digits of each name's stem; names without one, numbers that
     do not rise, or fewer than 3 frames say nothing. A sequence numbered by a step (every other frame: 0, 2, 4)
-    is not a gap: the step is the smallest rise."""
+    is not a gap: the step is the smallest rise; rises that are not whole steps (names by milliseconds, 33 and 34
+    apart at 30 fps) say nothing either."""
     nums = []
     for n in names:
         digits = re.findall(r"\d+", str(n).rsplit(".", 1)[0])
@@ -224,13 +344,50 @@ def frame_gaps(names) -> str:
     if (d <= 0).any():
         return ""
     step = int(d.min())
-    gaps = np.nonzero(d > step)[0]
+    ratio = d / step
+    if (np.abs(ratio - np.round(ratio)) > 0.2).any():   # not whole steps: timestamps (33 and 34 ms apart), not frames
+        return ""
+    gaps = np.nonzero(np.round(ratio) >= 2)[0]
     if not len(gaps):
         return ""
-    missing = int((d[gaps] // step - 1).sum() + (d[gaps] % step > 0).sum())
+    missing = int((np.round(ratio[gaps]) - 1).sum())
     after = ", ".join(str(names[i]) for i in gaps[:3]) + (" ..." if len(gaps) > 3 else "")
     return (f"source: the frame numbers skip {len(gaps)} time(s), {missing} frame(s) missing (after {after}): the "
             "scans are read as consecutive frames, so the motion jumps there")
+
+
+# glTF extensions that hold or place a mesh's geometry where trimesh does not read it: a file that requires one
+# came in as zeros (Draco, without the DracoPy package: "every face has zero area", or a source "0 units across")
+# or without its instances. The value says what to do instead.
+_GLB_UNREAD = {"KHR_draco_mesh_compression": "Draco-compressed",
+               "EXT_meshopt_compression": "meshopt-compressed", "KHR_meshopt_compression": "meshopt-compressed",
+               "EXT_mesh_gpu_instancing": "instanced (EXT_mesh_gpu_instancing)"}
+
+
+def check_glb(path: Path, what: str) -> None:
+    """Refuses a ``.glb`` that requires an extension trimesh cannot read the geometry of (:data:`_GLB_UNREAD`;
+    Draco only where the DracoPy package is missing). The JSON chunk alone is read; a file it cannot tell is
+    left to trimesh."""
+    import importlib.util
+    import json
+    import struct
+    try:
+        with open(path, "rb") as f:
+            head = f.read(20)
+            if len(head) < 20 or head[:4] != b"glTF":
+                return
+            length, kind = struct.unpack("<II", head[12:20])
+            if kind != 0x4E4F534A or length > 1 << 26:
+                return
+            doc = json.loads(f.read(length).decode("utf-8"))
+    except (OSError, ValueError, UnicodeDecodeError):
+        return
+    need = [e for e in (doc.get("extensionsRequired") or []) if isinstance(e, str) and e in _GLB_UNREAD]
+    if "KHR_draco_mesh_compression" in need and importlib.util.find_spec("DracoPy") is not None:
+        need.remove("KHR_draco_mesh_compression")        # trimesh decodes it with DracoPy (not shipped)
+    if need:
+        raise InputError(f"{what}: the mesh is {_GLB_UNREAD[need[0]]} ({need[0]}), which this reader cannot "
+                         "decode; export it without compression (Blender's glTF exporter: Data > Compression off)")
 
 
 def load_points_file(path: Path, what: str | None = None):
@@ -251,7 +408,13 @@ def load_points_file(path: Path, what: str | None = None):
         raise InputError(f"{what}: {path.suffix or 'no extension'} is not a supported format; "
                          f"give a {'/'.join(FORMATS)} file")
     if path.suffix.lower() == ".ply":
-        check_ply(path, what)
+        lists = _check_ply(path, what)
+        if lists is not None:                    # faces of different sizes: trimesh cannot read it
+            V, faces = _read_ply_lists(what, *lists)
+            V = check_points(V, what)
+            return V, check_faces(faces, len(V), what)
+    if path.suffix.lower() == ".glb":
+        check_glb(path, what)
     log = logging.getLogger("trimesh")
     level = log.level
     log.setLevel(logging.CRITICAL)               # trimesh's own warnings would mix with ours
@@ -274,6 +437,46 @@ def load_points_file(path: Path, what: str | None = None):
     faces = getattr(g, "faces", None)
     faces = check_faces(np.asarray(faces) if faces is not None else None, len(V), what)
     return V, faces
+
+
+SCAN_POINTS = 8192      # at most this many points of a scan are read (the most --scan-points asks for)
+
+
+def scan_points(V: np.ndarray, faces=None, n: int = SCAN_POINTS, seed: int = 0) -> np.ndarray:
+    """The points (n, 3) float32 a scan frame is read as: a mesh's surface (faces of some area) as n area-weighted
+    random samples, as SPEC 6's synthetic scans are drawn and SKR was trained on; a point cloud as its own points,
+    at most n of them (a seeded random subset, which SKR's own subsample of 512 cannot tell from the whole).
+
+    A mesh's vertices are where its exporter put them, not spread over its surface: the demo's target body has 28 %
+    of its vertices on its head (6 % of its area) and 6 % on its legs (31 %); posed and read as a source by its
+    vertices, its joints came out 12 cm from the same frames read as surface samples, and the same meshes with
+    their vertices in another order 20 cm from each other (a probe of studio input). And a frame of 200,000
+    vertices cost 115 ms in the stray-point rule and 2.4 MB a frame in the chunks read (1.2 GB peak for 300)."""
+    V = np.asarray(V, np.float32)
+    if faces is not None and len(faces):
+        with np.errstate(all="ignore"):
+            c = V - np.median(V[::16], 0)          # about the body: float32 areas lose nothing far from the origin
+            i, j, k = np.ascontiguousarray(np.asarray(faces).T)
+            X, Y, Z = (np.ascontiguousarray(c[:, m]) for m in range(3))
+            ux, uy, uz = X[j] - X[i], Y[j] - Y[i], Z[j] - Z[i]
+            vx, vy, vz = X[k] - X[i], Y[k] - Y[i], Z[k] - Z[i]
+            area = np.sqrt((uy * vz - uz * vy) ** 2 + (uz * vx - ux * vz) ** 2 + (ux * vy - uy * vx) ** 2)
+            cum = np.cumsum(area, dtype=np.float64)    # (twice the areas: only their ratios count)
+        if len(cum) and np.isfinite(cum[-1]) and cum[-1] > 0:
+            rng = np.random.default_rng(seed)
+            f = np.searchsorted(cum, rng.random(n) * cum[-1], side="right").clip(0, len(cum) - 1)
+            u, v = rng.random((2, n, 1))
+            flip = (u + v) > 1
+            u, v = np.where(flip, 1 - u, u), np.where(flip, 1 - v, v)
+            a, b, d = (V[faces[f, m]].astype(np.float64) for m in range(3))
+            return (a + u * (b - a) + v * (d - a)).astype(np.float32)
+    return subsample(V, n, seed)
+
+
+def load_scan_file(path: Path, what: str | None = None, seed: int = 0) -> np.ndarray:
+    """One scan frame's points (:func:`scan_points` of :func:`load_points_file`; ``seed``: the frame's index)."""
+    V, faces = load_points_file(path, what)
+    return check_points(scan_points(V, faces, SCAN_POINTS, seed), what or str(path))
 
 
 def _hidden(name: str) -> bool:
@@ -306,6 +509,14 @@ class FolderSource(Source):
         if not files:
             extra = f" (only hidden files: {', '.join(hidden[:3])})" if hidden else ""
             raise InputError(f"source folder {path} has no {'/'.join(FORMATS)} files{extra}")
+        stems: dict = {}
+        for f in files:
+            stems.setdefault(f.stem.lower(), []).append(f.name)
+        twice = [v for v in stems.values() if len(v) > 1]
+        if twice:                   # each frame read twice over, the motion at half its speed, and nothing said
+            more = f" (and {len(twice) - 1} more)" if len(twice) > 1 else ""
+            raise InputError(f"source folder {path} holds the same frame in more than one format: "
+                             f"{' and '.join(twice[0])}{more}; keep one format in the folder")
         super().__init__(path, [f.name for f in files])
         self.files = files
         self.skipped = hidden + other
@@ -321,7 +532,7 @@ class FolderSource(Source):
 
     def chunks(self, size: int = 256):
         for s in range(0, len(self.files), size):
-            yield [load_points_file(f, f.name)[0] for f in self.files[s:s + size]]
+            yield [load_scan_file(f, f.name, s + k) for k, f in enumerate(self.files[s:s + size])]
 
 
 class NpzSource(Source):
@@ -375,7 +586,8 @@ class NpzSource(Source):
             if self.fortran:                     # rare: no row order on disk, read it whole
                 a = np.lib.format.read_array(z.open("points.npy"), allow_pickle=False)
                 for s in range(0, F, size):
-                    yield [np.asarray(p, np.float32) for p in a[s:s + size]]
+                    yield [subsample(np.asarray(p, np.float32), SCAN_POINTS, s + k)
+                           for k, p in enumerate(a[s:s + size])]
                 return
             row = N * 3 * self.dtype.itemsize
             for s in range(0, F, size):
@@ -385,7 +597,7 @@ class NpzSource(Source):
                     raise InputError(f"{self.label}: the file is truncated at frame {s + len(buf) // row}")
                 a = np.frombuffer(buf, self.dtype).reshape(n, N, 3)
                 with np.errstate(all="ignore"):
-                    yield [p.astype(np.float32) for p in a]
+                    yield [subsample(p, SCAN_POINTS, s + k).astype(np.float32) for k, p in enumerate(a)]
 
 
 def open_source(path) -> Source:

@@ -5,8 +5,8 @@ numpy only (no torch). Before any computation: the output path is checked
 created and a temporary file opened in it), every source frame is read once
 and checked (its stray points counted), the source and the target go through
 the plausibility checks of :mod:`nets.core.checks` (the unambiguous fixes,
-``--units``, ``--up``, ``--keep-largest-island``, stray points and a floor
-dropped, are applied and said on stderr), and the weights are tried on one
+``--units``, ``--up``, ``--keep-largest-island`` (for an object beside the
+body in the scans too), stray points and a floor dropped, are applied and said on stderr), and the weights are tried on one
 frame. Then the sequence is read again chunk by chunk and the result streamed
 into the temporary file, which is moved into place only when complete (with
 the permissions of the file it replaces); nothing is left behind on failure,
@@ -34,14 +34,13 @@ from pathlib import Path
 
 import numpy as np
 
-from ..core.checks import (UPS, check_source, check_upright, detect_floor, detect_strays, frame_stats, prepare_target,
-                           stray_points)
+from ..core.checks import (FLOOR_FRAMES, UPS, check_source, check_upright, detect_cleaning, prepare_target,
+                           tell_frame)
 from ..core.inputs import FORMATS, InputError, check_points, load_points_file, open_source
 from .retargeter import WEIGHTS_DIR, Retargeter
 
 CHUNK = 256           # frames read, checked and run through SKR and SMRM at a time
 POSE = 64             # frames posed (LBS) at a time (its temporaries: about 2 MB a frame for 14k vertices)
-FLOOR_FRAMES = 16      # the first frames looked at for a floor in the scans (four of them)
 PER_FRAME = ("joints", "rotations", "root", "source_joints")
 WIDTH = {"joints": (22, 3), "rotations": (22, 4), "root": (3,), "source_joints": (22, 3)}
 
@@ -119,7 +118,8 @@ class Output:
                 if isinstance(e, OSError) and e.errno not in (95, 22, 21, 2):   # EOPNOTSUPP, EINVAL, EISDIR, ENOENT
                     raise
                 self.tmp = folder / f".{secrets.token_hex(4)}.npz.part"
-                fd = os.open(self.tmp, os.O_CREAT | os.O_EXCL | os.O_RDWR, 0o666)
+                # O_BINARY: Windows opens a file in text mode otherwise (each LF written as CRLF), as tempfile knows
+                fd = os.open(self.tmp, os.O_CREAT | os.O_EXCL | os.O_RDWR | getattr(os, "O_BINARY", 0), 0o666)
         except OSError as e:
             raise InputError(f"--out {path}: cannot write in {folder} ({e.strerror})") from None
         self.file = os.fdopen(fd, "w+b")
@@ -144,10 +144,10 @@ class Output:
                 os.close(root)
             self.tmp = tmp
         self.file.close()                         # closed before the move: Windows cannot rename an open file
-        if mode is not None and not hasattr(os, "fchmod"):
-            os.chmod(self.tmp, mode)
         os.replace(self.tmp, self.path)
         self.tmp = None
+        if mode is not None and not hasattr(os, "fchmod"):   # after the move: a read-only .part could not be moved
+            os.chmod(self.path, mode)                         # over, nor removed, on Windows
 
     def discard(self) -> None:
         try:
@@ -237,23 +237,23 @@ def retarget_to_file(r: Retargeter, src, fix, file, fps: float, progress=None) -
             s.close()
 
 
-def read_source(src, progress=None) -> tuple[np.ndarray, np.ndarray]:
-    """Pass 1: every frame read and checked; (F, 10) summaries (:func:`nets.core.checks.frame_stats`) of its
-    points less its stray ones, and (F,) how many those are (:func:`nets.core.checks.stray_points`: a frame's
-    own rule, in any unit and about any axis, so it is told here, before the fix, in the one pass that reads
-    every frame; a stray point in any frame is dropped, and the checks see the frames without them)."""
+def read_source(src, progress=None) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Pass 1: every frame read and checked (:func:`nets.core.checks.tell_frame`): (F, 10) summaries of its points
+    less its stray ones and the parts apart from its body, (F,) how many stray points those are (a frame's own
+    rule, in any unit and about any axis, so it is told here, before the fix, in the one pass that reads every
+    frame; a stray point in any frame is dropped, and the checks see the frames without them), and (F,) the points
+    in parts apart from the body (an object, another person) and (F,) the largest such part's size against the
+    body's (after the strays: refused, or dropped with ``--keep-largest-island``)."""
     stats, strays = np.empty((len(src), 10)), np.zeros(len(src), np.int64)
+    apart, ratios = np.zeros(len(src), np.int64), np.zeros(len(src))
     i = 0
     for chunk in src.chunks(CHUNK):
         for p in chunk:
-            p = check_points(p, src.names[i])
-            out = stray_points(p)
-            strays[i] = int(out.sum())
-            stats[i] = frame_stats(p[~out] if strays[i] else p)
+            stats[i], strays[i], apart[i], ratios[i] = tell_frame(check_points(p, src.names[i]))
             i += 1
         if progress:
             progress("read", i, len(src))
-    return stats[:i], strays[:i]
+    return stats[:i], strays[:i], apart[:i], ratios[:i]
 
 
 class Reporter:
@@ -364,7 +364,8 @@ def parser() -> argparse.ArgumentParser:
                     help="points SKR reads from each scan, 64 to 8192 (its cost grows with them; default: the "
                          "weights' runtime.json)")
     ap.add_argument("--keep-largest-island", action="store_true",
-                    help="drop parts of the target that lie apart from the body (the output has the rest)")
+                    help="drop parts of the target that lie apart from the body (the output has the rest), and "
+                         "objects apart from the body in the scans (a prop beside it), in every frame that has one")
     return ap
 
 
@@ -386,13 +387,12 @@ def run(a, say: Reporter) -> int:
         output = Output(out)
         for n in src.notes:
             say.line(f"note: {n}")
-        stats, strays = read_source(src, say.progress)
+        stats, strays, apart, ratios = read_source(src, say.progress)
         if len(stats) < 2:
             raise InputError(f"source {a.source} has {len(stats)} frame(s): a motion needs at least 2")
         fix = check_source(stats, src.names, "source", a.units, a.source_up or a.up, a.fps)
-        detect_strays(fix, strays, src.names)
         head = next(iter(src.chunks(FLOOR_FRAMES)))
-        detect_floor(fix, head[::max(1, len(head) // 4)])
+        detect_cleaning(fix, strays, apart, ratios, src.names, head, src.names[:len(head)], a.keep_largest_island)
         check_upright(fix, head, "source", a.source_up or a.up)
         for n in fix.notes:
             say.line(f"note: {n}")
