@@ -243,3 +243,21 @@ def test_same_frame_in_two_formats_is_refused(capsys, weights, work):
     for f in sorted((work / "frames").glob("*.ply")):
         trimesh.load(f).export(f.with_suffix(".obj"))
     refused(capsys, weights, *job(work, source="frames"), match="holds the same frame in more than one format")
+
+
+def test_floor_wider_than_the_body_is_tall_keeps_z_up(capsys, weights, work, demo):
+    """A floor 2.4 m across under the 1.35 m demo body made the scans widest along Y: the command read them as Y-up
+    (with a note that said so) and the joints came out about 2.3 m off. Now a floor read with Z up keeps Z up, is
+    dropped, and the result is near the scans' without it."""
+    scans = demo[0][:6]
+    for half in (0.8, 1.2):         # 1.6 m across (read as Z-up before too) and 2.4 m
+        rng = np.random.default_rng(0)
+        floors = [np.c_[rng.uniform(-half, half, (600, 2)) + np.median(p[:, :2], 0),
+                        rng.normal(0, 0.002, 600) + p[:, 2].min()] for p in scans]
+        np.savez(work / f"floor{half}.npz",
+                 points=np.stack([np.concatenate([p, f]) for p, f in zip(scans, floors)]).astype(np.float32))
+    ok(capsys, weights, *job(work, source="floor0.8.npz", out="narrow.npz"))
+    err = ok(capsys, weights, *job(work, source="floor1.2.npz", out="wide.npz"))
+    assert "read as Y-up" not in err and "a floor is in the scans" in err and "read with Z up, under its floor" in err
+    with np.load(work / "wide.npz") as a, np.load(work / "narrow.npz") as b:    # the floor dropped either way
+        assert np.linalg.norm(a["joints"] - b["joints"], axis=-1).mean() < 0.01

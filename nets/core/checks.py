@@ -344,6 +344,22 @@ def detect_floor(fix: Fix, frames, what: str = "source") -> None:
                          "the lowest, flat and wider than the body): dropped in every frame that shows one")
 
 
+def floor_up(stats, names, frames, units: str = "auto", fps: float = 30.0, what: str = "source") -> str:
+    """The up axis to read a source by: 'z' where the automatic rule (:func:`check_source`) would turn it to Y-up
+    only because a floor under a Z-up body is wider than the body is tall (a 2.4 x 2.4 m floor under the demo's 1.35
+    m body was read as Y-up, and the joints came out about 2.3 m off; a probe of studio input), else 'auto'. Told
+    on ``frames`` (four of them looked at, raw): a floor read with Z up (:func:`floor_points`; a vertical plane,
+    as a Y-up scan's floor is with Z up, is none)."""
+    try:
+        if check_source(stats, names, what, units, "auto", fps).rotation is None:
+            return "auto"
+        z = check_source(stats, names, what, units, "z", fps)
+    except InputError:
+        return "auto"
+    step = max(1, len(frames) // 4)
+    return "z" if any(floor_points(z.apply(f)).any() for f in list(frames)[::step]) else "auto"
+
+
 def _choice(value, allowed, option):
     if value not in allowed:
         raise InputError(f"{option} {value}: give one of {', '.join(allowed)}")
@@ -742,5 +758,5 @@ def check_tpose(V, F=None, what: str = "target") -> dict:
 
 __all__ = ["InputError", "Fix", "Body", "units_scale", "frame_stats", "check_source", "check_faces", "face_areas",
            "surface_samples", "islands", "floor_points", "detect_floor", "stray_points", "detect_strays",
-           "apart_points", "detect_apart", "tell_frame", "detect_cleaning", "median_height", "check_upright", "heading_fix", "prepare_target",
+           "apart_points", "detect_apart", "tell_frame", "detect_cleaning", "floor_up", "median_height", "check_upright", "heading_fix", "prepare_target",
            "normalise_target", "tpose_features", "check_tpose"]

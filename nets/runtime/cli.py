@@ -34,8 +34,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..core.checks import (FLOOR_FRAMES, UPS, check_source, check_upright, detect_cleaning, prepare_target,
-                           tell_frame)
+from ..core.checks import (FLOOR_FRAMES, UPS, check_source, check_upright, detect_cleaning, floor_up,
+                           prepare_target, tell_frame)
 from ..core.inputs import FORMATS, InputError, check_points, load_points_file, open_source
 from .retargeter import WEIGHTS_DIR, Retargeter
 
@@ -390,8 +390,14 @@ def run(a, say: Reporter) -> int:
         stats, strays, apart, ratios = read_source(src, say.progress)
         if len(stats) < 2:
             raise InputError(f"source {a.source} has {len(stats)} frame(s): a motion needs at least 2")
-        fix = check_source(stats, src.names, "source", a.units, a.source_up or a.up, a.fps)
         head = next(iter(src.chunks(FLOOR_FRAMES)))
+        up = a.source_up or a.up
+        if up == "auto":        # a floor wider than the body is tall made the box tallest along Y
+            up = floor_up(stats, src.names, head, a.units, a.fps)
+        fix = check_source(stats, src.names, "source", a.units, up, a.fps)
+        if up != (a.source_up or a.up):
+            fix.notes.append("source: read with Z up, under its floor: the floor, wider than the body is tall, "
+                             "made the scans widest along Y (--source-up y to read it so instead)")
         detect_cleaning(fix, strays, apart, ratios, src.names, head, src.names[:len(head)], a.keep_largest_island)
         check_upright(fix, head, "source", a.source_up or a.up)
         for n in fix.notes:
