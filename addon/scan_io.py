@@ -172,9 +172,9 @@ def cleaned(seq: PackedSequence, names) -> PackedSequence:
     with --keep-largest-island, an importer shows what it drops and says so in ``notes``). Raises InputError for a
     second person in the scans. The Blender path read the scans as they were: a ball beside the body moved the
     joints 54 cm (a probe of studio input, scratch runs)."""
-    from ..nets.core.checks import FLOOR_FRAMES, Fix, detect_cleaning, tell_frame
+    from ..nets.core.checks import FLOOR_FRAMES, Fix, detect_cleaning, tell_frames
     frames = seq.frames()
-    told = [tell_frame(f) for f in frames]
+    told = tell_frames(frames)
     fix = Fix()
     head = frames[:FLOOR_FRAMES]
     detect_cleaning(fix, [t[1] for t in told], [t[2] for t in told], [t[3] for t in told], names, head,

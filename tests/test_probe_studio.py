@@ -261,3 +261,16 @@ def test_floor_wider_than_the_body_is_tall_keeps_z_up(capsys, weights, work, dem
     assert "read as Y-up" not in err and "a floor is in the scans" in err and "read with Z up, under its floor" in err
     with np.load(work / "wide.npz") as a, np.load(work / "narrow.npz") as b:    # the floor dropped either way
         assert np.linalg.norm(a["joints"] - b["joints"], axis=-1).mean() < 0.01
+
+
+def test_parts_apart_looked_for_in_every_fourth_frame(demo):
+    """The rule costs about 1.5 ms a frame, so a batch is looked at in every 4th frame and, once one shows a part
+    apart, in all of its frames: an object in frames 3 to 6 is counted in each of them, as frame by frame."""
+    from nets.core.checks import tell_frame, tell_frames
+    rng = np.random.default_rng(0)
+    frames = [(_ball(p, rng) if 3 <= t <= 6 else p) for t, p in enumerate(demo[0][:8])]
+    told = tell_frames(frames)
+    assert [t[2] for t in told] == [tell_frame(p)[2] for p in frames]
+    assert [t[2] > 0 for t in told] == [3 <= t <= 6 for t in range(8)]
+    clean = tell_frames(list(demo[0][:8]))
+    assert all(t[2] == 0 for t in clean)

@@ -279,17 +279,34 @@ def detect_apart(fix: Fix, counts, ratios, names, keep: bool = False, what: str 
 FLOOR_FRAMES = 16      # the first frames looked at for a floor in the scans (four of them)
 
 
-def tell_frame(p: np.ndarray) -> tuple[np.ndarray, int, int, float]:
+APART_EVERY = 4        # parts apart are looked for in every 4th frame of a batch, and in all of its frames once one
+                       # shows (an object stays in the scans: a prop, a chair, a second person): in every frame the
+                       # rule cost the command about 1.5 ms a frame end to end, 17 %; so, 0.4 ms, 5 %, within the
+                       # machine's wander (600 frames of 2,048 points, three runs each against 8524e70, alternated;
+                       # scratch timings, not recorded)
+
+
+def tell_frame(p: np.ndarray, apart: bool = True) -> tuple[np.ndarray, int, int, float]:
     """What a source's first pass reads of one frame (N, 3): its summary (:func:`frame_stats`) less its stray
-    points and the parts apart from its body, how many stray points (:func:`stray_points`), how many points in
-    parts apart (:func:`apart_points`, told after the strays) and the largest such part's size against the body's.
-    The command (``nets.runtime.cli.read_source``) and Blender's scan importer (``addon.scan_io``) both read so."""
+    points and (with ``apart``) the parts apart from its body, how many stray points (:func:`stray_points`), how
+    many points in parts apart (:func:`apart_points`, told after the strays; 0 without ``apart``) and the largest
+    such part's size against the body's."""
     out = stray_points(p)
     n = int(out.sum())
     body = p[~out] if n else p
-    away, ratio = apart_points(body)
-    k = int(away.sum())
+    away, ratio = apart_points(body) if apart else (None, 0.0)
+    k = int(away.sum()) if apart else 0
     return frame_stats(body[~away] if k else body), n, k, ratio
+
+
+def tell_frames(frames) -> list:
+    """:func:`tell_frame` of a batch of frames, parts apart looked for in every :data:`APART_EVERY`-th and, where one
+    of those shows some, in all of them. The command (``nets.runtime.cli.read_source``, a chunk at a time) and
+    Blender's scan importer (``addon.scan_io.cleaned``) both read so."""
+    told = [tell_frame(p, i % APART_EVERY == 0) for i, p in enumerate(frames)]
+    if any(t[2] for t in told):
+        told = [t if i % APART_EVERY == 0 else tell_frame(p) for i, (t, p) in enumerate(zip(told, frames))]
+    return told
 
 
 def detect_cleaning(fix: Fix, strays, apart, ratios, names, head, head_names, keep, what: str = "source",
@@ -298,7 +315,7 @@ def detect_cleaning(fix: Fix, strays, apart, ratios, names, head, head_names, ke
     (:func:`detect_strays`), parts apart from the body (:func:`detect_apart`; ``keep``: drop them, as the command's
     ``--keep-largest-island`` asks and Blender does; ``option``: what the note names as having asked), a floor (:func:`detect_floor`, on four of ``head``, the first
     :data:`FLOOR_FRAMES` raw frames, named ``head_names``), and then an object standing on that floor, which joined it
-    to the feet before the floor was dropped. ``strays``, ``apart``, ``ratios``: every frame's :func:`tell_frame`."""
+    to the feet before the floor was dropped. ``strays``, ``apart``, ``ratios``: every frame's :func:`tell_frames`."""
     detect_strays(fix, strays, names, what)
     detect_apart(fix, apart, ratios, names, keep, what, option)
     step = max(1, len(head) // 4)
@@ -758,5 +775,5 @@ def check_tpose(V, F=None, what: str = "target") -> dict:
 
 __all__ = ["InputError", "Fix", "Body", "units_scale", "frame_stats", "check_source", "check_faces", "face_areas",
            "surface_samples", "islands", "floor_points", "detect_floor", "stray_points", "detect_strays",
-           "apart_points", "detect_apart", "tell_frame", "detect_cleaning", "floor_up", "median_height", "check_upright", "heading_fix", "prepare_target",
+           "apart_points", "detect_apart", "tell_frame", "tell_frames", "detect_cleaning", "floor_up", "median_height", "check_upright", "heading_fix", "prepare_target",
            "normalise_target", "tpose_features", "check_tpose"]

@@ -35,7 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from ..core.checks import (FLOOR_FRAMES, UPS, check_source, check_upright, detect_cleaning, floor_up,
-                           prepare_target, tell_frame)
+                           prepare_target, tell_frames)
 from ..core.inputs import FORMATS, InputError, check_points, load_points_file, open_source
 from .retargeter import WEIGHTS_DIR, Retargeter
 
@@ -238,7 +238,7 @@ def retarget_to_file(r: Retargeter, src, fix, file, fps: float, progress=None) -
 
 
 def read_source(src, progress=None) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Pass 1: every frame read and checked (:func:`nets.core.checks.tell_frame`): (F, 10) summaries of its points
+    """Pass 1: every frame read and checked (:func:`nets.core.checks.tell_frames`): (F, 10) summaries of its points
     less its stray ones and the parts apart from its body, (F,) how many stray points those are (a frame's own
     rule, in any unit and about any axis, so it is told here, before the fix, in the one pass that reads every
     frame; a stray point in any frame is dropped, and the checks see the frames without them), and (F,) the points
@@ -248,8 +248,8 @@ def read_source(src, progress=None) -> tuple[np.ndarray, np.ndarray, np.ndarray,
     apart, ratios = np.zeros(len(src), np.int64), np.zeros(len(src))
     i = 0
     for chunk in src.chunks(CHUNK):
-        for p in chunk:
-            stats[i], strays[i], apart[i], ratios[i] = tell_frame(check_points(p, src.names[i]))
+        for t in tell_frames([check_points(p, src.names[i + j]) for j, p in enumerate(chunk)]):
+            stats[i], strays[i], apart[i], ratios[i] = t
             i += 1
         if progress:
             progress("read", i, len(src))
