@@ -84,9 +84,11 @@ def target_sample(vertices: np.ndarray, faces, n: int, seed: int = 0) -> np.ndar
     return target_samples(vertices, faces, n, [seed])[0]
 
 
-# the sizes of PLY's scalar types (the names of the 1.0 format and their common aliases)
-_PLY_BYTES = {"char": 1, "uchar": 1, "int8": 1, "uint8": 1, "short": 2, "ushort": 2, "int16": 2, "uint16": 2,
-              "int": 4, "uint": 4, "int32": 4, "uint32": 4, "float": 4, "float32": 4, "double": 8, "float64": 8}
+# PLY's scalar types (the names of the 1.0 format and their common aliases) as numpy's, and their sizes
+_PLY_NP = {"char": "i1", "uchar": "u1", "int8": "i1", "uint8": "u1", "short": "i2", "ushort": "u2", "int16": "i2",
+           "uint16": "u2", "int": "i4", "uint": "u4", "int32": "i4", "uint32": "u4", "float": "f4",
+           "float32": "f4", "double": "f8", "float64": "f8"}
+_PLY_BYTES = {k: np.dtype(v).itemsize for k, v in _PLY_NP.items()}
 _PLY_HEADER = 1 << 16          # bytes read to find the header (a few hundred; a binary frame is not read whole for it
 #                                 a second time): past this the file is left to trimesh to judge
 
@@ -277,11 +279,6 @@ def check_ply(path: Path, what: str) -> None:
     _check_ply(path, what)
 
 
-_PLY_NP = {"char": "i1", "uchar": "u1", "int8": "i1", "uint8": "u1", "short": "i2", "ushort": "u2", "int16": "i2",
-           "uint16": "u2", "int": "i4", "uint": "u4", "int32": "i4", "uint32": "u4", "float": "f4",
-           "float32": "f4", "double": "f8", "float64": "f8"}
-
-
 def _read_ply_lists(what: str, little: bool, elements, layout, buf: np.ndarray):
     """(vertices (N, 3), faces (M, 3) or None) of a binary PLY whose faces have different numbers of corners,
     each polygon split into a fan of triangles (as trimesh splits the quads of a file of quads), in the file's
@@ -454,6 +451,8 @@ def scan_points(V: np.ndarray, faces=None, n: int = SCAN_POINTS, seed: int = 0) 
     vertices cost 115 ms in the stray-point rule and 2.4 MB a frame in the chunks read (1.2 GB peak for 300)."""
     V = np.asarray(V, np.float32)
     if faces is not None and len(faces):
+        # by hand, not trimesh's sample (which target_samples uses, once a target): every frame of a source is read
+        # so, twice, and on a 219,368-vertex mesh trimesh took 293 ms a frame against 32 (a scratch timing)
         with np.errstate(all="ignore"):
             c = V - np.median(V[::16], 0)          # about the body: float32 areas lose nothing far from the origin
             i, j, k = np.ascontiguousarray(np.asarray(faces).T)
