@@ -20,10 +20,14 @@ if bpy is not None and __package__ != "addon":
         properties.register_props()
         if scan_io.frame_change_handler not in bpy.app.handlers.frame_change_post:
             bpy.app.handlers.frame_change_post.append(scan_io.frame_change_handler)
+        if scan_io.unit_change_handler not in bpy.app.handlers.depsgraph_update_post:
+            bpy.app.handlers.depsgraph_update_post.append(scan_io.unit_change_handler)
 
     def unregister():
         if scan_io.frame_change_handler in bpy.app.handlers.frame_change_post:
             bpy.app.handlers.frame_change_post.remove(scan_io.frame_change_handler)
+        if scan_io.unit_change_handler in bpy.app.handlers.depsgraph_update_post:
+            bpy.app.handlers.depsgraph_update_post.remove(scan_io.unit_change_handler)
         scan_io.forget_sequences()
         properties.unregister_props()
 else:

@@ -350,6 +350,20 @@ def show_frame(obj, scene) -> None:
         obj[SHOWN_UNIT_KEY] = u
 
 
+_SHOWN_UNITS: dict = {}     # scene (its pointer) -> the unit its scans were last looked at in by unit_change_handler
+
+
+@persistent
+def unit_change_handler(scene, depsgraph=None) -> None:
+    """After a depsgraph update: where the scene's Unit Scale changed, the scan objects are shown again in the new
+    units (they were redrawn only at the next frame change). Cheap when it did not: one float compared."""
+    u, key = unit(scene), scene.as_pointer()
+    if _SHOWN_UNITS.get(key) == u:
+        return
+    _SHOWN_UNITS[key] = u
+    frame_change_handler(scene)
+
+
 @persistent
 def frame_change_handler(scene, depsgraph=None) -> None:
     for obj in scene.objects:

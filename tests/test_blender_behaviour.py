@@ -648,6 +648,12 @@ def _bpy_main(zip_path: Path, work: Path) -> None:   # noqa: C901 - one scenario
         st = sc.scan_retarget
         first = trimesh.load(sorted(src_dir.glob("*.ply"))[0], process=False).vertices
         out = {"scan_units_per_file_metre": float(np.ptp(evaluated_co(st.source)[:, 2]) / np.ptp(first[:, 2]))}
+        # the Unit Scale changed with the scans in the scene: they are shown again in the new units at once (the
+        # depsgraph update), not at the next frame change
+        for scale in (1.0, 0.01):
+            sc.unit_settings.scale_length = scale
+            bpy.context.view_layer.update()
+            out[f"scan_units_per_file_metre_at_{scale}"] = float(np.ptp(evaluated_co(st.source)[:, 2]) / np.ptp(first[:, 2]))
         assert ops.import_target(filepath=str(target)) == {"FINISHED"}
         tgt = st.target
         out["target_units_per_file_metre"] = float(np.ptp(evaluated_co(tgt)[:, 2]) / np.ptp(V0[:, 2]))
@@ -1087,6 +1093,8 @@ if __name__ != "__main__":
         r = scenario(report, "units_and_shading")
         assert r["retarget"] == [["FINISHED"], ""], r
         assert abs(r["scan_units_per_file_metre"] - 100) < 1e-3 and abs(r["target_units_per_file_metre"] - 100) < 1e-3, r
+        assert abs(r["scan_units_per_file_metre_at_1.0"] - 1) < 1e-5, r          # redrawn when the Unit Scale changes
+        assert abs(r["scan_units_per_file_metre_at_0.01"] - 100) < 1e-3, r
         assert r["bone_heads_err"] < 1e-3 and r["posed_err"] < 1e-2, r        # units: 1e-2 units = 0.1 mm
         assert r["after_export_err"] < 1e-2, r                                 # the export left the scene as it was
         assert 1.0 < r["npz_height_m"] < 2.3, r
