@@ -199,12 +199,19 @@ class SCAN_RETARGET_OT_export(ReportingOperator, bpy.types.Operator, ExportHelpe
                                              bake_anim_simplify_factor=0.0, axis_forward="-Z", axis_up="Y")
             else:
                 # slide to zero: the animation starts at 0 s (it started at frame_start / fps: 1/30 s, or 33.4 s
-                # in a scene that starts at frame 1001, held still until then in an engine)
+                # in a scene that starts at frame 1001, held still until then in an engine).
+                # use_mesh_vertices: a point-cloud target (vertices, no faces) was left out of the file ("Mesh has no
+                # primitives and will be omitted"), a GLB with a skeleton and no body, reported as exported; now a
+                # skinned POINTS primitive (and the loose vertices of a mesh are kept, not dropped).
+                # The animation is named after the rig's action (the take), not "Animation" in every file.
+                take = rig.animation_data.action.name if rig.animation_data and rig.animation_data.action else ""
                 r = bpy.ops.export_scene.gltf(filepath=path, export_format=self.export_format, use_selection=True,
                                               export_skins=True, export_animations=True,
                                               export_animation_mode="ACTIVE_ACTIONS", export_influence_nb=4,
                                               export_frame_range=True, export_force_sampling=True,
-                                              export_anim_single_armature=True, export_anim_slide_to_zero=True)
+                                              export_anim_single_armature=True, export_anim_slide_to_zero=True,
+                                              use_mesh_vertices=True,
+                                              export_nla_strips_merged_animation_name=take or "Animation")
         except RuntimeError as e:
             msg = str(e).strip().splitlines()[0].removeprefix("Error: ") if str(e).strip() else ""
             raise RetargetError(f"the {os.path.splitext(path)[1]} exporter failed: {msg}") from None
