@@ -17,6 +17,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .skeleton import PARENTS
+
 HEIGHT_M = (0.4, 2.6)                  # a body's height in metres: an Anny newborn (age 0) is under 0.5 m
 UNITS = {"m": 1.0, "cm": 0.01, "mm": 0.001}
 Y_UP = np.array([[1, 0, 0], [0, 0, -1], [0, 1, 0]], np.float32)   # (x, y, z) -> (x, -z, y): Y up, +Z front -> SPEC 2
@@ -777,3 +779,73 @@ __all__ = ["InputError", "Fix", "Body", "units_scale", "frame_stats", "check_sou
            "surface_samples", "islands", "floor_points", "detect_floor", "stray_points", "detect_strays",
            "apart_points", "detect_apart", "tell_frame", "tell_frames", "detect_cleaning", "floor_up", "median_height", "check_upright", "heading_fix", "prepare_target",
            "normalise_target", "tpose_features", "check_tpose"]
+
+
+# -- frames the skeleton does not fit -------------------------------------------------------------------------
+
+MISFIT = 2.0            # a frame whose fit (below) is more than this times the sequence's median is called misread
+MISFIT_POINTS = 256     # the points of a scan its fit is measured on (every k-th, k from its count)
+MISFIT_QUANTILE = 95    # the percentile of the points' distances to the skeleton's bones that measures the fit
+_BONE_PARENTS = np.array(PARENTS[1:])
+_BONE_STEPS = np.array([0.25, 0.5, 0.75], np.float32)    # the points along each bone that stand for it
+
+
+def reading_fit(points: np.ndarray, joints: np.ndarray) -> float:
+    """How far a scan's points lie from the skeleton read on it: the 95th percentile of each point's distance to
+    the nearest of the 21 bones, over the skeleton's size (pelvis to head plus pelvis to the feet's midpoint). A
+    reading that fits puts every part of the body near a bone; one that misread the body (upside down, read as a
+    small body standing: the cartwheel of ``make variety``) leaves the parts it missed far from every bone. Its
+    own scale (a wide body's surface lies farther from its bones) is why :func:`misread_frames` compares a frame
+    with its sequence, not with a fixed bound. ``points`` (N, 3), ``joints`` (22, 3), the same units; the points
+    are thinned to about :data:`MISFIT_POINTS`.
+
+    A bone is stood for by its two ends and three points between (85 points in all), so that the distances are
+    one (N, 3) x (3, 85) product: 0.12 ms a frame, against 0.55 ms for the exact distances to the segments
+    (whose ratios to their sequence's median, which is what is read, it follows)."""
+    j = np.asarray(joints, np.float32)
+    p = np.asarray(points[::max(1, len(points) // MISFIT_POINTS)], np.float32) - j[0]    # about the pelvis:
+    j = j - j[0]                                           # the product's expansion keeps its digits near the body
+    a = j[_BONE_PARENTS]
+    q = np.concatenate([j, (a[:, None] + _BONE_STEPS[None, :, None] * (j[1:] - a)[:, None]).reshape(-1, 3)])
+    near = ((p * p).sum(1)[:, None] + (q * q).sum(1)[None] - 2 * p @ q.T).min(1)
+    k = int(round(MISFIT_QUANTILE / 100 * (len(near) - 1)))
+    far = float(np.sqrt(max(float(np.partition(near, k)[k]), 0.0)))
+    size = float(np.linalg.norm(j[15]) + np.linalg.norm(0.5 * (j[10] + j[11])))
+    return far / max(size, 1e-9)
+
+
+def misread_frames(fits) -> np.ndarray:
+    """The indices of the frames whose :func:`reading_fit` is more than :data:`MISFIT` times the sequence's median.
+
+    Chosen on the validation cases (``python -m nets.evaluation.misread``, ``docs/misread.md``): their 30 sequences
+    without a wrong frame (source joints more than 10 cm off) reach at most 1.46 times their median; the crouched
+    walk whose reading fails (val_crouch_3, 9 wrong frames) reaches 2.67, and 5 of the 6 frames over 2.0 are wrong.
+    Not chosen on: the variety cases' sequences without a wrong frame reach 1.65, and 13 frames are named there,
+    11 of them wrong (the cartwheel-like start, a pirouette); the test cases have none wrong and none named."""
+    f = np.asarray(fits, np.float64)
+    if len(f) < 3:
+        return np.empty(0, np.int64)
+    return np.nonzero(f > MISFIT * np.median(f))[0]
+
+
+def frame_runs(idx, limit: int = 4) -> str:
+    """Frame indices (sorted) as runs: '3-7, 12, 20-21' (at most ``limit`` runs, then '...')."""
+    idx = [int(i) for i in idx]
+    runs, start = [], None
+    for k, i in enumerate(idx):
+        if start is None:
+            start = i
+        if k + 1 == len(idx) or idx[k + 1] != i + 1:
+            runs.append(f"{start}-{i}" if i > start else f"{i}")
+            start = None
+    return ", ".join(runs[:limit]) + (", ..." if len(runs) > limit else "")
+
+
+def misread_note(fits, first: int = 0) -> str:
+    """A note naming the frames (numbered from ``first``) that :func:`misread_frames` finds ('' if none)."""
+    bad = misread_frames(fits)
+    if not len(bad):
+        return ""
+    return (f"frames {frame_runs(bad + first)} ({len(bad)} of {len(fits)}): the skeleton read there leaves part of "
+            f"the scan far from every bone (over {MISFIT:g} times as far as in the sequence's other frames): the body "
+            "may be upside down or in a pose SKR does not read, so the motion there is likely wrong")

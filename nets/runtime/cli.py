@@ -30,12 +30,13 @@ import tempfile
 import threading
 import time
 import zipfile
+from collections import deque
 from pathlib import Path
 
 import numpy as np
 
-from ..core.checks import (FLOOR_FRAMES, UPS, check_source, check_upright, detect_cleaning, floor_up,
-                           prepare_target, tell_frames)
+from ..core.checks import (FLOOR_FRAMES, MISFIT_POINTS, UPS, check_source, check_upright, detect_cleaning, floor_up,
+                           misread_note, prepare_target, reading_fit, tell_frames)
 from ..core.inputs import FORMATS, InputError, check_points, load_points_file, open_source
 from .retargeter import WEIGHTS_DIR, Retargeter
 
@@ -188,18 +189,21 @@ class NpzWriter:
 
 # ----------------------------------------------------------------------------------------------- the run
 
-def retarget_to_file(r: Retargeter, src, fix, file, fps: float, progress=None) -> None:
+def retarget_to_file(r: Retargeter, src, fix, file, fps: float, progress=None) -> np.ndarray:
     """Run the whole source (a :class:`nets.core.inputs.Source`, frames turned by ``fix``) in chunks of
-    :data:`CHUNK` frames and stream the SPEC 7 arrays into ``file`` (an open binary file)."""
+    :data:`CHUNK` frames and stream the SPEC 7 arrays into ``file`` (an open binary file). Returns each frame's
+    :func:`nets.core.checks.reading_fit` (F,): how well the source skeleton fits its scan."""
     F, V = len(src), len(r.vertices)
     spool = {k: tempfile.TemporaryFile() for k in PER_FRAME}      # the small per-frame arrays, off memory
     w = NpzWriter(file)
+    fits, thinned = [], deque()      # the scans' thinned points, held until their frame's source joints come out
     try:
         r.reset()
         done = 0
         with w.open_stream("vertices", (F, V, 3)) as f:
             def write(res):
                 nonlocal done
+                fits.extend(reading_fit(thinned.popleft(), j) for j in res["source_joints"])
                 for k in PER_FRAME:
                     spool[k].write(np.ascontiguousarray(res[k], np.float32).tobytes())
                 for c in range(0, len(res["joints"]), POSE):
@@ -211,7 +215,9 @@ def retarget_to_file(r: Retargeter, src, fix, file, fps: float, progress=None) -
                 done += len(res["joints"])
 
             for chunk in src.chunks(CHUNK):
-                write(r.push([fix.apply(p) for p in chunk]))
+                scans = [fix.apply(p) for p in chunk]
+                thinned.extend(p[::max(1, len(p) // MISFIT_POINTS)] for p in scans)
+                write(r.push(scans))
                 if progress:
                     progress("retarget", done, F)
             held = r.finish(vertices=False)             # the frames the latency still held
@@ -229,6 +235,7 @@ def retarget_to_file(r: Retargeter, src, fix, file, fps: float, progress=None) -
             w.array(k, v)
         w.array("fps", np.float32(fps))
         w.close()
+        return np.asarray(fits)
     except BaseException:
         w.abandon()
         raise
@@ -414,7 +421,7 @@ def run(a, say: Reporter) -> int:
         if need > free:
             raise InputError(f"--out {a.out}: needs {need / 2**30:.2f} GiB, {out.parent} has "
                              f"{free / 2**30:.2f} GiB free")
-        retarget_to_file(r, src, fix, output.file, a.fps, say.progress)
+        fits = retarget_to_file(r, src, fix, output.file, a.fps, say.progress)
         output.commit()
     except BaseException:
         if output is not None:
@@ -426,6 +433,9 @@ def run(a, say: Reporter) -> int:
                 break
         raise
     say.end()
+    misread = misread_note(fits)
+    if misread:
+        say.line(f"note: {misread}")
     print(f"wrote {a.out}: {len(stats)} frames, {len(body.vertices)} vertices in {time.time() - t0:.1f} s", flush=True)
     return 0
 
