@@ -124,4 +124,4 @@ $(STAMP42):
 
 test-blender-4.2: $(STAMP) $(STAMP42)
 	SCAN_RETARGET_BPY_PYTHON=$(abspath $(PY42)) SCAN_RETARGET_BPY_VERSION=4.2 \
-		$(PY) -m pytest -q tests/test_blender_extension.py tests/test_blender_behaviour.py tests/test_probe_export.py -k "not headless"
+		$(PY) -m pytest -q tests/test_blender_extension.py tests/test_blender_behaviour.py tests/test_probe_export.py tests/test_probe_long.py -k "not headless"

@@ -19,6 +19,8 @@ from __future__ import annotations
 
 import json
 import os
+import sys
+import time
 
 import numpy as np
 
@@ -37,6 +39,9 @@ FPS_KEY = "scan_retarget_fps"
 SHOWN_KEY = "scan_retarget_shown"
 SHOWN_UNIT_KEY = "scan_retarget_shown_unit"
 _SEQUENCES: dict[str, "PackedSequence"] = {}
+_KEYS: dict[tuple, str] = {}        # an object's stored (path, files, up, scale) -> its source_key
+_FAILED: dict[str, list] = {}       # source_key -> [signature, time checked] of a source that could not be read
+RETRY_S = 2.0                       # how often a source that failed is looked at again for a change of its files
 
 Y_UP_FORMATS = (".glb", ".gltf")
 UNIT_SCALES = {"METERS": 1.0, "CENTIMETERS": 0.01, "MILLIMETERS": 0.001}
@@ -240,6 +245,7 @@ def load_sequence(path: str, files=(), up: str = "Z", scale: float = 1.0, wm=Non
     seq = _SEQUENCES.get(key)
     if seq is not None and (sig is None or seq.signature == sig):   # unchanged, or the files are gone
         return seq
+    prune_sequences(keep=key)
     if wm is not None:
         wm.progress_begin(0, 100)
     try:
@@ -281,13 +287,68 @@ def tag_source(obj, path: str, files, up: str, scale: float, frame_start: int, f
     obj[FPS_KEY] = float(fps)
 
 
+def object_key(obj) -> str:
+    """The :func:`source_key` of a sequence object, remembered for its stored properties: rebuilt on every frame
+    change, a sequence of 3,000 chosen files (Select All in the file browser) split and encoded its 30 kB of names
+    twice a frame (1.3 ms a frame change against 0.24 for a folder, growing with the sequence)."""
+    raw = (obj[SOURCE_KEY], obj.get(FILES_KEY, ""), obj.get(UP_KEY, "Z"), float(obj.get(SCALE_KEY, 1.0)))
+    key = _KEYS.get(raw)
+    if key is None:
+        if len(_KEYS) > 256:
+            _KEYS.clear()
+        key = _KEYS[raw] = source_key(**object_source(obj))
+    return key
+
+
 def cached_sequence(obj):
     """The cached sequence of a sequence object, or None."""
-    return _SEQUENCES.get(source_key(**object_source(obj)))
+    return _SEQUENCES.get(object_key(obj))
+
+
+def prune_sequences(keep: str = "") -> None:
+    """Drop the cached sequences that no object in the open file shows (but ``keep``): the cache held every
+    sequence read since Blender started, through deleted objects, re-imports with other settings and other
+    files opened (96 kB a frame of mesh scans: 288 MB for a 3,000-frame take). An object whose sequence was
+    dropped (an undone delete) reads its files again at the next frame change."""
+    try:
+        import bpy
+        used = {object_key(o) for o in bpy.data.objects if SOURCE_KEY in o}
+    except Exception:   # outside Blender, or no data to look at: keep everything
+        return
+    for k in [k for k in _SEQUENCES if k != keep and k not in used]:
+        del _SEQUENCES[k]
 
 
 def forget_sequences() -> None:
     _SEQUENCES.clear()
+    _FAILED.clear()
+    _KEYS.clear()
+
+
+def reload_failed(obj) -> bool:
+    """Whether the sequence of ``obj`` failed to load and its files have not changed since (looked at again every
+    :data:`RETRY_S` seconds). A frame change read such a source again every time: one bad file among 3,000
+    froze each frame change for 2.7 to 3.9 s (the whole folder read up to it), without a word."""
+    key = object_key(obj)
+    failed = _FAILED.get(key)
+    if failed is None:
+        return False
+    now = time.monotonic()
+    if now - failed[1] < RETRY_S:
+        return True
+    failed[1] = now
+    src = object_source(obj)
+    return signature(src["path"], src["files"]) == failed[0]
+
+
+def load_failed(obj, error: BaseException) -> None:
+    """Remember that the sequence of ``obj`` could not be read (until its files change) and say so once."""
+    key = object_key(obj)
+    src = object_source(obj)
+    _FAILED[key] = [signature(src["path"], src["files"]), time.monotonic()]
+    msg = str(error).splitlines()[0] if str(error) else type(error).__name__
+    print(f"Scan Retarget: {obj.name} cannot show its scans ({msg}); it keeps the frame it shows. Put the files "
+          "back where they were, or import the sequence again", file=sys.stderr)
 
 
 # -- meshes --------------------------------------------------------------------------------------------------
@@ -360,6 +421,8 @@ def unit_change_handler(scene, depsgraph=None) -> None:
     u, key = unit(scene), scene.as_pointer()
     if _SHOWN_UNITS.get(key) == u:
         return
+    if key not in _SHOWN_UNITS:   # a scene not seen before (another file opened): the sequences no object shows go
+        prune_sequences()
     _SHOWN_UNITS[key] = u
     frame_change_handler(scene)
 
@@ -369,8 +432,12 @@ def frame_change_handler(scene, depsgraph=None) -> None:
     for obj in scene.objects:
         if SOURCE_KEY in obj and obj.type == "MESH":
             if cached_sequence(obj) is None:
+                if reload_failed(obj):   # the files moved or one is bad, unchanged since: not read again
+                    continue
                 try:
                     load_sequence(**object_source(obj))
-                except Exception:  # the files moved: leave the object as it is
+                except Exception as e:  # noqa: BLE001 - the files moved or are bad: leave the object as it is
+                    load_failed(obj, e)
                     continue
+                _FAILED.pop(object_key(obj), None)
             show_frame(obj, scene)

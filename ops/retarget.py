@@ -156,7 +156,7 @@ class RetargetJob:
         if not (self.weights_dir / "skr.safetensors").exists():
             raise RetargetError(f"no trained weights in {self.weights_dir}: choose the weights folder in the "
                                 "preferences")
-        self.seq = scan_io.load_sequence(**source)
+        self.seq = scan_io.load_sequence(**source, wm=context.window_manager)   # a reopened file reads it here
         if len(self.seq) < 2:
             raise RetargetError(f"the sequence has {len(self.seq)} frame(s): a motion needs at least 2")
         self.preset, self.points = s.preset, s.points
