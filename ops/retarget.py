@@ -173,6 +173,7 @@ class RetargetJob:
         self.n_vertices = len(V)
         self.net = NumpyRetargeter(V, F, self.weights_dir, self.preset, self.points or None)
         self.frames, self.t_net, self.fed = [], 0.0, 0
+        self.notes: list[str] = []      # said after the result, once it is built (finish)
 
     def __len__(self) -> int:
         return len(self.seq)
@@ -239,6 +240,12 @@ class RetargetJob:
         s = settings(context)
         s.rig = rig
         n = len(self)
+        # the frames whose source skeleton leaves part of the scan far from every bone (upside down, a pose SKR
+        # does not read), named in the scene's frames as the command names them in its output's
+        from ..nets.core.checks import misread_note, reading_fit
+        fits = [reading_fit(self.seq.frame(i), j) for i, j in enumerate(out["source_joints"])]
+        note = misread_note(fits, self.start, step)
+        self.notes = [note[0].upper() + note[1:]] if note else []
         dt = time.time() - self.t0
         s.last_frames, s.last_seconds, s.last_fps = n, dt, n / max(self.t_net, 1e-6)
         msg = f"retargeted {n} frames in {dt:.1f} s (online steps at {s.last_fps:.0f} frames/s): {rig.name}"
@@ -383,6 +390,8 @@ and keyframes on every frame. Esc cancels"""
         finally:
             wm.progress_end()
         self.report({"INFO"}, job.finish(context))
+        for n in job.notes:
+            self.report({"WARNING"}, n)
         return {"FINISHED"}
 
     def invoke(self, context, event):
@@ -431,6 +440,8 @@ and keyframes on every frame. Esc cancels"""
                 return {"RUNNING_MODAL"}
             self.stop(context)
             self.report({"INFO"}, self.job.finish(context))
+            for n in self.job.notes:
+                self.report({"WARNING"}, n)
         except Exception as e:  # noqa: BLE001
             self.stop(context)
             return self.fail(e)

@@ -758,6 +758,29 @@ def _bpy_main(zip_path: Path, work: Path) -> None:   # noqa: C901 - one scenario
         out["points_per_frame"] = len(frames[0])
         return out
 
+    @scenario("misread_frames")
+    def _():
+        """The demo's 40 frames with frames 24-33 turned upside down (half a turn about X about each frame's centre):
+        Retarget's report names the scene frames whose source skeleton does not fit the scan, as the command does."""
+        frames = [trimesh.load(f, process=False).vertices for f in sorted((DEMO / "source").glob("*.ply"))]
+        (work / "turned").mkdir()
+        for i, p in enumerate(frames):
+            c = p.mean(0)
+            trimesh.PointCloud((p - c) * [1, -1, -1] + c if 24 <= i < 34 else p).export(work / "turned" / f"{i:04d}.ply")
+        out = {}
+        for name in ("plain", "turned"):
+            reset()
+            folder = DEMO / "source" if name == "plain" else work / "turned"
+            assert ops.import_scans(directory=str(folder)) == {"FINISHED"}
+            assert ops.import_target(filepath=str(target)) == {"FINISHED"}
+            job = mod("ops.retarget").RetargetJob(bpy.context, "")
+            while not job.step():
+                pass
+            job.finish(bpy.context)
+            out[f"{name}_notes"] = job.notes
+            out[f"{name}_start"] = bpy.context.scene.frame_start
+        return out
+
     @scenario("memory")
     def _():
         """What a run holds per frame: the posed vertices (F x V x 3) are not kept when the rig deforms the mesh."""
@@ -1115,6 +1138,17 @@ if __name__ != "__main__":
         notes = " ".join(r["ball_notes"])
         assert "point(s) lie apart from the body" in notes and "parts apart from the body" in notes, notes
         assert r["joints_diff_m"] < 1e-5, r
+
+    def test_misread_frames_are_named(report):
+        """Retarget says which scene frames its source skeleton does not fit (the body upside down there), in the
+        scene's frame numbers; the demo as it is gets no such warning."""
+        r = scenario(report, "misread_frames")
+        assert r["plain_notes"] == [], r
+        assert len(r["turned_notes"]) == 1 and "far from every bone" in r["turned_notes"][0], r
+        runs = r["turned_notes"][0].split("rames ", 1)[1].split(" (")[0].split(", ")
+        named = {f for run in runs for f in range(int(run.split("-")[0]), int(run.split("-")[-1]) + 1)}
+        first = r["turned_start"] + 24
+        assert named and named <= set(range(first, first + 10)), r
 
     def test_target_without_normals_shaded_smooth(report):
         """A workflow probe: a PLY target without normals came in with every face flat (faceted), so the GLB split its

@@ -841,11 +841,13 @@ def frame_runs(idx, limit: int = 4) -> str:
     return ", ".join(runs[:limit]) + (", ..." if len(runs) > limit else "")
 
 
-def misread_note(fits, first: int = 0) -> str:
-    """A note naming the frames (numbered from ``first``) that :func:`misread_frames` finds ('' if none)."""
+def misread_note(fits, first: int = 0, step: float = 1.0) -> str:
+    """A note naming the frames that :func:`misread_frames` finds ('' if none), frame i numbered
+    round(``first`` + i ``step``) (a Blender scene's frames: its start, and its frames a scan)."""
     bad = misread_frames(fits)
     if not len(bad):
         return ""
-    return (f"frames {frame_runs(bad + first)} ({len(bad)} of {len(fits)}): the skeleton read there leaves part of "
+    named = sorted(set(int(round(first + i * step)) for i in bad))
+    return (f"frames {frame_runs(named)} ({len(bad)} of {len(fits)}): the skeleton read there leaves part of "
             f"the scan far from every bone (over {MISFIT:g} times as far as in the sequence's other frames): the body "
             "may be upside down or in a pose SKR does not read, so the motion there is likely wrong")
