@@ -22,12 +22,16 @@ if bpy is not None and __package__ != "addon":
             bpy.app.handlers.frame_change_post.append(scan_io.frame_change_handler)
         if scan_io.unit_change_handler not in bpy.app.handlers.depsgraph_update_post:
             bpy.app.handlers.depsgraph_update_post.append(scan_io.unit_change_handler)
+        if scan_io.save_handler not in bpy.app.handlers.save_pre:
+            bpy.app.handlers.save_pre.append(scan_io.save_handler)
 
     def unregister():
         if scan_io.frame_change_handler in bpy.app.handlers.frame_change_post:
             bpy.app.handlers.frame_change_post.remove(scan_io.frame_change_handler)
         if scan_io.unit_change_handler in bpy.app.handlers.depsgraph_update_post:
             bpy.app.handlers.depsgraph_update_post.remove(scan_io.unit_change_handler)
+        if scan_io.save_handler in bpy.app.handlers.save_pre:
+            bpy.app.handlers.save_pre.remove(scan_io.save_handler)
         scan_io.forget_sequences()
         properties.unregister_props()
 else:

@@ -271,11 +271,52 @@ def converted(raw: PackedSequence, path: str, files, up: str, scale: float) -> P
     return seq
 
 
+def _base(obj) -> str:
+    """The .blend a sequence object's relative source path ('//scans') is relative to: its library's, or the
+    open file's ('' where the path is absolute)."""
+    if not str(obj[SOURCE_KEY]).startswith("//"):
+        return ""
+    import bpy
+    return obj.library.filepath if obj.library else bpy.data.filepath
+
+
+def source_path(obj) -> str:
+    """The absolute path of a sequence object's source: stored relative to the .blend ('//scans', see
+    :func:`save_handler`) or absolute."""
+    path = str(obj[SOURCE_KEY])
+    if not path.startswith("//"):
+        return path
+    import bpy
+    return os.path.normpath(bpy.path.abspath(path, library=obj.library))
+
+
 def object_source(obj) -> dict:
     """Where a sequence object's frames come from (keyword arguments of :func:`load_sequence`)."""
     files = obj.get(FILES_KEY, "")
-    return {"path": obj[SOURCE_KEY], "files": tuple(f for f in files.split("\n") if f),
+    return {"path": source_path(obj), "files": tuple(f for f in files.split("\n") if f),
             "up": obj.get(UP_KEY, "Z"), "scale": float(obj.get(SCALE_KEY, 1.0))}
+
+
+@persistent
+def save_handler(filepath="", *_) -> None:
+    """Before a .blend is saved: each sequence object's source path is stored relative to the file ('//scans')
+    where the preferences ask for relative paths (*File Paths > Default Relative Paths*, on by default), as Blender
+    stores its images' and caches' paths, else absolute. It was always absolute, so a project moved with its scans
+    (another disk, another machine) lost them. A path that cannot be relative (another drive on Windows) stays
+    absolute; a linked object is the library's to store."""
+    import bpy
+    relative = bool(filepath) and bpy.context.preferences.filepaths.use_relative_paths
+    for obj in bpy.data.objects:
+        if SOURCE_KEY not in obj or obj.library is not None:
+            continue
+        path = source_path(obj)
+        if relative:
+            try:
+                path = bpy.path.relpath(path, start=os.path.dirname(os.path.abspath(filepath)))
+            except ValueError:      # another drive
+                pass
+        if path != obj[SOURCE_KEY]:
+            obj[SOURCE_KEY] = path
 
 
 def tag_source(obj, path: str, files, up: str, scale: float, frame_start: int, fps: float) -> None:
@@ -291,7 +332,7 @@ def object_key(obj) -> str:
     """The :func:`source_key` of a sequence object, remembered for its stored properties: rebuilt on every frame
     change, a sequence of 3,000 chosen files (Select All in the file browser) split and encoded its 30 kB of names
     twice a frame (1.3 ms a frame change against 0.24 for a folder, growing with the sequence)."""
-    raw = (obj[SOURCE_KEY], obj.get(FILES_KEY, ""), obj.get(UP_KEY, "Z"), float(obj.get(SCALE_KEY, 1.0)))
+    raw = (obj[SOURCE_KEY], _base(obj), obj.get(FILES_KEY, ""), obj.get(UP_KEY, "Z"), float(obj.get(SCALE_KEY, 1.0)))
     key = _KEYS.get(raw)
     if key is None:
         if len(_KEYS) > 256:

@@ -781,6 +781,38 @@ def _bpy_main(zip_path: Path, work: Path) -> None:   # noqa: C901 - one scenario
             out[f"{name}_start"] = bpy.context.scene.frame_start
         return out
 
+    @scenario("relative_paths")
+    def _():
+        """A project folder (its scans beside its .blend) saved, moved and opened again: the scans come back (the
+        path was stored absolute, so the moved project's scan object kept its saved frame with a console message);
+        with Default Relative Paths off the path stays absolute."""
+        import shutil
+        proj = work / "project"
+        (proj / "scans").mkdir(parents=True)
+        files = sorted(src_dir.glob("*.ply"))
+        for f in files:
+            shutil.copy(f, proj / "scans" / f.name)
+        reset()
+        assert ops.import_scans(directory=str(proj / "scans")) == {"FINISHED"}
+        assert ops.import_target(filepath=str(target)) == {"FINISHED"}
+        bpy.ops.wm.save_as_mainfile(filepath=str(proj / "scene.blend"))
+        key = mod("addon.scan_io").SOURCE_KEY
+        out = {"stored": bpy.data.objects[bpy.context.scene.scan_retarget.source.name][key]}
+        prefs = bpy.context.preferences.filepaths
+        prefs.use_relative_paths = False
+        bpy.ops.wm.save_as_mainfile(filepath=str(proj / "absolute.blend"))
+        out["stored_absolute"] = bpy.context.scene.scan_retarget.source[key]
+        prefs.use_relative_paths = True
+        shutil.move(str(proj), str(work / "moved"))
+        bpy.ops.wm.open_mainfile(filepath=str(work / "moved" / "scene.blend"))
+        sc = bpy.context.scene
+        sc.frame_set(sc.frame_start + 2)
+        shown = evaluated_co(sc.scan_retarget.source)
+        want = trimesh.load(work / "moved" / "scans" / files[2].name, process=False).vertices
+        out["shown_err"] = float(np.abs(shown - want).max()) if shown.shape == want.shape else None
+        out["retarget"] = call(ops.retarget)
+        return out
+
     @scenario("memory")
     def _():
         """What a run holds per frame: the posed vertices (F x V x 3) are not kept when the rig deforms the mesh."""
@@ -1149,6 +1181,15 @@ if __name__ != "__main__":
         named = {f for run in runs for f in range(int(run.split("-")[0]), int(run.split("-")[-1]) + 1)}
         first = r["turned_start"] + 24
         assert named and named <= set(range(first, first + 10)), r
+
+    def test_a_moved_project_keeps_its_scans(report):
+        """The scan sequence's path is stored relative to the .blend when the preferences ask for relative paths (the
+        default), so a project moved with its scans shows them and retargets; absolute when they do not."""
+        r = scenario(report, "relative_paths")
+        assert r["stored"].startswith("//") and r["stored"].rstrip("/\\").endswith("scans"), r
+        assert not r["stored_absolute"].startswith("//") and os.path.isabs(r["stored_absolute"]), r
+        assert r["shown_err"] is not None and r["shown_err"] < 1e-5, r
+        assert r["retarget"] == [["FINISHED"], ""], r
 
     def test_target_without_normals_shaded_smooth(report):
         """A workflow probe: a PLY target without normals came in with every face flat (faceted), so the GLB split its
