@@ -468,8 +468,27 @@ def unit_change_handler(scene, depsgraph=None) -> None:
     frame_change_handler(scene)
 
 
+_PAUSED: list = []      # while not empty, frame changes leave the scan objects as they are (see paused)
+
+
+class paused:
+    """``with scan_io.paused():`` frame changes do not redraw the scan objects: an exporter steps through every frame
+    of the take, and the scans, which it does not write, were redrawn at each (9.4 s against 8.6 s for a 3,000-frame
+    glb in a probe's run, not recorded in a file)."""
+
+    def __enter__(self):
+        _PAUSED.append(self)
+        return self
+
+    def __exit__(self, *exc):
+        _PAUSED.remove(self)
+        return False
+
+
 @persistent
 def frame_change_handler(scene, depsgraph=None) -> None:
+    if _PAUSED:
+        return
     for obj in scene.objects:
         if SOURCE_KEY in obj and obj.type == "MESH":
             if cached_sequence(obj) is None:

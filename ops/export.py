@@ -169,7 +169,8 @@ class SCAN_RETARGET_OT_export(ReportingOperator, bpy.types.Operator, ExportHelpe
                     export_rig.in_place(context, rig)
                 if self.bone_names == "MIXAMO":
                     export_rig.rename_bones(rig, export_rig.MIXAMO, export_rig.MIXAMO_PREFIX)
-            self.write(context, rig, tgt, path)
+            with scan_io.paused():      # the exporter steps through the take's frames; the scans are not written
+                self.write(context, rig, tgt, path)
         finally:
             scene.frame_start, scene.frame_end = kept_range
             if copies is not None:

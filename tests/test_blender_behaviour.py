@@ -813,6 +813,33 @@ def _bpy_main(zip_path: Path, work: Path) -> None:   # noqa: C901 - one scenario
         out["retarget"] = call(ops.retarget)
         return out
 
+    @scenario("export_skips_scans")
+    def _():
+        """The exporters step through the take's frames: the scan object, which they do not write, is not redrawn at
+        each (9 % of a 3,000-frame glb's export time in a probe's run, not recorded), and shows the current frame afterwards."""
+        reset()
+        assert ops.import_scans(directory=str(src_dir)) == {"FINISHED"}
+        assert ops.import_target(filepath=str(target)) == {"FINISHED"}
+        assert ops.retarget() == {"FINISHED"}
+        sc = bpy.context.scene
+        sc.frame_set(sc.frame_start + 3)
+        sio = mod("addon.scan_io")
+        calls, real = [], sio.show_frame
+        sio.show_frame = lambda obj, scene: (calls.append(scene.frame_current), real(obj, scene))
+        out = {}
+        try:
+            for ext in ("glb", "fbx"):
+                calls.clear()
+                out[ext] = call(ops.export, filepath=str(work / f"skips.{ext}"))
+                out[f"{ext}_redraws"] = len(calls)
+        finally:
+            sio.show_frame = real
+        frames = sorted(src_dir.glob("*.ply"))
+        want = trimesh.load(frames[3], process=False).vertices
+        out["frame"] = sc.frame_current - sc.frame_start
+        out["shown_err"] = float(np.abs(evaluated_co(sc.scan_retarget.source) - want).max())
+        return out
+
     @scenario("memory")
     def _():
         """What a run holds per frame: the posed vertices (F x V x 3) are not kept when the rig deforms the mesh."""
@@ -1190,6 +1217,12 @@ if __name__ != "__main__":
         assert not r["stored_absolute"].startswith("//") and os.path.isabs(r["stored_absolute"]), r
         assert r["shown_err"] is not None and r["shown_err"] < 1e-5, r
         assert r["retarget"] == [["FINISHED"], ""], r
+
+    def test_export_does_not_redraw_the_scans(report):
+        r = scenario(report, "export_skips_scans")
+        assert r["glb"] == r["fbx"] == [["FINISHED"], ""], r
+        assert r["glb_redraws"] == 0 and r["fbx_redraws"] == 0, r
+        assert r["frame"] == 3 and r["shown_err"] < 1e-5, r
 
     def test_target_without_normals_shaded_smooth(report):
         """A workflow probe: a PLY target without normals came in with every face flat (faceted), so the GLB split its
