@@ -816,7 +816,8 @@ def _bpy_main(zip_path: Path, work: Path) -> None:   # noqa: C901 - one scenario
     @scenario("export_skips_scans")
     def _():
         """The exporters step through the take's frames: the scan object, which they do not write, is not redrawn at
-        each (9 % of a 3,000-frame glb's export time in a probe's run, not recorded), and shows the current frame afterwards."""
+        each (9 % of a 3,000-frame glb's export time in a probe's run, not recorded), and shows the current frame
+        afterwards."""
         reset()
         assert ops.import_scans(directory=str(src_dir)) == {"FINISHED"}
         assert ops.import_target(filepath=str(target)) == {"FINISHED"}
