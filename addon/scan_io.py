@@ -234,22 +234,32 @@ def read_frames(path: str, files=(), progress=None) -> list[np.ndarray]:
     return out
 
 
-def load_sequence(path: str, files=(), up: str = "Z", scale: float = 1.0, wm=None, clean: bool = True) -> PackedSequence:
+def load_sequence(path: str, files=(), up: str = "Z", scale: float = 1.0, wm=None, clean: bool = True,
+                  progress=None, prune: bool = True) -> PackedSequence:
     """The converted source sequence (with ``clean``, less what :func:`cleaned` drops), read again when its files
     changed since it was cached.
 
-    Shows progress on the window manager ``wm`` if given; raises ``nets.core.inputs.InputError`` on bad input.
+    Shows progress on the window manager ``wm`` if given, and calls ``progress(i, n)`` after each file (which may
+    raise to stop the reading); raises ``nets.core.inputs.InputError`` on bad input. Off the main thread (the
+    import's reader), ``wm`` must be None and ``prune`` False: neither may touch Blender's data there.
     """
     key = source_key(path, files, up, scale, clean)
     sig = signature(path, files)
     seq = _SEQUENCES.get(key)
     if seq is not None and (sig is None or seq.signature == sig):   # unchanged, or the files are gone
         return seq
-    prune_sequences(keep=key)
+    if prune:
+        prune_sequences(keep=key)
     if wm is not None:
         wm.progress_begin(0, 100)
+
+    def told(i, n):
+        if wm is not None:
+            wm.progress_update(100 * i // n)
+        if progress is not None:
+            progress(i, n)
     try:
-        frames = read_frames(path, files, (lambda i, n: wm.progress_update(100 * i // n)) if wm else None)
+        frames = read_frames(path, files, told if (wm is not None or progress is not None) else None)
     finally:
         if wm is not None:
             wm.progress_end()

@@ -86,6 +86,62 @@ of .ply/.obj/.stl/.off/.glb frames, some selected frames, or an .npz"""
         col.label(text="or select some frames, or one .npz")
 
     def run(self, context):
+        path, names, ext = self.chosen()
+        if bpy.app.background or context.window is None:    # a script, headless: read here, then build
+            return self.build(context, read_sequence(path, names, ext, self.up_axis, self.units,
+                                                     wm=context.window_manager))
+        # in the UI: the files are read in a thread (no Blender data touched there), the operator modal over it, so
+        # that a long take (a 200-frame folder of 219k-vertex meshes took 9 to 12 s, 3,000 such frames would take
+        # minutes: a probe's runs, not recorded) shows its progress in the status bar and Esc cancels it
+        scan_io.prune_sequences()
+        self.job = ImportJob(path, names, ext, self.up_axis, self.units)
+        self.job.start()
+        wm = context.window_manager
+        self.timer = wm.event_timer_add(0.1, window=context.window)
+        wm.modal_handler_add(self)
+        wm.progress_begin(0, 100)
+        return {"RUNNING_MODAL"}
+
+    def stop(self, context) -> None:
+        wm = context.window_manager
+        if getattr(self, "timer", None) is not None:
+            wm.event_timer_remove(self.timer)
+            wm.progress_end()
+            self.timer = None
+        if context.workspace:
+            context.workspace.status_text_set(None)
+
+    def modal(self, context, event):
+        job = self.job
+        if event.type == "ESC" and event.value == "PRESS":
+            job.cancel()
+            self.stop(context)
+            self.report({"WARNING"}, f"Import cancelled at frame {job.done}/{job.total or '?'}: the scene is unchanged")
+            return {"CANCELLED"}
+        if event.type != "TIMER" or event.timer != self.timer:
+            return {"PASS_THROUGH"}
+        if job.thread.is_alive():
+            what = f"Reading scan {job.done}/{job.total}" if job.done < job.total or not job.total else \
+                "Looking for stray points, a floor and objects in the scans"
+            if context.workspace:
+                context.workspace.status_text_set(f"{what}: Esc to cancel")
+            context.window_manager.progress_update(100 * job.done // max(job.total, 1))
+            return {"RUNNING_MODAL"}
+        self.stop(context)
+        try:
+            if job.error is not None:
+                raise job.error
+            return self.build(context, job.result)
+        except Exception as e:  # noqa: BLE001
+            return self.fail(e)
+
+    def cancel(self, context):
+        if getattr(self, "job", None) is not None:
+            self.job.cancel()
+        self.stop(context)
+
+    def chosen(self) -> tuple[str, tuple, str]:
+        """(folder or .npz path, chosen frame names, the frames' extension), checked."""
         from ..nets.core.inputs import FORMATS
         path, names = chosen_source(self.directory, self.filepath, self.files)
         if not path:
@@ -97,23 +153,15 @@ of .ply/.obj/.stl/.off/.glb frames, some selected frames, or an .npz"""
         bad = [n for n in names if os.path.splitext(n)[1].lower() not in FORMATS]
         if bad:
             raise RetargetError(f"{bad[0]} is not a scan frame: use {'/'.join(FORMATS)} files")
-        wm = context.window_manager
         ext = os.path.splitext(names[0] if names else path)[1].lower()
         if not ext and os.path.isdir(path):
             first = scan_io.frame_files(path)[:1]
             ext = os.path.splitext(first[0])[1].lower() if first else ""
-        raw = scan_io.load_sequence(path, names, "Z", 1.0, wm, clean=False)   # the file's own axes and units
-        if len(raw) < 2:
-            raise RetargetError(f"{path} holds {len(raw)} frame(s): a motion needs at least 2")
-        sample = [raw.frame(i) for i in sorted({0, len(raw) // 2, len(raw) - 1})]
-        up, scale, note = scan_io.choose_axes(sample, "Y" if ext in scan_io.Y_UP_FORMATS else "Z",
-                                              self.up_axis, self.units, upside_down_hint=True)
-        seq = scan_io.converted(raw, path, names, up, scale)
-        if os.path.isdir(path):   # dropped frames (0041 then 0043): said, as the command says it
-            from ..nets.core.inputs import frame_gaps
-            gaps = frame_gaps([os.path.basename(f) for f in scan_io.frame_files(path, names)])
-            note = "; ".join(n for n in (note, gaps.removeprefix("source: ")) if n)
-        note = "; ".join(n for n in [note] + seq.notes if n)   # stray points, a floor, objects apart: dropped
+        return path, names, ext
+
+    def build(self, context, read: tuple):
+        """The sequence object from :func:`read_sequence`'s result, all or nothing."""
+        path, names, seq, up, scale, note = read
         scene = context.scene
         stem = os.path.basename(path.rstrip("/\\"))
         name = (os.path.splitext(stem)[0] if path.lower().endswith(".npz") else stem or "scans") + "_scans"
@@ -139,3 +187,57 @@ of .ply/.obj/.stl/.off/.glb frames, some selected frames, or an .npz"""
         extra = f"; {note}" if note else ""
         self.report({"INFO"}, f"{len(seq)} frames, {len(seq.points)} points in all{extra}")
         return {"FINISHED"}
+
+
+class Cancelled(Exception):
+    """Raised in the reader's progress callback once the import is cancelled."""
+
+
+class ImportJob:
+    """:func:`read_sequence` in a thread: ``done`` / ``total`` files read so far; ``result`` or ``error`` once the
+    thread ends; :meth:`cancel` stops it at the next file (and waits for it)."""
+
+    def __init__(self, path: str, names, ext: str, up_axis: str, units: str):
+        import threading
+        self.args = (path, names, ext, up_axis, units)
+        self.done = self.total = 0
+        self.result = self.error = None
+        self.cancelled = threading.Event()
+        self.thread = threading.Thread(target=self._run, name="scan_retarget_import", daemon=True)
+
+    def start(self) -> None:
+        self.thread.start()
+
+    def _progress(self, i: int, n: int) -> None:
+        self.done, self.total = i, n
+        if self.cancelled.is_set():
+            raise Cancelled()
+
+    def _run(self) -> None:
+        try:
+            self.result = read_sequence(*self.args, progress=self._progress, prune=False)
+        except BaseException as e:  # noqa: BLE001 - handed to the main thread, which reports it
+            self.error = e
+
+    def cancel(self, timeout: float = 30.0) -> None:
+        self.cancelled.set()
+        self.thread.join(timeout)
+
+
+def read_sequence(path: str, names, ext: str, up_axis: str, units: str, wm=None, progress=None,
+                  prune: bool = True) -> tuple:
+    """The files read, their axes and units chosen, what the command drops dropped (no Blender data touched unless
+    ``wm`` or ``prune``): (path, names, sequence, up, scale, note)."""
+    raw = scan_io.load_sequence(path, names, "Z", 1.0, wm, clean=False, progress=progress, prune=prune)
+    if len(raw) < 2:
+        raise RetargetError(f"{path} holds {len(raw)} frame(s): a motion needs at least 2")
+    sample = [raw.frame(i) for i in sorted({0, len(raw) // 2, len(raw) - 1})]
+    up, scale, note = scan_io.choose_axes(sample, "Y" if ext in scan_io.Y_UP_FORMATS else "Z",
+                                          up_axis, units, upside_down_hint=True)
+    seq = scan_io.converted(raw, path, names, up, scale)
+    if os.path.isdir(path):   # dropped frames (0041 then 0043): said, as the command says it
+        from ..nets.core.inputs import frame_gaps
+        gaps = frame_gaps([os.path.basename(f) for f in scan_io.frame_files(path, names)])
+        note = "; ".join(n for n in (note, gaps.removeprefix("source: ")) if n)
+    note = "; ".join(n for n in [note] + seq.notes if n)   # stray points, a floor, objects apart: dropped
+    return path, names, seq, up, scale, note

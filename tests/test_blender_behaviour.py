@@ -841,6 +841,64 @@ def _bpy_main(zip_path: Path, work: Path) -> None:   # noqa: C901 - one scenario
         out["shown_err"] = float(np.abs(evaluated_co(sc.scan_retarget.source) - want).max())
         return out
 
+    @scenario("import_modal")
+    def _():
+        """Import Scan Sequence in the UI reads the files in a thread, modal over it (no window here: the ticks
+        stand for the timer's events): the result is the headless import's; Esc stops the reading at the next
+        file and leaves the scene as it was."""
+        import time as _time
+        reset()
+        assert ops.import_scans(directory=str(src_dir)) == {"FINISHED"}
+        want = evaluated_co(bpy.context.scene.scan_retarget.source)
+        mod("addon.scan_io").forget_sequences()
+        reset()
+        im = mod("ops.import_scans")
+        cls = im.SCAN_RETARGET_OT_import_scans
+        tick = types.SimpleNamespace(type="TIMER", value="NOTHING", timer=None)
+        esc = types.SimpleNamespace(type="ESC", value="PRESS", timer=None)
+
+        def new_op():
+            op = types.SimpleNamespace(reports=[], directory=str(src_dir), filepath="", files=[], fps=30.0,
+                                       up_axis="AUTO", units="AUTO", set_scene_range=True, timer=None)
+            op.report = lambda kind, msg: op.reports.append(msg)
+            for m in ("stop", "build", "chosen"):
+                setattr(op, m, (lambda f: lambda *a: f(op, *a))(getattr(cls, m)))
+            op.fail = lambda e: (op.reports.append(str(e)), {"CANCELLED"})[1]
+            path, names, ext = op.chosen()
+            op.job = im.ImportJob(path, names, ext, "AUTO", "AUTO")
+            return op
+        out = {}
+        op = new_op()
+        op.job.start()
+        results = []
+        for _ in range(600):
+            results.append(sorted(cls.modal(op, bpy.context, tick)))
+            if results[-1] != ["RUNNING_MODAL"]:
+                break
+            _time.sleep(0.01)
+        out["done_results"] = [results[0], results[-1]]
+        src = bpy.context.scene.scan_retarget.source
+        out["same_as_headless"] = bool(src is not None and np.array_equal(evaluated_co(src), want))
+        out["reports"] = op.reports
+        # cancelled: the reading slowed to 20 ms a file, Esc once a file is in
+        mod("addon.scan_io").forget_sequences()
+        reset()
+        before = snapshot()
+        op = new_op()
+        real = op.job._progress
+        op.job._progress = lambda i, n: (_time.sleep(0.02), real(i, n))
+        op.job.start()
+        while op.job.done < 1 and op.job.thread.is_alive():
+            _time.sleep(0.005)
+        cls.modal(op, bpy.context, tick)
+        out["cancel_result"] = sorted(cls.modal(op, bpy.context, esc))
+        out["cancel_at"], out["total"] = op.job.done, op.job.total
+        out["thread_alive"] = op.job.thread.is_alive()
+        out["cancel_reports"] = op.reports
+        out["cancel_changed"] = diff(before, snapshot())
+        out["cached_after_cancel"] = len(mod("addon.scan_io")._SEQUENCES)
+        return out
+
     @scenario("memory")
     def _():
         """What a run holds per frame: the posed vertices (F x V x 3) are not kept when the rig deforms the mesh."""
@@ -1224,6 +1282,17 @@ if __name__ != "__main__":
         assert r["glb"] == r["fbx"] == [["FINISHED"], ""], r
         assert r["glb_redraws"] == 0 and r["fbx_redraws"] == 0, r
         assert r["frame"] == 3 and r["shown_err"] < 1e-5, r
+
+    def test_import_reads_in_a_thread_and_esc_cancels(report):
+        """In the UI the files are read in a thread under a modal operator (a long take's progress in the status bar,
+        Esc to cancel): a probe found a 3,000-frame take of meshes would block Blender for minutes with no way out."""
+        r = scenario(report, "import_modal")
+        assert r["done_results"][-1] == ["FINISHED"] and r["same_as_headless"], r
+        assert any(m.startswith(f"{FRAMES} frames") for m in r["reports"]), r
+        assert r["cancel_result"] == ["CANCELLED"] and not r["thread_alive"], r
+        assert r["total"] == FRAMES and 1 <= r["cancel_at"] < FRAMES, r
+        assert any("cancelled" in m and "unchanged" in m for m in r["cancel_reports"]), r
+        assert r["cancel_changed"] == {} and r["cached_after_cancel"] == 0, r
 
     def test_target_without_normals_shaded_smooth(report):
         """A workflow probe: a PLY target without normals came in with every face flat (faceted), so the GLB split its
