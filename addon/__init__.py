@@ -24,6 +24,8 @@ if bpy is not None and __package__ != "addon":
             bpy.app.handlers.depsgraph_update_post.append(scan_io.unit_change_handler)
         if scan_io.save_handler not in bpy.app.handlers.save_pre:
             bpy.app.handlers.save_pre.append(scan_io.save_handler)
+        if scan_io.load_handler not in bpy.app.handlers.load_post:
+            bpy.app.handlers.load_post.append(scan_io.load_handler)
 
     def unregister():
         if scan_io.frame_change_handler in bpy.app.handlers.frame_change_post:
@@ -32,6 +34,8 @@ if bpy is not None and __package__ != "addon":
             bpy.app.handlers.depsgraph_update_post.remove(scan_io.unit_change_handler)
         if scan_io.save_handler in bpy.app.handlers.save_pre:
             bpy.app.handlers.save_pre.remove(scan_io.save_handler)
+        if scan_io.load_handler in bpy.app.handlers.load_post:
+            bpy.app.handlers.load_post.remove(scan_io.load_handler)
         scan_io.forget_sequences()
         properties.unregister_props()
 else:

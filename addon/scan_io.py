@@ -31,6 +31,7 @@ except ImportError:  # outside Blender
         return f
 
 SOURCE_KEY = "scan_retarget_source"
+RELATIVE_KEY = "scan_retarget_source_relative"   # the source path relative to the .blend, where it was saved so
 FILES_KEY = "scan_retarget_files"
 UP_KEY = "scan_retarget_up"
 SCALE_KEY = "scan_retarget_scale"
@@ -281,23 +282,21 @@ def converted(raw: PackedSequence, path: str, files, up: str, scale: float) -> P
     return seq
 
 
-def _base(obj) -> str:
-    """The .blend a sequence object's relative source path ('//scans') is relative to: its library's, or the
-    open file's ('' where the path is absolute)."""
-    if not str(obj[SOURCE_KEY]).startswith("//"):
-        return ""
-    import bpy
-    return obj.library.filepath if obj.library else bpy.data.filepath
-
-
 def source_path(obj) -> str:
-    """The absolute path of a sequence object's source: stored relative to the .blend ('//scans', see
-    :func:`save_handler`) or absolute."""
-    path = str(obj[SOURCE_KEY])
-    if not path.startswith("//"):
-        return path
-    import bpy
-    return os.path.normpath(bpy.path.abspath(path, library=obj.library))
+    """The absolute path of a sequence object's source. :func:`save_handler` stores it relative to the .blend too
+    (``RELATIVE_KEY``, '//scans'); that one is taken where it names a file or folder that exists from where the
+    object's .blend (or library) is now, as Blender resolves its images' relative paths (a project moved with its
+    scans, a copy of a project), else the absolute one (an object appended into a file elsewhere, a session after
+    Save Copy to another folder, whose relative path is the copy's, or a file never saved)."""
+    rel = obj.get(RELATIVE_KEY)
+    if rel:
+        import bpy
+        base = obj.library.filepath if obj.library else bpy.data.filepath
+        if base:
+            path = os.path.normpath(bpy.path.abspath(rel, library=obj.library))
+            if os.path.isabs(path) and os.path.exists(path):
+                return path
+    return str(obj[SOURCE_KEY])
 
 
 def object_source(obj) -> dict:
@@ -309,24 +308,38 @@ def object_source(obj) -> dict:
 
 @persistent
 def save_handler(filepath="", *_) -> None:
-    """Before a .blend is saved: each sequence object's source path is stored relative to the file ('//scans')
-    where the preferences ask for relative paths (*File Paths > Default Relative Paths*, on by default), as Blender
-    stores its images' and caches' paths, else absolute. It was always absolute, so a project moved with its scans
-    (another disk, another machine) lost them. A path that cannot be relative (another drive on Windows) stays
-    absolute; a linked object is the library's to store."""
+    """Before a .blend is saved: each sequence object's source path is stored relative to the file as well
+    (``RELATIVE_KEY``, '//scans') where the preferences ask for relative paths (*File Paths > Default Relative
+    Paths*, on by default), as Blender stores its images' paths; the absolute path (``SOURCE_KEY``) is kept beside
+    it, what the session goes on reading (see :func:`source_path`). Only the absolute one was stored, so a project
+    moved with its scans (another disk, another machine) lost them. A path that cannot be relative (another drive on
+    Windows) is stored absolute only; a linked object is the library's to store."""
     import bpy
     relative = bool(filepath) and bpy.context.preferences.filepaths.use_relative_paths
     for obj in bpy.data.objects:
         if SOURCE_KEY not in obj or obj.library is not None:
             continue
         path = source_path(obj)
+        if path != obj[SOURCE_KEY]:     # a moved project: its relative path, found, is the absolute one now
+            obj[SOURCE_KEY] = path
+        rel = ""
         if relative:
             try:
-                path = bpy.path.relpath(path, start=os.path.dirname(os.path.abspath(filepath)))
+                rel = bpy.path.relpath(path, start=os.path.dirname(os.path.abspath(filepath)))
             except ValueError:      # another drive
-                pass
-        if path != obj[SOURCE_KEY]:
-            obj[SOURCE_KEY] = path
+                rel = ""
+        if obj.get(RELATIVE_KEY, "") != rel:
+            obj[RELATIVE_KEY] = rel
+
+
+@persistent
+def load_handler(*_) -> None:
+    """After a .blend is opened: the sequences no object of it shows leave the cache, and the per-file tables are
+    emptied (an object's key, the scenes' units: pointers and stored paths of the file before)."""
+    _KEYS.clear()
+    _SHOWN_UNITS.clear()
+    _FAILED.clear()
+    prune_sequences()
 
 
 def tag_source(obj, path: str, files, up: str, scale: float, frame_start: int, fps: float) -> None:
@@ -342,7 +355,7 @@ def object_key(obj) -> str:
     """The :func:`source_key` of a sequence object, remembered for its stored properties: rebuilt on every frame
     change, a sequence of 3,000 chosen files (Select All in the file browser) split and encoded its 30 kB of names
     twice a frame (1.3 ms a frame change against 0.24 for a folder, growing with the sequence)."""
-    raw = (obj[SOURCE_KEY], _base(obj), obj.get(FILES_KEY, ""), obj.get(UP_KEY, "Z"), float(obj.get(SCALE_KEY, 1.0)))
+    raw = (source_path(obj), obj.get(FILES_KEY, ""), obj.get(UP_KEY, "Z"), float(obj.get(SCALE_KEY, 1.0)))
     key = _KEYS.get(raw)
     if key is None:
         if len(_KEYS) > 256:
@@ -374,6 +387,7 @@ def forget_sequences() -> None:
     _SEQUENCES.clear()
     _FAILED.clear()
     _KEYS.clear()
+    _SHOWN_UNITS.clear()
 
 
 def reload_failed(obj) -> bool:
@@ -472,10 +486,10 @@ def unit_change_handler(scene, depsgraph=None) -> None:
     u, key = unit(scene), scene.as_pointer()
     if _SHOWN_UNITS.get(key) == u:
         return
-    if key not in _SHOWN_UNITS:   # a scene not seen before (another file opened): the sequences no object shows go
-        prune_sequences()
     _SHOWN_UNITS[key] = u
-    frame_change_handler(scene)
+    for obj in scene.objects:       # those already read (a sequence not read yet waits for a frame change)
+        if SOURCE_KEY in obj and obj.type == "MESH" and cached_sequence(obj) is not None:
+            show_frame(obj, scene)
 
 
 _PAUSED: list = []      # while not empty, frame changes leave the scan objects as they are (see paused)

@@ -785,32 +785,69 @@ def _bpy_main(zip_path: Path, work: Path) -> None:   # noqa: C901 - one scenario
     def _():
         """A project folder (its scans beside its .blend) saved, moved and opened again: the scans come back (the
         path was stored absolute, so the moved project's scan object kept its saved frame with a console message);
-        with Default Relative Paths off the path stays absolute."""
+        with Default Relative Paths off only the absolute path is stored. Save Copy elsewhere, a first save that
+        fails, and an object appended into a file elsewhere keep reading the scans (a review found each lost them
+        when the relative path replaced the absolute one)."""
         import shutil
+        sio = mod("addon.scan_io")
         proj = work / "project"
         (proj / "scans").mkdir(parents=True)
         files = sorted(src_dir.glob("*.ply"))
         for f in files:
             shutil.copy(f, proj / "scans" / f.name)
+
+        def src_obj():
+            return bpy.context.scene.scan_retarget.source
+
+        def shows(folder, k=2):
+            sc = bpy.context.scene
+            sc.frame_set(sc.frame_start + k)
+            co = evaluated_co(src_obj())
+            want = trimesh.load(folder / files[k].name, process=False).vertices
+            return bool(co.shape == want.shape and np.abs(co - want).max() < 1e-5)
+        out = {}
+        # a first save that fails (no such folder) leaves the paths as they were
         reset()
         assert ops.import_scans(directory=str(proj / "scans")) == {"FINISHED"}
+        try:
+            bpy.ops.wm.save_as_mainfile(filepath=str(work / "no_such_folder" / "x.blend"))
+            out["failed_save"] = "saved"
+        except RuntimeError:
+            out["failed_save"] = "refused"
+        out["after_failed_save"] = [sio.source_path(src_obj()), shows(proj / "scans", 3)]
         assert ops.import_target(filepath=str(target)) == {"FINISHED"}
         bpy.ops.wm.save_as_mainfile(filepath=str(proj / "scene.blend"))
-        key = mod("addon.scan_io").SOURCE_KEY
-        out = {"stored": bpy.data.objects[bpy.context.scene.scan_retarget.source.name][key]}
+        out["stored"] = [src_obj()[sio.SOURCE_KEY], src_obj().get(sio.RELATIVE_KEY)]
+        # Save Copy into another folder: the copy holds its own relative path, the session reads on
+        (work / "copies").mkdir()
+        bpy.ops.wm.save_as_mainfile(filepath=str(work / "copies" / "copy.blend"), copy=True)
+        out["after_copy"] = [sio.source_path(src_obj()), shows(proj / "scans", 4)]
+        bpy.ops.wm.save_mainfile()
+        out["after_resave"] = src_obj().get(sio.RELATIVE_KEY)
         prefs = bpy.context.preferences.filepaths
         prefs.use_relative_paths = False
         bpy.ops.wm.save_as_mainfile(filepath=str(proj / "absolute.blend"))
-        out["stored_absolute"] = bpy.context.scene.scan_retarget.source[key]
+        out["stored_off"] = [src_obj()[sio.SOURCE_KEY], src_obj().get(sio.RELATIVE_KEY)]
         prefs.use_relative_paths = True
+        bpy.ops.wm.save_as_mainfile(filepath=str(proj / "scene.blend"))
         shutil.move(str(proj), str(work / "moved"))
         bpy.ops.wm.open_mainfile(filepath=str(work / "moved" / "scene.blend"))
-        sc = bpy.context.scene
-        sc.frame_set(sc.frame_start + 2)
-        shown = evaluated_co(sc.scan_retarget.source)
-        want = trimesh.load(work / "moved" / "scans" / files[2].name, process=False).vertices
-        out["shown_err"] = float(np.abs(shown - want).max()) if shown.shape == want.shape else None
+        out["cached_after_open"] = len(sio._SEQUENCES)      # the file before's sequences left the cache
+        out["moved_shows"] = shows(work / "moved" / "scans")
         out["retarget"] = call(ops.retarget)
+        bpy.ops.wm.save_mainfile()        # the absolute path follows the move
+        out["moved_stored"] = src_obj()[sio.SOURCE_KEY]
+        # appended into a file in another folder: its relative path names nothing there, the absolute one is read
+        (work / "other").mkdir()
+        reset()
+        bpy.ops.wm.save_as_mainfile(filepath=str(work / "other" / "other.blend"))
+        with bpy.data.libraries.load(str(work / "moved" / "scene.blend"), link=False) as (src, dst):
+            dst.objects = [n for n in src.objects if n.endswith("_scans")]
+        for o in dst.objects:
+            bpy.context.collection.objects.link(o)
+        bpy.context.scene.scan_retarget.source = dst.objects[0]
+        bpy.context.scene.render.fps = 30       # the scans' rate (a new scene's is 24: the frames would be resampled)
+        out["appended_shows"] = shows(work / "moved" / "scans", 5)
         return out
 
     @scenario("export_skips_scans")
@@ -1269,13 +1306,19 @@ if __name__ != "__main__":
         assert named and named <= set(range(first, first + 10)), r
 
     def test_a_moved_project_keeps_its_scans(report):
-        """The scan sequence's path is stored relative to the .blend when the preferences ask for relative paths (the
-        default), so a project moved with its scans shows them and retargets; absolute when they do not."""
+        """The scan sequence's path is stored relative to the .blend as well when the preferences ask for relative
+        paths (the default), so a project moved with its scans shows them and retargets; Save Copy, a failed save and
+        an appended object keep reading them."""
         r = scenario(report, "relative_paths")
-        assert r["stored"].startswith("//") and r["stored"].rstrip("/\\").endswith("scans"), r
-        assert not r["stored_absolute"].startswith("//") and os.path.isabs(r["stored_absolute"]), r
-        assert r["shown_err"] is not None and r["shown_err"] < 1e-5, r
-        assert r["retarget"] == [["FINISHED"], ""], r
+        proj = r["stored"][0]
+        assert os.path.isabs(proj) and proj.rstrip("/\\").endswith("scans"), r
+        assert r["stored"][1] in ("//scans", "//scans/", "//scans\\"), r
+        assert r["failed_save"] == "refused" and r["after_failed_save"] == [proj, True], r
+        assert r["after_copy"] == [proj, True] and r["after_resave"] == r["stored"][1], r
+        assert r["stored_off"] == [proj, ""], r
+        assert r["cached_after_open"] == 0 and r["moved_shows"] and r["retarget"] == [["FINISHED"], ""], r
+        assert os.path.isabs(r["moved_stored"]) and "moved" in r["moved_stored"], r
+        assert r["appended_shows"], r
 
     def test_export_does_not_redraw_the_scans(report):
         r = scenario(report, "export_skips_scans")

@@ -76,6 +76,10 @@ def _bpy_main(zip_path: Path, work: Path) -> None:
             out = {"reads_bad": len(reads), "messages": [ln for ln in err.getvalue().splitlines()
                                                          if ln.startswith("Scan Retarget:")],
                    "kept": bool(np.array_equal(before, coords(obj)))}
+            # looked at again once RETRY_S has passed, the files unchanged: still not read
+            sio.RETRY_S = 0.0
+            scene.frame_set(2)
+            out["reads_retry_unchanged"] = len(reads)
             # the file put right: read again (once RETRY_S has passed) and shown
             (d / frames[3].name).write_bytes(frames[3].read_bytes())
             sio.RETRY_S = 0.0
@@ -179,7 +183,7 @@ if pytest is not None:
         """A long-capture probe: one bad file among 3,000 made every frame change read the whole folder again
         (2.7 to 3.9 s each, playback frozen) without a word; a moved folder was silent too."""
         r = scenario(report, "bad_file")
-        assert r["reads_bad"] == 1, r
+        assert r["reads_bad"] == 1 and r["reads_retry_unchanged"] == 1, r
         assert len(r["messages"]) == 1 and "cannot show its scans" in r["messages"][0], r
         assert r["kept"], r
         assert r["reads_fixed"] == 2 and r["shown_after_fix"] == 2, r     # read again once the file is right
