@@ -354,7 +354,8 @@ def tag_source(obj, path: str, files, up: str, scale: float, frame_start: int, f
 def object_key(obj) -> str:
     """The :func:`source_key` of a sequence object, remembered for its stored properties: rebuilt on every frame
     change, a sequence of 3,000 chosen files (Select All in the file browser) split and encoded its 30 kB of names
-    twice a frame (1.3 ms a frame change against 0.24 for a folder, growing with the sequence)."""
+    twice a frame (1.3 ms a frame change against 0.24 for a folder, growing with the sequence: a probe's runs, not
+    recorded)."""
     raw = (source_path(obj), obj.get(FILES_KEY, ""), obj.get(UP_KEY, "Z"), float(obj.get(SCALE_KEY, 1.0)))
     key = _KEYS.get(raw)
     if key is None:

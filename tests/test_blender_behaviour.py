@@ -768,11 +768,15 @@ def _bpy_main(zip_path: Path, work: Path) -> None:   # noqa: C901 - one scenario
             c = p.mean(0)
             trimesh.PointCloud((p - c) * [1, -1, -1] + c if 24 <= i < 34 else p).export(work / "turned" / f"{i:04d}.ply")
         out = {}
-        for name in ("plain", "turned"):
+        for name in ("plain", "turned", "turned_24fps_from_1001"):
             reset()
             folder = DEMO / "source" if name == "plain" else work / "turned"
+            if name.endswith("1001"):
+                bpy.context.scene.frame_start = 1001
             assert ops.import_scans(directory=str(folder)) == {"FINISHED"}
             assert ops.import_target(filepath=str(target)) == {"FINISHED"}
+            if name.endswith("1001"):
+                bpy.context.scene.render.fps, bpy.context.scene.render.fps_base = 24, 1.0   # 0.8 frames a scan
             job = mod("ops.retarget").RetargetJob(bpy.context, "")
             while not job.step():
                 pass
@@ -1304,6 +1308,11 @@ if __name__ != "__main__":
         named = {f for run in runs for f in range(int(run.split("-")[0]), int(run.split("-")[-1]) + 1)}
         first = r["turned_start"] + 24
         assert named and named <= set(range(first, first + 10)), r
+        # in a scene at 24 fps from frame 1001, scan i is frame round(1001 + 0.8 i)
+        runs = r["turned_24fps_from_1001_notes"][0].split("rames ", 1)[1].split(" (")[0].split(", ")
+        named = {f for run in runs for f in range(int(run.split("-")[0]), int(run.split("-")[-1]) + 1)}
+        assert r["turned_24fps_from_1001_start"] == 1001 and named, r
+        assert named <= {round(1001 + 0.8 * i) for i in range(24, 34)}, r
 
     def test_a_moved_project_keeps_its_scans(report):
         """The scan sequence's path is stored relative to the .blend as well when the preferences ask for relative

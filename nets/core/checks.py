@@ -800,8 +800,8 @@ def reading_fit(points: np.ndarray, joints: np.ndarray) -> float:
     are thinned to about :data:`MISFIT_POINTS`.
 
     A bone is stood for by its two ends and three points between (85 points in all), so that the distances are
-    one (N, 3) x (3, 85) product: 0.12 ms a frame, against 0.55 ms for the exact distances to the segments
-    (whose ratios to their sequence's median, which is what is read, it follows)."""
+    one (N, 3) x (3, 85) product: 0.12 to 0.14 ms a frame (``docs/misread.md``), against 0.55 ms for the exact
+    distances to the segments (a scratch timing, not recorded), whose ratios to their sequence's median it follows."""
     j = np.asarray(joints, np.float32)
     p = np.asarray(points[::max(1, len(points) // MISFIT_POINTS)], np.float32) - j[0]    # about the pelvis:
     j = j - j[0]                                           # the product's expansion keeps its digits near the body
@@ -828,26 +828,35 @@ def misread_frames(fits) -> np.ndarray:
     return np.nonzero(f > MISFIT * np.median(f))[0]
 
 
+def _runs(idx) -> list[tuple[int, int]]:
+    """Sorted indices as (first, last) runs of consecutive ones."""
+    runs: list = []
+    for i in idx:
+        if runs and i == runs[-1][1] + 1:
+            runs[-1][1] = i
+        else:
+            runs.append([i, i])
+    return [tuple(r) for r in runs]
+
+
 def frame_runs(idx, limit: int = 4) -> str:
     """Frame indices (sorted) as runs: '3-7, 12, 20-21' (at most ``limit`` runs, then '...')."""
-    idx = [int(i) for i in idx]
-    runs, start = [], None
-    for k, i in enumerate(idx):
-        if start is None:
-            start = i
-        if k + 1 == len(idx) or idx[k + 1] != i + 1:
-            runs.append(f"{start}-{i}" if i > start else f"{i}")
-            start = None
+    runs = [f"{a}-{b}" if b > a else f"{a}" for a, b in _runs([int(i) for i in idx])]
     return ", ".join(runs[:limit]) + (", ..." if len(runs) > limit else "")
 
 
-def misread_note(fits, first: int = 0, step: float = 1.0) -> str:
-    """A note naming the frames that :func:`misread_frames` finds ('' if none), frame i numbered
-    round(``first`` + i ``step``) (a Blender scene's frames: its start, and its frames a scan)."""
+def misread_note(fits, first: int = 0, step: float = 1.0, names=None) -> str:
+    """A note naming the frames that :func:`misread_frames` finds ('' if none): frame i numbered
+    round(``first`` + i ``step``) (a Blender scene's frames: its start, and its frames a scan; the command's are its
+    output's rows, from 0), and with ``names`` (one per scan: a folder's files) the files too."""
     bad = misread_frames(fits)
     if not len(bad):
         return ""
     named = sorted(set(int(round(first + i * step)) for i in bad))
-    return (f"frames {frame_runs(named)} ({len(bad)} of {len(fits)}): the skeleton read there leaves part of "
+    which = f"{len(bad)} of the {len(fits)} scans"
+    if names is not None:
+        files = [names[a] if a == b else f"{names[a]} to {names[b]}" for a, b in _runs([int(i) for i in bad])]
+        which = ", ".join(files[:4]) + (", ..." if len(files) > 4 else "") + f"; {which}"
+    return (f"frames {frame_runs(named)} ({which}): the skeleton read there leaves part of "
             f"the scan far from every bone (over {MISFIT:g} times as far as in the sequence's other frames): the body "
             "may be upside down or in a pose SKR does not read, so the motion there is likely wrong")

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..core.checks import MISFIT, misread_frames, reading_fit
+from ..core.checks import MISFIT, frame_runs, misread_frames, reading_fit
 from ..core.inputs import load_points_file, load_source
 from ..engine.bodies import cache_dir
 from ..runtime import Retargeter
@@ -41,6 +41,7 @@ def case_rows(case: Path, weights: Path | None) -> dict:
     named = np.zeros(len(fits), bool)
     named[misread_frames(fits)] = True
     return {"name": case.name, "frames": len(fits), "wrong": int(wrong.sum()), "named": int(named.sum()),
+            "wrong_frames": frame_runs(np.nonzero(wrong)[0], 8), "named_frames": frame_runs(np.nonzero(named)[0], 8),
             "named_wrong": int((named & wrong).sum()), "ratio": float((fits / np.median(fits)).max()),
             "seconds": seconds, "points": int(np.mean([len(p) for p in scans]))}
 
@@ -53,12 +54,13 @@ def table(title: str, rows: list) -> str:
            f"Largest ratio in a sequence without a wrong frame: {max(clean) if clean else float('nan'):.2f}. "
            f"The fit took {1e3 * sum(r['seconds'] for r in rows) / tot['frames']:.3f} ms a frame "
            f"(scans of {min(r['points'] for r in rows)} to {max(r['points'] for r in rows)} points).", "",
-           "| sequence | frames | wrong | named | named and wrong | largest ratio |", "|---|---:|---:|---:|---:|---:|"]
-    out += [f"| {r['name']} | {r['frames']} | {r['wrong']} | {r['named']} | {r['named_wrong']} | {r['ratio']:.2f} |"
-            for r in rows if r["wrong"] or r["named"]]
+           "| sequence | frames | wrong | named | named and wrong | largest ratio | wrong frames | named frames |",
+           "|---|---:|---:|---:|---:|---:|---|---|"]
+    out += [f"| {r['name']} | {r['frames']} | {r['wrong']} | {r['named']} | {r['named_wrong']} | {r['ratio']:.2f} | "
+            f"{r['wrong_frames']} | {r['named_frames']} |" for r in rows if r["wrong"] or r["named"]]
     out.append(f"| the {sum(1 for r in rows if not (r['wrong'] or r['named']))} others | "
                f"{sum(r['frames'] for r in rows if not (r['wrong'] or r['named']))} | 0 | 0 | 0 | "
-               f"{max([r['ratio'] for r in rows if not (r['wrong'] or r['named'])] or [float('nan')]):.2f} |")
+               f"{max([r['ratio'] for r in rows if not (r['wrong'] or r['named'])] or [float('nan')]):.2f} | | |")
     return "\n".join(out) + "\n"
 
 
@@ -75,7 +77,7 @@ def main(argv=None) -> None:
             f"Command: `python -m nets.evaluation.misread{' --weights ' + str(a.weights) if a.weights else ''}`. "
             f"A frame is named when its fit is more than {MISFIT:g} times its sequence's median "
             f"(`nets.core.checks.MISFIT`); wrong: its source joints more than {WRONG:g} m off the truth on average. "
-            "Only the sequences with a wrong or a named frame are listed.", ""]
+            "Only the sequences with a wrong or a named frame are listed; frames from 0.", ""]
     for title, cases in sets:
         rows = [case_rows(c, a.weights) for c in cases]
         text.append(table(title, rows))

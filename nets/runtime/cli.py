@@ -433,9 +433,9 @@ def run(a, say: Reporter) -> int:
                 break
         raise
     say.end()
-    misread = misread_note(fits)
+    misread = misread_note(fits, names=src.names)     # the output's rows (from 0), and the scans by name
     if misread:
-        say.line(f"note: {misread}")
+        say.line(f"note: output {misread}")
     print(f"wrote {a.out}: {len(stats)} frames, {len(body.vertices)} vertices in {time.time() - t0:.1f} s", flush=True)
     return 0
 
