@@ -193,11 +193,23 @@ class SCAN_RETARGET_OT_export(ReportingOperator, bpy.types.Operator, ExportHelpe
                 scale = "FBX_SCALE_UNITS" if self.fbx_scale == "METERS" else "FBX_SCALE_NONE"
                 # apply_unit_scale off: the rig handed over is in metres (``run`` scales copies in a scene whose
                 # Unit Scale is not 1), one unit a metre as in the glTF
-                r = bpy.ops.export_scene.fbx(filepath=path, use_selection=True, object_types={"ARMATURE", "MESH"},
-                                             apply_unit_scale=False, apply_scale_options=scale,
-                                             add_leaf_bones=self.add_leaf_bones, bake_anim=True,
-                                             bake_anim_use_all_actions=False, bake_anim_use_nla_strips=False,
-                                             bake_anim_simplify_factor=0.0, axis_forward="-Z", axis_up="Y")
+                # the exporter names the one take after the scene ("Scene": a Unity clip, an Unreal animation of
+                # that name in every file): the scene goes under the take's name while it writes (where no other
+                # scene has that name), and back
+                scene, take = context.scene, rig.animation_data.action.name if rig.animation_data and \
+                    rig.animation_data.action else ""
+                kept_name = scene.name
+                if take and take not in bpy.data.scenes:
+                    scene.name = take
+                try:
+                    r = bpy.ops.export_scene.fbx(filepath=path, use_selection=True, object_types={"ARMATURE", "MESH"},
+                                                 apply_unit_scale=False, apply_scale_options=scale,
+                                                 add_leaf_bones=self.add_leaf_bones, bake_anim=True,
+                                                 bake_anim_use_all_actions=False, bake_anim_use_nla_strips=False,
+                                                 bake_anim_simplify_factor=0.0, axis_forward="-Z", axis_up="Y")
+                finally:
+                    if scene.name != kept_name:
+                        scene.name = kept_name
             else:
                 # slide to zero: the animation starts at 0 s (it started at frame_start / fps: 1/30 s, or 33.4 s
                 # in a scene that starts at frame 1001, held still until then in an engine).

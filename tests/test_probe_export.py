@@ -56,6 +56,13 @@ def _bpy_main(zip_path: Path, work: Path) -> None:
             res = sorted(ops.export(filepath=str(work / f"{name}.glb")))
             R[name] = {"export": res, "action": rig.animation_data.action.name, "faces": len(t.data.polygons),
                        "vertices": len(t.data.vertices), "fps": bpy.context.scene.render.fps}
+            if name == "mesh":      # the FBX's take, read back by Blender's importer (it names actions rig|take)
+                scene_name = bpy.context.scene.name
+                R[name]["fbx_export"] = sorted(ops.export(filepath=str(work / "mesh.fbx")))
+                R[name]["scene_name_kept"] = bpy.context.scene.name == scene_name
+                bpy.ops.wm.read_homefile(use_empty=True)
+                bpy.ops.import_scene.fbx(filepath=str(work / "mesh.fbx"))
+                R[name]["fbx_actions"] = sorted(a.name for a in bpy.data.actions)
         except Exception:  # noqa: BLE001
             R[name] = {"exception": traceback.format_exc()}
     print("REPORT " + json.dumps(R))
@@ -210,6 +217,13 @@ if __name__ != "__main__":
         for name in ("mesh", "points"):
             r, J, B, _ = case(run, name)
             assert [a.get("name") for a in J["animations"]] == [r["action"]], (J["animations"][0].get("name"), r)
+
+    def test_fbx_take_named_after_the_take(run):
+        """The FBX's take was named after the scene ("Scene": a Unity clip or an Unreal animation so named, the same
+        in every file); now after the rig's action, the scene keeping its name."""
+        r = run[0]["mesh"]
+        assert r["fbx_export"] == ["FINISHED"] and r["scene_name_kept"], r
+        assert any(a.endswith("|" + r["action"]) for a in r["fbx_actions"]), r
 
 
 if __name__ == "__main__":
