@@ -156,9 +156,10 @@ def test_interrupt_inside_trimesh_import_is_raised(tmp_path, monkeypatch):
                                          "    import time; time.sleep(0.05)\nexcept BaseException:\n    pass\n")
     monkeypatch.syspath_prepend(str(tmp_path))
     monkeypatch.delitem(sys.modules, "trimesh")
+    before = signal.getsignal(signal.SIGINT)     # Python's default, or SIG_IGN in a job started in the background
     with pytest.raises(KeyboardInterrupt):
         cli._import_trimesh()
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    assert signal.getsignal(signal.SIGINT) is before      # put back as it was
     monkeypatch.delitem(sys.modules, "trimesh")         # the stand-in goes; the real one comes back after
 
 
