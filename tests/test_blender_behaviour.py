@@ -1060,20 +1060,10 @@ if __name__ != "__main__":
         pytest.importorskip("bpy")
         if not (DEMO / "target.ply").exists():
             pytest.skip("the bundled demo data is missing")
-        from test_blender_extension import BPY_PYTHON, build_zip, isolated_env
-        tmp = tmp_path_factory.mktemp("behaviour")
-        z = build_zip(tmp / "dist")
-        (tmp / "work").mkdir()
-        p = subprocess.run([BPY_PYTHON, __file__, "--", str(z), str(tmp / "work")], cwd=tmp,
-                           env=isolated_env(tmp), capture_output=True, text=True, timeout=900)
-        line = next((ln for ln in p.stdout.splitlines() if ln.startswith("REPORT ")), None)
-        assert line, p.stdout[-3000:] + p.stderr[-3000:]
-        return json.loads(line[7:])
+        from test_blender_extension import bpy_report
+        return bpy_report(Path(__file__), tmp_path_factory.mktemp("behaviour"))[0]
 
-    def scenario(report, name):
-        r = report[name]
-        assert "exception" not in r, r["exception"]
-        return r
+    from test_blender_extension import scenario
 
     def one_line(msg):
         return msg and "\n" not in msg and "Traceback" not in msg

@@ -37,6 +37,26 @@ def isolated_env(tmp: Path) -> dict:
             "BLENDER_USER_DATAFILES": str(tmp / "datafiles")}
 
 
+def bpy_report(script: Path, tmp: Path, *args, timeout: int = 900) -> tuple[dict, Path]:
+    """Run ``script`` in a bpy subprocess with an isolated user folder, as ``script -- ZIP [ARGS] WORK`` (the built
+    zip, a fresh work folder): the JSON of the ``REPORT`` line it prints, and the work folder."""
+    z = build_zip(tmp / "dist")
+    work = tmp / "work"
+    work.mkdir()
+    p = subprocess.run([BPY_PYTHON, str(script), "--", str(z), *map(str, args), str(work)], cwd=tmp,
+                       env=isolated_env(tmp), capture_output=True, text=True, timeout=timeout)
+    line = next((ln for ln in p.stdout.splitlines() if ln.startswith("REPORT ")), None)
+    assert line, p.stdout[-3000:] + p.stderr[-3000:]
+    return json.loads(line[7:]), work
+
+
+def scenario(report: dict, name: str) -> dict:
+    """One scenario's record of a :func:`bpy_report`, which must not have raised."""
+    r = report[name]
+    assert "exception" not in r, r["exception"]
+    return r
+
+
 @pytest.fixture(scope="module")
 def session(tmp_path_factory, mid_body):
     pytest.importorskip("bpy")

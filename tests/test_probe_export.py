@@ -16,7 +16,6 @@ from __future__ import annotations
 import json
 import os
 import struct
-import subprocess
 import sys
 from pathlib import Path
 
@@ -172,16 +171,8 @@ if __name__ != "__main__":
         if not (DEMO / "target.ply").exists():
             pytest.skip("the bundled demo data is missing")
         sys.path.insert(0, str(Path(__file__).resolve().parent))
-        from test_blender_extension import BPY_PYTHON, build_zip, isolated_env
-        tmp = tmp_path_factory.mktemp("probe_export")
-        z = build_zip(tmp / "dist")
-        work = tmp / "work"
-        work.mkdir()
-        p = subprocess.run([BPY_PYTHON, __file__, "--", str(z), str(work)], cwd=tmp, env=isolated_env(tmp),
-                           capture_output=True, text=True, timeout=600)
-        line = next((ln for ln in p.stdout.splitlines() if ln.startswith("REPORT ")), None)
-        assert line, p.stdout[-3000:] + p.stderr[-3000:]
-        return json.loads(line[7:]), work
+        from test_blender_extension import bpy_report
+        return bpy_report(Path(__file__), tmp_path_factory.mktemp("probe_export"), timeout=600)
 
     def case(run, name):
         r, work = run

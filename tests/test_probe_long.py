@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import io
 import json
-import subprocess
 import sys
 from pathlib import Path
 
@@ -154,30 +153,16 @@ def _bpy_main(zip_path: Path, work: Path) -> None:
     print("REPORT " + json.dumps(R))
 
 
-try:
+if __name__ != "__main__":      # the pytest side (the bpy subprocess runs the scenarios above)
     import pytest
-except ImportError:   # the bpy subprocess needs no pytest
-    pytest = None
 
-if pytest is not None:
     @pytest.fixture(scope="module")
     def report(tmp_path_factory):
         pytest.importorskip("bpy")
-        sys.path.insert(0, str(ROOT / "tests"))
-        from test_blender_extension import BPY_PYTHON, build_zip, isolated_env
-        tmp = tmp_path_factory.mktemp("probe_long")
-        z = build_zip(tmp / "dist")
-        (tmp / "work").mkdir()
-        p = subprocess.run([BPY_PYTHON, __file__, "--", str(z), str(tmp / "work")], cwd=tmp,
-                           env=isolated_env(tmp), capture_output=True, text=True, timeout=600)
-        line = next((ln for ln in p.stdout.splitlines() if ln.startswith("REPORT ")), None)
-        assert line, p.stdout[-3000:] + p.stderr[-3000:]
-        return json.loads(line[7:])
+        from test_blender_extension import bpy_report
+        return bpy_report(Path(__file__), tmp_path_factory.mktemp("probe_long"), timeout=600)[0]
 
-    def scenario(report, name):
-        r = report[name]
-        assert "exception" not in r, r["exception"]
-        return r
+    from test_blender_extension import scenario
 
     def test_unreadable_sequence_not_read_at_every_frame_change(report):
         """A long-capture probe: one bad file among 3,000 made every frame change read the whole folder again
