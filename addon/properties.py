@@ -47,6 +47,9 @@ class ScanRetargetSettings(bpy.types.PropertyGroup):
     last_frames: IntProperty(name="Frames")
     last_seconds: FloatProperty(name="Seconds")
     last_fps: FloatProperty(name="Frames per second")
+    last_misread: StringProperty(name="Frames to check",
+                                 description="The last run's frames whose source skeleton leaves part of the scan "
+                                             "far from every bone (upside down, a pose the networks do not read)")
 
 
 classes = (ScanRetargetSettings,)

@@ -242,10 +242,11 @@ class RetargetJob:
         n = len(self)
         # the frames whose source skeleton leaves part of the scan far from every bone (upside down, a pose SKR
         # does not read), named in the scene's frames as the command names them in its output's
-        from ..nets.core.checks import misread_note, reading_fit
+        from ..nets.core.checks import frame_runs, misread_frames, misread_note, reading_fit
         fits = [reading_fit(self.seq.frame(i), j) for i, j in enumerate(out["source_joints"])]
         note = misread_note(fits, self.start, step)
         self.notes = [note[0].upper() + note[1:]] if note else []
+        s.last_misread = frame_runs(sorted({int(round(self.start + i * step)) for i in misread_frames(fits)}))
         dt = time.time() - self.t0
         s.last_frames, s.last_seconds, s.last_fps = n, dt, n / max(self.t_net, 1e-6)
         msg = f"retargeted {n} frames in {dt:.1f} s (online steps at {s.last_fps:.0f} frames/s): {rig.name}"

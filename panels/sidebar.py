@@ -59,6 +59,9 @@ class VIEW3D_PT_scan_retarget(bpy.types.Panel):
             box = layout.box()
             box.label(text=f"Last run: {s.last_frames} frames in {s.last_seconds:.1f} s")
             box.label(text=f"Online steps: {s.last_fps:.0f} frames/s")
+            if s.last_misread:
+                box.label(text=f"Check frames {s.last_misread}", icon="ERROR")
+                box.label(text="(skeleton far from the scan there)")
 
 
 def draw_status(self, context):

@@ -782,6 +782,18 @@ def _bpy_main(zip_path: Path, work: Path) -> None:   # noqa: C901 - one scenario
                 pass
             job.finish(bpy.context)
             out[f"{name}_notes"] = job.notes
+            out[f"{name}_last_misread"] = bpy.context.scene.scan_retarget.last_misread
+            labels = []
+
+            class Layout:       # records the sidebar's labels
+                def __getattr__(self, attr):
+                    def f(*a, **k):
+                        if attr == "label":
+                            labels.append(k.get("text", ""))
+                        return Layout()
+                    return f
+            mod("panels.sidebar").VIEW3D_PT_scan_retarget.draw(types.SimpleNamespace(layout=Layout()), bpy.context)
+            out[f"{name}_labels"] = labels
             out[f"{name}_start"] = bpy.context.scene.frame_start
         return out
 
@@ -1292,8 +1304,12 @@ if __name__ != "__main__":
         """Retarget says which scene frames its source skeleton does not fit (the body upside down there), in the
         scene's frame numbers; the demo as it is gets no such warning."""
         r = scenario(report, "misread_frames")
-        assert r["plain_notes"] == [], r
+        assert r["plain_notes"] == [] and r["plain_last_misread"] == "", r
+        assert not any(l.startswith("Check frames") for l in r["plain_labels"]), r
         assert len(r["turned_notes"]) == 1 and "far from every bone" in r["turned_notes"][0], r
+        # the sidebar keeps the frames to check after the report is gone
+        assert r["turned_last_misread"] and r["turned_notes"][0].startswith(f"Frames {r['turned_last_misread']} ("), r
+        assert f"Check frames {r['turned_last_misread']}" in r["turned_labels"], r
         runs = r["turned_notes"][0].split("rames ", 1)[1].split(" (")[0].split(", ")
         named = {f for run in runs for f in range(int(run.split("-")[0]), int(run.split("-")[-1]) + 1)}
         first = r["turned_start"] + 24
