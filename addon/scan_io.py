@@ -271,6 +271,12 @@ def load_sequence(path: str, files=(), up: str = "Z", scale: float = 1.0, wm=Non
     return seq
 
 
+def remember(seq: PackedSequence, path: str, files, up: str, scale: float) -> None:
+    """Put a sequence read elsewhere (the import's reader thread) in the cache, where a prune may have taken it
+    before its object was made."""
+    _SEQUENCES[source_key(path, files, up, scale)] = seq
+
+
 def converted(raw: PackedSequence, path: str, files, up: str, scale: float) -> PackedSequence:
     """``raw`` (read with ``clean=False``, cached in the file's own axes and units) converted and
     :func:`cleaned`, cached in its place."""
@@ -380,8 +386,8 @@ def prune_sequences(keep: str = "") -> None:
         used = {object_key(o) for o in bpy.data.objects if SOURCE_KEY in o}
     except Exception:   # outside Blender, or no data to look at: keep everything
         return
-    for k in [k for k in _SEQUENCES if k != keep and k not in used]:
-        del _SEQUENCES[k]
+    for k in [k for k in list(_SEQUENCES) if k != keep and k not in used]:    # (the import's reader may add one)
+        _SEQUENCES.pop(k, None)
 
 
 def forget_sequences() -> None:

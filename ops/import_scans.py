@@ -162,6 +162,7 @@ of .ply/.obj/.stl/.off/.glb frames, some selected frames, or an .npz"""
     def build(self, context, read: tuple):
         """The sequence object from :func:`read_sequence`'s result, all or nothing."""
         path, names, seq, up, scale, note = read
+        scan_io.remember(seq, path, names, up, scale)
         scene = context.scene
         stem = os.path.basename(path.rstrip("/\\"))
         name = (os.path.splitext(stem)[0] if path.lower().endswith(".npz") else stem or "scans") + "_scans"
