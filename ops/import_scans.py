@@ -87,7 +87,9 @@ of .ply/.obj/.stl/.off/.glb frames, some selected frames, or an .npz"""
 
     def run(self, context):
         path, names, ext = self.chosen()
-        if bpy.app.background or context.window is None:    # a script, headless: read here, then build
+        repeat = getattr(self, "is_repeat", None)
+        if bpy.app.background or context.window is None or (repeat is not None and repeat()):
+            # a script, headless, or the redo panel (Adjust Last Operation) run again: read here, then build
             return self.build(context, read_sequence(path, names, ext, self.up_axis, self.units,
                                                      wm=context.window_manager))
         # in the UI: the files are read in a thread (no Blender data touched there), the operator modal over it, so
