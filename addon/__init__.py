@@ -26,6 +26,9 @@ if bpy is not None and __package__ != "addon":
             bpy.app.handlers.save_pre.append(scan_io.save_handler)
         if scan_io.load_handler not in bpy.app.handlers.load_post:
             bpy.app.handlers.load_post.append(scan_io.load_handler)
+        for h in (bpy.app.handlers.save_post, getattr(bpy.app.handlers, "save_post_fail", None)):
+            if h is not None and scan_io.saved_handler not in h:     # (a failed save, where Blender tells it)
+                h.append(scan_io.saved_handler)
 
     def unregister():
         if scan_io.frame_change_handler in bpy.app.handlers.frame_change_post:
@@ -36,6 +39,9 @@ if bpy is not None and __package__ != "addon":
             bpy.app.handlers.save_pre.remove(scan_io.save_handler)
         if scan_io.load_handler in bpy.app.handlers.load_post:
             bpy.app.handlers.load_post.remove(scan_io.load_handler)
+        for h in (bpy.app.handlers.save_post, getattr(bpy.app.handlers, "save_post_fail", None)):
+            if h is not None and scan_io.saved_handler in h:
+                h.remove(scan_io.saved_handler)
         scan_io.forget_sequences()
         properties.unregister_props()
 else:

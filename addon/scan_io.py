@@ -271,6 +271,11 @@ def load_sequence(path: str, files=(), up: str = "Z", scale: float = 1.0, wm=Non
     return seq
 
 
+def forget(path: str, files, up: str, scale: float) -> None:
+    """Drop a converted sequence from the cache (a cancelled import's)."""
+    _SEQUENCES.pop(source_key(path, files, up, scale), None)
+
+
 def remember(seq: PackedSequence, path: str, files, up: str, scale: float) -> None:
     """Put a sequence read elsewhere (the import's reader thread) in the cache, where a prune may have taken it
     before its object was made."""
@@ -302,7 +307,11 @@ def source_path(obj) -> str:
             path = os.path.normpath(bpy.path.abspath(rel, library=obj.library))
             if os.path.isabs(path) and os.path.exists(path):
                 return path
-    return str(obj[SOURCE_KEY])
+    path = str(obj[SOURCE_KEY])
+    if path.startswith("//"):       # (a file saved by a first version stored the relative path here)
+        import bpy
+        path = os.path.normpath(bpy.path.abspath(path, library=obj.library))
+    return path
 
 
 def object_source(obj) -> dict:
@@ -310,6 +319,9 @@ def object_source(obj) -> dict:
     files = obj.get(FILES_KEY, "")
     return {"path": source_path(obj), "files": tuple(f for f in files.split("\n") if f),
             "up": obj.get(UP_KEY, "Z"), "scale": float(obj.get(SCALE_KEY, 1.0))}
+
+
+_BEFORE_SAVE: dict = {}     # object (its pointer) -> (SOURCE_KEY, RELATIVE_KEY) before the save under way
 
 
 @persistent
@@ -322,20 +334,42 @@ def save_handler(filepath="", *_) -> None:
     Windows) is stored absolute only; a linked object is the library's to store."""
     import bpy
     relative = bool(filepath) and bpy.context.preferences.filepaths.use_relative_paths
+    _BEFORE_SAVE.clear()
     for obj in bpy.data.objects:
         if SOURCE_KEY not in obj or obj.library is not None:
             continue
+        _BEFORE_SAVE[obj.as_pointer()] = (obj[SOURCE_KEY], obj.get(RELATIVE_KEY))
         path = source_path(obj)
+        if not os.path.exists(path):    # neither path names anything now (the scans not copied yet, a drive not
+            continue                    # mounted): both are kept as they are, as Blender keeps an image's
         if path != obj[SOURCE_KEY]:     # a moved project: its relative path, found, is the absolute one now
             obj[SOURCE_KEY] = path
         rel = ""
         if relative:
-            try:
-                rel = bpy.path.relpath(path, start=os.path.dirname(os.path.abspath(filepath)))
+            try:    # with '/', which Blender reads on every system (Windows' '\\' is read on Windows only)
+                rel = bpy.path.relpath(path, start=os.path.dirname(os.path.abspath(filepath))).replace("\\", "/")
             except ValueError:      # another drive
                 rel = ""
         if obj.get(RELATIVE_KEY, "") != rel:
             obj[RELATIVE_KEY] = rel
+
+
+@persistent
+def saved_handler(filepath="", *_) -> None:
+    """After a save (or a failed one): a copy (Save Copy, the session's file unchanged) or a save that failed got
+    relative paths for another folder, which the session's objects must not keep (read from the session's file, they
+    could name another folder of scans): they are put back as they were before the save."""
+    import bpy
+    if os.path.normpath(os.path.abspath(filepath or "")) != os.path.normpath(os.path.abspath(bpy.data.filepath or "")):
+        for obj in bpy.data.objects:        # the paths as they were before the save
+            kept = _BEFORE_SAVE.get(obj.as_pointer()) if SOURCE_KEY in obj and obj.library is None else None
+            if kept is not None:
+                obj[SOURCE_KEY] = kept[0]
+                if kept[1] is None:
+                    obj.pop(RELATIVE_KEY, None)
+                else:
+                    obj[RELATIVE_KEY] = kept[1]
+    _BEFORE_SAVE.clear()
 
 
 @persistent

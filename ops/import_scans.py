@@ -16,7 +16,7 @@ from bpy_extras.io_utils import ImportHelper
 from ..addon import scan_io
 from ..addon.state import Rollback, deselect_all
 from ..nets.core.checks import UPS
-from .base import ObjectModePoll, ReportingOperator, RetargetError, settings
+from .base import ObjectModePoll, ReportingOperator, RetargetError, object_mode_message, settings
 
 FRAME_GLOB = "*.ply;*.obj;*.stl;*.off;*.glb;*.npz"
 UP_HELP = {"auto": "The format's convention (glTF: Y up, others: Z up), or whichever axis gives a standing body",
@@ -87,9 +87,11 @@ of .ply/.obj/.stl/.off/.glb frames, some selected frames, or an .npz"""
 
     def run(self, context):
         path, names, ext = self.chosen()
-        repeat = getattr(self, "is_repeat", None)
-        if bpy.app.background or context.window is None or (repeat is not None and repeat()):
-            # a script, headless, or the redo panel (Adjust Last Operation) run again: read here, then build
+        o = self.options
+        if bpy.app.background or context.window is None or not o.is_invoke or o.is_repeat or o.is_repeat_last:
+            # a script (bpy.ops from the Text Editor, the console, another add-on: the call returns with the object
+            # made), headless, or the redo panel and Repeat Last, which must finish in the call (Blender repeats an
+            # operator through execute and cannot repeat a modal one): read here, then build
             return self.build(context, read_sequence(path, names, ext, self.up_axis, self.units,
                                                      wm=context.window_manager))
         # in the UI: the files are read in a thread (no Blender data touched there), the operator modal over it, so
@@ -133,6 +135,9 @@ of .ply/.obj/.stl/.off/.glb frames, some selected frames, or an .npz"""
         try:
             if job.error is not None:
                 raise job.error
+            msg = object_mode_message(context)     # (the user may have gone into Edit Mode meanwhile)
+            if msg:
+                raise RetargetError(f"{msg}; the scans were read but not imported: import them again there")
             return self.build(context, job.result)
         except Exception as e:  # noqa: BLE001
             return self.fail(e)
@@ -221,10 +226,15 @@ class ImportJob:
             self.result = read_sequence(*self.args, progress=self._progress, prune=False)
         except BaseException as e:  # noqa: BLE001 - handed to the main thread, which reports it
             self.error = e
+        if self.cancelled.is_set() and self.result is not None:    # cancelled after the last file (while the
+            path, names, seq, up, scale, _ = self.result             # scans were cleaned): not kept either
+            scan_io.forget(path, names, up, scale)
+            self.result = None
 
-    def cancel(self, timeout: float = 30.0) -> None:
+    def cancel(self) -> None:
+        """Stop at the next file; the main thread does not wait (the cleaning after the last file, a second or
+        more on a long take, is not stopped: the thread ends by itself and drops what it read)."""
         self.cancelled.set()
-        self.thread.join(timeout)
 
 
 def read_sequence(path: str, names, ext: str, up_axis: str, units: str, wm=None, progress=None,

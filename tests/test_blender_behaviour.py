@@ -864,6 +864,34 @@ def _bpy_main(zip_path: Path, work: Path) -> None:   # noqa: C901 - one scenario
         bpy.context.scene.scan_retarget.source = dst.objects[0]
         bpy.context.scene.render.fps = 30       # the scans' rate (a new scene's is 24: the frames would be resampled)
         out["appended_shows"] = shows(work / "moved" / "scans", 5)
+        # Save Copy into a subfolder: the copy's relative path ('//../scans') named another, existing folder from
+        # the session's file, and the session read it
+        (work / "shoot" / "take1" / "scans").mkdir(parents=True)
+        (work / "shoot" / "scans").mkdir()
+        for f in files:
+            shutil.copy(f, work / "shoot" / "take1" / "scans" / f.name)
+        shutil.copy(files[0], work / "shoot" / "scans" / files[0].name)      # a folder that is not the take
+        reset()
+        assert ops.import_scans(directory=str(work / "shoot" / "take1" / "scans")) == {"FINISHED"}
+        bpy.ops.wm.save_as_mainfile(filepath=str(work / "shoot" / "take1" / "take.blend"))
+        (work / "shoot" / "take1" / "backup").mkdir()
+        bpy.ops.wm.save_as_mainfile(filepath=str(work / "shoot" / "take1" / "backup" / "copy.blend"), copy=True)
+        out["copy_in_subfolder"] = [sio.source_path(src_obj()), src_obj().get(sio.RELATIVE_KEY)]
+        # saved while the scans cannot be reached (the project moved, its scans not copied yet): the relative path
+        # is kept, and found once the scans are there
+        shutil.move(str(work / "shoot"), str(work / "shoot2"))
+        shutil.move(str(work / "shoot2" / "take1" / "scans"), str(work / "away"))
+        bpy.ops.wm.open_mainfile(filepath=str(work / "shoot2" / "take1" / "take.blend"))
+        bpy.ops.wm.save_mainfile()
+        out["saved_unreachable"] = src_obj().get(sio.RELATIVE_KEY)
+        shutil.move(str(work / "away"), str(work / "shoot2" / "take1" / "scans"))
+        bpy.ops.wm.open_mainfile(filepath=str(work / "shoot2" / "take1" / "take.blend"))
+        out["found_later"] = shows(work / "shoot2" / "take1" / "scans")
+        # a file of the first version, which stored the relative path in place of the absolute one
+        o = src_obj()
+        o[sio.SOURCE_KEY] = "//scans"
+        del o[sio.RELATIVE_KEY]
+        out["first_version_path"] = sio.source_path(o)
         return out
 
     @scenario("export_skips_scans")
@@ -945,11 +973,30 @@ def _bpy_main(zip_path: Path, work: Path) -> None:   # noqa: C901 - one scenario
             _time.sleep(0.005)
         cls.modal(op, bpy.context, tick)
         out["cancel_result"] = sorted(cls.modal(op, bpy.context, esc))
+        op.job.thread.join(10)
         out["cancel_at"], out["total"] = op.job.done, op.job.total
         out["thread_alive"] = op.job.thread.is_alive()
         out["cancel_reports"] = op.reports
         out["cancel_changed"] = diff(before, snapshot())
         out["cached_after_cancel"] = len(mod("addon.scan_io")._SEQUENCES)
+        # Esc after the last file, while the scans are cleaned (slowed to 1 s): the operator does not wait, and the
+        # thread drops what it read once it ends
+        sio = mod("addon.scan_io")
+        real_cleaned = sio.cleaned
+        sio.cleaned = lambda *a, **k: (_time.sleep(1.0), real_cleaned(*a, **k))[1]
+        try:
+            op = new_op()
+            op.job.start()
+            while op.job.done < op.job.total or not op.job.total:
+                _time.sleep(0.005)
+            t0 = _time.perf_counter()
+            out["clean_cancel_result"] = sorted(cls.modal(op, bpy.context, esc))
+            out["clean_cancel_s"] = _time.perf_counter() - t0
+            op.job.thread.join(10)
+        finally:
+            sio.cleaned = real_cleaned
+        out["clean_cancel_cached"] = len(sio._SEQUENCES)
+        out["clean_cancel_changed"] = diff(before, snapshot())
         return out
 
     @scenario("memory")
@@ -1322,8 +1369,10 @@ if __name__ != "__main__":
 
     def test_a_moved_project_keeps_its_scans(report):
         """The scan sequence's path is stored relative to the .blend as well when the preferences ask for relative
-        paths (the default), so a project moved with its scans shows them and retargets; Save Copy, a failed save and
-        an appended object keep reading them."""
+        paths (the default), so a project moved with its scans shows them and retargets; Save Copy (also into a
+        subfolder, where the copy's relative path named another folder from the session's file), a failed save, an
+        appended object, a save while the scans cannot be reached, and a file of the first version keep reading them
+        (two reviews found each lost them)."""
         r = scenario(report, "relative_paths")
         proj = r["stored"][0]
         assert os.path.isabs(proj) and proj.rstrip("/\\").endswith("scans"), r
@@ -1334,6 +1383,11 @@ if __name__ != "__main__":
         assert r["cached_after_open"] == 0 and r["moved_shows"] and r["retarget"] == [["FINISHED"], ""], r
         assert os.path.isabs(r["moved_stored"]) and "moved" in r["moved_stored"], r
         assert r["appended_shows"], r
+        assert r["copy_in_subfolder"][0].endswith(os.path.join("take1", "scans")), r
+        assert r["copy_in_subfolder"][1] in ("//scans", "//scans/"), r
+        assert r["saved_unreachable"] in ("//scans", "//scans/") and r["found_later"], r
+        assert os.path.isabs(r["first_version_path"]), r
+        assert r["first_version_path"].endswith(os.path.join("shoot2", "take1", "scans")), r
 
     def test_export_does_not_redraw_the_scans(report):
         r = scenario(report, "export_skips_scans")
@@ -1351,6 +1405,8 @@ if __name__ != "__main__":
         assert r["total"] == FRAMES and 1 <= r["cancel_at"] < FRAMES, r
         assert any("cancelled" in m and "unchanged" in m for m in r["cancel_reports"]), r
         assert r["cancel_changed"] == {} and r["cached_after_cancel"] == 0, r
+        assert r["clean_cancel_result"] == ["CANCELLED"] and r["clean_cancel_s"] < 0.5, r     # Esc did not wait
+        assert r["clean_cancel_cached"] == 0 and r["clean_cancel_changed"] == {}, r
 
     def test_target_without_normals_shaded_smooth(report):
         """A workflow probe: a PLY target without normals came in with every face flat (faceted), so the GLB split its

@@ -52,6 +52,8 @@ def bpy_report(script: Path, tmp: Path, *args, timeout: int = 900) -> tuple[dict
 
 def scenario(report: dict, name: str) -> dict:
     """One scenario's record of a :func:`bpy_report`, which must not have raised."""
+    if name not in report and os.environ.get("SCAN_RETARGET_SCENARIOS"):
+        pytest.skip(f"scenario {name} not run (SCAN_RETARGET_SCENARIOS)")
     r = report[name]
     assert "exception" not in r, r["exception"]
     return r
