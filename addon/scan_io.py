@@ -550,6 +550,21 @@ class paused:
         return False
 
 
+def _reading(obj):
+    """Said before a frame change reads a sequence object's files (the first after a .blend is opened: 2.5 to 10.5 s
+    for a 3,000-frame take or 200 frames of large meshes in a probe's runs, not recorded, without a sign): one
+    console line, and the window manager for the cursor's progress where there is a window and no render is
+    running (a render's frame changes may come from its own thread)."""
+    import bpy
+    src = object_source(obj)
+    n = len(src["files"]) or (len(frame_files(src["path"])) if os.path.isdir(src["path"]) else 0)
+    print(f"Scan Retarget: reading the scans of {obj.name} from {src['path']}" + (f" ({n} files)" if n else ""),
+          file=sys.stderr)
+    if bpy.app.background or bpy.app.is_job_running("RENDER"):
+        return None
+    return bpy.context.window_manager
+
+
 @persistent
 def frame_change_handler(scene, depsgraph=None) -> None:
     if _PAUSED:
@@ -560,7 +575,7 @@ def frame_change_handler(scene, depsgraph=None) -> None:
                 if reload_failed(obj):   # the files moved or one is bad, unchanged since: not read again
                     continue
                 try:
-                    load_sequence(**object_source(obj))
+                    load_sequence(**object_source(obj), wm=_reading(obj))
                 except Exception as e:  # noqa: BLE001 - the files moved or are bad: leave the object as it is
                     load_failed(obj, e)
                     continue

@@ -169,10 +169,12 @@ if __name__ != "__main__":      # the pytest side (the bpy subprocess runs the s
         (2.7 to 3.9 s each, playback frozen) without a word; a moved folder was silent too."""
         r = scenario(report, "bad_file")
         assert r["reads_bad"] == 1 and r["reads_retry_unchanged"] == 1, r
-        assert len(r["messages"]) == 1 and "cannot show its scans" in r["messages"][0], r
+        # one line before the read (a frame change that reads a whole take says so), one for the failure
+        assert [m for m in r["messages"] if "reading the scans of" in m] and len(r["messages"]) == 2, r
+        assert "cannot show its scans" in r["messages"][1] and "(4 files)" in r["messages"][0], r
         assert r["kept"], r
         assert r["reads_fixed"] == 2 and r["shown_after_fix"] == 2, r     # read again once the file is right
-        assert r["reads_moved"] == 1 and len(r["moved_messages"]) == 1 and "does not exist" in r["moved_messages"][0]
+        assert r["reads_moved"] == 1 and len(r["moved_messages"]) == 2 and "does not exist" in r["moved_messages"][1]
         assert r["moved_vertices"] > 0, r
 
     def test_chosen_files_key_not_rebuilt_every_frame(report):
