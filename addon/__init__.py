@@ -16,32 +16,27 @@ if bpy is not None and __package__ != "addon":
 
     classes = properties.classes + preferences.classes
 
+    def _handlers():
+        """(Blender's handler list, ours) pairs: the scans follow the frame and the Unit Scale, their paths are stored
+        relative at a save (and put back after a copy or a failed one), the cache is emptied at a file's opening."""
+        h = bpy.app.handlers
+        pairs = [(h.frame_change_post, scan_io.frame_change_handler),
+                 (h.depsgraph_update_post, scan_io.unit_change_handler), (h.save_pre, scan_io.save_handler),
+                 (h.load_post, scan_io.load_handler), (h.save_post, scan_io.saved_handler)]
+        if hasattr(h, "save_post_fail"):        # (where Blender tells a failed save)
+            pairs.append((h.save_post_fail, scan_io.saved_handler))
+        return pairs
+
     def register():
         properties.register_props()
-        if scan_io.frame_change_handler not in bpy.app.handlers.frame_change_post:
-            bpy.app.handlers.frame_change_post.append(scan_io.frame_change_handler)
-        if scan_io.unit_change_handler not in bpy.app.handlers.depsgraph_update_post:
-            bpy.app.handlers.depsgraph_update_post.append(scan_io.unit_change_handler)
-        if scan_io.save_handler not in bpy.app.handlers.save_pre:
-            bpy.app.handlers.save_pre.append(scan_io.save_handler)
-        if scan_io.load_handler not in bpy.app.handlers.load_post:
-            bpy.app.handlers.load_post.append(scan_io.load_handler)
-        for h in (bpy.app.handlers.save_post, getattr(bpy.app.handlers, "save_post_fail", None)):
-            if h is not None and scan_io.saved_handler not in h:     # (a failed save, where Blender tells it)
-                h.append(scan_io.saved_handler)
+        for handlers, fn in _handlers():
+            if fn not in handlers:
+                handlers.append(fn)
 
     def unregister():
-        if scan_io.frame_change_handler in bpy.app.handlers.frame_change_post:
-            bpy.app.handlers.frame_change_post.remove(scan_io.frame_change_handler)
-        if scan_io.unit_change_handler in bpy.app.handlers.depsgraph_update_post:
-            bpy.app.handlers.depsgraph_update_post.remove(scan_io.unit_change_handler)
-        if scan_io.save_handler in bpy.app.handlers.save_pre:
-            bpy.app.handlers.save_pre.remove(scan_io.save_handler)
-        if scan_io.load_handler in bpy.app.handlers.load_post:
-            bpy.app.handlers.load_post.remove(scan_io.load_handler)
-        for h in (bpy.app.handlers.save_post, getattr(bpy.app.handlers, "save_post_fail", None)):
-            if h is not None and scan_io.saved_handler in h:
-                h.remove(scan_io.saved_handler)
+        for handlers, fn in _handlers():
+            if fn in handlers:
+                handlers.remove(fn)
         scan_io.forget_sequences()
         properties.unregister_props()
 else:

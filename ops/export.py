@@ -182,6 +182,7 @@ class SCAN_RETARGET_OT_export(ReportingOperator, bpy.types.Operator, ExportHelpe
     def write(self, context, rig, tgt, path: str) -> None:
         vl = context.view_layer
         hidden = [o for o in (rig, tgt) if o.hide_get()]
+        take = rig.animation_data.action.name if rig.animation_data and rig.animation_data.action else ""
         deselect_all(vl)
         for o in hidden:
             o.hide_set(False)
@@ -196,8 +197,7 @@ class SCAN_RETARGET_OT_export(ReportingOperator, bpy.types.Operator, ExportHelpe
                 # the exporter names the one take after the scene ("Scene": a Unity clip, an Unreal animation of
                 # that name in every file): the scene goes under the take's name while it writes (where no other
                 # scene has that name), and back
-                scene, take = context.scene, rig.animation_data.action.name if rig.animation_data and \
-                    rig.animation_data.action else ""
+                scene = context.scene
                 kept_name = scene.name
                 if take and take not in bpy.data.scenes:
                     scene.name = take
@@ -217,7 +217,6 @@ class SCAN_RETARGET_OT_export(ReportingOperator, bpy.types.Operator, ExportHelpe
                 # primitives and will be omitted"), a GLB with a skeleton and no body, reported as exported; now a
                 # skinned POINTS primitive (and the loose vertices of a mesh are kept, not dropped).
                 # The animation is named after the rig's action (the take), not "Animation" in every file.
-                take = rig.animation_data.action.name if rig.animation_data and rig.animation_data.action else ""
                 r = bpy.ops.export_scene.gltf(filepath=path, export_format=self.export_format, use_selection=True,
                                               export_skins=True, export_animations=True,
                                               export_animation_mode="ACTIVE_ACTIONS", export_influence_nb=4,

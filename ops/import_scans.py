@@ -203,7 +203,7 @@ class Cancelled(Exception):
 
 class ImportJob:
     """:func:`read_sequence` in a thread: ``done`` / ``total`` files read so far; ``result`` or ``error`` once the
-    thread ends; :meth:`cancel` stops it at the next file (and waits for it)."""
+    thread ends; :meth:`cancel` stops it at the next file (without waiting for it)."""
 
     def __init__(self, path: str, names, ext: str, up_axis: str, units: str):
         import threading

@@ -242,11 +242,11 @@ class RetargetJob:
         n = len(self)
         # the frames whose source skeleton leaves part of the scan far from every bone (upside down, a pose SKR
         # does not read), named in the scene's frames as the command names them in its output's
-        from ..nets.core.checks import frame_runs, misread_frames, misread_note, reading_fit
+        from ..nets.core.checks import frame_runs, misread_note, misread_scene_frames, reading_fit
         fits = [reading_fit(self.seq.frame(i), j) for i, j in enumerate(out["source_joints"])]
         note = misread_note(fits, self.start, step)
         self.notes = [note[0].upper() + note[1:]] if note else []
-        s.last_misread = frame_runs(sorted({int(round(self.start + i * step)) for i in misread_frames(fits)}))
+        s.last_misread = frame_runs(misread_scene_frames(fits, self.start, step))
         dt = time.time() - self.t0
         s.last_frames, s.last_seconds, s.last_fps = n, dt, n / max(self.t_net, 1e-6)
         msg = f"retargeted {n} frames in {dt:.1f} s (online steps at {s.last_fps:.0f} frames/s): {rig.name}"
@@ -390,10 +390,14 @@ and keyframes on every frame. Esc cancels"""
                 wm.progress_update(job.done)
         finally:
             wm.progress_end()
+        self.finished(context, job)
+        return {"FINISHED"}
+
+    def finished(self, context, job) -> None:
+        """Build the result (:meth:`RetargetJob.finish`) and say so, with its warnings."""
         self.report({"INFO"}, job.finish(context))
         for n in job.notes:
             self.report({"WARNING"}, n)
-        return {"FINISHED"}
 
     def invoke(self, context, event):
         if bpy.app.background or context.window is None:
@@ -440,9 +444,7 @@ and keyframes on every frame. Esc cancels"""
                 self.show(context)
                 return {"RUNNING_MODAL"}
             self.stop(context)
-            self.report({"INFO"}, self.job.finish(context))
-            for n in self.job.notes:
-                self.report({"WARNING"}, n)
+            self.finished(context, self.job)
         except Exception as e:  # noqa: BLE001
             self.stop(context)
             return self.fail(e)

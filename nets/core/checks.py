@@ -790,6 +790,11 @@ _BONE_PARENTS = np.array(PARENTS[1:])
 _BONE_STEPS = np.array([0.25, 0.5, 0.75], np.float32)    # the points along each bone that stand for it
 
 
+def fit_points(points: np.ndarray) -> np.ndarray:
+    """About :data:`MISFIT_POINTS` of a scan's points (every k-th), those :func:`reading_fit` reads."""
+    return points[::max(1, len(points) // MISFIT_POINTS)]
+
+
 def reading_fit(points: np.ndarray, joints: np.ndarray) -> float:
     """How far a scan's points lie from the skeleton read on it: the 95th percentile of each point's distance to
     the nearest of the 21 bones, over the skeleton's size (pelvis to head plus pelvis to the feet's midpoint). A
@@ -803,7 +808,7 @@ def reading_fit(points: np.ndarray, joints: np.ndarray) -> float:
     one (N, 3) x (3, 85) product: 0.12 to 0.14 ms a frame (``docs/misread.md``), against 0.55 ms for the exact
     distances to the segments (a scratch timing, not recorded), whose ratios to their sequence's median it follows."""
     j = np.asarray(joints, np.float32)
-    p = np.asarray(points[::max(1, len(points) // MISFIT_POINTS)], np.float32) - j[0]    # about the pelvis:
+    p = np.asarray(fit_points(points), np.float32) - j[0]    # about the pelvis:
     j = j - j[0]                                           # the product's expansion keeps its digits near the body
     a = j[_BONE_PARENTS]
     q = np.concatenate([j, (a[:, None] + _BONE_STEPS[None, :, None] * (j[1:] - a)[:, None]).reshape(-1, 3)])
@@ -845,6 +850,12 @@ def frame_runs(idx, limit: int = 4) -> str:
     return ", ".join(runs[:limit]) + (", ..." if len(runs) > limit else "")
 
 
+def misread_scene_frames(fits, first: int = 0, step: float = 1.0) -> list[int]:
+    """The frames :func:`misread_frames` finds, frame i numbered round(``first`` + i ``step``) (a Blender scene's
+    frames: its start, and its frames a scan), sorted."""
+    return sorted(set(int(round(first + i * step)) for i in misread_frames(fits)))
+
+
 def misread_note(fits, first: int = 0, step: float = 1.0, names=None) -> str:
     """A note naming the frames that :func:`misread_frames` finds ('' if none): frame i numbered
     round(``first`` + i ``step``) (a Blender scene's frames: its start, and its frames a scan; the command's are its
@@ -852,7 +863,7 @@ def misread_note(fits, first: int = 0, step: float = 1.0, names=None) -> str:
     bad = misread_frames(fits)
     if not len(bad):
         return ""
-    named = sorted(set(int(round(first + i * step)) for i in bad))
+    named = misread_scene_frames(fits, first, step)
     which = f"{len(bad)} of the {len(fits)} scans"
     if names is not None:
         files = [names[a] if a == b else f"{names[a]} to {names[b]}" for a, b in _runs([int(i) for i in bad])]

@@ -35,8 +35,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..core.checks import (FLOOR_FRAMES, MISFIT_POINTS, UPS, check_source, check_upright, detect_cleaning, floor_up,
-                           misread_note, prepare_target, reading_fit, tell_frames)
+from ..core.checks import (FLOOR_FRAMES, UPS, check_source, check_upright, detect_cleaning, floor_up,
+                           fit_points, misread_note, prepare_target, reading_fit, tell_frames)
 from ..core.inputs import FORMATS, InputError, check_points, load_points_file, open_source
 from .retargeter import WEIGHTS_DIR, Retargeter
 
@@ -216,7 +216,7 @@ def retarget_to_file(r: Retargeter, src, fix, file, fps: float, progress=None) -
 
             for chunk in src.chunks(CHUNK):
                 scans = [fix.apply(p) for p in chunk]
-                thinned.extend(p[::max(1, len(p) // MISFIT_POINTS)] for p in scans)
+                thinned.extend(fit_points(p) for p in scans)
                 write(r.push(scans))
                 if progress:
                     progress("retarget", done, F)
